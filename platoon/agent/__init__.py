@@ -1,0 +1,1 @@
+"""The vehicle agent: perception, spacing policy, upper and low-level controllers, CAN io, loop."""

@@ -1,0 +1,47 @@
+"""The agent's longitudinal stack: upper controller (PD + feedforward) into the low-level PI.
+
+This is the object the in-process simulator steps and the agent process runs: one code path.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from platoon.agent.controller import UpperController, UpperParams
+from platoon.agent.lowlevel import LowLevelController, LowLevelParams
+
+
+class ControlParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    upper: UpperParams = UpperParams()
+    lowlevel: LowLevelParams = LowLevelParams()
+    dt_s: float = 0.01  # 100 Hz, as the paper's MicroAutoBox loop
+
+
+class LongitudinalController:
+    """Measurements in, drive-by-wire commands (throttle 0..1, brake m/s^2) out."""
+
+    __slots__ = ("lowlevel", "upper")
+
+    def __init__(self, params: ControlParams) -> None:
+        self.upper = UpperController(params.upper, params.dt_s)
+        self.lowlevel = LowLevelController(params.lowlevel, params.dt_s)
+
+    def step(
+        self,
+        v_mps: float,
+        a_mps2: float,
+        gap_m: float | None,
+        range_rate_mps: float,
+        a_pred_mps2: float | None,
+    ) -> tuple[float, float]:
+        upper = self.upper
+        a_des = upper.step(gap_m, range_rate_mps, v_mps, a_mps2, a_pred_mps2)
+        return self.lowlevel.step(a_des, a_mps2, v_mps, upper.holding)
+
+    def safe_stop(
+        self, v_mps: float, a_mps2: float, decel_mps2: float = 3.0
+    ) -> tuple[float, float]:
+        """Command for a safe exit: throttle released, controlled braking (then hold)."""
+        if v_mps < self.upper._p.stop_speed_mps:
+            return self.lowlevel.step(0.0, a_mps2, v_mps, hold=True)
+        return 0.0, decel_mps2

@@ -1,0 +1,226 @@
+"""Command lines. Each ``*_main(argv)`` parses, builds a typed config and calls a ``run``.
+
+Any :class:`~platoon.errors.PlatoonError` and any usage error ends with exit status 2 and one
+line on stderr naming the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from platoon.errors import ConfigError, InputError, PlatoonError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _guarded(fn: Callable[[], int]) -> int:
+    try:
+        return fn()
+    except PlatoonError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("V2V radio emulation (per sender -> receiver link)")
+    g.add_argument("--latency-ms", type=_finite, help="base one-way latency (default 0)")
+    g.add_argument("--jitter-ms", type=_finite, help="uniform jitter +- around the latency")
+    g.add_argument("--loss", type=_finite, help="message loss probability 0..1")
+    g.add_argument(
+        "--burst-len",
+        type=_finite,
+        help="mean loss burst length in messages (Gilbert-Elliott); 1 = independent",
+    )
+    g.add_argument("--bsm-hz", type=_finite, help="BSM rate (default 10 Hz)")
+
+
+def build_sim_config(args: argparse.Namespace) -> Any:
+    import msgspec
+
+    from platoon.config import SimConfig, load_config, replace
+    from platoon.sim.scenarios import SCENARIOS
+
+    cfg = load_config(args.config) if args.config else SimConfig()
+    if args.vehicles is not None and args.vehicles < 2:
+        raise ConfigError(f"--vehicles must be at least 2 (got {args.vehicles})")
+    if args.headway is not None and args.headway <= 0.0:
+        raise ConfigError(f"--headway must be > 0 s (got {args.headway})")
+    if args.duration is not None and args.duration <= 0.0:
+        raise ConfigError(f"--duration must be > 0 s (got {args.duration})")
+    if args.scenario is not None and args.scenario not in SCENARIOS:
+        known = ", ".join(sorted(SCENARIOS))
+        raise ConfigError(f"unknown scenario {args.scenario!r} (known: {known})")
+    if args.loss is not None and not 0.0 <= args.loss <= 1.0:
+        raise ConfigError(f"--loss must be within 0..1 (got {args.loss})")
+    if args.burst_len is not None and args.burst_len < 1.0:
+        raise ConfigError(f"--burst-len must be >= 1 message (got {args.burst_len})")
+    if args.bsm_hz is not None and not 0.0 < args.bsm_hz <= 100.0:
+        raise ConfigError(f"--bsm-hz must be within (0, 100] (got {args.bsm_hz})")
+    for name in ("latency_ms", "jitter_ms"):
+        value = getattr(args, name)
+        if value is not None and value < 0.0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0 (got {value})")
+    top: dict[str, Any] = {}
+    for key, attr in (
+        ("vehicles", "vehicles"),
+        ("scenario", "scenario"),
+        ("seed", "seed"),
+        ("duration_s", "duration"),
+        ("backend", "backend"),
+    ):
+        if getattr(args, attr) is not None:
+            top[key] = getattr(args, attr)
+    if args.leader_profile is not None:
+        top["leader_profile"] = str(args.leader_profile)
+    upper: dict[str, Any] = {}
+    if args.controller is not None:
+        upper["controller"] = args.controller
+    if args.headway is not None:
+        upper["headway_s"] = args.headway
+    v2v = {
+        k: getattr(args, k)
+        for k in ("latency_ms", "jitter_ms", "loss", "burst_len", "bsm_hz")
+        if getattr(args, k) is not None
+    }
+    control = cfg.control
+    if upper:
+        control = msgspec.structs.replace(
+            control, upper=msgspec.structs.replace(control.upper, **upper)
+        )
+    return replace(cfg, control=control, v2v=msgspec.structs.replace(cfg.v2v, **v2v), **top)
+
+
+def sim_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="platoon-sim", description="Run a CACC platoon scenario.")
+    p.add_argument("--vehicles", type=int, help="platoon size including the leader (default 8)")
+    p.add_argument("--scenario", help="paper-idm (default), urban, sinusoid, braking")
+    p.add_argument(
+        "--leader-profile",
+        type=Path,
+        metavar="CSV",
+        help="replay a time_s,speed_mps trace as the leader (replaces the scenario)",
+    )
+    p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
+    p.add_argument("--headway", type=_finite, metavar="S", help="time headway h (default 0.6 s)")
+    p.add_argument("--duration", type=_finite, metavar="S", help="default: the scenario's")
+    p.add_argument("--seed", type=int, help="random seed (default 0)")
+    p.add_argument("--backend", choices=["inproc"], help="inproc (the only backend so far)")
+    add_v2v_arguments(p)
+    p.add_argument("--config", type=Path, metavar="TOML", help="a run configuration file")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="write summary.json, config.toml, timeseries.csv.gz and platoon.png",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON, nothing else")
+    return p
+
+
+def _human_summary(s: dict[str, Any]) -> str:
+    lines = [
+        f"{s['scenario']}: {s['vehicles']} vehicles, {s['controller'].upper()} "
+        f"h={s['headway_s']} s,"
+        f" {s['sim_s']:.1f} s simulated in {s['timing']['wall_s']:.2f} s ({s['backend']})",
+        f"collision: {s['collision']}   min gap {s['min_gap_m']:.2f} m   string stable: "
+        f"{s['string_stable']}",
+        "L2 accel amplification: " + " ".join(f"{r:.3f}" for r in s["amplification_l2_accel"]),
+        "follower  rms e (m)  max|e| (m)  rms time-gap err (s)  max|a| (m/s2)  min gap (m)",
+    ]
+    for f in s["followers"]:
+        tg = f["rms_time_gap_error_s"]
+        lines.append(
+            f"{f['index']:>8}  {f['rms_spacing_error_m']:>9.3f}"
+            f"  {f['max_abs_spacing_error_m']:>10.3f}"
+            f"  {('-' if tg is None else f'{tg:.4f}'):>20}  {f['max_abs_accel_mps2']:>13.2f}"
+            f"  {f['min_gap_m']:>11.2f}"
+        )
+    return "\n".join(lines)
+
+
+def run_sim(config: Any, out: Path | None, as_json: bool) -> int:
+    from platoon.sim.inproc import run_inproc
+    from platoon.sim.metrics import summarize
+
+    if out is not None and out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    result = run_inproc(config)
+    summary = summarize(result)
+    if out is not None:
+        from platoon.sim.artifacts import write_run_folder
+
+        write_run_folder(out, result, summary)
+    print(json.dumps(summary) if as_json else _human_summary(summary))
+    return 0
+
+
+def sim_main(argv: Sequence[str] | None = None) -> int:
+    args = sim_parser().parse_args(argv)
+    return _guarded(lambda: run_sim(build_sim_config(args), args.out, args.json))
+
+
+def compare_main(argv: Sequence[str] | None = None) -> int:
+    p = _Parser(
+        prog="platoon-compare",
+        description="Overlay several run folders (from platoon-sim --out) in one figure.",
+    )
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="PNG")
+    p.add_argument("--title", default="")
+    args = p.parse_args(argv)
+
+    def run() -> int:
+        from platoon.sim.artifacts import TIMESERIES, read_timeseries
+        from platoon.sim.plots import plot_runs
+
+        runs = []
+        for d in args.runs:
+            try:
+                s = json.loads((d / "summary.json").read_text())
+            except FileNotFoundError:
+                raise InputError(
+                    f"{d}: no summary.json (not a platoon-sim --out folder?)"
+                ) from None
+            except (OSError, json.JSONDecodeError) as exc:
+                raise InputError(f"{d}/summary.json: cannot read it ({exc})") from None
+            label = f"{s['controller'].upper()} h={s['headway_s']:g} s"
+            runs.append((label, read_timeseries(d / TIMESERIES), float(s["headway_s"])))
+            worst = max((f["rms_time_gap_error_s"] or 0.0) for f in s["followers"])
+            print(
+                f"{d}: {label}, {s['scenario']}, worst rms time-gap error {worst:.4f} s, "
+                f"collision {s['collision']}"
+            )
+        plot_runs(runs, args.output, title=args.title)
+        print(f"wrote {args.output}")
+        return 0
+
+    return _guarded(run)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(sim_main())

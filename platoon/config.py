@@ -1,0 +1,74 @@
+"""Typed run configuration (msgspec Structs), read from TOML and overridden from the command line.
+
+The resolved configuration is written into every run folder as ``config.toml``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+
+from platoon.agent.longitudinal import ControlParams
+from platoon.errors import ConfigError, InputError
+from platoon.vehicle import FUSION, VehicleParams
+
+
+class V2VParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The emulated radio, per sender -> receiver link (``platoon.v2v.channel``)."""
+
+    bsm_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
+    latency_ms: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    jitter_ms: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    loss: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.0
+    burst_len: Annotated[float, msgspec.Meta(ge=1.0)] = 1.0
+    # A predecessor whose newest BSM is older than this is "stale": the loop runs as ACC.
+    stale_after_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5
+
+
+class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    vehicles: Annotated[int, msgspec.Meta(ge=2, le=1024)] = 8
+    scenario: str = "paper-idm"
+    leader_profile: str | None = None
+    duration_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
+    seed: int = 0
+    backend: Literal["inproc"] = "inproc"
+    platoon: str = "p1"
+    lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
+    vehicle: VehicleParams = FUSION
+    control: ControlParams = ControlParams()
+    v2v: V2VParams = V2VParams()
+
+
+def load_config(path: str | Path) -> SimConfig:
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"config {p}: cannot read it ({exc.strerror})") from None
+    try:
+        return msgspec.toml.decode(data, type=SimConfig)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"config {p}: {exc}") from None
+
+
+def _drop_none(obj: object) -> object:
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    return obj
+
+
+def to_toml(config: SimConfig) -> bytes:
+    """TOML of the resolved config; unset optional values (None) are left out (TOML has no null)."""
+    return msgspec.toml.encode(_drop_none(msgspec.to_builtins(config)))
+
+
+def replace(config: msgspec.Struct, **changes: object) -> msgspec.Struct:
+    """msgspec.structs.replace, with constraint validation (a Struct's __init__ does not check
+    Meta constraints; a round trip through the validator does)."""
+    new = msgspec.structs.replace(config, **changes)
+    try:
+        return msgspec.convert(msgspec.to_builtins(new), type=type(new))
+    except msgspec.ValidationError as exc:
+        raise ConfigError(str(exc)) from None

@@ -1,0 +1,1 @@
+"""The simulator: plants, drivers and profiles, scenarios, the in-process world, metrics."""

@@ -1,0 +1,98 @@
+"""Run folders: summary.json, the resolved config.toml, the time series and the figures."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from platoon.config import to_toml
+from platoon.errors import InputError
+from platoon.sim.inproc import RunResult, Trace
+from platoon.sim.metrics import spacing_errors_m
+
+TIMESERIES = "timeseries.csv.gz"
+COLUMNS = [
+    "t_s",
+    "vehicle",
+    "x_m",
+    "v_mps",
+    "a_mps2",
+    "a_des_mps2",
+    "throttle",
+    "brake_mps2",
+    "gap_m",
+    "spacing_error_m",
+    "time_gap_s",
+    "time_headway_s",
+    "mode",
+]
+
+
+def trace_series(trace: Trace, headway_s: float, standstill_m: float) -> dict[str, np.ndarray]:
+    """The columns of COLUMNS as (steps, vehicles) arrays (``t_s``: (steps,))."""
+    e = np.full_like(trace.gap_m, np.nan)
+    e[:, 1:] = spacing_errors_m(trace, headway_s, standstill_m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tg = np.where(trace.v_mps >= 2.0, trace.gap_m / trace.v_mps, np.nan)
+        # The paper's time-headway plot: the part of the gap the headway term sets, over v.
+        th = np.where(trace.v_mps >= 2.0, (trace.gap_m - standstill_m) / trace.v_mps, np.nan)
+    return {
+        "t_s": trace.t_s,
+        "x_m": trace.x_m,
+        "v_mps": trace.v_mps,
+        "a_mps2": trace.a_mps2,
+        "a_des_mps2": trace.a_des_mps2,
+        "throttle": trace.throttle,
+        "brake_mps2": trace.brake_mps2,
+        "gap_m": trace.gap_m,
+        "spacing_error_m": e,
+        "time_gap_s": tg,
+        "time_headway_s": th,
+        "mode": trace.mode.astype(float),
+    }
+
+
+def write_timeseries(path: Path, series: dict[str, np.ndarray]) -> None:
+    """One row per step and vehicle (long format): easy to load with pandas or numpy."""
+    steps, n = series["x_m"].shape
+    cols = [np.repeat(series["t_s"], n), np.tile(np.arange(n, dtype=float), steps)]
+    cols += [series[c].reshape(-1) for c in COLUMNS[2:]]
+    table = np.column_stack(cols)
+    fmt = ["%.3f", "%d"] + ["%.4f"] * (len(COLUMNS) - 3) + ["%d"]
+    with gzip.open(path, "wt", newline="", compresslevel=5) as fh:
+        np.savetxt(fh, table, fmt=fmt, delimiter=",", header=",".join(COLUMNS), comments="")
+
+
+def read_timeseries(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a run's time series as (steps, vehicles) arrays, plus ``t_s`` (steps,)."""
+    try:
+        with gzip.open(path, "rt", newline="") as fh:
+            data = np.genfromtxt(fh, delimiter=",", names=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the time series ({exc})") from None
+    n = int(np.max(data["vehicle"])) + 1
+    out = {name: np.asarray(data[name]).reshape(-1, n) for name in COLUMNS if name != "vehicle"}
+    out["t_s"] = out["t_s"][:, 0]
+    return out
+
+
+def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> None:
+    from platoon.sim.plots import plot_runs  # matplotlib only when figures are wanted
+
+    out.mkdir(parents=True, exist_ok=True)
+    up = result.config.control.upper
+    (out / "config.toml").write_bytes(to_toml(result.config))
+    # The time series and figures go first: a summary.json says the folder is complete.
+    series = trace_series(result.trace, up.headway_s, up.standstill_m)
+    write_timeseries(out / TIMESERIES, series)
+    label = f"{summary['controller'].upper()} h={up.headway_s:g} s"
+    plot_runs(
+        [(label, series, up.headway_s)],
+        out / "platoon.png",
+        title=f"{summary['scenario']}, {summary['vehicles']} vehicles",
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,0 +1,105 @@
+"""The run summary of DESIGN.md, computed from a trace.
+
+Definitions (DESIGN.md): vehicle 0 leads; gap = rear bumper of i-1 to front bumper of i;
+spacing error e_i = gap_i - (standstill + h v_i) (paper eqs. 1-3); time gap = gap_i / v_i counted
+only while v_i >= 2 m/s, and its error is the time gap minus the policy's desired time gap
+(standstill + h v_i)/v_i, i.e. e_i / v_i (with a standstill distance the time gap itself is
+h + standstill/v, not h, so comparing gap/v with h would charge both controllers the same
+standstill term); a_i is the measured acceleration of vehicle i over the whole run;
+||a||_2 = sqrt(sum a^2 dt).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from platoon.agent.spacing import TIME_GAP_MIN_SPEED_MPS
+from platoon.sim.inproc import RunResult, Trace
+
+STRING_STABLE_TOL = 1e-3
+
+
+def l2_norms(a_mps2: np.ndarray, dt_s: float) -> np.ndarray:
+    """Per-column L2 norm sqrt(sum a^2 dt)."""
+    return np.asarray(np.sqrt(np.sum(np.square(a_mps2), axis=0) * dt_s))
+
+
+def spacing_errors_m(trace: Trace, headway_s: float, standstill_m: float) -> np.ndarray:
+    """e_i for followers (columns 1..N-1)."""
+    return trace.gap_m[:, 1:] - (standstill_m + headway_s * trace.v_mps[:, 1:])
+
+
+def _ratio(num: float, den: float) -> float:
+    return float(num / den) if den > 0.0 else (0.0 if num == 0.0 else math.inf)
+
+
+def min_ttc_s(trace: Trace) -> float | None:
+    closing = trace.v_mps[:, 1:] - trace.v_mps[:, :-1]
+    gap = trace.gap_m[:, 1:]
+    mask = closing > 1e-6
+    if not mask.any():
+        return None
+    return float(np.min(gap[mask] / closing[mask]))
+
+
+def summarize(result: RunResult) -> dict[str, Any]:
+    cfg = result.config
+    up = cfg.control.upper
+    tr = result.trace
+    dt = cfg.control.dt_s
+    n = cfg.vehicles
+    e = spacing_errors_m(tr, up.headway_s, up.standstill_m)
+    norms = l2_norms(tr.a_mps2, dt)
+    amp_l2 = [_ratio(norms[i], norms[i - 1]) for i in range(1, n)]
+    peak_e = np.max(np.abs(e), axis=0)
+    amp_peak = [_ratio(peak_e[i - 1], peak_e[i - 2]) for i in range(2, n)]
+    followers = []
+    for i in range(1, n):
+        v = tr.v_mps[:, i]
+        gap = tr.gap_m[:, i]
+        moving = v >= TIME_GAP_MIN_SPEED_MPS
+        tg_err = e[moving, i - 1] / v[moving]
+        followers.append(
+            {
+                "index": i,
+                "rms_spacing_error_m": float(np.sqrt(np.mean(e[:, i - 1] ** 2))),
+                "max_abs_spacing_error_m": float(peak_e[i - 1]),
+                "rms_time_gap_error_s": float(np.sqrt(np.mean(tg_err**2))) if tg_err.size else None,
+                "max_abs_accel_mps2": float(np.max(np.abs(tr.a_mps2[:, i]))),
+                "min_gap_m": float(np.min(gap)),
+            }
+        )
+    sim_s = float(tr.t_s[-1]) if tr.t_s.size else 0.0
+    wall = result.wall_s
+    summary: dict[str, Any] = {
+        "scenario": result.scenario.name,
+        "controller": up.controller,
+        "headway_s": up.headway_s,
+        "vehicles": n,
+        "backend": cfg.backend,
+        "seed": cfg.seed,
+        "sim_s": sim_s,
+        "collision": result.collision,
+        "min_gap_m": float(np.min(tr.gap_m[:, 1:])),
+        "min_ttc_s": min_ttc_s(tr),
+        "string_stable": all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
+        "amplification_l2_accel": amp_l2,
+        "amplification_peak_spacing_error": amp_peak,
+        "followers": followers,
+        "v2v": result.v2v,
+        "timing": {
+            "wall_s": wall,
+            "realtime_factor": sim_s / wall if wall > 0 else None,
+            "vehicle_steps_per_s": (result.steps + 1) * n / wall if wall > 0 else None,
+            "deadline_miss_ratio": None,  # lockstep: no deadlines
+            "loop_jitter_ms_p99": None,
+        },
+        "events": result.events,
+        "scenario_events": dict(result.scenario.events),
+    }
+    if cfg.leader_profile is not None:
+        summary["leader_profile"] = cfg.leader_profile
+    return summary

@@ -1,0 +1,1 @@
+"""Vehicle-to-vehicle: messages, codec, signing, channel emulation, Zenoh link, membership."""
