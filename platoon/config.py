@@ -21,7 +21,7 @@ class V2VParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     bsm_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     latency_ms: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     jitter_ms: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
-    loss: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.0
+    loss: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     burst_len: Annotated[float, msgspec.Meta(ge=1.0)] = 1.0
     # A predecessor whose newest BSM is older than this is "stale": the loop runs as ACC.
     stale_after_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5

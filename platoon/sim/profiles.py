@@ -175,11 +175,17 @@ class BrakingLeader(Leader):
         self.accel_mps2 = -self._decel if self.v_mps > 0.0 else 0.0
 
 
+# A recorded speed may dip a little below zero at standstill (GNSS noise: the OpenACC leader
+# trace reaches -0.022 m/s). Down to this much it is read as zero; below, it is an error.
+SPEED_NOISE_FLOOR_MPS = 0.05
+
+
 def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a ``time_s,speed_mps`` CSV (more columns allowed) and check it.
 
     Raises InputError naming the problem: missing or unreadable file, no data rows, a value
-    that is not a finite number, time not strictly increasing, a negative speed.
+    that is not a finite number, time not strictly increasing, a negative speed (beyond the
+    sensor-noise floor SPEED_NOISE_FLOOR_MPS, which reads as zero).
     """
     p = Path(path)
     try:
@@ -209,8 +215,9 @@ def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             ) from None
         if not (math.isfinite(t) and math.isfinite(v)):
             raise InputError(f"leader profile {p}, line {line_no}: not a finite number")
-        if v < 0.0:
+        if v < -SPEED_NOISE_FLOOR_MPS:
             raise InputError(f"leader profile {p}, line {line_no}: negative speed {v} m/s")
+        v = max(v, 0.0)
         if t_list and t <= t_list[-1]:
             raise InputError(
                 f"leader profile {p}, line {line_no}: time {t} s does not increase "

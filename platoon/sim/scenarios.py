@@ -2,8 +2,9 @@
 
 - ``paper-idm``: the paper's target (IDM): accelerates to 20 km/h, set speed 25 km/h at 25 s, then
   stops behind a virtual obstacle placed 40 m ahead at 50 s (facts.md: v0 = 5.6 then 6.9 m/s).
-- ``urban``: a seeded, human-like stop-and-go city drive: IDM between traffic lights 150-450 m
-  apart, 65 % of them red for 5-25 s, set speed 30-60 km/h, changing at each light.
+- ``urban``: a seeded, human-like stop-and-go city drive: IDM between traffic lights 100-350 m
+  apart, 70 % of them red for 5-25 s from when the driver sees them (100 m), set speed
+  30-60 km/h, changing at each light.
 - ``sinusoid``: Plexe's canonical test, 100 km/h +- 10 km/h at 0.2 Hz, from 5 s on.
 - ``braking``: cruise at 100 km/h, then the leader brakes at 8 m/s^2 to a stop at 10 s.
 - a replayed trace (``--leader-profile CSV``) replaces the scenario's leader.
@@ -54,8 +55,8 @@ def urban(seed: int, dt_s: float) -> Scenario:
     lights: list[RedLight] = []
     x = 0.0
     for _ in range(40):  # more lights than 300 s can reach
-        x += float(rng.uniform(150.0, 450.0))
-        red = float(rng.uniform(5.0, 25.0)) if rng.random() < 0.65 else 0.0
+        x += float(rng.uniform(100.0, 350.0))
+        red = float(rng.uniform(5.0, 25.0)) if rng.random() < 0.7 else 0.0
         lights.append(RedLight(x_m=x, red_s=red))
     speeds = [kmh_to_mps(float(rng.uniform(30.0, 60.0))) for _ in lights]
     leader = IdmLeader(

@@ -47,13 +47,13 @@ class LinkChannel(Generic[T]):
         seed: tuple[int, ...] = (0,),
         reorder: bool = False,
     ) -> None:
-        if not 0.0 <= loss < 1.0:
-            raise ValueError("loss must be in [0, 1)")
+        if not 0.0 <= loss <= 1.0:
+            raise ValueError("loss must be within [0, 1]")
         self._latency = latency_s
         self._jitter = jitter_s
         self._loss = loss
         self._reorder = reorder
-        if burst_len > 1.0 and loss > 0.0:
+        if burst_len > 1.0 and 0.0 < loss < 1.0:
             self._r_bg = 1.0 / burst_len
             self._p_gb = loss * self._r_bg / (1.0 - loss)
         else:
@@ -70,6 +70,8 @@ class LinkChannel(Generic[T]):
     def _dropped(self) -> bool:
         if self._loss <= 0.0:
             return False
+        if self._loss >= 1.0:
+            return True
         u = float(self._rng.random())
         if self._r_bg == 0.0:
             return u < self._loss

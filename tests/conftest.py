@@ -1,0 +1,41 @@
+"""Shared test helpers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+
+from platoon.config import SimConfig
+from platoon.sim.inproc import run_inproc
+from platoon.sim.metrics import summarize
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def sim_config(**kw: Any) -> SimConfig:
+    """A SimConfig with the CLI's shorthands: controller=, headway_s= and v2v fields."""
+    upper = {k: kw.pop(k) for k in ("controller", "headway_s") if k in kw}
+    v2v = {
+        k: kw.pop(k) for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len") if k in kw
+    }
+    cfg = SimConfig(**kw)
+    control = msgspec.structs.replace(
+        cfg.control, upper=msgspec.structs.replace(cfg.control.upper, **upper)
+    )
+    return msgspec.structs.replace(
+        cfg, control=control, v2v=msgspec.structs.replace(cfg.v2v, **v2v)
+    )
+
+
+def run_summary(**kw: Any) -> dict[str, Any]:
+    return summarize(run_inproc(sim_config(**kw)))
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not DATA.exists():
+        pytest.skip(f"shared/data is not beside this checkout ({DATA})")
+    return DATA

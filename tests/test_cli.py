@@ -1,0 +1,179 @@
+"""The command lines, run as a user runs them: real processes, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+def run(cmd: str, *args: str) -> subprocess.CompletedProcess[str]:
+    exe = BIN / cmd
+    argv = (
+        [str(exe)]
+        if exe.exists()
+        else [
+            sys.executable,
+            "-c",
+            f"from platoon.cli import {cmd.split('-')[1]}_main as m; raise SystemExit(m())",
+        ]
+    )
+    return subprocess.run(argv + list(args), capture_output=True, text=True, timeout=300)
+
+
+def test_json_summary_has_the_design_keys() -> None:
+    p = run("platoon-sim", "--vehicles", "3", "--duration", "20", "--json")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)  # nothing but the JSON on stdout
+    for key in (
+        "scenario",
+        "controller",
+        "headway_s",
+        "vehicles",
+        "backend",
+        "seed",
+        "sim_s",
+        "collision",
+        "min_gap_m",
+        "min_ttc_s",
+        "string_stable",
+        "amplification_l2_accel",
+        "amplification_peak_spacing_error",
+        "followers",
+        "v2v",
+        "timing",
+        "events",
+    ):
+        assert key in s
+    assert s["vehicles"] == 3 and s["backend"] == "inproc" and s["sim_s"] == pytest.approx(20.0)
+    assert len(s["followers"]) == 2 and len(s["amplification_l2_accel"]) == 2
+    assert set(s["followers"][0]) == {
+        "index",
+        "rms_spacing_error_m",
+        "max_abs_spacing_error_m",
+        "rms_time_gap_error_s",
+        "max_abs_accel_mps2",
+        "min_gap_m",
+    }
+    assert set(s["v2v"]) >= {
+        "sent",
+        "received",
+        "lost",
+        "loss_ratio",
+        "latency_ms_p50",
+        "latency_ms_p99",
+        "rejected",
+    }
+    assert set(s["timing"]) >= {
+        "wall_s",
+        "realtime_factor",
+        "vehicle_steps_per_s",
+        "deadline_miss_ratio",
+        "loop_jitter_ms_p99",
+    }
+
+
+def test_braking_summary_says_when() -> None:
+    p = run("platoon-sim", "--scenario", "braking", "--vehicles", "2", "--json")
+    assert json.loads(p.stdout)["scenario_events"]["braking_start_s"] == 10.0
+
+
+def test_run_folder_and_overlay(tmp_path: Path) -> None:
+    for c in ("acc", "cacc"):
+        p = run(
+            "platoon-sim",
+            "--vehicles",
+            "3",
+            "--controller",
+            c,
+            "--duration",
+            "30",
+            "--out",
+            str(tmp_path / c),
+        )
+        assert p.returncode == 0, p.stderr
+        assert "collision: False" in p.stdout
+        names = {f.name for f in (tmp_path / c).iterdir()}
+        assert names == {"summary.json", "config.toml", "timeseries.csv.gz", "platoon.png"}
+    import tomllib
+
+    cfg = tomllib.loads((tmp_path / "cacc" / "config.toml").read_text())
+    assert cfg["vehicles"] == 3 and cfg["control"]["upper"]["controller"] == "cacc"
+    # The resolved config runs again as --config and gives the same result.
+    p = run("platoon-sim", "--config", str(tmp_path / "cacc" / "config.toml"), "--json")
+    first = json.loads((tmp_path / "cacc" / "summary.json").read_text())
+    again = json.loads(p.stdout)
+    assert again["followers"] == first["followers"]
+    from platoon.sim.artifacts import read_timeseries
+
+    ts = read_timeseries(tmp_path / "cacc" / "timeseries.csv.gz")
+    assert ts["v_mps"].shape == (3001, 3)
+    out = tmp_path / "cmp.png"
+    p = run("platoon-compare", str(tmp_path / "acc"), str(tmp_path / "cacc"), "-o", str(out))
+    assert p.returncode == 0, p.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+BAD_CSV = {
+    "missing": None,
+    "empty": "",
+    "non-numeric": "time_s,speed_mps\n0,1\n1,fast\n",
+    "time-reversed": "time_s,speed_mps\n0,1\n2,1\n1,1\n",
+    "negative-speed": "time_s,speed_mps\n0,1\n1,-3\n",
+}
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--vehicles", "1"],
+        ["--vehicles", "0"],
+        ["--headway", "0"],
+        ["--headway", "-0.5"],
+        ["--headway", "nan"],
+        ["--scenario", "motorway"],
+        ["--loss", "1.5"],
+        ["--loss", "-0.1"],
+        ["--vehicles", "eight"],
+        ["--controller", "pid"],
+        ["--bsm-hz", "0"],
+        ["--config", "/nonexistent/run.toml"],
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(args: list[str]) -> None:
+    p = run("platoon-sim", *args)
+    assert p.returncode == 2
+    assert p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_CSV))
+def test_bad_leader_profiles_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
+    path = tmp_path / f"{kind}.csv"
+    if BAD_CSV[kind] is not None:
+        path.write_text(BAD_CSV[kind])
+    p = run("platoon-sim", "--leader-profile", str(path))
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0], p.stderr
+
+
+def test_bad_config_file_exits_2(tmp_path: Path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("vehicles = 1\n")
+    p = run("platoon-sim", "--config", str(cfg))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    cfg.write_text("wheels = 4\n")
+    p = run("platoon-sim", "--config", str(cfg))
+    assert p.returncode == 2 and "wheels" in p.stderr
+
+
+def test_compare_rejects_a_folder_without_a_run(tmp_path: Path) -> None:
+    p = run("platoon-compare", str(tmp_path), "-o", str(tmp_path / "x.png"))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
