@@ -25,6 +25,9 @@ class V2VParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     burst_len: Annotated[float, msgspec.Meta(ge=1.0)] = 1.0
     # A predecessor whose newest BSM is older than this is "stale": the loop runs as ACC.
     stale_after_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5
+    # In-process runs only: skip the ECDSA signatures (not the codec, the channel or the other
+    # checks) for large parameter sweeps. Agents always sign.
+    sign: bool = True
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -16,6 +16,7 @@ A collision (gap <= 0) ends the run at that step.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,9 @@ from platoon.agent.longitudinal import LongitudinalController
 from platoon.config import SimConfig
 from platoon.sim.plant import Plant
 from platoon.sim.scenarios import Scenario, make_scenario
-from platoon.v2v.channel import LinkChannel
+from platoon.v2v.messages import ControlMode
+from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable, v2v_summary
+from platoon.v2v.security import Pki, Signer, Verifier, make_platoon_pki
 
 MODE_CODES = {"acc": 0, "cacc": 1, "hold": 2, "leader": 3}
 
@@ -63,8 +66,17 @@ def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
     return up.standstill_m + up.headway_s * speed_mps
 
 
-def run_inproc(config: SimConfig, scenario: Scenario | None = None) -> RunResult:
-    """Run ``config``; ``scenario`` overrides the named one (for analysis and tests)."""
+def run_inproc(
+    config: SimConfig,
+    scenario: Scenario | None = None,
+    inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
+    pki: Pki | None = None,
+) -> RunResult:
+    """Run ``config``; ``scenario`` overrides the named one (for analysis and tests).
+
+    ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
+    under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
+    the platoon's keys (default: a fresh in-memory CA and a key pair per vehicle)."""
     dt = config.control.dt_s
     if scenario is None:
         scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
@@ -82,23 +94,44 @@ def run_inproc(config: SimConfig, scenario: Scenario | None = None) -> RunResult
     for c in ctls:
         c.upper.start_moving(v_init, 0.0)
     leader.x_m = 0.0
-    # The radio: link (i-1 -> i) for each follower i.
+    # The radio: every vehicle signs its BSMs; follower i listens to its predecessor i - 1 over
+    # an emulated link (i-1 -> i), and verifies what is delivered, as an agent does.
     v2 = config.v2v
-    links: list[LinkChannel[tuple[float, float]]] = [
-        LinkChannel(
-            latency_s=v2.latency_ms / 1000.0,
-            jitter_s=v2.jitter_ms / 1000.0,
-            loss=v2.loss,
-            burst_len=v2.burst_len,
-            seed=(config.seed, i - 1, i),
+    pki = pki or make_platoon_pki(config.platoon, list(range(n)))
+    trusted = [pki.vehicles[i].cert for i in range(n)]
+    senders = [
+        BsmSender(
+            Signer(pki.vehicles[i], signing=v2.sign),
+            i,
+            config.platoon,
+            i,
+            length,
+            veh.width_m,
+            config.seed,
         )
-        for i in range(1, n)
+        for i in range(n)
     ]
+    chan = ChannelParams(
+        latency_s=v2.latency_ms / 1000.0, jitter_s=v2.jitter_ms / 1000.0, loss=v2.loss,
+        burst_len=v2.burst_len, bsm_hz=v2.bsm_hz,
+    )  # fmt: skip
+    tables = [
+        NeighbourTable(
+            Verifier(pki.ca.cert, config.platoon, trusted, check_signatures=v2.sign),
+            i,
+            chan,
+            config.seed,
+        )
+        for i in range(n)
+    ]
+    # The platoon starts formed, in equilibrium, with its radio already running: each follower
+    # holds its predecessor's BSM from one step before t = 0.
+    for i in range(1, n):
+        tables[i].seed_neighbour(i - 1, -dt, 0.0)
     bsm_period = max(1, round(1.0 / (v2.bsm_hz * dt)))
     stale = v2.stale_after_s
-    # (t_gen, accel) of the newest BSM per follower. The platoon starts formed, in equilibrium,
-    # with its radio already running: each follower holds a BSM from one step before t = 0.
-    newest: list[tuple[float, float] | None] = [(-dt, 0.0)] * (n - 1)
+    follower_mode: ControlMode = "cacc" if config.control.upper.controller == "cacc" else "acc"
+    modes_bsm: list[ControlMode] = ["leader", *([follower_mode] * (n - 1))]
 
     rows = steps + 1
     size = rows * n
@@ -143,17 +176,16 @@ def run_inproc(config: SimConfig, scenario: Scenario | None = None) -> RunResult
             G[j] = gap
             if gap <= 0.0:
                 collision = True
-            msg = links[i - 1].deliver(t)
-            if msg is not None:
-                newest[i - 1] = msg
-            got = newest[i - 1]
-            a_pred = got[1] if got is not None and t - got[0] <= stale else None
+            table = tables[i]
+            table.poll(t)
+            a_pred = table.fresh_accel(i - 1, t, stale)
             thr, brk = ctl.step(v_i, a_i, gap, v_prev[i - 1] - v_i, a_pred)
             up = ctl.upper
             AD[j] = up.a_des_mps2
             TH[j] = thr
             BR[j] = brk
             M[j] = hold_code if up.holding else (cacc_code if up.mode == "cacc" else acc_code)
+            modes_bsm[i] = "cacc" if up.mode == "cacc" else "acc"
             if up.mode != modes[i - 1]:
                 events.append(
                     {
@@ -174,10 +206,23 @@ def run_inproc(config: SimConfig, scenario: Scenario | None = None) -> RunResult
             break
         if k == steps:
             break
-        # Broadcast the BSMs due at this step (acceleration measured at t).
+        # Broadcast the BSMs due at this step (state measured at t).
         if k % bsm_period == 0:
-            for i in range(1, n):
-                links[i - 1].send(t, (t, a_prev[i - 1]))
+            t_us = round(t * 1e6)
+            for j in range(n - 1):
+                raw = senders[j].make(
+                    t_us,
+                    x_prev[j],
+                    v_prev[j],
+                    a_prev[j],
+                    AD[base + j],
+                    modes_bsm[j],
+                    BR[base + j] > 0.0,
+                )
+                tables[j + 1].offer(j, raw, t)
+        if inject is not None:
+            for receiver, sender, raw in inject(t):
+                tables[receiver].offer(sender, raw, t)
         leader.step(t, dt)
         x_prev[0] = leader.x_m
         v_prev[0] = leader.v_mps
@@ -206,16 +251,5 @@ def run_inproc(config: SimConfig, scenario: Scenario | None = None) -> RunResult
         mode=np.asarray(M[:used], dtype=np.int8).reshape(k_done + 1, n),
         length_m=length,
     )
-    sent = sum(link.sent for link in links)
-    lost = sum(link.lost for link in links)
-    lat = np.concatenate([np.asarray(link.latencies_s) for link in links]) * 1000.0
-    v2v: dict[str, object] = {
-        "sent": sent,
-        "received": int(lat.size),
-        "lost": lost,
-        "loss_ratio": lost / sent if sent else 0.0,
-        "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-        "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
-        "rejected": 0,
-    }
+    v2v = v2v_summary(tables[1:])
     return RunResult(config, scenario, trace, collision, events, v2v, wall, k_done)

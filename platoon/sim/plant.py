@@ -85,10 +85,27 @@ class Plant:
     """One vehicle's longitudinal state, stepped with zero-order-hold inputs.
 
     ``accel_mps2`` is what the car's accelerometer reports (Dataspeed 0x06B): the acceleration
-    at the end of the last step.
+    at the end of the last step. ``step`` evaluates the same force balance as
+    ``wheel_accel_mps2`` with the constants hoisted out of the RK4 stages (it is the simulator's
+    hot path); tests/sim/test_plant.py holds the two to a reference integrator.
     """
 
-    __slots__ = ("_kb", "_kp", "_p", "accel_mps2", "beta_mps2", "phi", "v_mps", "x_m")
+    __slots__ = (
+        "_c_drag",
+        "_eb_coef",
+        "_ep_coef",
+        "_f_trac",
+        "_m",
+        "_m_eff",
+        "_p",
+        "_p_max",
+        "_roll",
+        "accel_mps2",
+        "beta_mps2",
+        "phi",
+        "v_mps",
+        "x_m",
+    )  # fmt: skip
 
     def __init__(self, params: VehicleParams, x_m: float = 0.0, v_mps: float = 0.0) -> None:
         self._p = params
@@ -101,8 +118,14 @@ class Plant:
             self.phi = 0.0
         self.beta_mps2 = 0.0
         self.accel_mps2 = 0.0
-        self._kp = -1.0 / params.powertrain_lag_s
-        self._kb = -1.0 / params.brake_lag_s
+        self._m = params.mass_kg
+        self._m_eff = params.equivalent_mass_kg
+        self._c_drag = params.drag_coeff_npm2s2
+        self._f_trac = params.max_drive_force_n
+        self._p_max = params.max_power_w
+        self._roll = params.rolling_coeff * params.mass_kg * G_MPS2
+        self._ep_coef = -0.5 / params.powertrain_lag_s
+        self._eb_coef = -0.5 / params.brake_lag_s
 
     def step(self, throttle: float, brake_mps2: float, dt_s: float, grade_rad: float = 0.0) -> None:
         """Advance by dt_s holding throttle (0..1) and brake command (m/s^2 >= 0) constant."""
@@ -111,13 +134,18 @@ class Plant:
         brake = 0.0 if brake_mps2 < 0.0 else min(brake_mps2, p.max_brake_decel_mps2)
         phi0, beta0 = self.phi, self.beta_mps2
         # Exact solution of the linear lags at t, t + dt/2, t + dt.
-        ep_h = math.exp(self._kp * dt_s * 0.5)
-        eb_h = math.exp(self._kb * dt_s * 0.5)
+        ep_h = math.exp(self._ep_coef * dt_s)
+        eb_h = math.exp(self._eb_coef * dt_s)
         phi_h = throttle + (phi0 - throttle) * ep_h
         beta_h = brake + (beta0 - brake) * eb_h
         phi1 = throttle + (phi_h - throttle) * ep_h
         beta1 = brake + (beta_h - brake) * eb_h
         v0 = self.v_mps
+        if grade_rad == 0.0:
+            grade_force, roll = 0.0, self._roll
+        else:
+            grade_force = self._m * G_MPS2 * math.sin(grade_rad)
+            roll = self._roll * math.cos(grade_rad)
         if v0 > 0.0:
             d = 1.0
         elif v0 < 0.0:
@@ -129,11 +157,18 @@ class Plant:
             if d == 0.0:
                 self.phi, self.beta_mps2, self.accel_mps2 = phi1, beta1, 0.0
                 return
+        m_eff, c, f_trac, p_max = self._m_eff, self._c_drag, self._f_trac, self._p_max
+
+        def accel(v: float, phi: float, beta: float) -> float:
+            speed = v if v >= 0.0 else -v
+            f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+            return (phi * f_max - grade_force - d * (roll + m_eff * beta) - c * v * speed) / m_eff
+
         # RK4 with the friction direction fixed over the step (no sign flips inside the stages).
-        k1 = wheel_accel_mps2(v0, phi0, beta0, grade_rad, d, p)
-        k2 = wheel_accel_mps2(v0 + 0.5 * dt_s * k1, phi_h, beta_h, grade_rad, d, p)
-        k3 = wheel_accel_mps2(v0 + 0.5 * dt_s * k2, phi_h, beta_h, grade_rad, d, p)
-        k4 = wheel_accel_mps2(v0 + dt_s * k3, phi1, beta1, grade_rad, d, p)
+        k1 = accel(v0, phi0, beta0)
+        k2 = accel(v0 + 0.5 * dt_s * k1, phi_h, beta_h)
+        k3 = accel(v0 + 0.5 * dt_s * k2, phi_h, beta_h)
+        k4 = accel(v0 + dt_s * k3, phi1, beta1)
         v1 = v0 + dt_s * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
         if d * v1 < 0.0 or (v0 == 0.0 and d * v1 <= 0.0):
             # The speed reached zero inside the step: the car stops there, at the time found by
@@ -147,4 +182,4 @@ class Plant:
         self.v_mps = v1
         self.phi = phi1
         self.beta_mps2 = beta1
-        self.accel_mps2 = wheel_accel_mps2(v1, phi1, beta1, grade_rad, d, p)
+        self.accel_mps2 = accel(v1, phi1, beta1)

@@ -1,38 +1,66 @@
 """Emulated DSRC channel for one sender -> receiver link, in simulated or wall time.
 
-Broadcast loss is independent per receiver, so every link has its own random stream, seeded
-from (seed, sender, receiver): runs repeat exactly.
+Broadcast loss is independent per receiver, so every link draws from its own random stream,
+keyed on (seed, sender, receiver). The channel is a property of time, not of traffic: its state
+is drawn per BSM slot (slot = round(t_send x bsm_hz)), with a counter-based generator
+(SplitMix64 of seed, link and slot), so runs repeat exactly and a message injected by an
+outsider neither consumes the link's random numbers nor changes what happens to genuine ones.
 
-- latency: base + uniform jitter in [-jitter, +jitter] (floored at zero); delivery order is kept
-  (a message is never delivered before the one sent ahead of it) unless ``reorder`` is set;
-- loss: Bernoulli with probability ``loss`` when ``burst_len`` <= 1, otherwise a Gilbert-Elliott
-  two-state chain (all lost in Bad, none in Good) with P(Bad->Good) = r = 1/burst_len and
-  P(Good->Bad) = p = loss r / (1 - loss): stationary loss p/(p + r) = loss, mean burst 1/r
-  (facts.md, V2V).
+- latency: base + uniform jitter in [-jitter, +jitter] (floored at zero); delivery order follows
+  generation order (a message is never delivered before one generated earlier) unless
+  ``reorder`` is set;
+- loss: Bernoulli with probability ``loss`` when ``burst_len`` <= 1; otherwise a Gilbert-Elliott
+  two-state chain over slots (all lost in Bad, none in Good) with P(Bad->Good) = r = 1/burst_len
+  and P(Good->Bad) = p = loss r / (1 - loss): stationary loss p/(p + r) = loss, mean burst 1/r
+  (facts.md, V2V);
+- optionally a delivery ratio that falls with distance: PDR(d) = 1 / (1 + (d / range_m)^4)
+  on top of the above (a logistic-like fall-off; half the messages get through at ``range_m``).
 """
 
 from __future__ import annotations
 
-from collections import deque
+import bisect
 from typing import Generic, TypeVar
 
-import numpy as np
-
 T = TypeVar("T")
+
+_MASK = (1 << 64) - 1
+
+
+def _splitmix64(x: int) -> int:
+    x = (x + 0x9E3779B97F4A7C15) & _MASK
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK
+    return x ^ (x >> 31)
+
+
+def uniform(key: int, slot: int, stream: int) -> float:
+    """A uniform in [0, 1) that depends only on (key, slot, stream)."""
+    x = _splitmix64(key ^ _splitmix64((slot << 4) ^ stream))
+    return (x >> 11) * (1.0 / (1 << 53))
+
+
+def link_key(seed: int, sender: int, receiver: int) -> int:
+    return _splitmix64(_splitmix64(_splitmix64(seed & _MASK) ^ sender) ^ (receiver << 20))
 
 
 class LinkChannel(Generic[T]):
     __slots__ = (
         "_bad",
         "_jitter",
+        "_key",
         "_last_due",
+        "_last_send",
         "_latency",
         "_loss",
         "_p_gb",
         "_queue",
         "_r_bg",
+        "_range",
         "_reorder",
-        "_rng",
+        "_seq",
+        "_slot",
+        "_slot_hz",
         "latencies_s",
         "lost",
         "sent",
@@ -44,8 +72,10 @@ class LinkChannel(Generic[T]):
         jitter_s: float = 0.0,
         loss: float = 0.0,
         burst_len: float = 1.0,
-        seed: tuple[int, ...] = (0,),
+        seed: tuple[int, int, int] = (0, 0, 1),
+        bsm_hz: float = 10.0,
         reorder: bool = False,
+        range_m: float | None = None,
     ) -> None:
         if not 0.0 <= loss <= 1.0:
             raise ValueError("loss must be within [0, 1]")
@@ -53,58 +83,82 @@ class LinkChannel(Generic[T]):
         self._jitter = jitter_s
         self._loss = loss
         self._reorder = reorder
+        self._range = range_m
+        self._slot_hz = bsm_hz
         if burst_len > 1.0 and 0.0 < loss < 1.0:
             self._r_bg = 1.0 / burst_len
             self._p_gb = loss * self._r_bg / (1.0 - loss)
         else:
             self._r_bg = 0.0
             self._p_gb = 0.0
+        self._key = link_key(*seed)
         self._bad = False
-        self._rng = np.random.default_rng(list(seed))
-        self._queue: deque[tuple[float, float, T]] = deque()
-        self._last_due = -np.inf
+        self._slot: int | None = None  # last slot the Gilbert-Elliott chain was advanced to
+        self._queue: list[tuple[float, int, float, T]] = []
+        self._seq = 0
+        self._last_send = float("-inf")
+        self._last_due = float("-inf")
         self.sent = 0
         self.lost = 0
         self.latencies_s: list[float] = []
 
-    def _dropped(self) -> bool:
-        if self._loss <= 0.0:
-            return False
-        if self._loss >= 1.0:
-            return True
-        u = float(self._rng.random())
-        if self._r_bg == 0.0:
-            return u < self._loss
-        if self._bad:
-            self._bad = u >= self._r_bg
-        else:
-            self._bad = u < self._p_gb
+    def _state_bad(self, slot: int) -> bool:
+        """Gilbert-Elliott state at ``slot``, advancing the chain slot by slot (forward only;
+        an older slot is looked up from the current state, which is what a receiver sees)."""
+        if self._slot is None:
+            # Start from the stationary distribution.
+            self._bad = uniform(self._key, slot, 1) < self._loss
+            self._slot = slot
+        while self._slot < slot:
+            self._slot += 1
+            u = uniform(self._key, self._slot, 1)
+            self._bad = (u >= self._r_bg) if self._bad else (u < self._p_gb)
         return self._bad
 
-    def send(self, t_s: float, msg: T) -> None:
+    def _dropped(self, slot: int, distance_m: float | None) -> bool:
+        loss = self._loss
+        if loss >= 1.0:
+            return True
+        if loss > 0.0:
+            if self._r_bg == 0.0:
+                if uniform(self._key, slot, 2) < loss:
+                    return True
+            elif self._state_bad(slot):
+                return True
+        if self._range is not None and distance_m is not None:
+            pdr = 1.0 / (1.0 + (distance_m / self._range) ** 4)
+            if uniform(self._key, slot, 3) >= pdr:
+                return True
+        return False
+
+    def send(self, t_send_s: float, msg: T, distance_m: float | None = None) -> None:
         self.sent += 1
-        if self._dropped():
+        slot = round(t_send_s * self._slot_hz)
+        if self._dropped(slot, distance_m):
             self.lost += 1
             return
         delay = self._latency
         if self._jitter > 0.0:
-            delay += float(self._rng.uniform(-self._jitter, self._jitter))
+            delay += self._jitter * (2.0 * uniform(self._key, slot, 4) - 1.0)
             delay = max(0.0, delay)
-        due = t_s + delay
-        if not self._reorder and due < self._last_due:
-            due = self._last_due
-        self._last_due = due
-        self._queue.append((due, t_s, msg))
-        if self._reorder and len(self._queue) > 1:
-            self._queue = deque(sorted(self._queue, key=lambda item: item[0]))
+        due = t_send_s + delay
+        if not self._reorder and t_send_s >= self._last_send:
+            if due < self._last_due:
+                due = self._last_due
+            self._last_send = t_send_s
+            self._last_due = due
+        self._seq += 1
+        bisect.insort(self._queue, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
 
-    def deliver(self, t_s: float) -> T | None:
-        """Deliver everything due by t_s; return the newest message (or None)."""
-        newest: T | None = None
+    def deliver(self, t_s: float) -> list[T]:
+        """Everything due by t_s, in delivery order."""
         q = self._queue
-        eps = 1e-9  # due times are sums of floats; a message due "now" is delivered now
-        while q and q[0][0] <= t_s + eps:
-            due, sent_at, msg = q.popleft()
-            self.latencies_s.append(due - sent_at)
-            newest = msg
-        return newest
+        if not q or q[0][0] > t_s + 1e-9:  # due times are float sums: "now" is now
+            return []
+        n = 0
+        while n < len(q) and q[n][0] <= t_s + 1e-9:
+            n += 1
+        out = [m for _, _, _, m in q[:n]]
+        self.latencies_s.extend(due - sent for due, _, sent, _ in q[:n])
+        del q[:n]
+        return out

@@ -7,65 +7,104 @@ from platoon.v2v.channel import LinkChannel
 
 
 def test_latency_without_jitter_is_exact() -> None:
-    ch: LinkChannel[int] = LinkChannel(latency_s=0.1, seed=(1, 0, 1))
+    """100 ms, no jitter, no loss: every delivery exactly 100 ms after its send."""
+    ch: LinkChannel[int] = LinkChannel(latency_s=0.1, seed=(1, 0, 1), bsm_hz=10.0)
     got = []
-    for k in range(2000):
+    for k in range(60_000):  # 600 s at 100 Hz, a BSM every 10th step: 6,000 messages
         t = k * 0.01
         if k % 10 == 0:
             ch.send(t, k)
-        m = ch.deliver(t)
-        if m is not None:
-            got.append((t, m))
-    lat = np.asarray(ch.latencies_s)
-    assert np.allclose(lat, 0.1)
+        got += [(t, m) for m in ch.deliver(t)]
+    lat = np.asarray(ch.latencies_s) * 1000
+    assert len(got) >= 5_999
+    assert abs(np.percentile(lat, 50) - 100.0) < 1.0 and abs(np.percentile(lat, 99) - 100.0) < 1.0
     assert all(abs(t - m * 0.01 - 0.1) < 1e-9 for t, m in got)
 
 
-def test_jitter_keeps_order_by_default() -> None:
-    ch: LinkChannel[int] = LinkChannel(latency_s=0.05, jitter_s=0.04, seed=(3, 0, 1))
-    seen = []
+def test_jitter_keeps_generation_order_by_default() -> None:
+    ch: LinkChannel[int] = LinkChannel(latency_s=0.05, jitter_s=0.04, seed=(3, 0, 1), bsm_hz=100)
+    seen: list[int] = []
     for k in range(5000):
         ch.send(k * 0.01, k)
-        m = ch.deliver(k * 0.01)
-        if m is not None:
-            seen.append(m)
-    assert seen == sorted(seen)
+        seen += ch.deliver(k * 0.01)
+    assert seen == sorted(seen) and len(seen) > 4990
     lat = np.asarray(ch.latencies_s)
     assert lat.min() >= 0.01 - 1e-12 and lat.max() <= 0.09 + 0.04
 
 
-def test_gilbert_elliott_loss_ratio_and_burst_length() -> None:
-    ch: LinkChannel[int] = LinkChannel(loss=0.2, burst_len=4.0, seed=(7, 2, 3))
-    lost = []
-    for k in range(20_000):
+def test_reorder_when_asked() -> None:
+    ch: LinkChannel[int] = LinkChannel(
+        latency_s=0.05, jitter_s=0.04, seed=(3, 0, 1), bsm_hz=100, reorder=True
+    )
+    seen: list[int] = []
+    for k in range(2000):
+        ch.send(k * 0.01, k)
+        seen += ch.deliver(k * 0.01)
+    assert seen != sorted(seen)
+
+
+def loss_pattern(ch: LinkChannel[int], n: int, period_s: float = 0.1) -> np.ndarray:
+    out = []
+    for k in range(n):
         before = ch.lost
-        ch.send(k * 0.1, k)
-        lost.append(ch.lost > before)
-    x = np.asarray(lost)
+        ch.send(k * period_s, k)
+        out.append(ch.lost > before)
+    return np.asarray(out)
+
+
+def burst_lengths(lost: np.ndarray) -> np.ndarray:
+    edges = np.diff(np.concatenate([[0], lost.astype(int), [0]]))
+    return np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+
+
+def test_gilbert_elliott_loss_ratio_and_burst_length() -> None:
+    """20 % loss in bursts of mean 4 over 20,000 BSMs: 20 +- 2 %, mean burst 4 +- 0.5."""
+    x = loss_pattern(LinkChannel(loss=0.2, burst_len=4.0, seed=(7, 2, 3)), 20_000)
     assert x.mean() == pytest.approx(0.2, abs=0.02)
-    # Mean length of runs of consecutive losses.
-    edges = np.diff(np.concatenate([[0], x.astype(int), [0]]))
-    runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
-    assert runs.mean() == pytest.approx(4.0, abs=0.5)
+    assert burst_lengths(x).mean() == pytest.approx(4.0, abs=0.5)
 
 
 def test_bernoulli_loss_and_repeatable_streams() -> None:
-    def pattern(seed: tuple[int, ...]) -> list[bool]:
-        ch: LinkChannel[int] = LinkChannel(loss=0.3, seed=seed)
-        out = []
-        for k in range(10_000):
-            n = ch.lost
-            ch.send(float(k), k)
-            out.append(ch.lost > n)
-        return out
+    a = loss_pattern(LinkChannel(loss=0.3, seed=(5, 0, 1)), 10_000)
+    b = loss_pattern(LinkChannel(loss=0.3, seed=(5, 0, 1)), 10_000)
+    c = loss_pattern(LinkChannel(loss=0.3, seed=(5, 1, 2)), 10_000)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert a.mean() == pytest.approx(0.3, abs=0.02)
+    # Independent losses: mean run length 1/(1 - p).
+    assert burst_lengths(a).mean() == pytest.approx(1 / 0.7, abs=0.1)
 
-    a, b, c = pattern((5, 0, 1)), pattern((5, 0, 1)), pattern((5, 1, 2))
-    assert a == b and a != c
-    assert np.mean(a) == pytest.approx(0.3, abs=0.02)
+
+def test_extra_traffic_does_not_change_the_fate_of_genuine_messages() -> None:
+    """An outsider's messages on the same link consume no random numbers of the channel."""
+    clean = LinkChannel(loss=0.2, burst_len=4.0, jitter_s=0.02, latency_s=0.05, seed=(1, 0, 1))
+    noisy = LinkChannel(loss=0.2, burst_len=4.0, jitter_s=0.02, latency_s=0.05, seed=(1, 0, 1))
+    got_clean: list[object] = []
+    got_noisy: list[object] = []
+    for k in range(3000):
+        t = k * 0.1
+        clean.send(t, k)
+        noisy.send(t, k)
+        noisy.send(t + 0.033, "forged")  # arrives between two genuine BSMs
+        noisy.send(t - 30.0, "replay")  # an old message sent again
+        got_clean += clean.deliver(t + 0.05)
+        got_noisy += [m for m in noisy.deliver(t + 0.05) if isinstance(m, int)]
+    assert got_clean == got_noisy and len(got_clean) > 2000
+
+
+def test_delivery_ratio_falls_with_distance() -> None:
+    near = loss_pattern(LinkChannel(range_m=300.0, seed=(1, 0, 1)), 5000)
+    ch = LinkChannel(range_m=300.0, seed=(1, 0, 1))
+    far = []
+    for k in range(5000):
+        n = ch.lost
+        ch.send(k * 0.1, k, distance_m=300.0)
+        far.append(ch.lost > n)
+    assert near.mean() == 0.0  # no distance given: no fall-off
+    assert np.mean(far) == pytest.approx(0.5, abs=0.03)
 
 
 def test_total_loss() -> None:
     ch: LinkChannel[int] = LinkChannel(loss=1.0, burst_len=3.0)
     for k in range(100):
         ch.send(float(k), k)
-    assert ch.lost == 100 and ch.deliver(1e9) is None
+    assert ch.lost == 100 and ch.deliver(1e9) == []

@@ -1,0 +1,182 @@
+"""Transport-agnostic V2V endpoints: the BSM sender and the receiver's neighbour table.
+
+The same objects serve the in-process simulator (bytes handed over in memory) and the Zenoh link
+(bytes from a subscriber callback), so the in-process run pays the real codec and signature
+costs. On the receiving side the order is the radio's: emulated channel (latency, loss) first,
+then verification at delivery time, then the newest message per sender is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from platoon.v2v.channel import LinkChannel, link_key
+from platoon.v2v.messages import BSM_VERSION, Bsm, ControlMode
+from platoon.v2v.security import REJECT_REASONS, Signer, Verifier
+
+
+@dataclass(frozen=True)
+class ChannelParams:
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    burst_len: float = 1.0
+    bsm_hz: float = 10.0
+    range_m: float | None = None
+
+
+class BsmSender:
+    """Builds, counts (msgCnt 0..127, wrapping) and signs one vehicle's BSMs."""
+
+    __slots__ = (
+        "_count",
+        "_signer",
+        "length_m",
+        "platoon_id",
+        "platoon_index",
+        "temp_id",
+        "vehicle_id",
+        "width_m",
+    )
+
+    def __init__(
+        self,
+        signer: Signer,
+        vehicle_id: int,
+        platoon_id: str,
+        platoon_index: int,
+        length_m: float,
+        width_m: float,
+        seed: int = 0,
+    ) -> None:
+        self._signer = signer
+        self._count = 0
+        self.vehicle_id = vehicle_id
+        self.platoon_id = platoon_id
+        self.platoon_index = platoon_index
+        self.length_m = length_m
+        self.width_m = width_m
+        self.temp_id = link_key(seed, vehicle_id, 0xB5) & 0xFFFF_FFFF
+
+    def make(
+        self,
+        t_us: int,
+        x_m: float,
+        speed_mps: float,
+        accel_mps2: float,
+        commanded_accel_mps2: float,
+        mode: ControlMode,
+        brake_applied: bool,
+    ) -> bytes:
+        bsm = Bsm(
+            BSM_VERSION, self._count, self.temp_id, self.vehicle_id, t_us, x_m, 0.0,
+            max(0.0, speed_mps), 0.0, _clip_accel(accel_mps2), 0.0, brake_applied,
+            self.length_m, self.width_m, self.platoon_id, self.platoon_index,
+            _clip_accel(commanded_accel_mps2), mode,
+        )  # fmt: skip
+        self._count = (self._count + 1) & 0x7F
+        return self._signer.sign(bsm)
+
+
+def _clip_accel(a: float) -> float:
+    return 20.0 if a > 20.0 else (-20.0 if a < -20.0 else a)
+
+
+class NeighbourTable:
+    """One receiver's view of the vehicles it listens to: newest verified BSM per sender."""
+
+    def __init__(self, verifier: Verifier, receiver_id: int, params: ChannelParams, seed: int = 0):
+        self.verifier = verifier
+        self.receiver_id = receiver_id
+        self._params = params
+        self._seed = seed
+        self._channels: dict[int, LinkChannel[bytes]] = {}
+        # newest[sender] = (generation time s, acceleration m/s^2, the Bsm or None if seeded)
+        self.newest: dict[int, tuple[float, float, Bsm | None]] = {}
+
+    def channel(self, sender_id: int) -> LinkChannel[bytes]:
+        ch = self._channels.get(sender_id)
+        if ch is None:
+            p = self._params
+            ch = LinkChannel(
+                latency_s=p.latency_s, jitter_s=p.jitter_s, loss=p.loss, burst_len=p.burst_len,
+                seed=(self._seed, sender_id, self.receiver_id), bsm_hz=p.bsm_hz,
+                range_m=p.range_m,
+            )  # fmt: skip
+            self._channels[sender_id] = ch
+        return ch
+
+    def seed_neighbour(self, sender_id: int, t_s: float, accel_mps2: float) -> None:
+        """Start as if a BSM had been received (a platoon that is already formed)."""
+        self.newest[sender_id] = (t_s, accel_mps2, None)
+
+    def offer(
+        self, sender_id: int, raw: bytes, t_send_s: float, distance_m: float | None = None
+    ) -> None:
+        """Hand over bytes that arrived under ``sender_id``'s key (only hands off: cheap)."""
+        self.channel(sender_id).send(t_send_s, raw, distance_m)
+
+    def poll(self, now_s: float) -> None:
+        """Deliver what the emulated radio has due, verify it, keep the newest per sender."""
+        now_us = round(now_s * 1e6)
+        accept = self.verifier.accept
+        for sender_id, ch in self._channels.items():
+            for raw in ch.deliver(now_s):
+                bsm = accept(raw, now_us)
+                if bsm is None:
+                    continue
+                if bsm.vehicle_id != sender_id:
+                    # Signed by a platoon member but sent under another's key: not that sender.
+                    self.verifier.rejected["impersonation"] += 1
+                    continue
+                t_gen = bsm.generation_time_us * 1e-6
+                old = self.newest.get(sender_id)
+                if old is None or t_gen > old[0]:
+                    self.newest[sender_id] = (t_gen, bsm.accel_mps2, bsm)
+
+    def fresh_accel(self, sender_id: int, now_s: float, stale_after_s: float) -> float | None:
+        got = self.newest.get(sender_id)
+        if got is None or now_s - got[0] > stale_after_s:
+            return None
+        return got[1]
+
+    def stats(self) -> dict[str, Any]:
+        sent = sum(ch.sent for ch in self._channels.values())
+        lost = sum(ch.lost for ch in self._channels.values())
+        lat = [x for ch in self._channels.values() for x in ch.latencies_s]
+        return {
+            "sent": sent,
+            "lost": lost,
+            "latencies_s": lat,
+            "accepted": self.verifier.accepted,
+            "rejected": dict(self.verifier.rejected),
+        }
+
+
+def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
+    """The run summary's ``v2v`` block over all receivers."""
+    sent = lost = accepted = 0
+    lat: list[float] = []
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    for tb in tables:
+        s = tb.stats()
+        sent += s["sent"]
+        lost += s["lost"]
+        accepted += s["accepted"]
+        lat.extend(s["latencies_s"])
+        for k, n in s["rejected"].items():
+            rejected[k] = rejected.get(k, 0) + n
+    arr = np.asarray(lat) * 1000.0
+    return {
+        "sent": sent,
+        "received": accepted,
+        "lost": lost,
+        "loss_ratio": lost / sent if sent else 0.0,
+        "latency_ms_p50": float(np.percentile(arr, 50)) if arr.size else None,
+        "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
+        "rejected": sum(rejected.values()),
+        "rejected_by_reason": {k: n for k, n in rejected.items() if n},
+    }

@@ -1,0 +1,378 @@
+"""IEEE 1609.2-style signing of BSMs with ECDSA P-256 and a platoon certificate authority.
+
+- ``make_platoon_pki`` / ``write_pki``: a platoon CA and, per vehicle, a key and an X.509
+  certificate (CN ``veh-<id>``, O = platoon; clientAuth and serverAuth so the same pair serves
+  Zenoh mTLS in peer mode), plus a router pair. File names: ``ca.pem``, ``ca.key``,
+  ``veh-<id>.pem``, ``veh-<id>.key``, ``router.pem``, ``router.key``.
+- ``Signer``: signs (version, generation time, signer digest) + payload; attaches the full
+  certificate every ``cert_period_us`` (1609.2 sends it every 450 ms for BSMs).
+- ``Verifier``: accepts a message only if the signer chains to the platoon CA, the signature
+  holds, it is neither older than 2 s nor more than 220 ms in the future, it is not a replay
+  (per signer: generation time strictly increasing), the payload is well formed, and its
+  vehicle id and platoon are the certificate's. Every rejection is counted by reason; nothing
+  is raised.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import ipaddress
+import os
+import re
+import struct
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+from cryptography import x509
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.hazmat.primitives.asymmetric.utils import (
+    decode_dss_signature,
+    encode_dss_signature,
+)
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from platoon.errors import InputError
+from platoon.v2v.messages import (
+    BSM_DECODER,
+    BSM_VERSION,
+    ENVELOPE_DECODER,
+    Bsm,
+    SignedBsm,
+    encode,
+)
+
+MAX_AGE_US = 2_000_000  # 1609.2 BSM: older than 2 s is stale
+MAX_FUTURE_US = 220_000  # ... more than 220 ms in the future is rejected
+CERT_PERIOD_US = 450_000  # full certificate every 450 ms
+_HEADER = struct.Struct(">BQ8s")
+_CN = re.compile(r"^veh-(\d{1,5})$")
+
+REJECT_REASONS = (
+    "malformed",  # not a SignedBsm
+    "version",  # unknown envelope or payload version
+    "unknown_signer",  # digest not known and no usable certificate attached
+    "bad_certificate",  # attached certificate not issued by the platoon CA, expired, ...
+    "bad_signature",
+    "stale",
+    "future",
+    "replay",
+    "bad_payload",  # signature fine, payload not a valid Bsm (NaN, out of range, ...)
+    "header_mismatch",  # payload generation time differs from the signed header
+    "impersonation",  # payload vehicle id is not the certificate's
+    "wrong_platoon",
+)
+
+
+def hashed_id8(cert_der: bytes) -> bytes:
+    """1609.2 HashedId8: the low-order 8 bytes of SHA-256 over the certificate."""
+    return hashlib.sha256(cert_der).digest()[-8:]
+
+
+@dataclass(frozen=True)
+class Identity:
+    """A private key and its certificate."""
+
+    key: ec.EllipticCurvePrivateKey
+    cert: x509.Certificate
+
+    @property
+    def der(self) -> bytes:
+        return self.cert.public_bytes(serialization.Encoding.DER)
+
+
+@dataclass(frozen=True)
+class Pki:
+    platoon: str
+    ca: Identity
+    vehicles: dict[int, Identity]
+    router: Identity
+
+
+def _name(cn: str, platoon: str) -> x509.Name:
+    return x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, platoon),
+            x509.NameAttribute(NameOID.COMMON_NAME, cn),
+        ]
+    )
+
+
+def _issue(
+    subject_cn: str, platoon: str, ca: Identity | None, days: int, now: dt.datetime
+) -> Identity:
+    key = ec.generate_private_key(ec.SECP256R1())
+    subject = _name(subject_cn, platoon)
+    builder = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(ca.cert.subject if ca else subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(hours=1))
+        .not_valid_after(now + dt.timedelta(days=days))
+    )
+    if ca is None:
+        builder = builder.add_extension(x509.BasicConstraints(ca=True, path_length=0), True)
+        builder = builder.add_extension(
+            x509.KeyUsage(False, False, False, False, False, True, True, False, False), True
+        )
+        signing_key = key
+    else:
+        builder = builder.add_extension(x509.BasicConstraints(ca=False, path_length=None), True)
+        builder = builder.add_extension(
+            x509.KeyUsage(True, False, False, False, False, False, False, False, False), True
+        )
+        builder = builder.add_extension(
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH]
+            ),
+            False,
+        )
+        builder = builder.add_extension(
+            x509.SubjectAlternativeName(
+                [
+                    x509.DNSName(subject_cn),
+                    x509.DNSName("localhost"),
+                    x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
+                ]
+            ),
+            False,
+        )
+        signing_key = ca.key
+    cert = builder.sign(signing_key, hashes.SHA256())
+    return Identity(key, cert)
+
+
+def make_platoon_pki(platoon: str, vehicle_ids: list[int], days: int = 365) -> Pki:
+    now = dt.datetime.now(dt.UTC)
+    ca = _issue(f"{platoon} platoon CA", platoon, None, days, now)
+    vehicles = {vid: _issue(f"veh-{vid}", platoon, ca, days, now) for vid in vehicle_ids}
+    router = _issue("router", platoon, ca, days, now)
+    return Pki(platoon, ca, vehicles, router)
+
+
+def _write_pair(folder: Path, stem: str, ident: Identity) -> None:
+    (folder / f"{stem}.pem").write_bytes(ident.cert.public_bytes(serialization.Encoding.PEM))
+    key_path = folder / f"{stem}.key"
+    key_path.write_bytes(
+        ident.key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    os.chmod(key_path, 0o600)
+
+
+def write_pki(folder: Path, pki: Pki) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_pair(folder, "ca", pki.ca)
+    for vid, ident in pki.vehicles.items():
+        _write_pair(folder, f"veh-{vid}", ident)
+    _write_pair(folder, "router", pki.router)
+    return sorted(folder.iterdir())
+
+
+def load_identity(folder: Path, stem: str) -> Identity:
+    try:
+        cert = x509.load_pem_x509_certificate((folder / f"{stem}.pem").read_bytes())
+        key = serialization.load_pem_private_key((folder / f"{stem}.key").read_bytes(), None)
+    except FileNotFoundError as exc:
+        raise InputError(f"certificates: {exc.filename} is missing") from None
+    except ValueError as exc:
+        raise InputError(f"certificates: {folder / stem}: {exc}") from None
+    if not isinstance(key, ec.EllipticCurvePrivateKey):
+        raise InputError(f"certificates: {folder / stem}.key is not an EC key")
+    return Identity(key, cert)
+
+
+def load_ca(folder: Path) -> x509.Certificate:
+    try:
+        return x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
+    except FileNotFoundError:
+        raise InputError(f"certificates: {folder / 'ca.pem'} is missing") from None
+    except ValueError as exc:
+        raise InputError(f"certificates: {folder / 'ca.pem'}: {exc}") from None
+
+
+def vehicle_id_of(cert: x509.Certificate) -> int | None:
+    cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    m = _CN.match(str(cns[0].value)) if cns else None
+    return int(m.group(1)) if m else None
+
+
+def platoon_of(cert: x509.Certificate) -> str | None:
+    orgs = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)
+    return str(orgs[0].value) if orgs else None
+
+
+class Signer:
+    """Signs BSMs for one vehicle."""
+
+    __slots__ = ("_cert_der", "_digest", "_key", "_last_cert_us", "cert_period_us", "signing")
+
+    def __init__(
+        self, identity: Identity, cert_period_us: int = CERT_PERIOD_US, signing: bool = True
+    ) -> None:
+        """``signing=False`` leaves the signature zero (parameter sweeps in one process only;
+        every receiver must then be a Verifier with ``check_signatures=False``)."""
+        self.signing = signing
+        self._key = identity.key
+        self._cert_der = identity.der
+        self._digest = hashed_id8(self._cert_der)
+        self._last_cert_us = -(2**62)
+        self.cert_period_us = cert_period_us
+
+    @property
+    def digest(self) -> bytes:
+        return self._digest
+
+    def sign(self, bsm: Bsm) -> bytes:
+        payload = encode(bsm)
+        t = bsm.generation_time_us
+        if self.signing:
+            header = _HEADER.pack(BSM_VERSION, t, self._digest)
+            der = self._key.sign(header + payload, ec.ECDSA(hashes.SHA256()))
+            r, s = decode_dss_signature(der)
+        else:
+            r = s = 0
+        cert = None
+        if t - self._last_cert_us >= self.cert_period_us:
+            cert = self._cert_der
+            self._last_cert_us = t
+        env = SignedBsm(
+            BSM_VERSION,
+            t,
+            self._digest,
+            payload,
+            r.to_bytes(32, "big") + s.to_bytes(32, "big"),
+            cert,
+        )
+        return encode(env)
+
+
+@dataclass
+class _Known:
+    vehicle_id: int
+    public_key: ec.EllipticCurvePublicKey
+    last_time_us: int = -1
+
+
+class Verifier:
+    """Checks received BSMs against the platoon CA; counts rejections by reason."""
+
+    def __init__(
+        self,
+        ca_cert: x509.Certificate,
+        platoon: str,
+        trusted: list[x509.Certificate] | None = None,
+        now_wall: dt.datetime | None = None,
+        check_signatures: bool = True,
+    ) -> None:
+        self._check = check_signatures
+        self._ca = ca_cert
+        self._platoon = platoon
+        self._now_wall = now_wall
+        self._known: dict[bytes, _Known] = {}
+        self.rejected: Counter[str] = Counter()
+        self.accepted = 0
+        for cert in trusted or []:
+            self._learn(cert.public_bytes(serialization.Encoding.DER), cert)
+
+    def _learn(self, der: bytes, cert: x509.Certificate | None = None) -> _Known | None:
+        """Add a certificate if it is a vehicle of this platoon issued by the platoon CA."""
+        try:
+            cert = cert or x509.load_der_x509_certificate(der)
+            cert.verify_directly_issued_by(self._ca)
+        except (ValueError, TypeError, InvalidSignature):
+            return None
+        now = self._now_wall or dt.datetime.now(dt.UTC)
+        if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+            return None
+        vid = vehicle_id_of(cert)
+        key = cert.public_key()
+        if (
+            vid is None
+            or platoon_of(cert) != self._platoon
+            or not isinstance(key, ec.EllipticCurvePublicKey)
+        ):
+            return None
+        known = _Known(vid, key)
+        self._known[hashed_id8(der)] = known
+        return known
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] += 1
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def accept(self, raw: bytes, now_us: int) -> Bsm | None:
+        """The verified BSM, or None (the reason is counted)."""
+        try:
+            env = ENVELOPE_DECODER.decode(raw)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            self._reject("malformed")
+            return None
+        if env.version != BSM_VERSION:
+            self._reject("version")
+            return None
+        known = self._known.get(env.signer)
+        if known is None:
+            if env.certificate is None:
+                self._reject("unknown_signer")
+                return None
+            if hashed_id8(env.certificate) != env.signer:
+                self._reject("bad_certificate")
+                return None
+            known = self._learn(env.certificate)
+            if known is None:
+                self._reject("bad_certificate")
+                return None
+        if self._check:
+            header = _HEADER.pack(env.version, env.generation_time_us, env.signer)
+            sig = env.signature
+            r, s = int.from_bytes(sig[:32], "big"), int.from_bytes(sig[32:], "big")
+            try:
+                known.public_key.verify(
+                    encode_dss_signature(r, s), header + env.payload, ec.ECDSA(hashes.SHA256())
+                )
+            except (InvalidSignature, ValueError):
+                self._reject("bad_signature")
+                return None
+        t = env.generation_time_us
+        if now_us - t > MAX_AGE_US:
+            self._reject("stale")
+            return None
+        if t - now_us > MAX_FUTURE_US:
+            self._reject("future")
+            return None
+        if t <= known.last_time_us:
+            self._reject("replay")
+            return None
+        try:
+            bsm = BSM_DECODER.decode(env.payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            self._reject("bad_payload")
+            return None
+        if bsm.version != BSM_VERSION:
+            self._reject("version")
+            return None
+        if bsm.generation_time_us != t:
+            self._reject("header_mismatch")
+            return None
+        if bsm.vehicle_id != known.vehicle_id:
+            self._reject("impersonation")
+            return None
+        if bsm.platoon_id != self._platoon:
+            self._reject("wrong_platoon")
+            return None
+        known.last_time_us = t
+        self.accepted += 1
+        return bsm
