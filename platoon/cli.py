@@ -222,5 +222,105 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
     return _guarded(run)
 
 
+def _vehicle_list(text: str) -> list[int]:
+    try:
+        ids = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of vehicle ids: {text!r}") from None
+    if not ids or any(not 0 <= i <= 65535 for i in ids) or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"vehicle ids must be distinct, 0..65535: {text!r}")
+    return ids
+
+
+def keys_main(argv: Sequence[str] | None = None) -> int:
+    p = _Parser(prog="platoon-keys", description="Make a platoon CA and per-vehicle keys.")
+    sub = p.add_subparsers(dest="command", required=True)
+    init = sub.add_parser("init", help="write ca.pem, veh-<id>.pem/.key and router.pem/.key")
+    init.error = p.error  # type: ignore[method-assign]  # one line, exit 2
+    init.add_argument("dir", type=Path)
+    init.add_argument("--platoon", required=True)
+    init.add_argument("--vehicles", required=True, type=_vehicle_list, metavar="1,2,...")
+    init.add_argument("--days", type=int, default=365, help="validity (default 365)")
+    init.add_argument("--force", action="store_true", help="overwrite existing keys")
+    args = p.parse_args(argv)
+
+    def run() -> int:
+        from platoon.v2v.security import make_platoon_pki, write_pki
+
+        if args.days < 1:
+            raise ConfigError(f"--days must be at least 1 (got {args.days})")
+        if args.dir.exists() and not args.dir.is_dir():
+            raise InputError(f"{args.dir}: exists and is not a folder")
+        if (args.dir / "ca.key").exists() and not args.force:
+            raise InputError(f"{args.dir}: already holds a platoon CA (use --force to replace it)")
+        files = write_pki(args.dir, make_platoon_pki(args.platoon, args.vehicles, args.days))
+        print(f"wrote {len(files)} files to {args.dir}: " + ", ".join(f.name for f in files))
+        return 0
+
+    return _guarded(run)
+
+
+def router_main(argv: Sequence[str] | None = None) -> int:
+    p = _Parser(
+        prog="platoon-router",
+        description="Open a Zenoh router (mTLS and per-vehicle ACL with --certs).",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="E",
+        help="endpoint (repeatable); default tcp/127.0.0.1:7447, tls/... with --certs",
+    )
+    p.add_argument("--certs", type=Path, metavar="DIR", help="platoon-keys output folder")
+    p.add_argument("--config", type=Path, metavar="FILE", help="a zenoh JSON5 config instead")
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the generated configuration (for zenohd) and exit",
+    )
+    args = p.parse_args(argv)
+
+    def run() -> int:
+        import signal
+        import threading
+
+        import zenoh
+
+        from platoon.v2v.router import config_json5, router_config
+
+        if args.config is not None and args.certs is not None:
+            raise ConfigError("--config and --certs exclude each other")
+        listen = args.listen or [
+            "tls/127.0.0.1:7447" if args.certs is not None else "tcp/127.0.0.1:7447"
+        ]
+        if args.config is not None:
+            try:
+                cfg = zenoh.Config.from_file(str(args.config))
+            except Exception as exc:
+                raise ConfigError(f"zenoh config {args.config}: {exc}") from None
+        else:
+            text = config_json5(router_config(args.certs, listen))
+            if args.print_config:
+                sys.stdout.write(text)
+                return 0
+            cfg = zenoh.Config.from_json5(text)
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        try:
+            session = zenoh.open(cfg)
+        except Exception as exc:
+            raise ConfigError(f"cannot open the router: {exc}") from None
+        try:
+            print(f"platoon-router: listening on {', '.join(listen)}", flush=True)
+            stop.wait()
+        finally:
+            session.close()  # type: ignore[no-untyped-call]
+        return 0
+
+    return _guarded(run)
+
+
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(sim_main())

@@ -131,7 +131,15 @@ class LinkChannel(Generic[T]):
                 return True
         return False
 
-    def send(self, t_send_s: float, msg: T, distance_m: float | None = None) -> None:
+    def send(
+        self,
+        t_send_s: float,
+        msg: T,
+        distance_m: float | None = None,
+        t_arrival_s: float | None = None,
+    ) -> None:
+        """Offer a message generated at t_send_s. ``t_arrival_s``: when the real transport
+        brought it (wall time); the emulated delivery is never earlier than that."""
         self.sent += 1
         slot = round(t_send_s * self._slot_hz)
         if self._dropped(slot, distance_m):
@@ -142,6 +150,8 @@ class LinkChannel(Generic[T]):
             delay += self._jitter * (2.0 * uniform(self._key, slot, 4) - 1.0)
             delay = max(0.0, delay)
         due = t_send_s + delay
+        if t_arrival_s is not None and t_arrival_s > due:
+            due = t_arrival_s
         if not self._reorder and t_send_s >= self._last_send:
             if due < self._last_due:
                 due = self._last_due

@@ -8,6 +8,7 @@ then verification at delivery time, then the newest message per sender is kept.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,6 +97,8 @@ class NeighbourTable:
         self._channels: dict[int, LinkChannel[bytes]] = {}
         # newest[sender] = (generation time s, acceleration m/s^2, the Bsm or None if seeded)
         self.newest: dict[int, tuple[float, float, Bsm | None]] = {}
+        # Bytes handed over by a transport thread: (sender, bytes, generation s, arrival s).
+        self.inbox: deque[tuple[int, bytes, float, float | None]] = deque()
 
     def channel(self, sender_id: int) -> LinkChannel[bytes]:
         ch = self._channels.get(sender_id)
@@ -121,6 +124,10 @@ class NeighbourTable:
 
     def poll(self, now_s: float) -> None:
         """Deliver what the emulated radio has due, verify it, keep the newest per sender."""
+        inbox = self.inbox
+        while inbox:
+            sender_id, raw, t_send, t_arrival = inbox.popleft()
+            self.channel(sender_id).send(t_send, raw, None, t_arrival)
         now_us = round(now_s * 1e6)
         accept = self.verifier.accept
         for sender_id, ch in self._channels.items():

@@ -1,0 +1,132 @@
+"""The V2V link over Zenoh: BSM publisher, subscribers, liveliness membership, neighbour table.
+
+Keys (DESIGN.md): ``platoon/<p>/veh/<id>/bsm`` carries the signed BSM; the liveliness token
+``platoon/<p>/member/<id>`` says a vehicle is present (it disappears within milliseconds when
+its process dies and the socket closes, within the lease when it hangs).
+
+Publishers use CongestionControl.DROP (a late BSM is worthless), Priority.REAL_TIME and express
+(no batching). Subscriber callbacks only hand the bytes to the neighbour table's inbox; the
+agent's loop calls ``poll(now)``, which runs the emulated radio and verification at delivery
+time, so message ages are judged when the control loop would see them, and a lockstep run is
+deterministic however the callbacks interleave.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Callable, Iterable
+
+import msgspec
+import zenoh
+
+from platoon.v2v.messages import ENVELOPE_DECODER
+from platoon.v2v.neighbours import NeighbourTable
+
+
+def bsm_key(platoon: str, vehicle_id: int | str) -> str:
+    return f"platoon/{platoon}/veh/{vehicle_id}/bsm"
+
+
+def member_key(platoon: str, vehicle_id: int | str) -> str:
+    return f"platoon/{platoon}/member/{vehicle_id}"
+
+
+class V2VLink:
+    """One vehicle's radio. ``clock()`` gives now in seconds (simulated or wall time)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        platoon: str,
+        vehicle_id: int,
+        table: NeighbourTable,
+        clock: Callable[[], float],
+        lockstep: bool = False,
+    ) -> None:
+        self._session = session
+        self._platoon = platoon
+        self._table = table
+        self._clock = clock
+        self._lockstep = lockstep
+        self.vehicle_id = vehicle_id
+        self.published = 0
+        self.received_raw = 0
+        self._members: set[int] = set()
+        self._lock = threading.Lock()
+        self._publisher = session.declare_publisher(
+            bsm_key(platoon, vehicle_id),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        self._token = session.liveliness().declare_token(member_key(platoon, vehicle_id))
+        self._subscribers: list[zenoh.Subscriber[None]] = []
+        self._member_sub = session.liveliness().declare_subscriber(
+            member_key(platoon, "*"), self._on_member, history=True
+        )
+
+    # -- callbacks: hand off only -------------------------------------------------------
+    def _on_member(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = int(str(sample.key_expr).rsplit("/", 1)[1])
+        except ValueError:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._members.add(vid)
+            else:
+                self._members.discard(vid)
+
+    def _on_bsm(self, sender_id: int, sample: zenoh.Sample) -> None:
+        raw = sample.payload.to_bytes()
+        self.received_raw += 1
+        arrival = self._clock()
+        t_send = arrival  # for garbage: the verifier will count it when it is delivered
+        with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
+            t_send = ENVELOPE_DECODER.decode(raw).generation_time_us * 1e-6
+        self._table.inbox.append((sender_id, raw, t_send, None if self._lockstep else arrival))
+
+    # -- the loop's side ------------------------------------------------------------------
+    def listen_to(self, vehicle_ids: Iterable[int]) -> None:
+        for vid in vehicle_ids:
+            self._subscribers.append(
+                self._session.declare_subscriber(bsm_key(self._platoon, vid), self._handler(vid))
+            )
+
+    def _handler(self, vid: int) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._on_bsm(vid, sample)
+
+        return on_sample
+
+    def publish(self, raw: bytes) -> None:
+        self._publisher.put(raw)
+        self.published += 1
+
+    def poll(self, now_s: float) -> None:
+        self._table.poll(now_s)
+
+    @property
+    def table(self) -> NeighbourTable:
+        return self._table
+
+    def members(self) -> set[int]:
+        with self._lock:
+            return set(self._members)
+
+    def neighbour_ages_s(self, now_s: float) -> dict[int, float]:
+        return {vid: now_s - got[0] for vid, got in self._table.newest.items()}
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            sub.undeclare()  # type: ignore[no-untyped-call]
+        self._member_sub.undeclare()  # type: ignore[no-untyped-call]
+        self._token.undeclare()  # type: ignore[no-untyped-call]
+        self._publisher.undeclare()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> V2VLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

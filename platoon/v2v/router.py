@@ -1,0 +1,129 @@
+"""A Zenoh router for hosts without ``zenohd``: mTLS and a per-vehicle access-control list.
+
+With certificates (``platoon-keys init`` output) the router accepts only TLS clients whose
+certificate chains to the platoon CA, and its ACL (default deny) lets vehicle k publish only under
+``platoon/*/veh/k/**`` and declare only its own liveliness token ``platoon/*/member/k``, while every
+platoon member may subscribe to ``platoon/**`` and receive what is published there. The ACL
+does not apply to multicast and a denied put is invisible to its publisher (facts.md), so BSMs
+stay signed end to end; the ACL is the second wall, not the only one.
+
+The same configuration, as JSON5 for ``zenohd``, is in ``deploy/zenoh/`` (``--print-config``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from cryptography import x509
+
+from platoon.errors import InputError
+from platoon.v2v.security import load_ca, vehicle_id_of
+
+
+def vehicle_ids_in(certs: Path) -> list[int]:
+    ids = []
+    for pem in sorted(certs.glob("veh-*.pem")):
+        try:
+            cert = x509.load_pem_x509_certificate(pem.read_bytes())
+        except ValueError as exc:
+            raise InputError(f"certificates: {pem}: {exc}") from None
+        vid = vehicle_id_of(cert)
+        if vid is None:
+            raise InputError(f"certificates: {pem}: common name is not veh-<id>")
+        ids.append(vid)
+    if not ids:
+        raise InputError(f"certificates: no veh-<id>.pem in {certs}")
+    return sorted(ids)
+
+
+def access_control(
+    vehicle_ids: list[int], extra_readers: list[str] | None = None
+) -> dict[str, Any]:
+    """The ACL: default deny; vehicle k writes only its own keys; the platoon reads all."""
+    readers = [f"veh-{k}" for k in vehicle_ids] + list(extra_readers or [])
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "platoon-read",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "key_exprs": ["platoon/**"],
+        },
+        {
+            "id": "platoon-deliver",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["put", "delete", "liveliness_token"],
+            "key_exprs": ["platoon/**"],
+        },
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "platoon", "cert_common_names": readers}]
+    policies: list[dict[str, Any]] = [
+        {"rules": ["platoon-read", "platoon-deliver"], "subjects": ["platoon"]}
+    ]
+    for k in vehicle_ids:
+        rules.append(
+            {
+                "id": f"veh-{k}-write",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put", "delete"],
+                "key_exprs": [f"platoon/*/veh/{k}/**"],
+            }
+        )
+        rules.append(
+            {
+                "id": f"veh-{k}-member",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["liveliness_token"],
+                "key_exprs": [f"platoon/*/member/{k}"],
+            }
+        )
+        subjects.append({"id": f"veh-{k}", "cert_common_names": [f"veh-{k}"]})
+        policies.append({"rules": [f"veh-{k}-write", f"veh-{k}-member"], "subjects": [f"veh-{k}"]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def router_config(
+    certs: Path | None, listen: list[str], cert_dir_in_config: str | None = None
+) -> dict[str, Any]:
+    """The router's zenoh configuration as a plain dict (JSON5-compatible).
+
+    ``cert_dir_in_config`` writes that folder name into the file instead of ``certs`` (for the
+    documented deploy file)."""
+    cfg: dict[str, Any] = {
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    if certs is not None:
+        load_ca(certs)  # fail early and clearly if the folder is not a platoon-keys output
+        ids = vehicle_ids_in(certs)
+        d = cert_dir_in_config or str(certs)
+        cfg["transport"] = {
+            "link": {
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": f"{d}/ca.pem",
+                    "listen_certificate": f"{d}/router.pem",
+                    "listen_private_key": f"{d}/router.key",
+                    "enable_mtls": True,
+                    "verify_name_on_connect": False,
+                },
+            }
+        }
+        cfg["access_control"] = access_control(ids, extra_readers=["dashboard"])
+    return cfg
+
+
+def config_json5(cfg: dict[str, Any]) -> str:
+    return json.dumps(cfg, indent=2) + "\n"
