@@ -1,0 +1,135 @@
+"""CAN for the agent: the project's DBC (package data), its codec, and buses from a string.
+
+The layout (``platoon/agent/data/platoon.dbc``): drive-by-wire commands and reports after the
+Dataspeed kit (0x060 BrakeCmd with a deceleration request, 0x062 ThrottleCmd with the pedal
+ratio, both with EN and an incrementing COUNT; 0x065 vehicle speed in km/h, 0x06B acceleration,
+0x06C yaw rate), Delphi ESR-like radar tracks 0x500-0x53F (Motorola: range 0.1 m, angle
+0.1 deg positive to the right, range rate 0.01 m/s, status 0 none / 1 new / 3 updated /
+4 coasted), Mobileye-like lanes 0x766-0x769, a GNSS position, the agent's per-cycle heartbeat
+and the simulator's clock. Encoding and decoding go through cantools.
+
+``quantize`` reproduces, in plain arithmetic, what a value becomes after a trip through a
+signal (clamped to its range, ``round`` to the raw integer as cantools does, then
+raw * scale + offset): the in-process simulator uses it so that it sees exactly the numbers an
+agent behind a CAN bus sees (a test holds the two equal).
+
+A bus comes from a string, python-can's interface and channel: ``socketcan:can0`` in a car,
+``virtual:vcan0`` in tests, ``platoon-sim:<platoon>/<id>`` for the simulator's transport.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+
+from platoon.errors import ConfigError
+
+BRAKE_CMD = 0x060
+BRAKE_REPORT = 0x061
+THROTTLE_CMD = 0x062
+THROTTLE_REPORT = 0x063
+STEERING_REPORT = 0x065
+ACCEL = 0x06B
+GYRO = 0x06C
+GNSS = 0x0B0
+HEARTBEAT = 0x0F0
+SIM_CLOCK = 0x7F0
+RADAR_FIRST = 0x500
+RADAR_TRACKS = 64
+LANE_LEFT_A, LANE_LEFT_B, LANE_RIGHT_A, LANE_RIGHT_B = 0x766, 0x767, 0x768, 0x769
+
+CMD_TYPE_PEDAL = 1
+CMD_TYPE_DECEL = 6
+TRACK_NONE, TRACK_NEW, TRACK_UPDATED, TRACK_COASTED = 0, 1, 3, 4
+MODE_CODES = {"acc": 0, "cacc": 1, "hold": 2, "leader": 3, "safe-stop": 4}
+MODE_NAMES = {v: k for k, v in MODE_CODES.items()}
+KMH_PER_MPS = 3.6
+
+
+@cache
+def layout() -> Database:
+    text = resources.files("platoon.agent").joinpath("data/platoon.dbc").read_text()
+    db = cantools.database.load_string(text, database_format="dbc")
+    assert isinstance(db, Database)
+    return db
+
+
+@dataclass(frozen=True)
+class _Quant:
+    scale: float
+    offset: float
+    lo: float
+    hi: float
+
+
+@cache
+def _quant(frame_id: int, signal: str) -> _Quant:
+    sig = layout().get_message_by_frame_id(frame_id).get_signal_by_name(signal)
+    lo = sig.minimum if sig.minimum is not None else float("-inf")
+    hi = sig.maximum if sig.maximum is not None else float("inf")
+    return _Quant(float(sig.scale), float(sig.offset), float(lo), float(hi))
+
+
+def quantize(frame_id: int, signal: str, value: float) -> float:
+    """``value`` after encoding into and decoding from ``signal`` of frame ``frame_id``."""
+    q = _quant(frame_id, signal)
+    v = q.lo if value < q.lo else (q.hi if value > q.hi else value)
+    return round((v - q.offset) / q.scale) * q.scale + q.offset
+
+
+def quantizer(frame_id: int, signal: str) -> tuple[float, float, float, float]:
+    """(scale, offset, lo, hi) for a hot loop that inlines ``quantize``."""
+    q = _quant(frame_id, signal)
+    return q.scale, q.offset, q.lo, q.hi
+
+
+class Codec:
+    """Encode and decode the project's frames (cantools, with values clamped to range)."""
+
+    def __init__(self) -> None:
+        self._db = layout()
+        self._by_id: dict[int, Message] = {m.frame_id: m for m in self._db.messages}
+
+    def encode(self, frame_id: int, values: dict[str, float]) -> bytes:
+        msg = self._by_id[frame_id]
+        clamped = {}
+        for sig in msg.signals:
+            v = values.get(sig.name, 0)
+            if sig.minimum is not None and v < sig.minimum:
+                v = sig.minimum
+            if sig.maximum is not None and v > sig.maximum:
+                v = sig.maximum
+            clamped[sig.name] = v
+        return bytes(msg.encode(clamped, scaling=True, padding=False, strict=False))
+
+    def decode(self, frame_id: int, data: bytes) -> dict[str, Any] | None:
+        msg = self._by_id.get(frame_id)
+        if msg is None or len(data) < msg.length:
+            return None
+        return dict(msg.decode(data, decode_choices=False))
+
+    def frame(self, frame_id: int, values: dict[str, float], timestamp: float = 0.0) -> can.Message:
+        return can.Message(arbitration_id=frame_id, data=self.encode(frame_id, values),
+                           is_extended_id=False, timestamp=timestamp)
+
+
+def parse_can_spec(spec: str) -> tuple[str, str]:
+    """``interface:channel`` -> (interface, channel); one line naming the problem otherwise."""
+    iface, sep, channel = spec.partition(":")
+    if not sep or not iface or not channel:
+        raise ConfigError(f"--can {spec!r}: expected INTERFACE:CHANNEL, e.g. socketcan:can0")
+    return iface, channel
+
+
+def open_bus(spec: str, **kwargs: Any) -> can.BusABC:
+    iface, channel = parse_can_spec(spec)
+    try:
+        return can.Bus(interface=iface, channel=channel, **kwargs)
+    except (can.CanError, ImportError, OSError, ValueError) as exc:
+        raise ConfigError(f"--can {spec}: cannot open the bus ({exc})") from None
