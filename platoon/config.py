@@ -39,6 +39,10 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     backend: Literal["inproc"] = "inproc"
     platoon: str = "p1"
     lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
+    # In-process runs only: "can" gives the agents exactly what their CAN bus would carry
+    # (DBC-quantised signals, a radar scan every 50 ms), as the process backend does; "ideal"
+    # gives exact ground truth every step, to study the control law apart from the sensors.
+    sensors: Literal["can", "ideal"] = "can"
     vehicle: VehicleParams = FUSION
     control: ControlParams = ControlParams()
     v2v: V2VParams = V2VParams()

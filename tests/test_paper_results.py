@@ -21,9 +21,10 @@ def test_cacc_halves_the_time_gap_error_of_acc(headway: float) -> None:
     assert not acc["collision"] and not cacc["collision"]
     e_acc = acc["followers"][0]["rms_time_gap_error_s"]
     e_cacc = cacc["followers"][0]["rms_time_gap_error_s"]
+    # Measured with CAN-quantised sensors (0.1 m radar range, 20 Hz scans, 50 Hz commands):
+    # ACC 0.0167 / 0.0172 s, CACC 0.0029 / 0.0029 s at h = 1.0 / 0.6 s (exact sensors: CACC
+    # 0.0005 s). The bar: at most half.
     assert e_cacc <= 0.5 * e_acc
-    # Measured: ACC 0.0163 / 0.0167 s, CACC 0.00048 / 0.00056 s at h = 1.0 / 0.6 s.
-    assert e_cacc < 0.1 * e_acc
 
 
 @pytest.mark.parametrize("scenario", ["paper-idm", "urban", "sinusoid", "braking"])

@@ -112,11 +112,17 @@ class Codec:
         msg = self._by_id.get(frame_id)
         if msg is None or len(data) < msg.length:
             return None
-        return dict(msg.decode(data, decode_choices=False))
+        decoded = msg.decode(data, decode_choices=False)
+        assert isinstance(decoded, dict)
+        return decoded
 
     def frame(self, frame_id: int, values: dict[str, float], timestamp: float = 0.0) -> can.Message:
-        return can.Message(arbitration_id=frame_id, data=self.encode(frame_id, values),
-                           is_extended_id=False, timestamp=timestamp)
+        return can.Message(
+            arbitration_id=frame_id,
+            data=self.encode(frame_id, values),
+            is_extended_id=False,
+            timestamp=timestamp,
+        )
 
 
 def parse_can_spec(spec: str) -> tuple[str, str]:

@@ -1,14 +1,16 @@
 """In-process simulator: N vehicles on a straight single-lane road, lockstep at the control rate.
 
-Per control step k (t = k dt):
-1. every follower measures its predecessor from ground truth (ideal perception: range and range
-   rate), its own speed and acceleration (the car's sensors), and takes the newest BSM of its
-   predecessor that the emulated radio has delivered by t;
-2. its :class:`~platoon.agent.longitudinal.LongitudinalController` (the agent's own object)
-   computes throttle and brake;
-3. vehicles whose BSM is due broadcast their acceleration measured at t; with zero latency a
-   receiver uses it at step k + 1 (one control step late);
-4. the leader's profile and every follower's plant advance to t + dt with the commands held.
+Per control step k (t = k dt), the same sequence as the process backend, with the same numbers:
+1. the car's sensors as its CAN bus carries them (``platoon.sim.sensors``: speed, acceleration,
+   position quantised as the DBC does; a radar scan every 50 ms with the predecessor's range and
+   range rate);
+2. every vehicle's :class:`~platoon.agent.core.AgentCore` (the agent's own object) polls its
+   neighbour table (emulated radio, then verification), picks its target, runs the controllers,
+   and on every 2nd step sends its drive-by-wire commands (50 Hz; quantised as the DBC does);
+3. BSMs due at this step are signed and offered to the receivers' radios; with zero latency a
+   receiver uses one at step k + 1 (one control step late);
+4. the drive-by-wire watchdog: a vehicle without a command for 100 ms brakes to a stop;
+5. the leader's profile and every follower's plant advance to t + dt with the commands held.
 
 A collision (gap <= 0) ends the run at that step.
 """
@@ -21,15 +23,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from platoon.agent.longitudinal import LongitudinalController
+from platoon.agent.can_io import MODE_CODES, TRACK_UPDATED
+from platoon.agent.core import AgentConfig, AgentCore, RadarTrack
 from platoon.config import SimConfig
+from platoon.sim import sensors
 from platoon.sim.plant import Plant
 from platoon.sim.scenarios import Scenario, make_scenario
-from platoon.v2v.messages import ControlMode
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable, v2v_summary
 from platoon.v2v.security import Pki, Signer, Verifier, make_platoon_pki
 
-MODE_CODES = {"acc": 0, "cacc": 1, "hold": 2, "leader": 3}
+DBW_WATCHDOG_S = 0.1  # the kit disables after 100 ms without a command (facts.md)
+DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
 
 
 @dataclass
@@ -90,48 +94,15 @@ def run_inproc(
     gap0 = initial_gap_m(config, v_init)
     # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.
     plants = [Plant(veh, x_m=-(gap0 + length) * i, v_mps=v_init) for i in range(1, n)]
-    ctls = [LongitudinalController(config.control) for _ in range(1, n)]
-    for c in ctls:
-        c.upper.start_moving(v_init, 0.0)
     leader.x_m = 0.0
-    # The radio: every vehicle signs its BSMs; follower i listens to its predecessor i - 1 over
-    # an emulated link (i-1 -> i), and verifies what is delivered, as an agent does.
-    v2 = config.v2v
     pki = pki or make_platoon_pki(config.platoon, list(range(n)))
-    trusted = [pki.vehicles[i].cert for i in range(n)]
-    senders = [
-        BsmSender(
-            Signer(pki.vehicles[i], signing=v2.sign),
-            i,
-            config.platoon,
-            i,
-            length,
-            veh.width_m,
-            config.seed,
-        )
-        for i in range(n)
-    ]
-    chan = ChannelParams(
-        latency_s=v2.latency_ms / 1000.0, jitter_s=v2.jitter_ms / 1000.0, loss=v2.loss,
-        burst_len=v2.burst_len, bsm_hz=v2.bsm_hz,
-    )  # fmt: skip
-    tables = [
-        NeighbourTable(
-            Verifier(pki.ca.cert, config.platoon, trusted, check_signatures=v2.sign),
-            i,
-            chan,
-            config.seed,
-        )
-        for i in range(n)
-    ]
-    # The platoon starts formed, in equilibrium, with its radio already running: each follower
-    # holds its predecessor's BSM from one step before t = 0.
-    for i in range(1, n):
-        tables[i].seed_neighbour(i - 1, -dt, 0.0)
-    bsm_period = max(1, round(1.0 / (v2.bsm_hz * dt)))
-    stale = v2.stale_after_s
-    follower_mode: ControlMode = "cacc" if config.control.upper.controller == "cacc" else "acc"
-    modes_bsm: list[ControlMode] = ["leader", *([follower_mode] * (n - 1))]
+    agents = [make_agent_core(config, i, pki) for i in range(n)]
+    for core in agents:
+        core.start_moving(v_init, 0.0)
+    tables = [core.table for core in agents]
+    ideal = config.sensors == "ideal"
+    radar_period = 1 if ideal else max(1, round(sensors.RADAR_PERIOD_S / dt))
+    watchdog_steps = round(DBW_WATCHDOG_S / dt)
 
     rows = steps + 1
     size = rows * n
@@ -144,60 +115,76 @@ def run_inproc(
     G = [float("nan")] * size
     M = [0] * size
     events: list[dict[str, object]] = []
-    modes = [c.upper.mode for c in ctls]
+    modes = [core.mode for core in agents]
     collision = False
-    cacc_code, acc_code, hold_code = MODE_CODES["cacc"], MODE_CODES["acc"], MODE_CODES["hold"]
 
-    x_prev = [leader.x_m] + [p.x_m for p in plants]
-    v_prev = [leader.v_mps] + [p.v_mps for p in plants]
-    a_prev = [leader.accel_mps2] + [p.accel_mps2 for p in plants]
+    x_now = [leader.x_m] + [p.x_m for p in plants]
+    v_now = [leader.v_mps] + [p.v_mps for p in plants]
+    a_now = [leader.accel_mps2] + [p.accel_mps2 for p in plants]
     cmd_thr = [0.0] * n
     cmd_brk = [0.0] * n
+    last_cmd = [0] * n  # step of each vehicle's newest drive-by-wire command
+    # The platoon starts formed: each follower holds the command that keeps it in equilibrium.
+    for i in range(1, n):
+        cmd_thr[i] = plants[i - 1].phi
     k_done = steps
+    speed_q: Callable[[float], float] = sensors.speed_mps
+    accel_q: Callable[[float], float] = sensors.accel_mps2
+    pos_q: Callable[[float], float] = sensors.position_m
+    thr_q: Callable[[float], float] = sensors.throttle_cmd
+    brk_q: Callable[[float], float] = sensors.brake_cmd
+    ad_q: Callable[[float], float] = sensors.a_des_report
+    radar: Callable[[float, float], RadarTrack | None] = sensors.radar_track
+    if ideal:
+        speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
+        radar = _exact_track
     wall0 = time.perf_counter()
     for k in range(rows):
         t = k * dt
         base = k * n
-        X[base] = x_prev[0]
-        V[base] = v_prev[0]
-        A[base] = a_prev[0]
-        M[base] = 3
-        for i in range(1, n):
-            plant = plants[i - 1]
-            ctl = ctls[i - 1]
-            x_i = plant.x_m
-            v_i = plant.v_mps
-            a_i = plant.accel_mps2
-            gap = x_prev[i - 1] - x_i - length
+        scan = k % radar_period == 0
+        bsms: list[tuple[int, bytes]] = []
+        for i in range(n):
             j = base + i
+            x_i, v_i, a_i = x_now[i], v_now[i], a_now[i]
             X[j] = x_i
             V[j] = v_i
             A[j] = a_i
-            G[j] = gap
-            if gap <= 0.0:
-                collision = True
-            table = tables[i]
-            table.poll(t)
-            a_pred = table.fresh_accel(i - 1, t, stale)
-            thr, brk = ctl.step(v_i, a_i, gap, v_prev[i - 1] - v_i, a_pred)
-            up = ctl.upper
-            AD[j] = up.a_des_mps2
-            TH[j] = thr
-            BR[j] = brk
-            M[j] = hold_code if up.holding else (cacc_code if up.mode == "cacc" else acc_code)
-            modes_bsm[i] = "cacc" if up.mode == "cacc" else "acc"
-            if up.mode != modes[i - 1]:
+            core = agents[i]
+            if i > 0:
+                gap = x_now[i - 1] - x_i - length
+                G[j] = gap
+                if gap <= 0.0:
+                    collision = True
+                if scan:
+                    track = radar(gap, v_now[i - 1] - v_i)
+                    core.on_radar(t, [] if track is None else [track])
+            out = core.step(k, speed_q(v_i), accel_q(a_i), pos_q(x_i))
+            if out.bsm is not None:
+                bsms.append((i, out.bsm))
+            if i == 0:
+                M[j] = MODE_CODES["leader"]
+                continue
+            if out.send_command:
+                cmd_thr[i] = thr_q(out.throttle)
+                cmd_brk[i] = brk_q(out.brake_mps2)
+                last_cmd[i] = k
+            elif k - last_cmd[i] > watchdog_steps and k > watchdog_steps:
+                cmd_thr[i], cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
+            AD[j] = ad_q(out.a_des_mps2)
+            TH[j] = cmd_thr[i]
+            BR[j] = cmd_brk[i]
+            M[j] = MODE_CODES[out.mode]
+            if core.mode != modes[i]:
                 events.append(
                     {
                         "t_s": round(t, 4),
                         "vehicle": i,
                         "kind": "mode",
-                        "detail": f"{modes[i - 1]} -> {up.mode}",
+                        "detail": f"{modes[i]} -> {core.mode}",
                     }
                 )
-                modes[i - 1] = up.mode
-            cmd_thr[i] = thr
-            cmd_brk[i] = brk
+                modes[i] = core.mode
         if collision:
             events.append(
                 {"t_s": round(t, 4), "vehicle": -1, "kind": "collision", "detail": "gap <= 0"}
@@ -206,33 +193,23 @@ def run_inproc(
             break
         if k == steps:
             break
-        # Broadcast the BSMs due at this step (state measured at t).
-        if k % bsm_period == 0:
-            t_us = round(t * 1e6)
-            for j in range(n - 1):
-                raw = senders[j].make(
-                    t_us,
-                    x_prev[j],
-                    v_prev[j],
-                    a_prev[j],
-                    AD[base + j],
-                    modes_bsm[j],
-                    BR[base + j] > 0.0,
-                )
-                tables[j + 1].offer(j, raw, t)
+        # Every BSM sent at this step reaches the radio of the vehicles listening to its sender.
+        for sender, raw in bsms:
+            if sender + 1 < n:
+                tables[sender + 1].offer(sender, raw, t)
         if inject is not None:
             for receiver, sender, raw in inject(t):
                 tables[receiver].offer(sender, raw, t)
         leader.step(t, dt)
-        x_prev[0] = leader.x_m
-        v_prev[0] = leader.v_mps
-        a_prev[0] = leader.accel_mps2
+        x_now[0] = leader.x_m
+        v_now[0] = leader.v_mps
+        a_now[0] = leader.accel_mps2
         for i in range(1, n):
             plant = plants[i - 1]
             plant.step(cmd_thr[i], cmd_brk[i], dt)
-            x_prev[i] = plant.x_m
-            v_prev[i] = plant.v_mps
-            a_prev[i] = plant.accel_mps2
+            x_now[i] = plant.x_m
+            v_now[i] = plant.v_mps
+            a_now[i] = plant.accel_mps2
     wall = time.perf_counter() - wall0
     used = (k_done + 1) * n
 
@@ -253,3 +230,46 @@ def run_inproc(
     )
     v2v = v2v_summary(tables[1:])
     return RunResult(config, scenario, trace, collision, events, v2v, wall, k_done)
+
+
+def _exact(x: float) -> float:
+    return x
+
+
+def _exact_track(gap_m: float, range_rate_mps: float) -> RadarTrack:
+    return RadarTrack(gap_m, 0.0, range_rate_mps, TRACK_UPDATED)
+
+
+def make_agent_core(config: SimConfig, vehicle_id: int, pki: Pki) -> AgentCore:
+    """The agent core of vehicle ``vehicle_id`` for this run (the process backend's agents build
+    the same from the same configuration)."""
+    cfg = agent_config(config, vehicle_id)
+    v2 = config.v2v
+    signer = Signer(pki.vehicles[vehicle_id], signing=v2.sign)
+    sender = BsmSender(
+        signer, vehicle_id, config.platoon, vehicle_id, cfg.length_m, cfg.width_m, config.seed
+    )
+    trusted = [ident.cert for ident in pki.vehicles.values()]
+    verifier = Verifier(pki.ca.cert, config.platoon, trusted, check_signatures=v2.sign)
+    chan = ChannelParams(
+        latency_s=v2.latency_ms / 1000.0,
+        jitter_s=v2.jitter_ms / 1000.0,
+        loss=v2.loss,
+        burst_len=v2.burst_len,
+        bsm_hz=v2.bsm_hz,
+    )
+    table = NeighbourTable(verifier, vehicle_id, chan, config.seed)
+    return AgentCore(cfg, sender, table)
+
+
+def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
+    return AgentConfig(
+        vehicle_id=vehicle_id,
+        platoon=config.platoon,
+        predecessor=None if vehicle_id == 0 else vehicle_id - 1,
+        control=config.control,
+        bsm_hz=config.v2v.bsm_hz,
+        stale_after_s=config.v2v.stale_after_s,
+        length_m=config.vehicle.length_m,
+        width_m=config.vehicle.width_m,
+    )

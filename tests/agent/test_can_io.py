@@ -60,8 +60,10 @@ def test_layout_has_the_frames() -> None:
 
 def test_frames_cross_a_real_virtual_bus() -> None:
     codec = Codec()
-    with can.Bus(interface="virtual", channel="platoon-test-1") as a, \
-         can.Bus(interface="virtual", channel="platoon-test-1") as b:
+    with (
+        can.Bus(interface="virtual", channel="platoon-test-1") as a,
+        can.Bus(interface="virtual", channel="platoon-test-1") as b,
+    ):
         a.send(codec.frame(THROTTLE_CMD, {"PCMD": 0.25, "CMD_TYPE": 1, "EN": 1, "COUNT": 7}))
         msg = b.recv(timeout=1.0)
         assert msg is not None and msg.arbitration_id == THROTTLE_CMD

@@ -57,7 +57,11 @@ def simulated_gain(controller: str, h: float, w: float, accel_amp: float = 0.05)
     settle = max(30.0, 3 * period)
     duration = settle + 8 * period
     # Unsigned BSMs: the frequency response does not depend on ECDSA, and it saves 90 % here.
-    cfg = SimConfig(vehicles=2, duration_s=duration, v2v=V2VParams(bsm_hz=100.0, sign=False))
+    # Exact sensors: |Gamma| is a property of the control law; CAN quantisation (0.1 m radar range)
+    # would swamp the small linear-range amplitudes used here.
+    cfg = SimConfig(
+        vehicles=2, duration_s=duration, sensors="ideal", v2v=V2VParams(bsm_hz=100.0, sign=False)
+    )
     up = msgspec.structs.replace(cfg.control.upper, controller=controller, headway_s=h)
     cfg = msgspec.structs.replace(cfg, control=msgspec.structs.replace(cfg.control, upper=up))
     # About 15 m/s with a small amplitude: the loop stays linear (throttle mode, no limits).

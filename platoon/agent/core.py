@@ -1,0 +1,134 @@
+"""The agent's logic, free of I/O: perception, the longitudinal stack, command and BSM timing.
+
+Both the agent process (``platoon.agent.main``, which feeds it from a CAN bus and a Zenoh link)
+and the in-process simulator (which feeds it the same quantised numbers directly) run this
+object; there is no simulator-only copy.
+
+Per control cycle (100 Hz): take the sensors (speed, acceleration, position; radar tracks when a
+scan arrived), pick the in-lane target, run the upper and low-level controllers, and say whether
+this cycle sends the drive-by-wire commands (every 2nd cycle: 50 Hz, the Dataspeed period) and
+a BSM (every 1/bsm_hz).
+
+Perception here is ideal-from-radar (the radar/camera issue replaces it): the nearest track
+whose lateral offset is inside half a lane width on a straight road (the paper's fallback when no
+lane line is visible), its range as the gap (the radar sits at the front bumper) and its range
+rate; between 20 Hz scans the gap is extrapolated with the range rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgspec
+
+from platoon.agent.longitudinal import ControlParams, LongitudinalController
+from platoon.v2v.messages import ControlMode
+from platoon.v2v.neighbours import BsmSender, NeighbourTable
+
+LANE_HALF_WIDTH_M = 1.75  # a 3.5 m lane
+
+
+class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    vehicle_id: int
+    platoon: str = "p1"
+    predecessor: int | None = None  # None: this vehicle leads (follows the scenario's target)
+    control: ControlParams = ControlParams()
+    bsm_hz: float = 10.0
+    stale_after_s: float = 0.5
+    command_period_cycles: int = 2  # 50 Hz at 100 Hz control
+    lane_half_width_m: float = LANE_HALF_WIDTH_M
+    length_m: float = 4.87
+    width_m: float = 1.85
+
+
+@dataclass(slots=True)
+class CycleOutput:
+    throttle: float
+    brake_mps2: float
+    send_command: bool
+    bsm: bytes | None
+    mode: ControlMode | str
+    a_des_mps2: float
+    gap_m: float | None
+
+
+@dataclass(slots=True)
+class RadarTrack:
+    range_m: float
+    angle_deg: float  # positive to the right (ESR convention)
+    range_rate_mps: float
+    status: int
+
+
+def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) -> RadarTrack | None:
+    """Nearest track (longitudinally) with |lateral offset| < half a lane width (eqs. 8-9)."""
+    best: RadarTrack | None = None
+    best_x = math.inf
+    for tr in tracks:
+        if tr.status == 0:
+            continue
+        a = math.radians(tr.angle_deg)
+        x = tr.range_m * math.cos(a)
+        y = tr.range_m * math.sin(a)
+        if abs(y) < lane_half_width_m and x < best_x:
+            best, best_x = tr, x
+    return best
+
+
+class AgentCore:
+    def __init__(self, cfg: AgentConfig, sender: BsmSender, table: NeighbourTable) -> None:
+        self.cfg = cfg
+        self.sender = sender
+        self.table = table
+        self.leader = cfg.predecessor is None
+        self.ctl = LongitudinalController(cfg.control)
+        self._dt = cfg.control.dt_s
+        self._bsm_period = max(1, round(1.0 / (cfg.bsm_hz * self._dt)))
+        self._target: RadarTrack | None = None
+        self._scan_t = 0.0
+        self.mode: str = "leader" if self.leader else self.ctl.upper.mode
+
+    def start_moving(self, v_mps: float, t_s: float) -> None:
+        """The platoon starts formed: controller in equilibrium, the predecessor's BSM 'heard'."""
+        self.ctl.upper.start_moving(v_mps, 0.0)
+        if self.cfg.predecessor is not None:
+            self.table.seed_neighbour(self.cfg.predecessor, t_s - self._dt, 0.0)
+
+    def on_radar(self, t_s: float, tracks: list[RadarTrack]) -> None:
+        self._target = select_in_lane_target(tracks, self.cfg.lane_half_width_m)
+        self._scan_t = t_s
+
+    def step(self, k: int, v_mps: float, a_mps2: float, x_m: float) -> CycleOutput:
+        t = k * self._dt
+        cfg = self.cfg
+        if self.leader:
+            out = CycleOutput(0.0, 0.0, False, None, "leader", a_mps2, None)
+        else:
+            self.table.poll(t)
+            pred = cfg.predecessor
+            assert pred is not None
+            a_pred = self.table.fresh_accel(pred, t, cfg.stale_after_s)
+            tgt = self._target
+            if tgt is None:
+                gap, rr = None, 0.0
+            else:
+                rr = tgt.range_rate_mps
+                gap = tgt.range_m + rr * (t - self._scan_t)
+            thr, brk = self.ctl.step(v_mps, a_mps2, gap, rr, a_pred)
+            up = self.ctl.upper
+            mode = "hold" if up.holding else up.mode
+            self.mode = up.mode
+            send = k % cfg.command_period_cycles == 0
+            out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
+        if k % self._bsm_period == 0:
+            bsm_mode: ControlMode = (
+                "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
+            )
+            out.bsm = self.sender.make(
+                round(t * 1e6), x_m, v_mps, a_mps2, out.a_des_mps2, bsm_mode, out.brake_mps2 > 0.0
+            )
+        return out
+
+    def safe_stop(self, v_mps: float, a_mps2: float) -> tuple[float, float]:
+        return self.ctl.safe_stop(v_mps, a_mps2)
