@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from platoon.errors import ConfigError, InputError, PlatoonError
+from platoon.v2v.zenoh_io import add_zenoh_arguments
 
 
 class _Parser(argparse.ArgumentParser):
@@ -62,7 +63,7 @@ def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
 def build_sim_config(args: argparse.Namespace) -> Any:
     import msgspec
 
-    from platoon.config import SimConfig, load_config, replace
+    from platoon.config import SimConfig, load_config, parse_fault, replace
     from platoon.sim.scenarios import SCENARIOS
 
     cfg = load_config(args.config) if args.config else SimConfig()
@@ -92,6 +93,7 @@ def build_sim_config(args: argparse.Namespace) -> Any:
         ("seed", "seed"),
         ("duration_s", "duration"),
         ("backend", "backend"),
+        ("platoon", "platoon"),
     ):
         if getattr(args, attr) is not None:
             top[key] = getattr(args, attr)
@@ -107,6 +109,15 @@ def build_sim_config(args: argparse.Namespace) -> Any:
         for k in ("latency_ms", "jitter_ms", "loss", "burst_len", "bsm_hz")
         if getattr(args, k) is not None
     }
+    vehicles = args.vehicles if args.vehicles is not None else cfg.vehicles
+    faults = list(cfg.faults) + list(args.fault)
+    blackouts = [f for s in faults if isinstance(f := parse_fault(s, vehicles), tuple)]
+    if faults:
+        top["faults"] = faults
+        v2v["blackouts"] = list(cfg.v2v.blackouts) + blackouts
+    backend = top.get("backend", cfg.backend)
+    if backend == "inproc" and (args.realtime or args.external_agents):
+        raise ConfigError("--realtime and --external-agents need --backend process")
     control = cfg.control
     if upper:
         control = msgspec.structs.replace(
@@ -129,8 +140,31 @@ def sim_parser() -> argparse.ArgumentParser:
     p.add_argument("--headway", type=_finite, metavar="S", help="time headway h (default 0.6 s)")
     p.add_argument("--duration", type=_finite, metavar="S", help="default: the scenario's")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
-    p.add_argument("--backend", choices=["inproc"], help="inproc (the only backend so far)")
+    p.add_argument(
+        "--backend",
+        choices=["process", "inproc"],
+        help="process (default: one agent process per vehicle) or inproc",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace on the wall clock (process backend); default: lockstep",
+    )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="kill-agent:ID@T or v2v-blackout:T0-T1 (repeatable)",
+    )
+    p.add_argument(
+        "--external-agents",
+        action="store_true",
+        help="spawn no agents; wait for N to join (process backend)",
+    )
+    p.add_argument("--platoon", help="platoon name (default p1)")
     add_v2v_arguments(p)
+    add_zenoh_arguments(p)
     p.add_argument("--config", type=Path, metavar="TOML", help="a run configuration file")
     p.add_argument(
         "--out",
@@ -163,13 +197,28 @@ def _human_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run_sim(config: Any, out: Path | None, as_json: bool) -> int:
-    from platoon.sim.inproc import run_inproc
+def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
+    from platoon.config import kills
     from platoon.sim.metrics import summarize
 
     if out is not None and out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
-    result = run_inproc(config)
+    if config.backend == "inproc":
+        from platoon.sim.inproc import run_inproc
+
+        result = run_inproc(config)
+    else:
+        from platoon.sim.process import run_process
+        from platoon.v2v.zenoh_io import options_from_args
+
+        result = run_process(
+            config,
+            options_from_args(args),
+            kills=kills(config),
+            realtime=args.realtime,
+            external_agents=args.external_agents,
+            workdir=None if out is None else out / "agents",
+        )
     summary = summarize(result)
     if out is not None:
         from platoon.sim.artifacts import write_run_folder
@@ -181,7 +230,7 @@ def run_sim(config: Any, out: Path | None, as_json: bool) -> int:
 
 def sim_main(argv: Sequence[str] | None = None) -> int:
     args = sim_parser().parse_args(argv)
-    return _guarded(lambda: run_sim(build_sim_config(args), args.out, args.json))
+    return _guarded(lambda: run_sim(build_sim_config(args), args.out, args.json, args))
 
 
 def compare_main(argv: Sequence[str] | None = None) -> int:

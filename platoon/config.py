@@ -5,6 +5,7 @@ The resolved configuration is written into every run folder as ``config.toml``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -28,6 +29,8 @@ class V2VParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # In-process runs only: skip the ECDSA signatures (not the codec, the channel or the other
     # checks) for large parameter sweeps. Agents always sign.
     sign: bool = True
+    # Radio blackouts (all BSMs lost), [(t0_s, t1_s), ...]; --fault v2v-blackout:T0-T1.
+    blackouts: list[tuple[float, float]] = []
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -36,7 +39,9 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     leader_profile: str | None = None
     duration_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     seed: int = 0
-    backend: Literal["inproc"] = "inproc"
+    backend: Literal["process", "inproc"] = "process"
+    # --fault: "kill-agent:ID@T" (SIGKILL at simulated time T), "v2v-blackout:T0-T1".
+    faults: list[str] = []
     platoon: str = "p1"
     lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
     # In-process runs only: "can" gives the agents exactly what their CAN bus would carry
@@ -46,6 +51,39 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vehicle: VehicleParams = FUSION
     control: ControlParams = ControlParams()
     v2v: V2VParams = V2VParams()
+
+
+@dataclass(frozen=True)
+class KillFault:
+    vehicle: int
+    t_s: float
+
+
+def parse_fault(spec: str, vehicles: int) -> KillFault | tuple[float, float]:
+    """``kill-agent:ID@T`` -> KillFault; ``v2v-blackout:T0-T1`` -> (T0, T1)."""
+    kind, _, arg = spec.partition(":")
+    try:
+        if kind == "kill-agent":
+            vid_s, _, t_s = arg.partition("@")
+            vid, t = int(vid_s), float(t_s)
+            if not 0 <= vid < vehicles or not t >= 0.0:
+                raise ValueError
+            return KillFault(vid, t)
+        if kind == "v2v-blackout":
+            a_s, _, b_s = arg.partition("-")
+            a, b = float(a_s), float(b_s)
+            if not 0.0 <= a < b:
+                raise ValueError
+            return (a, b)
+    except ValueError:
+        pass
+    raise ConfigError(
+        f"--fault {spec!r}: expected kill-agent:ID@T (0 <= ID < {vehicles}) or v2v-blackout:T0-T1"
+    )
+
+
+def kills(config: SimConfig) -> list[KillFault]:
+    return [f for s in config.faults if isinstance(f := parse_fault(s, config.vehicles), KillFault)]
 
 
 def load_config(path: str | Path) -> SimConfig:

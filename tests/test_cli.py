@@ -50,7 +50,7 @@ def test_json_summary_has_the_design_keys() -> None:
         "events",
     ):
         assert key in s
-    assert s["vehicles"] == 3 and s["backend"] == "inproc" and s["sim_s"] == pytest.approx(20.0)
+    assert s["vehicles"] == 3 and s["backend"] == "process" and s["sim_s"] == pytest.approx(20.0)
     assert len(s["followers"]) == 2 and len(s["amplification_l2_accel"]) == 2
     assert set(s["followers"][0]) == {
         "index",
@@ -99,7 +99,15 @@ def test_run_folder_and_overlay(tmp_path: Path) -> None:
         assert p.returncode == 0, p.stderr
         assert "collision: False" in p.stdout
         names = {f.name for f in (tmp_path / c).iterdir()}
-        assert names == {"summary.json", "config.toml", "timeseries.csv.gz", "platoon.png"}
+        assert names == {
+            "summary.json",
+            "config.toml",
+            "timeseries.csv.gz",
+            "platoon.png",
+            "agents",
+        }
+        agents = {f.name for f in (tmp_path / c / "agents").iterdir()}
+        assert {"agent-1.toml", "agent-1.log", "agent-1.json", "certs"} <= agents
     import tomllib
 
     cfg = tomllib.loads((tmp_path / "cacc" / "config.toml").read_text())

@@ -19,6 +19,7 @@ A bus comes from a string, python-can's interface and channel: ``socketcan:can0`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -89,14 +90,77 @@ def quantizer(frame_id: int, signal: str) -> tuple[float, float, float, float]:
     return q.scale, q.offset, q.lo, q.hi
 
 
+@dataclass(frozen=True)
+class _IntelSignal:
+    name: str
+    start: int
+    mask: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    lo: float
+    hi: float
+    integer: bool
+
+
+def _intel_layout(msg: Message) -> tuple[int, list[_IntelSignal]] | None:
+    """The message's signals if all are little-endian (Intel) integers, else None."""
+    sigs = []
+    for s in msg.signals:
+        if s.byte_order != "little_endian" or s.is_float or s.multiplexer_ids:
+            return None
+        lo = s.minimum if s.minimum is not None else -math.inf
+        hi = s.maximum if s.maximum is not None else math.inf
+        integer = float(s.scale).is_integer() and float(s.offset).is_integer()
+        sigs.append(
+            _IntelSignal(
+                s.name,
+                s.start,
+                (1 << s.length) - 1,
+                s.length,
+                s.is_signed,
+                s.scale,
+                s.offset,
+                lo,
+                hi,
+                integer,
+            )
+        )
+    return msg.length, sigs
+
+
 class Codec:
-    """Encode and decode the project's frames (cantools, with values clamped to range)."""
+    """Encode and decode the project's frames, with values clamped to their signals' ranges.
+
+    Little-endian frames (all but the ESR tracks) go through a packer built from the DBC's
+    signal definitions: the same arithmetic as cantools (``round`` to raw, raw * scale + offset)
+    at a fraction of the cost, for the simulator's and the agent's hot paths; the rest through
+    cantools. tests/agent/test_can_io.py holds the two to each other.
+    """
 
     def __init__(self) -> None:
         self._db = layout()
         self._by_id: dict[int, Message] = {m.frame_id: m for m in self._db.messages}
+        self._fast = {
+            fid: lay for fid, m in self._by_id.items() if (lay := _intel_layout(m)) is not None
+        }
 
     def encode(self, frame_id: int, values: dict[str, float]) -> bytes:
+        fast = self._fast.get(frame_id)
+        if fast is not None:
+            length, sigs = fast
+            acc = 0
+            for s in sigs:
+                v = values.get(s.name, 0)
+                v = s.lo if v < s.lo else (s.hi if v > s.hi else v)
+                raw = round((v - s.offset) / s.scale)
+                acc |= (raw & s.mask) << s.start
+            return acc.to_bytes(8, "little")[:length]
+        return self.encode_slow(frame_id, values)
+
+    def encode_slow(self, frame_id: int, values: dict[str, float]) -> bytes:
+        """Through cantools (every frame; the reference for the fast path)."""
         msg = self._by_id[frame_id]
         clamped = {}
         for sig in msg.signals:
@@ -109,6 +173,24 @@ class Codec:
         return bytes(msg.encode(clamped, scaling=True, padding=False, strict=False))
 
     def decode(self, frame_id: int, data: bytes) -> dict[str, Any] | None:
+        fast = self._fast.get(frame_id)
+        if fast is not None:
+            length, sigs = fast
+            if len(data) < length:
+                return None
+            acc = int.from_bytes(data[:length], "little")
+            out: dict[str, Any] = {}
+            for s in sigs:
+                raw = (acc >> s.start) & s.mask
+                if s.signed and raw >> (s.length - 1):
+                    raw -= 1 << s.length
+                out[s.name] = (
+                    int(raw * s.scale + s.offset) if s.integer else raw * s.scale + s.offset
+                )
+            return out
+        return self.decode_slow(frame_id, data)
+
+    def decode_slow(self, frame_id: int, data: bytes) -> dict[str, Any] | None:
         msg = self._by_id.get(frame_id)
         if msg is None or len(data) < msg.length:
             return None

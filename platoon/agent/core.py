@@ -99,8 +99,19 @@ class AgentCore:
         self._target = select_in_lane_target(tracks, self.cfg.lane_half_width_m)
         self._scan_t = t_s
 
-    def step(self, k: int, v_mps: float, a_mps2: float, x_m: float) -> CycleOutput:
-        t = k * self._dt
+    def step(
+        self,
+        k: int,
+        v_mps: float,
+        a_mps2: float,
+        x_m: float,
+        t_s: float | None = None,
+        predecessor_present: bool = True,
+    ) -> CycleOutput:
+        """Control cycle k at time t_s (default k dt: simulated time). ``predecessor_present``:
+        False once the predecessor's liveliness token is gone (its BSMs are then stale at once).
+        """
+        t = k * self._dt if t_s is None else t_s
         cfg = self.cfg
         if self.leader:
             out = CycleOutput(0.0, 0.0, False, None, "leader", a_mps2, None)
@@ -108,7 +119,9 @@ class AgentCore:
             self.table.poll(t)
             pred = cfg.predecessor
             assert pred is not None
-            a_pred = self.table.fresh_accel(pred, t, cfg.stale_after_s)
+            a_pred = (
+                self.table.fresh_accel(pred, t, cfg.stale_after_s) if predecessor_present else None
+            )
             tgt = self._target
             if tgt is None:
                 gap, rr = None, 0.0
@@ -129,6 +142,10 @@ class AgentCore:
                 round(t * 1e6), x_m, v_mps, a_mps2, out.a_des_mps2, bsm_mode, out.brake_mps2 > 0.0
             )
         return out
+
+    @property
+    def bsm_period_cycles(self) -> int:
+        return self._bsm_period
 
     def safe_stop(self, v_mps: float, a_mps2: float) -> tuple[float, float]:
         return self.ctl.safe_stop(v_mps, a_mps2)

@@ -11,8 +11,8 @@ import numpy as np
 
 from platoon.config import to_toml
 from platoon.errors import InputError
-from platoon.sim.inproc import RunResult, Trace
 from platoon.sim.metrics import spacing_errors_m
+from platoon.sim.trace import RunResult, Trace
 
 TIMESERIES = "timeseries.csv.gz"
 COLUMNS = [

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from platoon.agent.spacing import TIME_GAP_MIN_SPEED_MPS
-from platoon.sim.inproc import RunResult, Trace
+from platoon.sim.trace import RunResult, Trace
 
 STRING_STABLE_TOL = 1e-3
 
@@ -94,8 +94,8 @@ def summarize(result: RunResult) -> dict[str, Any]:
             "wall_s": wall,
             "realtime_factor": sim_s / wall if wall > 0 else None,
             "vehicle_steps_per_s": (result.steps + 1) * n / wall if wall > 0 else None,
-            "deadline_miss_ratio": None,  # lockstep: no deadlines
-            "loop_jitter_ms_p99": None,
+            "deadline_miss_ratio": result.timing.get("deadline_miss_ratio"),  # None: lockstep
+            "loop_jitter_ms_p99": result.timing.get("loop_jitter_ms_p99"),
         },
         "events": result.events,
         "scenario_events": dict(result.scenario.events),

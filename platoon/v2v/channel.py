@@ -13,6 +13,7 @@ outsider neither consumes the link's random numbers nor changes what happens to 
   two-state chain over slots (all lost in Bad, none in Good) with P(Bad->Good) = r = 1/burst_len
   and P(Good->Bad) = p = loss r / (1 - loss): stationary loss p/(p + r) = loss, mean burst 1/r
   (facts.md, V2V);
+- blackouts: every message generated inside one of the windows is lost;
 - optionally a delivery ratio that falls with distance: PDR(d) = 1 / (1 + (d / range_m)^4)
   on top of the above (a logistic-like fall-off; half the messages get through at ``range_m``).
 """
@@ -47,6 +48,7 @@ def link_key(seed: int, sender: int, receiver: int) -> int:
 class LinkChannel(Generic[T]):
     __slots__ = (
         "_bad",
+        "_blackouts",
         "_jitter",
         "_key",
         "_last_due",
@@ -76,6 +78,7 @@ class LinkChannel(Generic[T]):
         bsm_hz: float = 10.0,
         reorder: bool = False,
         range_m: float | None = None,
+        blackouts: tuple[tuple[float, float], ...] = (),
     ) -> None:
         if not 0.0 <= loss <= 1.0:
             raise ValueError("loss must be within [0, 1]")
@@ -84,6 +87,7 @@ class LinkChannel(Generic[T]):
         self._loss = loss
         self._reorder = reorder
         self._range = range_m
+        self._blackouts = blackouts
         self._slot_hz = bsm_hz
         if burst_len > 1.0 and 0.0 < loss < 1.0:
             self._r_bg = 1.0 / burst_len
@@ -142,7 +146,7 @@ class LinkChannel(Generic[T]):
         brought it (wall time); the emulated delivery is never earlier than that."""
         self.sent += 1
         slot = round(t_send_s * self._slot_hz)
-        if self._dropped(slot, distance_m):
+        if self._dropped(slot, distance_m) or any(a <= t_send_s < b for a, b in self._blackouts):
             self.lost += 1
             return
         delay = self._latency
@@ -161,13 +165,16 @@ class LinkChannel(Generic[T]):
         bisect.insort(self._queue, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
 
     def deliver(self, t_s: float) -> list[T]:
-        """Everything due by t_s, in delivery order."""
+        """Everything due by t_s, in delivery order. A message is never heard at the instant it
+        was generated (a control step cannot use its own step's broadcast): with zero latency it
+        arrives at the next step, in every backend alike."""
         q = self._queue
-        if not q or q[0][0] > t_s + 1e-9:  # due times are float sums: "now" is now
-            return []
+        eps = 1e-9  # due times are float sums: "now" is now
         n = 0
-        while n < len(q) and q[n][0] <= t_s + 1e-9:
+        while n < len(q) and q[n][0] <= t_s + eps and q[n][2] < t_s - eps:
             n += 1
+        if n == 0:
+            return []
         out = [m for _, _, _, m in q[:n]]
         self.latencies_s.extend(due - sent for due, _, sent, _ in q[:n])
         del q[:n]

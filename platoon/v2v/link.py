@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable
 
 import msgspec
@@ -52,6 +53,8 @@ class V2VLink:
         self.vehicle_id = vehicle_id
         self.published = 0
         self.received_raw = 0
+        # Generation times seen per sender (the last 64), for lockstep pacing.
+        self._seen_gen_us: dict[int, deque[int]] = {}
         self._members: set[int] = set()
         self._lock = threading.Lock()
         self._publisher = session.declare_publisher(
@@ -84,7 +87,9 @@ class V2VLink:
         arrival = self._clock()
         t_send = arrival  # for garbage: the verifier will count it when it is delivered
         with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
-            t_send = ENVELOPE_DECODER.decode(raw).generation_time_us * 1e-6
+            gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
+            t_send = gen_us * 1e-6
+            self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)
         self._table.inbox.append((sender_id, raw, t_send, None if self._lockstep else arrival))
 
     # -- the loop's side ------------------------------------------------------------------
@@ -99,6 +104,12 @@ class V2VLink:
             self._on_bsm(vid, sample)
 
         return on_sample
+
+    def has_seen(self, sender_id: int, generation_us: int) -> bool:
+        """Whether a message with exactly this generation time arrived from ``sender_id``
+        (unverified: for lockstep pacing only, never for control)."""
+        seen = self._seen_gen_us.get(sender_id)
+        return seen is not None and generation_us in seen
 
     def publish(self, raw: bytes) -> None:
         self._publisher.put(raw)

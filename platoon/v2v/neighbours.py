@@ -27,6 +27,7 @@ class ChannelParams:
     burst_len: float = 1.0
     bsm_hz: float = 10.0
     range_m: float | None = None
+    blackouts: tuple[tuple[float, float], ...] = ()
 
 
 class BsmSender:
@@ -107,7 +108,7 @@ class NeighbourTable:
             ch = LinkChannel(
                 latency_s=p.latency_s, jitter_s=p.jitter_s, loss=p.loss, burst_len=p.burst_len,
                 seed=(self._seed, sender_id, self.receiver_id), bsm_hz=p.bsm_hz,
-                range_m=p.range_m,
+                range_m=p.range_m, blackouts=p.blackouts,
             )  # fmt: skip
             self._channels[sender_id] = ch
         return ch
@@ -125,9 +126,17 @@ class NeighbourTable:
     def poll(self, now_s: float) -> None:
         """Deliver what the emulated radio has due, verify it, keep the newest per sender."""
         inbox = self.inbox
+        later = []
         while inbox:
-            sender_id, raw, t_send, t_arrival = inbox.popleft()
+            item = inbox.popleft()
+            if item[2] >= now_s - 1e-9:
+                # Generated at this very step (a peer ran ahead of us within the tick): it enters
+                # the radio at the next poll, as in the in-process backend.
+                later.append(item)
+                continue
+            sender_id, raw, t_send, t_arrival = item
             self.channel(sender_id).send(t_send, raw, None, t_arrival)
+        inbox.extendleft(reversed(later))
         now_us = round(now_s * 1e6)
         accept = self.verifier.accept
         for sender_id, ch in self._channels.items():
@@ -186,4 +195,5 @@ def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
         "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
         "rejected": sum(rejected.values()),
         "rejected_by_reason": {k: n for k, n in rejected.items() if n},
+        "lockstep_bsm_waits_timed_out": 0,  # the process backend counts its waits here
     }

@@ -47,6 +47,24 @@ def test_quantize_equals_a_trip_through_the_codec(case, u: float) -> None:  # ty
     assert decoded[signal] == quantize(frame_id, signal, value)
 
 
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_fast_codec_equals_cantools(data) -> None:  # type: ignore[no-untyped-def]
+    """Every little-endian frame: the fast packer's bytes and values are cantools' own."""
+    codec = Codec()
+    fid = data.draw(st.sampled_from(sorted(codec._fast)))  # type: ignore[attr-defined]
+    msg = layout().get_message_by_frame_id(fid)
+    values = {}
+    for sig in msg.signals:
+        lo = sig.minimum if sig.minimum is not None else -1e6
+        hi = sig.maximum if sig.maximum is not None else 1e6
+        values[sig.name] = data.draw(st.floats(lo - abs(lo) * 0.1 - 1, hi + abs(hi) * 0.1 + 1))
+    fast = codec.encode(fid, values)
+    slow = codec.encode_slow(fid, values)
+    assert fast == slow
+    assert codec.decode(fid, fast) == codec.decode_slow(fid, slow)
+
+
 def test_layout_has_the_frames() -> None:
     db = layout()
     ids = {m.frame_id for m in db.messages}

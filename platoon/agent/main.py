@@ -1,0 +1,420 @@
+"""``platoon-agent --id ID``: one vehicle's agent process.
+
+It sees the world only through its CAN bus (``--can IFACE:CHANNEL``: ``socketcan:can0`` in a
+car, ``platoon-sim:<platoon>/<id>`` in the simulator) and V2V over Zenoh. Each 100 Hz cycle it
+decodes the car's frames, runs :class:`~platoon.agent.core.AgentCore`, sends the drive-by-wire
+commands (50 Hz, incrementing COUNT), its BSM (10 Hz) and its telemetry ``state`` (20 Hz), and
+a heartbeat frame that closes the cycle.
+
+Clocks: ``--lockstep`` follows the simulator's clock frame (one cycle per tick, deterministic);
+otherwise a fixed-rate loop with absolute deadlines on the monotonic clock, jitter and overruns
+measured. On SIGTERM, SIGINT or an error it leaves a safe state (throttle released, controlled
+braking, then the hold at standstill) before the bus closes, and writes its report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import msgspec
+import zenoh
+
+from platoon.agent import can_io
+from platoon.agent.can_io import Codec
+from platoon.agent.core import AgentConfig, AgentCore, RadarTrack
+from platoon.config import V2VParams
+from platoon.errors import ConfigError, InputError
+from platoon.v2v.link import V2VLink
+from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
+from platoon.v2v.security import Signer, Verifier, load_ca, load_identity
+from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
+
+READY_TICK = 0xFFFF_FFFF
+TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
+SAFE_STOP_DECEL_MPS2 = 3.0
+LOCKSTEP_BSM_WAIT_S = 1.0
+
+
+class AgentRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    agent: AgentConfig
+    v2v: V2VParams = V2VParams()
+    seed: int = 0
+
+
+def state_key(platoon: str, vid: int) -> str:
+    return f"platoon/{platoon}/veh/{vid}/state"
+
+
+@dataclass
+class Sensors:
+    v_mps: float = 0.0
+    a_mps2: float = 0.0
+    x_m: float = 0.0
+    tracks: dict[int, RadarTrack] = field(default_factory=dict)
+    scan: bool = False
+
+
+def decode_into(codec: Codec, msg: can.Message, s: Sensors) -> int | None:
+    """Fold one frame into the sensor state; returns the tick for a SimClock frame."""
+    fid = msg.arbitration_id
+    d = codec.decode(fid, bytes(msg.data))
+    if d is None:
+        return None
+    if fid == can_io.STEERING_REPORT:
+        s.v_mps = d["SPEED"] / can_io.KMH_PER_MPS
+    elif fid == can_io.ACCEL:
+        s.a_mps2 = d["ACCEL_X"]
+    elif fid == can_io.GNSS:
+        s.x_m = d["POS_X"]
+    elif can_io.RADAR_FIRST <= fid < can_io.RADAR_FIRST + can_io.RADAR_TRACKS:
+        s.tracks[fid] = RadarTrack(
+            d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"])
+        )
+        s.scan = True
+    elif fid == can_io.SIM_CLOCK:
+        return int(d["TICK"])
+    return None
+
+
+class Agent:
+    def __init__(
+        self,
+        run: AgentRunConfig,
+        certs: Path,
+        bus: can.BusABC,
+        session: zenoh.Session,
+        lockstep: bool,
+    ) -> None:
+        cfg = run.agent
+        self.cfg = cfg
+        self.run = run
+        self.bus = bus
+        self.lockstep = lockstep
+        self.codec = Codec()
+        ident = load_identity(certs, f"veh-{cfg.vehicle_id}")
+        ca = load_ca(certs)
+        trusted = [
+            load_identity(certs, p.stem).cert
+            for p in sorted(certs.glob("veh-*.pem"))
+            if (certs / f"{p.stem}.key").exists()
+        ] or [ident.cert]
+        v2 = run.v2v
+        verifier = Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign)
+        chan = ChannelParams(
+            latency_s=v2.latency_ms / 1000.0,
+            jitter_s=v2.jitter_ms / 1000.0,
+            loss=v2.loss,
+            burst_len=v2.burst_len,
+            bsm_hz=v2.bsm_hz,
+            blackouts=tuple((float(a), float(b)) for a, b in v2.blackouts),
+        )
+        table = NeighbourTable(verifier, cfg.vehicle_id, chan, run.seed)
+        sender = BsmSender(
+            Signer(ident, signing=v2.sign),
+            cfg.vehicle_id,
+            cfg.platoon,
+            cfg.vehicle_id,
+            cfg.length_m,
+            cfg.width_m,
+            run.seed,
+        )
+        self.core = AgentCore(cfg, sender, table)
+        self.clock_s = 0.0
+        self.link = V2VLink(
+            session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s, lockstep=lockstep
+        )
+        if cfg.predecessor is not None:
+            self.link.listen_to([cfg.predecessor])
+        self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
+        self.sensors = Sensors()
+        self.count = 0
+        self.hb = 0
+        self.stop = threading.Event()
+        self.bsm_waits_timed_out = 0
+        self.cycles = 0
+        self.jitter_ms: list[float] = []
+        self.overruns = 0
+        self.last_out: Any = None
+
+    # -- frames out ---------------------------------------------------------------------------
+    def send_commands(self, throttle: float, brake: float) -> None:
+        self.count = (self.count + 1) & 0xFF
+        c = self.codec
+        self.bus.send(
+            c.frame(
+                can_io.THROTTLE_CMD, {"PCMD": throttle, "CMD_TYPE": 1, "EN": 1, "COUNT": self.count}
+            )
+        )
+        self.bus.send(
+            c.frame(can_io.BRAKE_CMD, {"PCMD": brake, "CMD_TYPE": 6, "EN": 1, "COUNT": self.count})
+        )
+
+    def heartbeat(self, tick: int, mode: str, a_des: float) -> None:
+        self.hb = (self.hb + 1) & 0xFF
+        self.bus.send(
+            self.codec.frame(
+                can_io.HEARTBEAT,
+                {
+                    "COUNTER": self.hb,
+                    "MODE": can_io.MODE_CODES.get(mode, 4),
+                    "TICK": tick,
+                    "A_DES": a_des,
+                },
+            )
+        )
+
+    def telemetry(self, t: float, out: Any) -> None:
+        gap = out.gap_m
+        self.state_pub.put(
+            json.dumps(
+                {
+                    "t_s": t,
+                    "vehicle": self.cfg.vehicle_id,
+                    "v_mps": self.sensors.v_mps,
+                    "a_mps2": self.sensors.a_mps2,
+                    "x_m": self.sensors.x_m,
+                    "a_des_mps2": out.a_des_mps2,
+                    "gap_m": None if gap is None or not math.isfinite(gap) else gap,
+                    "mode": out.mode,
+                    "throttle": out.throttle,
+                    "brake_mps2": out.brake_mps2,
+                    "members": sorted(self.link.members()),
+                }
+            ).encode()
+        )
+
+    # -- one cycle ----------------------------------------------------------------------------
+    def cycle(self, k: int, t: float) -> None:
+        s = self.sensors
+        self.clock_s = t
+        if s.scan:
+            self.core.on_radar(t, list(s.tracks.values()))
+            s.tracks.clear()
+            s.scan = False
+        pred = self.cfg.predecessor
+        present = pred is None or pred in self.link.members()
+        if self.lockstep and pred is not None and present:
+            self._await_bsm(k, pred)
+            present = pred in self.link.members()
+        out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
+        if out.bsm is not None:
+            self.link.publish(out.bsm)
+        if out.send_command and not self.core.leader:
+            self.send_commands(out.throttle, out.brake_mps2)
+        self.heartbeat(k, str(out.mode), out.a_des_mps2)
+        if k % TELEMETRY_PERIOD_CYCLES == 0:
+            self.telemetry(t, out)
+        self.last_out = out
+        self.cycles += 1
+
+    def _await_bsm(self, k: int, pred: int) -> None:
+        """Lockstep: the predecessor's BSM of its last BSM cycle before k must have arrived
+        (it is on the wire before that agent's heartbeat, but on another path)."""
+        period = self.core.bsm_period_cycles
+        k_bsm = ((k - 1) // period) * period
+        if k_bsm < 0:
+            return
+        want_us = round(k_bsm * self.cfg.control.dt_s * 1e6)
+        deadline = time.monotonic() + LOCKSTEP_BSM_WAIT_S
+        while not self.link.has_seen(pred, want_us):
+            if pred not in self.link.members() or time.monotonic() > deadline:
+                self.bsm_waits_timed_out += 1
+                return
+            time.sleep(0.0001)
+
+    # -- loops --------------------------------------------------------------------------------
+    def run_lockstep(self) -> None:
+        pred = self.cfg.predecessor
+        # Ready once the predecessor is present; say so until the first tick arrives.
+        deadline = time.monotonic() + 30.0
+        while pred is not None and pred not in self.link.members():
+            if self.stop.is_set() or time.monotonic() > deadline:
+                return
+            time.sleep(0.005)
+        next_ready = 0.0
+        started = False
+        while not self.stop.is_set():
+            if not started and time.monotonic() >= next_ready:
+                self.heartbeat(READY_TICK, "leader" if self.core.leader else "cacc", 0.0)
+                next_ready = time.monotonic() + 0.2
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            tick = decode_into(self.codec, msg, self.sensors)
+            if tick is None:
+                continue
+            if not started:
+                started = True
+                self.core.start_moving(self.sensors.v_mps, tick * self.cfg.control.dt_s)
+            self.cycle(tick, tick * self.cfg.control.dt_s)
+
+    def run_realtime(self) -> None:
+        dt = self.cfg.control.dt_s
+        period_ns = round(dt * 1e9)
+        next_ns = time.monotonic_ns()
+        k = 0
+        self.core.start_moving(0.0, time.time())
+        while not self.stop.is_set():
+            while True:
+                msg = self.bus.recv(timeout=0.0)
+                if msg is None:
+                    break
+                decode_into(self.codec, msg, self.sensors)
+            self.cycle(k, time.time())
+            k += 1
+            next_ns += period_ns
+            now = time.monotonic_ns()
+            if now > next_ns:
+                self.overruns += 1
+                next_ns = now  # do not try to catch up a burst of missed cycles
+                continue
+            time.sleep((next_ns - now) / 1e9)
+            self.jitter_ms.append((time.monotonic_ns() - next_ns) / 1e6)
+
+    def safe_exit(self) -> None:
+        """Throttle released, controlled braking, for 0.5 s of commands, then the bus closes."""
+        s = self.sensors
+        if self.core.leader:
+            return
+        for _ in range(5):
+            thr, brk = self.core.safe_stop(s.v_mps, s.a_mps2)
+            self.send_commands(thr, max(brk, SAFE_STOP_DECEL_MPS2 if s.v_mps > 0.1 else brk))
+            self.heartbeat(READY_TICK - 1, "safe-stop", -SAFE_STOP_DECEL_MPS2)
+            time.sleep(0.01)
+
+    def report(self) -> dict[str, Any]:
+        import numpy as np
+
+        j = np.asarray(self.jitter_ms)
+        stats = self.core.table.stats()
+        return {
+            "vehicle": self.cfg.vehicle_id,
+            "cycles": self.cycles,
+            "bsm_published": self.link.published,
+            "bsm_received_raw": self.link.received_raw,
+            "lockstep_bsm_waits_timed_out": self.bsm_waits_timed_out,
+            "v2v": {k: v for k, v in stats.items() if k != "latencies_s"},
+            "latencies_s": stats["latencies_s"],
+            "deadline_misses": self.overruns,
+            "loop_jitter_ms_p99": float(np.percentile(j, 99)) if j.size else None,
+        }
+
+
+def agent_parser() -> argparse.ArgumentParser:
+    from platoon.cli import _Parser
+
+    p = _Parser(prog="platoon-agent", description="One vehicle's CACC agent.")
+    p.add_argument("--id", type=int, required=True, help="vehicle id (0 leads)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        required=True,
+        metavar="TOML",
+        help="agent configuration (the simulator writes one per vehicle)",
+    )
+    p.add_argument(
+        "--certs",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="platoon-keys output: ca.pem and this vehicle's veh-<id>.pem/.key",
+    )
+    p.add_argument(
+        "--can",
+        default=None,
+        metavar="IFACE:CHANNEL",
+        help="socketcan:can0 in a car; default platoon-sim:<platoon>/<id>",
+    )
+    p.add_argument("--platoon", default=None, help="platoon name (default: the config's)")
+    p.add_argument("--lockstep", action="store_true", help="follow the simulator's clock frames")
+    p.add_argument("--report", type=Path, default=None, help="write a JSON report on exit")
+    add_zenoh_arguments(p)
+    return p
+
+
+def load_run_config(path: Path, vehicle_id: int) -> AgentRunConfig:
+    try:
+        run = msgspec.toml.decode(path.read_bytes(), type=AgentRunConfig)
+    except OSError as exc:
+        raise InputError(f"agent config {path}: cannot read it ({exc.strerror})") from None
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"agent config {path}: {exc}") from None
+    if run.agent.vehicle_id != vehicle_id:
+        raise ConfigError(
+            f"agent config {path} is for vehicle {run.agent.vehicle_id}, not {vehicle_id}"
+        )
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = agent_parser().parse_args(argv)
+    from platoon.cli import _guarded
+
+    return _guarded(lambda: run_agent(args))
+
+
+def run_agent(args: argparse.Namespace) -> int:
+    run = load_run_config(args.config, args.id)
+    if args.platoon is not None and args.platoon != run.agent.platoon:
+        run = msgspec.structs.replace(
+            run, agent=msgspec.structs.replace(run.agent, platoon=args.platoon)
+        )
+    spec = args.can or f"platoon-sim:{run.agent.platoon}/{args.id}"
+    iface, _ = can_io.parse_can_spec(spec)
+    zopts = ZenohOptions(
+        mode=args.zenoh_mode,
+        connect=list(args.zenoh_connect),
+        listen=list(args.zenoh_listen),
+        config_file=args.zenoh_config,
+    )
+    session = open_session(zopts)
+    bus_kwargs: dict[str, Any] = {}
+    if iface == "platoon-sim":
+        bus_kwargs["session"] = session  # the simulator's transport rides on the V2V session
+    try:
+        bus = can_io.open_bus(spec, **bus_kwargs)
+    except Exception:
+        session.close()  # type: ignore[no-untyped-call]
+        raise
+    agent: Agent | None = None
+    code = 0
+    try:
+        agent = Agent(run, args.certs, bus, session, args.lockstep)
+        a = agent
+        signal.signal(signal.SIGTERM, lambda *_: a.stop.set())
+        signal.signal(signal.SIGINT, lambda *_: a.stop.set())
+        if args.lockstep:
+            agent.run_lockstep()
+        else:
+            agent.run_realtime()
+    except (ConfigError, InputError):
+        raise
+    except Exception:
+        traceback.print_exc(file=sys.stderr)  # a bug, not bad input: the trace helps
+        code = 1
+    finally:
+        if agent is not None:
+            try:
+                agent.safe_exit()
+            finally:
+                if args.report is not None:
+                    args.report.write_text(json.dumps(agent.report()))
+                agent.link.close()
+        bus.shutdown()
+        session.close()  # type: ignore[no-untyped-call]
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,116 @@
+"""The simulator's CAN transport: a python-can interface that carries a vehicle's frames over Zenoh.
+
+Registered through the ``can.interface`` entry point as ``platoon-sim``, so an agent opens it
+like any other bus::
+
+    can.Bus(interface="platoon-sim", channel="p1/3", connect="tcp/127.0.0.1:7447")
+
+and cannot tell it from a car's. Frames from the simulated car to the agent travel under
+``platoon/<p>/sim/veh/<id>/can/rx``, the agent's frames under ``.../can/tx``. Each direction
+batches one control cycle's frames into one Zenoh message (msgpack list of
+``[arbitration_id, data]``): the simulator sends a tick's frames at once, and the bus flushes
+what the agent sent when the agent's per-cycle heartbeat frame (0x0F0) goes out, or when 64
+frames are waiting. The subscriber callback only hands frames to a queue.
+"""
+
+from __future__ import annotations
+
+import queue
+from typing import Any
+
+import can
+import msgspec
+import zenoh
+
+from platoon.agent.can_io import HEARTBEAT
+from platoon.v2v.zenoh_io import ZenohOptions, open_session
+
+BATCH_ENCODER = msgspec.msgpack.Encoder()
+BATCH_DECODER = msgspec.msgpack.Decoder(list[tuple[int, bytes]])
+MAX_BATCH = 64
+
+
+def can_key(platoon: str, vehicle_id: int | str, direction: str) -> str:
+    return f"platoon/{platoon}/sim/veh/{vehicle_id}/can/{direction}"
+
+
+def parse_channel(channel: object) -> tuple[str, int]:
+    text = str(channel)
+    platoon, sep, vid = text.rpartition("/")
+    if not sep or not platoon or not vid.isdigit():
+        raise ValueError(f"platoon-sim channel must be <platoon>/<vehicle id>, got {text!r}")
+    return platoon, int(vid)
+
+
+class SimCanBus(can.BusABC):
+    """python-can bus over the simulator's Zenoh network (interface name ``platoon-sim``)."""
+
+    def __init__(
+        self,
+        channel: Any,
+        can_filters: Any = None,
+        connect: str | list[str] | None = None,
+        listen: str | list[str] | None = None,
+        session: zenoh.Session | None = None,
+        **kwargs: Any,
+    ) -> None:
+        """``connect``/``listen``: Zenoh endpoints for a session of the bus's own; or ``session``,
+        an open session to share (a process that already talks Zenoh saves a second runtime)."""
+        self.platoon, self.vehicle_id = parse_channel(channel)
+        connects = [connect] if isinstance(connect, str) else list(connect or [])
+        listens = [listen] if isinstance(listen, str) else list(listen or [])
+        self._own_session = session is None
+        self._session = session or open_session(ZenohOptions(connect=connects, listen=listens))
+        self._rx: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._tx: list[tuple[int, bytes]] = []
+        self._pub = self._session.declare_publisher(
+            can_key(self.platoon, self.vehicle_id, "tx"),
+            congestion_control=zenoh.CongestionControl.BLOCK,  # a CAN frame is never dropped
+            express=True,  # one batch per cycle: send it now
+        )
+        self._sub = self._session.declare_subscriber(
+            can_key(self.platoon, self.vehicle_id, "rx"), self._on_batch
+        )
+        self.channel_info = f"platoon-sim {self.platoon}/{self.vehicle_id}"
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    def _on_batch(self, sample: Any) -> None:
+        try:
+            frames = BATCH_DECODER.decode(sample.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return
+        put = self._rx.put
+        for arb_id, data in frames:
+            put(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._tx.append((msg.arbitration_id, bytes(msg.data)))
+        if msg.arbitration_id == HEARTBEAT or len(self._tx) >= MAX_BATCH:
+            self.flush_tx_buffer()
+
+    def flush_tx_buffer(self) -> None:
+        if self._tx:
+            self._pub.put(BATCH_ENCODER.encode(self._tx))
+            self._tx = []
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            if timeout is None:
+                return self._rx.get(), False
+            if timeout <= 0:
+                return self._rx.get_nowait(), False
+            return self._rx.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        try:
+            self.flush_tx_buffer()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]
+            self._pub.undeclare()  # type: ignore[no-untyped-call]
+        finally:
+            if self._own_session:
+                self._session.close()  # type: ignore[no-untyped-call]
+            super().shutdown()

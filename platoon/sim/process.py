@@ -1,0 +1,411 @@
+"""The process backend: one ``platoon-agent`` OS process per vehicle, everything over Zenoh.
+
+The runner embeds a Zenoh peer on loopback (no router to start), writes the platoon's keys and
+one agent configuration per vehicle, spawns the agents (or, with ``--external-agents``, waits
+for them to join), and then owns the world: each tick it puts every car's sensor frames on that
+car's CAN transport (``platoon.sim.can_transport``), takes the drive-by-wire commands back, and
+steps the plants (``platoon.sim.world``, the physics the in-process backend steps too).
+
+Lockstep: a tick ends when every live agent's heartbeat for it has arrived; simulated time then
+advances, so the run is deterministic and faster than real time. ``--realtime``: the world
+ticks on the wall clock with absolute deadlines and the agents run their own fixed-rate loops.
+Faults: ``kill-agent:ID@T`` sends SIGKILL to that agent at simulated time T (its car's
+drive-by-wire watchdog then brakes it to a stop); v2v blackouts are applied by every receiver.
+Agents' stdout/stderr and JSON reports stay in the run's work folder, readable if a run dies.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from platoon.agent import can_io
+from platoon.agent.can_io import Codec
+from platoon.agent.main import READY_TICK, AgentRunConfig
+from platoon.config import KillFault, SimConfig
+from platoon.errors import PlatoonError
+from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, can_key
+from platoon.sim.scenarios import make_scenario
+from platoon.sim.trace import RunResult
+from platoon.sim.world import World, agent_config
+from platoon.v2v.security import make_platoon_pki, write_pki
+from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
+
+READY_TIMEOUT_S = 60.0
+TICK_TIMEOUT_S = 10.0
+
+
+class AgentError(PlatoonError):
+    """An agent did not start or stopped answering."""
+
+
+class _Inbox:
+    """Frames from the agents, per vehicle (callbacks only append)."""
+
+    def __init__(self, n: int) -> None:
+        self.frames: list[deque[tuple[int, bytes]]] = [deque() for _ in range(n)]
+        self.event = threading.Event()
+
+    def on_batch(self, sample: Any) -> None:
+        key = str(sample.key_expr).split("/")
+        try:
+            vid = int(key[4])
+            frames = BATCH_DECODER.decode(sample.payload.to_bytes())
+        except (ValueError, IndexError, msgspec.DecodeError, msgspec.ValidationError):
+            return
+        if 0 <= vid < len(self.frames):
+            self.frames[vid].extend(frames)
+            self.event.set()
+
+
+def run_process(
+    config: SimConfig,
+    zenoh_opts: ZenohOptions | None = None,
+    kills: list[KillFault] | None = None,
+    realtime: bool = False,
+    external_agents: bool = False,
+    workdir: Path | None = None,
+) -> RunResult:
+    dt = config.control.dt_s
+    scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
+    world = World(config, scenario)
+    n = world.n
+    work = Path(workdir or tempfile.mkdtemp(prefix="platoon-run-"))
+    work.mkdir(parents=True, exist_ok=True)
+    certs = work / "certs"
+    write_pki(certs, make_platoon_pki(config.platoon, list(range(n))))
+    cfg_paths = []
+    for i in range(n):
+        run = AgentRunConfig(agent=agent_config(config, i), v2v=config.v2v, seed=config.seed)
+        p = work / f"agent-{i}.toml"
+        p.write_bytes(msgspec.toml.encode(_drop_none(msgspec.to_builtins(run))))
+        cfg_paths.append(p)
+    opts = zenoh_opts or ZenohOptions()
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = open_session(
+        ZenohOptions(
+            mode="peer",
+            connect=opts.connect,
+            listen=[endpoint, *opts.listen],
+            config_file=opts.config_file,
+        )
+    )
+    inbox = _Inbox(n)
+    sub = session.declare_subscriber(can_key(config.platoon, "*", "tx"), inbox.on_batch)
+    pubs = [
+        session.declare_publisher(
+            can_key(config.platoon, i, "rx"),
+            express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        for i in range(n)
+    ]
+    procs: dict[int, subprocess.Popen[bytes]] = {}
+    logs = []
+    try:
+        if external_agents:
+            for i in range(n):
+                sys.stderr.write(
+                    f"waiting for: platoon-agent --id {i} --config {cfg_paths[i]} --certs {certs}"
+                    f"{'' if realtime else ' --lockstep'} --zenoh-connect {endpoint}\n"
+                )
+        else:
+            for i in range(n):
+                log = open(work / f"agent-{i}.log", "wb")  # noqa: SIM115 - closed in finally
+                logs.append(log)
+                argv = [
+                    sys.executable,
+                    "-m",
+                    "platoon.agent.main",
+                    "--id",
+                    str(i),
+                    "--config",
+                    str(cfg_paths[i]),
+                    "--certs",
+                    str(certs),
+                    "--zenoh-connect",
+                    endpoint,
+                    "--report",
+                    str(work / f"agent-{i}.json"),
+                ]
+                if not realtime:
+                    argv.append("--lockstep")
+                procs[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        _wait_ready(inbox, n, procs, work)
+        time.sleep(0.5)  # let the agents' V2V subscriptions settle
+        codec = Codec()
+        kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
+        dead: set[int] = set()
+        counts = [-1] * n
+        wall0 = time.perf_counter()
+        period_ns = round(dt * 1e9)
+        next_ns = time.monotonic_ns()
+        for k in range(world.steps + 1):
+            world.sense(k)
+            if k in kill_at:
+                vid = kill_at[k]
+                proc = procs.get(vid)
+                if proc is not None and proc.poll() is None:
+                    proc.send_signal(signal.SIGKILL)
+                dead.add(vid)
+                world.event(k, vid, "fault", f"kill-agent {vid} (SIGKILL)")
+            for i in range(n):
+                pubs[i].put(BATCH_ENCODER.encode(_frames(codec, world, i, k)))
+            if realtime:
+                reports = _drain(inbox, codec, n, None)
+            else:
+                reports = _collect(inbox, codec, k, n, dead, procs, world)
+            for i in range(1, n):
+                cmd = reports[i].get("cmd")
+                if cmd is not None and cmd[2] != counts[i]:
+                    counts[i] = cmd[2]
+                    world.command(i, k, cmd[0], cmd[1])
+                hb = reports[i].get("hb")
+                if hb is not None:
+                    world.report(i, k, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
+                else:
+                    world.report(i, k, 0.0, "safe-stop" if i in dead else world.modes[i] or "acc")
+            if world.collision:
+                world.event(k, -1, "collision", "gap <= 0")
+                world.k_done = k
+                break
+            if k == world.steps:
+                break
+            world.advance(k)
+            if realtime:
+                next_ns += period_ns
+                delay = next_ns - time.monotonic_ns()
+                if delay > 0:
+                    time.sleep(delay / 1e9)
+        wall = time.perf_counter() - wall0
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for log in logs:
+            log.close()
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        for pub in pubs:
+            pub.undeclare()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]
+    v2v, timing = _reports(work, n)
+    result = RunResult(
+        config,
+        scenario,
+        world.trace(),
+        world.collision,
+        world.events,
+        v2v,
+        wall,
+        world.k_done,
+        timing,
+    )
+    return result
+
+
+def _drop_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    return obj
+
+
+def _frames(codec: Codec, world: World, i: int, k: int) -> list[tuple[int, bytes]]:
+    """One car's CAN traffic for tick k, closed by the simulator's clock frame."""
+    enc = codec.encode
+    frames = [
+        (
+            can_io.STEERING_REPORT,
+            enc(can_io.STEERING_REPORT, {"SPEED": world.v[i] * can_io.KMH_PER_MPS}),
+        ),
+        (can_io.ACCEL, enc(can_io.ACCEL, {"ACCEL_X": world.a[i]})),
+        (can_io.GNSS, enc(can_io.GNSS, {"POS_X": world.x[i]})),
+    ]
+    if i > 0 and world.radar_due(k):
+        tr = world.radar(i)
+        values: dict[str, float] = (
+            {"TRACK_STATUS": can_io.TRACK_NONE}
+            if tr is None
+            else {
+                "TRACK_STATUS": can_io.TRACK_UPDATED,
+                "TRACK_RANGE": tr.range_m,
+                "TRACK_ANGLE": tr.angle_deg,
+                "TRACK_RANGE_RATE": tr.range_rate_mps,
+                "TRACK_WIDTH": 2.0,
+            }
+        )
+        frames.append((can_io.RADAR_FIRST, enc(can_io.RADAR_FIRST, values)))
+    frames.append(
+        (
+            can_io.SIM_CLOCK,
+            enc(can_io.SIM_CLOCK, {"TICK": k, "TIME_MS": round(k * world.dt * 1000)}),
+        )
+    )
+    return frames
+
+
+def _parse(codec: Codec, frames: deque[tuple[int, bytes]], out: dict[str, Any]) -> int | None:
+    """Fold an agent's frames into ``out`` (cmd: (throttle, brake, count); hb: (mode, a_des));
+    returns the tick of the last heartbeat seen."""
+    tick = None
+    while frames:
+        fid, data = frames.popleft()
+        d = codec.decode(fid, data)
+        if d is None:
+            continue
+        if fid == can_io.THROTTLE_CMD and d["EN"]:
+            out["thr"] = (d["PCMD"], int(d["COUNT"]))
+        elif fid == can_io.BRAKE_CMD and d["EN"]:
+            out["brk"] = (d["PCMD"], int(d["COUNT"]))
+        elif fid == can_io.HEARTBEAT:
+            t = int(d["TICK"])
+            if t < READY_TICK - 1:
+                out["hb"] = (int(d["MODE"]), d["A_DES"])
+                tick = t
+    thr, brk = out.get("thr"), out.get("brk")
+    if thr is not None and brk is not None and thr[1] == brk[1]:
+        out["cmd"] = (thr[0], brk[0], thr[1])
+    return tick
+
+
+def _drain(inbox: _Inbox, codec: Codec, n: int, _k: int | None) -> list[dict[str, Any]]:
+    reports: list[dict[str, Any]] = [{} for _ in range(n)]
+    for i in range(n):
+        _parse(codec, inbox.frames[i], reports[i])
+    return reports
+
+
+def _collect(
+    inbox: _Inbox,
+    codec: Codec,
+    k: int,
+    n: int,
+    dead: set[int],
+    procs: dict[int, subprocess.Popen[bytes]],
+    world: World,
+) -> list[dict[str, Any]]:
+    """Lockstep: wait for tick k's heartbeat of every live agent."""
+    reports: list[dict[str, Any]] = [{} for _ in range(n)]
+    waiting = {i for i in range(n) if i not in dead}
+    deadline = time.monotonic() + TICK_TIMEOUT_S
+    next_liveness = time.monotonic() + 0.05
+    while waiting:
+        for i in list(waiting):
+            if _parse(codec, inbox.frames[i], reports[i]) == k:
+                waiting.discard(i)
+        if not waiting:
+            break
+        if time.monotonic() > next_liveness:  # only when an agent is late: is it still there?
+            next_liveness = time.monotonic() + 0.05
+            for i in list(waiting):
+                if i in procs and procs[i].poll() is not None:
+                    dead.add(i)
+                    waiting.discard(i)
+                    world.event(k, i, "fault", f"agent {i} exited with {procs[i].returncode}")
+        if time.monotonic() > deadline:
+            for i in waiting:
+                dead.add(i)
+                world.event(k, i, "fault", f"agent {i} did not answer tick {k}")
+            break
+        inbox.event.wait(0.002)
+        inbox.event.clear()
+    return reports
+
+
+def _wait_ready(
+    inbox: _Inbox, n: int, procs: dict[int, subprocess.Popen[bytes]], work: Path
+) -> None:
+    codec = Codec()
+    ready: set[int] = set()
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while len(ready) < n:
+        for i in range(n):
+            frames = inbox.frames[i]
+            while frames:
+                fid, data = frames.popleft()
+                if fid == can_io.HEARTBEAT:
+                    d = codec.decode(fid, data)
+                    if d is not None and int(d["TICK"]) == READY_TICK:
+                        ready.add(i)
+            proc = procs.get(i)
+            if proc is not None and proc.poll() is not None:
+                tail = _tail(work / f"agent-{i}.log")
+                raise AgentError(
+                    f"agent {i} exited with {proc.returncode} before the start: {tail}"
+                )
+        if time.monotonic() > deadline:
+            missing = sorted(set(range(n)) - ready)
+            raise AgentError(f"agents {missing} did not join within {READY_TIMEOUT_S:.0f} s")
+        time.sleep(0.01)
+
+
+def _tail(path: Path) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return "(no log)"
+    return lines[-1] if lines else "(empty log)"
+
+
+def _reports(work: Path, n: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    import json
+
+    from platoon.v2v.security import REJECT_REASONS
+
+    sent = lost = accepted = 0
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    lat: list[float] = []
+    cycles = misses = 0
+    jitter: list[float] = []
+    timeouts = 0
+    for i in range(1, n):
+        try:
+            r = json.loads((work / f"agent-{i}.json").read_text())
+        except (OSError, ValueError):
+            continue  # a killed agent writes no report
+        v = r["v2v"]
+        sent += v["sent"]
+        lost += v["lost"]
+        accepted += v["accepted"]
+        for key, cnt in v["rejected"].items():
+            rejected[key] = rejected.get(key, 0) + cnt
+        lat.extend(r["latencies_s"])
+        cycles += r["cycles"]
+        misses += r["deadline_misses"]
+        timeouts += r["lockstep_bsm_waits_timed_out"]
+        if r["loop_jitter_ms_p99"] is not None:
+            jitter.append(r["loop_jitter_ms_p99"])
+    arr = np.asarray(lat) * 1000.0
+    v2v = {
+        "sent": sent,
+        "received": accepted,
+        "lost": lost,
+        "loss_ratio": lost / sent if sent else 0.0,
+        "latency_ms_p50": float(np.percentile(arr, 50)) if arr.size else None,
+        "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
+        "rejected": sum(rejected.values()),
+        "rejected_by_reason": {k: c for k, c in rejected.items() if c},
+        "lockstep_bsm_waits_timed_out": timeouts,
+    }
+    timing = {
+        "deadline_miss_ratio": misses / cycles if cycles and jitter else None,
+        "loop_jitter_ms_p99": max(jitter) if jitter else None,
+    }
+    return v2v, timing

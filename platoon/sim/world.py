@@ -1,0 +1,177 @@
+"""The simulated world both backends share: plants, the leader's target, the drive-by-wire
+watchdog, what each car's sensors read, and the per-step record.
+
+The in-process backend hands the sensor readings to agent cores in the same process; the
+process backend puts them on each car's CAN bus (``platoon.sim.process``). Either way the
+world steps the same physics with the same held commands, so the traces are the same.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from platoon.agent.can_io import MODE_CODES
+from platoon.agent.core import AgentConfig, RadarTrack
+from platoon.config import SimConfig
+from platoon.sim import sensors
+from platoon.sim.plant import Plant
+from platoon.sim.scenarios import Scenario
+from platoon.sim.trace import Trace
+from platoon.v2v.neighbours import ChannelParams
+
+DBW_WATCHDOG_S = 0.1  # the kit disables after 100 ms without a command (facts.md)
+DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
+
+
+def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
+    up = config.control.upper
+    return up.standstill_m + up.headway_s * speed_mps
+
+
+def channel_params(config: SimConfig) -> ChannelParams:
+    v2 = config.v2v
+    return ChannelParams(
+        latency_s=v2.latency_ms / 1000.0, jitter_s=v2.jitter_ms / 1000.0, loss=v2.loss,
+        burst_len=v2.burst_len, bsm_hz=v2.bsm_hz,
+        blackouts=tuple((float(a), float(b)) for a, b in v2.blackouts),
+    )  # fmt: skip
+
+
+def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
+    return AgentConfig(
+        vehicle_id=vehicle_id,
+        platoon=config.platoon,
+        predecessor=None if vehicle_id == 0 else vehicle_id - 1,
+        control=config.control,
+        bsm_hz=config.v2v.bsm_hz,
+        stale_after_s=config.v2v.stale_after_s,
+        length_m=config.vehicle.length_m,
+        width_m=config.vehicle.width_m,
+    )
+
+
+class World:
+    def __init__(self, config: SimConfig, scenario: Scenario) -> None:
+        self.config = config
+        self.scenario = scenario
+        self.dt = config.control.dt_s
+        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        self.steps = round(duration / self.dt)
+        n = self.n = config.vehicles
+        veh = config.vehicle
+        self.length = veh.length_m
+        self.leader = scenario.leader
+        v_init = self.v_init = scenario.initial_speed_mps
+        gap0 = initial_gap_m(config, v_init)
+        # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.
+        self.plants = [Plant(veh, x_m=-(gap0 + self.length) * i, v_mps=v_init) for i in range(1, n)]
+        self.leader.x_m = 0.0
+        self.radar_period = max(1, round(sensors.RADAR_PERIOD_S / self.dt))
+        self.watchdog_steps = round(DBW_WATCHDOG_S / self.dt)
+        self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
+        self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
+        self.a = [self.leader.accel_mps2] + [p.accel_mps2 for p in self.plants]
+        self.cmd_thr = [0.0] * n
+        self.cmd_brk = [0.0] * n
+        self.last_cmd = [0] * n
+        # The platoon starts formed: each follower holds the pedal that keeps it in equilibrium.
+        for i in range(1, n):
+            self.cmd_thr[i] = self.plants[i - 1].phi
+        rows = self.steps + 1
+        size = rows * n
+        self._X = [0.0] * size
+        self._V = [0.0] * size
+        self._A = [0.0] * size
+        self._AD = [0.0] * size
+        self._TH = [0.0] * size
+        self._BR = [0.0] * size
+        self._G = [float("nan")] * size
+        self._M = [0] * size
+        self.events: list[dict[str, object]] = []
+        self.modes: list[str] = ["leader"] + [""] * (n - 1)
+        self.collision = False
+        self.k_done = self.steps
+
+    # -- sensing and recording ---------------------------------------------------------------
+    def sense(self, k: int) -> None:
+        """Record the state at step k (before the agents act); flags a collision."""
+        n = self.n
+        base = k * n
+        for i in range(n):
+            j = base + i
+            self._X[j] = self.x[i]
+            self._V[j] = self.v[i]
+            self._A[j] = self.a[i]
+            if i > 0:
+                gap = self.x[i - 1] - self.x[i] - self.length
+                self._G[j] = gap
+                if gap <= 0.0:
+                    self.collision = True
+        self._M[base] = MODE_CODES["leader"]
+
+    def gap(self, i: int) -> float:
+        return self.x[i - 1] - self.x[i] - self.length
+
+    def radar_due(self, k: int) -> bool:
+        return k % self.radar_period == 0
+
+    def radar(self, i: int) -> RadarTrack | None:
+        return sensors.radar_track(self.gap(i), self.v[i - 1] - self.v[i])
+
+    def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
+        """A drive-by-wire command arrived (already as the DBC carries it)."""
+        self.cmd_thr[i] = throttle
+        self.cmd_brk[i] = brake_mps2
+        self.last_cmd[i] = k
+
+    def report(self, i: int, k: int, a_des_mps2: float, mode: str) -> None:
+        """What vehicle i's agent reported for step k (its heartbeat); watchdog; record."""
+        if k - self.last_cmd[i] > self.watchdog_steps and k > self.watchdog_steps:
+            self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
+        j = k * self.n + i
+        self._AD[j] = a_des_mps2
+        self._TH[j] = self.cmd_thr[i]
+        self._BR[j] = self.cmd_brk[i]
+        self._M[j] = MODE_CODES.get(mode, MODE_CODES["safe-stop"])
+        base_mode = "acc" if mode == "hold" else mode
+        if base_mode != self.modes[i] and mode != "hold":
+            if self.modes[i]:
+                self.event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
+            self.modes[i] = base_mode
+
+    def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
+        self.events.append(
+            {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
+        )
+
+    # -- time ---------------------------------------------------------------------------------
+    def advance(self, k: int) -> None:
+        dt = self.dt
+        t = k * dt
+        lead = self.leader
+        lead.step(t, dt)
+        self.x[0], self.v[0], self.a[0] = lead.x_m, lead.v_mps, lead.accel_mps2
+        for i in range(1, self.n):
+            plant = self.plants[i - 1]
+            plant.step(self.cmd_thr[i], self.cmd_brk[i], dt)
+            self.x[i], self.v[i], self.a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
+
+    def trace(self) -> Trace:
+        k_done, n = self.k_done, self.n
+        used = (k_done + 1) * n
+
+        def arr(lst: list[float]) -> np.ndarray:
+            return np.asarray(lst[:used], dtype=float).reshape(k_done + 1, n)
+
+        return Trace(
+            t_s=np.arange(k_done + 1) * self.dt,
+            x_m=arr(self._X),
+            v_mps=arr(self._V),
+            a_mps2=arr(self._A),
+            a_des_mps2=arr(self._AD),
+            throttle=arr(self._TH),
+            brake_mps2=arr(self._BR),
+            gap_m=arr(self._G),
+            mode=np.asarray(self._M[:used], dtype=np.int8).reshape(k_done + 1, n),
+            length_m=self.length,
+        )
