@@ -234,37 +234,48 @@ class Agent:
             time.sleep(0.0001)
 
     # -- loops --------------------------------------------------------------------------------
-    def run_lockstep(self) -> None:
+    def wait_start(self) -> int | None:
+        """Ready once the predecessor is present: say so (a heartbeat with the READY tick) until
+        the first clock frame arrives; returns its tick (None if stopped first)."""
         pred = self.cfg.predecessor
-        # Ready once the predecessor is present; say so until the first tick arrives.
         deadline = time.monotonic() + 30.0
         while pred is not None and pred not in self.link.members():
             if self.stop.is_set() or time.monotonic() > deadline:
-                return
+                return None
             time.sleep(0.005)
         next_ready = 0.0
-        started = False
         while not self.stop.is_set():
-            if not started and time.monotonic() >= next_ready:
+            if time.monotonic() >= next_ready:
                 self.heartbeat(READY_TICK, "leader" if self.core.leader else "cacc", 0.0)
                 next_ready = time.monotonic() + 0.2
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None and (tick := decode_into(self.codec, msg, self.sensors)) is not None:
+                return tick
+        return None
+
+    def run_lockstep(self) -> None:
+        tick = self.wait_start()
+        if tick is None:
+            return
+        dt = self.cfg.control.dt_s
+        self.core.start_moving(self.sensors.v_mps, tick * dt)
+        self.cycle(tick, tick * dt)
+        while not self.stop.is_set():
             msg = self.bus.recv(timeout=0.05)
             if msg is None:
                 continue
             tick = decode_into(self.codec, msg, self.sensors)
-            if tick is None:
-                continue
-            if not started:
-                started = True
-                self.core.start_moving(self.sensors.v_mps, tick * self.cfg.control.dt_s)
-            self.cycle(tick, tick * self.cfg.control.dt_s)
+            if tick is not None:
+                self.cycle(tick, tick * dt)
 
     def run_realtime(self) -> None:
+        if self.wait_start() is None:
+            return
         dt = self.cfg.control.dt_s
         period_ns = round(dt * 1e9)
         next_ns = time.monotonic_ns()
         k = 0
-        self.core.start_moving(0.0, time.time())
+        self.core.start_moving(self.sensors.v_mps, time.time())
         while not self.stop.is_set():
             while True:
                 msg = self.bus.recv(timeout=0.0)

@@ -1,0 +1,71 @@
+"""The process backend's speed (prints JSON).
+
+- lockstep: 8 agent processes on paper-idm, simulated seconds per wall second (goal >= 10x);
+- real time: N agents at 100 Hz for T s, the agents' deadline-miss ratio and loop jitter p99
+  (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
+
+    python benchmarks/process_sim.py [--lockstep-s 75] [--realtime-s 30] [--sizes 8,16,32]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import msgspec
+
+from platoon.config import SimConfig
+from platoon.sim.metrics import summarize
+from platoon.sim.process import run_process
+
+
+def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
+    cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        r = run_process(cfg, workdir=__import__("pathlib").Path(d))
+    total = time.perf_counter() - t0
+    s = summarize(r)
+    return {
+        "vehicles": vehicles,
+        "sim_s": s["sim_s"],
+        "loop_wall_s": r.wall_s,
+        "realtime_factor": s["timing"]["realtime_factor"],
+        "total_wall_s_with_startup": total,
+        "ticks_per_s": (r.steps + 1) / r.wall_s,
+        "collision": s["collision"],
+    }
+
+
+def realtime(vehicles: int, seconds: float) -> dict[str, object]:
+    cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
+    with tempfile.TemporaryDirectory() as d:
+        r = run_process(cfg, realtime=True, workdir=__import__("pathlib").Path(d))
+    s = summarize(r)
+    return {
+        "vehicles": vehicles,
+        "sim_s": s["sim_s"],
+        "realtime_factor": s["timing"]["realtime_factor"],
+        "deadline_miss_ratio": s["timing"]["deadline_miss_ratio"],
+        "loop_jitter_ms_p99": s["timing"]["loop_jitter_ms_p99"],
+        "collision": s["collision"],
+        "min_gap_m": s["min_gap_m"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--lockstep-s", type=float, default=75.0)
+    ap.add_argument("--realtime-s", type=float, default=30.0)
+    ap.add_argument("--sizes", default="8,16,32")
+    args = ap.parse_args()
+    out = {"benchmark": "process_sim", "lockstep": [lockstep(8, args.lockstep_s)], "realtime": []}
+    for n in (int(x) for x in args.sizes.split(",") if x):
+        out["realtime"].append(realtime(n, args.realtime_s))  # type: ignore[attr-defined]
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""The process backend: one agent process per vehicle over real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+from platoon.config import KillFault
+from platoon.sim.inproc import run_inproc
+from platoon.sim.metrics import summarize
+from platoon.sim.process import run_process
+from platoon.v2v.link import bsm_key
+from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
+from tests.conftest import sim_config
+
+TRACE_FIELDS = ("x_m", "v_mps", "a_mps2", "throttle", "brake_mps2", "a_des_mps2", "mode")
+
+
+def same_traces(a, b) -> bool:  # type: ignore[no-untyped-def]
+    return all(np.array_equal(getattr(a.trace, f), getattr(b.trace, f)) for f in TRACE_FIELDS)
+
+
+def without_timing(s: dict) -> dict:  # type: ignore[type-arg]
+    s = dict(s)
+    s.pop("timing")
+    s.pop("backend")
+    return s
+
+
+def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: Path) -> None:
+    cfg = sim_config(vehicles=8, duration_s=20.0, latency_ms=50.0, loss=0.1, burst_len=3.0)
+    proc = run_process(cfg, workdir=tmp_path)
+    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
+    assert same_traces(proc, inproc)
+    sp, si = summarize(proc), summarize(inproc)
+    assert sp["backend"] == "process" and si["backend"] == "inproc"
+    assert without_timing(sp) == without_timing(si)
+    assert sp["v2v"]["lost"] > 0 and sp["v2v"]["latency_ms_p50"] == pytest.approx(50.0)
+    assert sp["v2v"]["lockstep_bsm_waits_timed_out"] == 0
+    # Every agent left its report and log in the work folder.
+    for i in range(8):
+        assert (tmp_path / f"agent-{i}.log").exists()
+        assert json.loads((tmp_path / f"agent-{i}.json").read_text())["cycles"] == 2001
+
+
+def test_killed_agent_no_collision_and_follower_leaves_cacc(tmp_path: Path) -> None:
+    """SIGKILL of vehicle 3's agent at 30 s (8 vehicles, CACC, h = 0.6 s)."""
+    cfg = sim_config(vehicles=8, duration_s=40.0, headway_s=0.6)
+    r = run_process(cfg, kills=[KillFault(3, 30.0)], workdir=tmp_path)
+    s = summarize(r)
+    assert not s["collision"] and s["min_gap_m"] > 1.0
+    events = s["events"]
+    kill = next(e for e in events if e["kind"] == "fault" and e["vehicle"] == 3)
+    assert kill["t_s"] == pytest.approx(30.0)
+    left = next(
+        e
+        for e in events
+        if e["kind"] == "mode" and e["vehicle"] == 4 and e["detail"] == "cacc -> acc"
+    )
+    assert 0.0 <= left["t_s"] - 30.0 <= 0.3
+    # Vehicle 3's car is braked to a stop by its drive-by-wire watchdog.
+    assert r.trace.v_mps[-1, 3] == 0.0 and r.trace.brake_mps2[-1, 3] == pytest.approx(3.0)
+
+
+def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Path) -> None:
+    """An independent Zenoh client on the run's --zenoh-listen endpoint sees every vehicle's
+    BSMs; garbage, forged and replayed messages it injects under vehicle 2's key are counted as
+    rejected, and the lockstep run ends exactly as without them."""
+    cfg = sim_config(vehicles=4, duration_s=15.0)
+    clean = run_process(cfg, workdir=tmp_path / "clean")
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    seen: dict[str, list[bytes]] = {}
+    stop = threading.Event()
+
+    def outsider() -> None:
+        time.sleep(0.5)
+        with open_session(ZenohOptions(connect=[endpoint])) as s:
+            s.declare_subscriber(
+                "platoon/p1/veh/*/bsm",
+                lambda x: seen.setdefault(str(x.key_expr), []).append(x.payload.to_bytes()),
+                allowed_origin=zenoh.Locality.REMOTE,  # not our own injections
+            )
+            k = 0
+            while not stop.is_set():
+                s.put(bsm_key("p1", 2), b"\x95garbage" + bytes([k % 256]))
+                own = seen.get(bsm_key("p1", 2))
+                if own:
+                    s.put(bsm_key("p1", 2), own[0])  # a replay of a genuine BSM
+                    forged = bytearray(own[-1])
+                    forged[-70] ^= 0xFF  # inside the signature
+                    s.put(bsm_key("p1", 2), bytes(forged))
+                k += 1
+                time.sleep(0.01)
+
+    th = threading.Thread(target=outsider)
+    th.start()
+    try:
+        attacked = run_process(cfg, ZenohOptions(listen=[endpoint]), workdir=tmp_path / "attacked")
+    finally:
+        stop.set()
+        th.join()
+    assert same_traces(clean, attacked)
+    assert {bsm_key("p1", i) for i in range(4)} <= set(seen)
+    reasons = attacked.v2v["rejected_by_reason"]
+    assert reasons.get("malformed", 0) > 10
+    assert reasons.get("replay", 0) + reasons.get("stale", 0) > 0
+    assert reasons.get("bad_signature", 0) > 0
+    assert clean.v2v["rejected"] == 0
+
+
+def test_realtime_run_reports_timing(tmp_path: Path) -> None:
+    cfg = sim_config(vehicles=3, duration_s=3.0)
+    r = run_process(cfg, realtime=True, workdir=tmp_path)
+    s = summarize(r)
+    assert not s["collision"]
+    assert s["timing"]["realtime_factor"] == pytest.approx(1.0, abs=0.1)
+    assert s["timing"]["deadline_miss_ratio"] is not None
+    assert s["timing"]["loop_jitter_ms_p99"] is not None
+
+
+def test_zenoh_is_closed_cleanly() -> None:
+    with zenoh.open(zenoh.Config()) as s:
+        assert s is not None
