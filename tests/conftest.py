@@ -19,7 +19,9 @@ def sim_config(**kw: Any) -> SimConfig:
     """A SimConfig with the CLI's shorthands: controller=, headway_s= and v2v fields."""
     upper = {k: kw.pop(k) for k in ("controller", "headway_s") if k in kw}
     v2v = {
-        k: kw.pop(k) for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len") if k in kw
+        k: kw.pop(k)
+        for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len", "blackouts")
+        if k in kw
     }
     cfg = SimConfig(**kw)
     control = msgspec.structs.replace(

@@ -117,3 +117,23 @@ def test_bursty_loss_and_latency_no_collision() -> None:
             assert s["v2v"]["loss_ratio"] == pytest.approx(0.2, abs=0.05)
         else:
             assert s["v2v"]["latency_ms_p50"] == pytest.approx(100.0)
+
+
+def test_v2v_blackout_degrades_to_acc_and_back() -> None:
+    s = run_summary(
+        vehicles=8, headway_s=0.6, faults=["v2v-blackout:20-25"], blackouts=[(20.0, 25.0)]
+    )
+    assert not s["collision"]
+    to_acc = [e for e in s["events"] if e["kind"] == "mode" and e["detail"] == "cacc -> acc"]
+    back = [e for e in s["events"] if e["kind"] == "mode" and e["detail"] == "acc -> cacc"]
+    assert {e["vehicle"] for e in to_acc} == set(range(1, 8)) == {e["vehicle"] for e in back}
+    # Stale after 0.5 s without a BSM; back with the first BSM after the blackout.
+    assert all(20.3 <= e["t_s"] <= 20.6 for e in to_acc)
+    assert all(25.0 <= e["t_s"] <= 25.3 for e in back)
+
+
+def test_inproc_kill_agent_the_follower_falls_back_at_once() -> None:
+    s = run_summary(vehicles=8, headway_s=0.6, duration_s=40.0, faults=["kill-agent:3@30"])
+    assert not s["collision"]
+    left = [e for e in s["events"] if e["vehicle"] == 4 and e["detail"] == "cacc -> acc"]
+    assert left and left[0]["t_s"] == 30.0

@@ -114,6 +114,10 @@ class UpperController:
         self.holding = False
         self.mode = CACC if self._cacc else ACC
 
+    @property
+    def stop_speed_mps(self) -> float:
+        return self._p.stop_speed_mps
+
     def start_moving(self, v_mps: float, a_mps2: float) -> None:
         """Initialise for a platoon already in equilibrium motion (simulation start)."""
         self.a_des_mps2 = a_mps2

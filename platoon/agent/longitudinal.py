@@ -42,6 +42,6 @@ class LongitudinalController:
         self, v_mps: float, a_mps2: float, decel_mps2: float = 3.0
     ) -> tuple[float, float]:
         """Command for a safe exit: throttle released, controlled braking (then hold)."""
-        if v_mps < self.upper._p.stop_speed_mps:
+        if v_mps < self.upper.stop_speed_mps:
             return self.lowlevel.step(0.0, a_mps2, v_mps, hold=True)
         return 0.0, decel_mps2

@@ -255,7 +255,7 @@ class Agent:
 
     def run_lockstep(self) -> None:
         tick = self.wait_start()
-        if tick is None:
+        if tick is None or tick == READY_TICK:
             return
         dt = self.cfg.control.dt_s
         self.core.start_moving(self.sensors.v_mps, tick * dt)
@@ -265,11 +265,13 @@ class Agent:
             if msg is None:
                 continue
             tick = decode_into(self.codec, msg, self.sensors)
+            if tick == READY_TICK:
+                return  # the simulator's end of run
             if tick is not None:
                 self.cycle(tick, tick * dt)
 
     def run_realtime(self) -> None:
-        if self.wait_start() is None:
+        if self.wait_start() in (None, READY_TICK):
             return
         dt = self.cfg.control.dt_s
         period_ns = round(dt * 1e9)
@@ -281,7 +283,8 @@ class Agent:
                 msg = self.bus.recv(timeout=0.0)
                 if msg is None:
                     break
-                decode_into(self.codec, msg, self.sensors)
+                if decode_into(self.codec, msg, self.sensors) == READY_TICK:
+                    self.stop.set()  # the simulator's end of run
             self.cycle(k, time.time())
             k += 1
             next_ns += period_ns
@@ -315,8 +318,7 @@ class Agent:
             "bsm_published": self.link.published,
             "bsm_received_raw": self.link.received_raw,
             "lockstep_bsm_waits_timed_out": self.bsm_waits_timed_out,
-            "v2v": {k: v for k, v in stats.items() if k != "latencies_s"},
-            "latencies_s": stats["latencies_s"],
+            "v2v": stats,
             "deadline_misses": self.overruns,
             "loop_jitter_ms_p99": float(np.percentile(j, 99)) if j.size else None,
         }

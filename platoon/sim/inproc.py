@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 
 from platoon.agent.can_io import TRACK_UPDATED
 from platoon.agent.core import AgentCore, RadarTrack
-from platoon.config import SimConfig
+from platoon.config import SimConfig, kills
 from platoon.sim import sensors
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult, Trace
@@ -76,18 +76,34 @@ def run_inproc(
         radar = _exact_track
         radar_period = 1
     x, v, a = world.x, world.v, world.a
+    kill_at = {round(f.t_s / dt): f.vehicle for f in kills(config)}
+    dead: set[int] = set()
     wall0 = time.perf_counter()
     for k in range(world.steps + 1):
         t = k * dt
         world.sense(k)
+        if k in kill_at:
+            # The agent stops dead: no more commands or BSMs; its liveliness token is gone.
+            dead.add(kill_at[k])
+            world.event(k, kill_at[k], "fault", f"kill-agent {kill_at[k]}")
         scan = k % radar_period == 0
         bsms: list[tuple[int, bytes]] = []
         for i in range(n):
+            if i in dead:
+                if i > 0:
+                    world.report(i, k, 0.0, "safe-stop")
+                continue
             core = agents[i]
             if i > 0 and scan:
                 track = radar(x[i - 1] - x[i] - world.length, v[i - 1] - v[i])
                 core.on_radar(t, [] if track is None else [track])
-            out = core.step(k, speed_q(v[i]), accel_q(a[i]), pos_q(x[i]))
+            out = core.step(
+                k,
+                speed_q(v[i]),
+                accel_q(a[i]),
+                pos_q(x[i]),
+                predecessor_present=(i - 1) not in dead,
+            )
             if out.bsm is not None:
                 bsms.append((i, out.bsm))
             if i == 0:
@@ -95,11 +111,7 @@ def run_inproc(
             if out.send_command:
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
             world.report(i, k, ad_q(out.a_des_mps2), str(out.mode))
-        if world.collision:
-            world.event(k, -1, "collision", "gap <= 0")
-            world.k_done = k
-            break
-        if k == world.steps:
+        if world.end_of_step(k):
             break
         # Every BSM sent at this step reaches the radio of the vehicle listening to its sender.
         for sender, raw in bsms:

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-import numpy as np
 import zenoh
 
 from platoon.agent import can_io
@@ -39,6 +38,7 @@ from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, can_key
 from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
+from platoon.v2v.neighbours import summarize_v2v
 from platoon.v2v.security import make_platoon_pki, write_pki
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 
@@ -92,15 +92,11 @@ def run_process(
         p.write_bytes(msgspec.toml.encode(_drop_none(msgspec.to_builtins(run))))
         cfg_paths.append(p)
     opts = zenoh_opts or ZenohOptions()
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    # Agents connect to the first --zenoh-listen endpoint, or to a free loopback port.
+    listen = list(opts.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
+    endpoint = listen[0]
     session = open_session(
-        ZenohOptions(
-            mode="peer",
-            connect=opts.connect,
-            listen=[endpoint, *opts.listen],
-            config_file=opts.config_file,
-        )
+        ZenohOptions(mode="peer", connect=opts.connect, listen=listen, config_file=opts.config_file)
     )
     inbox = _Inbox(n)
     sub = session.declare_subscriber(can_key(config.platoon, "*", "tx"), inbox.on_batch)
@@ -164,7 +160,7 @@ def run_process(
             for i in range(n):
                 pubs[i].put(BATCH_ENCODER.encode(_frames(codec, world, i, k)))
             if realtime:
-                reports = _drain(inbox, codec, n, None)
+                reports = _drain(inbox, codec, n)
             else:
                 reports = _collect(inbox, codec, k, n, dead, procs, world)
             for i in range(1, n):
@@ -177,11 +173,7 @@ def run_process(
                     world.report(i, k, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
                 else:
                     world.report(i, k, 0.0, "safe-stop" if i in dead else world.modes[i] or "acc")
-            if world.collision:
-                world.event(k, -1, "collision", "gap <= 0")
-                world.k_done = k
-                break
-            if k == world.steps:
+            if world.end_of_step(k):
                 break
             world.advance(k)
             if realtime:
@@ -191,6 +183,11 @@ def run_process(
                     time.sleep(delay / 1e9)
         wall = time.perf_counter() - wall0
     finally:
+        # The end of the run, for every agent (spawned or external): a clock frame with the
+        # READY tick means "stop" (they leave their safe state and exit).
+        stop = Codec().encode(can_io.SIM_CLOCK, {"TICK": READY_TICK, "TIME_MS": 0})
+        for pub in pubs:
+            pub.put(BATCH_ENCODER.encode([(can_io.SIM_CLOCK, stop)]))
         for proc in procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -285,7 +282,8 @@ def _parse(codec: Codec, frames: deque[tuple[int, bytes]], out: dict[str, Any]) 
     return tick
 
 
-def _drain(inbox: _Inbox, codec: Codec, n: int, _k: int | None) -> list[dict[str, Any]]:
+def _drain(inbox: _Inbox, codec: Codec, n: int) -> list[dict[str, Any]]:
+    """Real time: whatever the agents sent since the last tick."""
     reports: list[dict[str, Any]] = [{} for _ in range(n)]
     for i in range(n):
         _parse(codec, inbox.frames[i], reports[i])
@@ -367,11 +365,7 @@ def _tail(path: Path) -> str:
 def _reports(work: Path, n: int) -> tuple[dict[str, Any], dict[str, Any]]:
     import json
 
-    from platoon.v2v.security import REJECT_REASONS
-
-    sent = lost = accepted = 0
-    rejected = dict.fromkeys(REJECT_REASONS, 0)
-    lat: list[float] = []
+    stats = []
     cycles = misses = 0
     jitter: list[float] = []
     timeouts = 0
@@ -380,30 +374,13 @@ def _reports(work: Path, n: int) -> tuple[dict[str, Any], dict[str, Any]]:
             r = json.loads((work / f"agent-{i}.json").read_text())
         except (OSError, ValueError):
             continue  # a killed agent writes no report
-        v = r["v2v"]
-        sent += v["sent"]
-        lost += v["lost"]
-        accepted += v["accepted"]
-        for key, cnt in v["rejected"].items():
-            rejected[key] = rejected.get(key, 0) + cnt
-        lat.extend(r["latencies_s"])
+        stats.append(r["v2v"])
         cycles += r["cycles"]
         misses += r["deadline_misses"]
         timeouts += r["lockstep_bsm_waits_timed_out"]
         if r["loop_jitter_ms_p99"] is not None:
             jitter.append(r["loop_jitter_ms_p99"])
-    arr = np.asarray(lat) * 1000.0
-    v2v = {
-        "sent": sent,
-        "received": accepted,
-        "lost": lost,
-        "loss_ratio": lost / sent if sent else 0.0,
-        "latency_ms_p50": float(np.percentile(arr, 50)) if arr.size else None,
-        "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
-        "rejected": sum(rejected.values()),
-        "rejected_by_reason": {k: c for k, c in rejected.items() if c},
-        "lockstep_bsm_waits_timed_out": timeouts,
-    }
+    v2v = summarize_v2v(stats, timeouts)
     timing = {
         "deadline_miss_ratio": misses / cycles if cycles and jitter else None,
         "loop_jitter_ms_p99": max(jitter) if jitter else None,

@@ -144,6 +144,14 @@ class World:
             {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
         )
 
+    def end_of_step(self, k: int) -> bool:
+        """True when the run ends at step k: a collision (recorded as an event) or the end."""
+        if self.collision:
+            self.event(k, -1, "collision", "gap <= 0")
+            self.k_done = k
+            return True
+        return k == self.steps
+
     # -- time ---------------------------------------------------------------------------------
     def advance(self, k: int) -> None:
         dt = self.dt

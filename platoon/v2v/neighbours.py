@@ -9,6 +9,7 @@ then verification at delivery time, then the newest message per sender is kept.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -174,11 +175,16 @@ class NeighbourTable:
 
 def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
     """The run summary's ``v2v`` block over all receivers."""
+    return summarize_v2v([tb.stats() for tb in tables])
+
+
+def summarize_v2v(stats: Iterable[dict[str, Any]], lockstep_timeouts: int = 0) -> dict[str, Any]:
+    """The ``v2v`` block from receivers' ``NeighbourTable.stats()`` (in this process, or from
+    the agents' reports). ``lockstep_timeouts``: the process backend's pacing waits that gave up."""
     sent = lost = accepted = 0
     lat: list[float] = []
     rejected = dict.fromkeys(REJECT_REASONS, 0)
-    for tb in tables:
-        s = tb.stats()
+    for s in stats:
         sent += s["sent"]
         lost += s["lost"]
         accepted += s["accepted"]
@@ -195,5 +201,5 @@ def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
         "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
         "rejected": sum(rejected.values()),
         "rejected_by_reason": {k: n for k, n in rejected.items() if n},
-        "lockstep_bsm_waits_timed_out": 0,  # the process backend counts its waits here
+        "lockstep_bsm_waits_timed_out": lockstep_timeouts,
     }

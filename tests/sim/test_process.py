@@ -129,3 +129,50 @@ def test_realtime_run_reports_timing(tmp_path: Path) -> None:
 def test_zenoh_is_closed_cleanly() -> None:
     with zenoh.open(zenoh.Config()) as s:
         assert s is not None
+
+
+def test_external_agents_join_and_run(tmp_path: Path) -> None:
+    """--external-agents: the world spawns nothing, writes each agent's configuration and keys,
+    and waits for the agents to join; here they are started by hand, as on other hosts."""
+    import subprocess
+    import sys
+
+    cfg = sim_config(vehicles=3, duration_s=5.0)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    result: dict[str, object] = {}
+
+    def world() -> None:
+        result["r"] = run_process(
+            cfg, ZenohOptions(listen=[endpoint]), external_agents=True, workdir=tmp_path
+        )
+
+    th = threading.Thread(target=world)
+    th.start()
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "agent-2.toml").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "platoon.agent.main",
+                "--id",
+                str(i),
+                "--config",
+                str(tmp_path / f"agent-{i}.toml"),
+                "--certs",
+                str(tmp_path / "certs"),
+                "--lockstep",
+                "--zenoh-connect",
+                endpoint,
+            ]
+        )
+        for i in range(3)
+    ]
+    th.join(timeout=120)
+    for p in procs:
+        p.wait(timeout=30)  # they stop when the world's clock does: here, at SIGTERM or end
+    r = result["r"]
+    s = summarize(r)  # type: ignore[arg-type]
+    assert not s["collision"] and s["sim_s"] == pytest.approx(5.0)
