@@ -321,6 +321,7 @@ class Agent:
             "v2v": stats,
             "deadline_misses": self.overruns,
             "loop_jitter_ms_p99": float(np.percentile(j, 99)) if j.size else None,
+            "loop_jitter_ms": [round(x, 4) for x in self.jitter_ms],
         }
 
 

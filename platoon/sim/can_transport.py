@@ -6,9 +6,11 @@ like any other bus::
     can.Bus(interface="platoon-sim", channel="p1/3", connect="tcp/127.0.0.1:7447")
 
 and cannot tell it from a car's. Frames from the simulated car to the agent travel under
-``platoon/<p>/sim/veh/<id>/can/rx``, the agent's frames under ``.../can/tx``. Each direction
-batches one control cycle's frames into one Zenoh message (msgpack list of
-``[arbitration_id, data]``): the simulator sends a tick's frames at once, and the bus flushes
+``platoon/<p>/sim/veh/<id>/can/rx`` (or, for every car at once, ``platoon/<p>/sim/can/rx``: a
+list indexed by vehicle id, one Zenoh message per tick for the whole platoon), the agent's
+frames under ``.../can/tx``. Each direction batches one control cycle's frames into one
+message (msgpack list of ``[arbitration_id, data]``): the simulator sends a tick's frames at
+once, and the bus flushes
 what the agent sent when the agent's per-cycle heartbeat frame (0x0F0) goes out, or when 64
 frames are waiting. The subscriber callback only hands frames to a queue.
 """
@@ -27,11 +29,16 @@ from platoon.v2v.zenoh_io import ZenohOptions, open_session
 
 BATCH_ENCODER = msgspec.msgpack.Encoder()
 BATCH_DECODER = msgspec.msgpack.Decoder(list[tuple[int, bytes]])
+BROADCAST_DECODER = msgspec.msgpack.Decoder(list[list[tuple[int, bytes]]])
 MAX_BATCH = 64
 
 
 def can_key(platoon: str, vehicle_id: int | str, direction: str) -> str:
     return f"platoon/{platoon}/sim/veh/{vehicle_id}/can/{direction}"
+
+
+def broadcast_key(platoon: str) -> str:
+    return f"platoon/{platoon}/sim/can/rx"
 
 
 def parse_channel(channel: object) -> tuple[str, int]:
@@ -71,8 +78,22 @@ class SimCanBus(can.BusABC):
         self._sub = self._session.declare_subscriber(
             can_key(self.platoon, self.vehicle_id, "rx"), self._on_batch
         )
+        # The simulator may also send one tick's frames for every car in one message.
+        self._sub_all = self._session.declare_subscriber(
+            broadcast_key(self.platoon), self._on_broadcast
+        )
         self.channel_info = f"platoon-sim {self.platoon}/{self.vehicle_id}"
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    def _on_broadcast(self, sample: Any) -> None:
+        try:
+            per_car = BROADCAST_DECODER.decode(sample.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return
+        if self.vehicle_id < len(per_car):
+            put = self._rx.put
+            for arb_id, data in per_car[self.vehicle_id]:
+                put(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
 
     def _on_batch(self, sample: Any) -> None:
         try:
@@ -109,6 +130,7 @@ class SimCanBus(can.BusABC):
         try:
             self.flush_tx_buffer()
             self._sub.undeclare()  # type: ignore[no-untyped-call]
+            self._sub_all.undeclare()  # type: ignore[no-untyped-call]
             self._pub.undeclare()  # type: ignore[no-untyped-call]
         finally:
             if self._own_session:

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 import zenoh
 
 from platoon.agent import can_io
@@ -34,7 +35,7 @@ from platoon.agent.can_io import Codec
 from platoon.agent.main import READY_TICK, AgentRunConfig
 from platoon.config import KillFault, SimConfig
 from platoon.errors import PlatoonError
-from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, can_key
+from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, broadcast_key, can_key
 from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
@@ -99,15 +100,12 @@ def run_process(
         ZenohOptions(mode="peer", connect=opts.connect, listen=listen, config_file=opts.config_file)
     )
     inbox = _Inbox(n)
+    broadcast = session.declare_publisher(
+        broadcast_key(config.platoon),
+        express=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
     sub = session.declare_subscriber(can_key(config.platoon, "*", "tx"), inbox.on_batch)
-    pubs = [
-        session.declare_publisher(
-            can_key(config.platoon, i, "rx"),
-            express=True,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
-        for i in range(n)
-    ]
     procs: dict[int, subprocess.Popen[bytes]] = {}
     logs = []
     try:
@@ -157,8 +155,7 @@ def run_process(
                     proc.send_signal(signal.SIGKILL)
                 dead.add(vid)
                 world.event(k, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-            for i in range(n):
-                pubs[i].put(BATCH_ENCODER.encode(_frames(codec, world, i, k)))
+            broadcast.put(BATCH_ENCODER.encode([_frames(codec, world, i, k) for i in range(n)]))
             if realtime:
                 reports = _drain(inbox, codec, n)
             else:
@@ -186,8 +183,7 @@ def run_process(
         # The end of the run, for every agent (spawned or external): a clock frame with the
         # READY tick means "stop" (they leave their safe state and exit).
         stop = Codec().encode(can_io.SIM_CLOCK, {"TICK": READY_TICK, "TIME_MS": 0})
-        for pub in pubs:
-            pub.put(BATCH_ENCODER.encode([(can_io.SIM_CLOCK, stop)]))
+        broadcast.put(BATCH_ENCODER.encode([[(can_io.SIM_CLOCK, stop)]] * n))
         for proc in procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -200,8 +196,7 @@ def run_process(
         for log in logs:
             log.close()
         sub.undeclare()  # type: ignore[no-untyped-call]
-        for pub in pubs:
-            pub.undeclare()  # type: ignore[no-untyped-call]
+        broadcast.undeclare()  # type: ignore[no-untyped-call]
         session.close()  # type: ignore[no-untyped-call]
     v2v, timing = _reports(work, n)
     result = RunResult(
@@ -378,11 +373,11 @@ def _reports(work: Path, n: int) -> tuple[dict[str, Any], dict[str, Any]]:
         cycles += r["cycles"]
         misses += r["deadline_misses"]
         timeouts += r["lockstep_bsm_waits_timed_out"]
-        if r["loop_jitter_ms_p99"] is not None:
-            jitter.append(r["loop_jitter_ms_p99"])
+        jitter.extend(r.get("loop_jitter_ms", []))
     v2v = summarize_v2v(stats, timeouts)
     timing = {
         "deadline_miss_ratio": misses / cycles if cycles and jitter else None,
-        "loop_jitter_ms_p99": max(jitter) if jitter else None,
+        # Over every agent's cycles together (the platoon's loops, pooled).
+        "loop_jitter_ms_p99": float(np.percentile(jitter, 99)) if jitter else None,
     }
     return v2v, timing
