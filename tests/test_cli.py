@@ -185,3 +185,24 @@ def test_bad_config_file_exits_2(tmp_path: Path) -> None:
 def test_compare_rejects_a_folder_without_a_run(tmp_path: Path) -> None:
     p = run("platoon-compare", str(tmp_path), "-o", str(tmp_path / "x.png"))
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_agent_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
+    good = tmp_path / "agent.toml"
+    good.write_text("[agent]\nvehicle_id = 1\npredecessor = 0\n")
+    cases = [
+        ["--id", "1", "--config", str(tmp_path / "missing.toml"), "--certs", str(tmp_path)],
+        ["--id", "2", "--config", str(good), "--certs", str(tmp_path)],  # config is vehicle 1's
+        ["--id", "1", "--config", str(good), "--certs", str(tmp_path), "--can", "can0"],
+        ["--id", "1", "--config", str(good), "--certs", str(tmp_path)],  # no keys there
+        ["--id", "x", "--config", str(good), "--certs", str(tmp_path)],
+    ]
+    for args in cases:
+        p = subprocess.run(
+            [sys.executable, "-m", "platoon.agent.main", *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert p.returncode == 2, (args, p.stderr)
+        assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
