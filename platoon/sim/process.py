@@ -111,31 +111,17 @@ def run_process(
     try:
         if external_agents:
             for i in range(n):
-                sys.stderr.write(
-                    f"waiting for: platoon-agent --id {i} --config {cfg_paths[i]} --certs {certs}"
-                    f"{'' if realtime else ' --lockstep'} --zenoh-connect {endpoint}\n"
-                )
+                argv = agent_argv(work, i, endpoint, realtime, python=False)
+                sys.stderr.write("waiting for: " + " ".join(argv) + "\n")
         else:
             for i in range(n):
                 log = open(work / f"agent-{i}.log", "wb")  # noqa: SIM115 - closed in finally
                 logs.append(log)
                 argv = [
-                    sys.executable,
-                    "-m",
-                    "platoon.agent.main",
-                    "--id",
-                    str(i),
-                    "--config",
-                    str(cfg_paths[i]),
-                    "--certs",
-                    str(certs),
-                    "--zenoh-connect",
-                    endpoint,
+                    *agent_argv(work, i, endpoint, realtime),
                     "--report",
                     str(work / f"agent-{i}.json"),
                 ]
-                if not realtime:
-                    argv.append("--lockstep")
                 procs[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
         _wait_ready(inbox, n, procs, work)
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
@@ -211,6 +197,26 @@ def run_process(
         timing,
     )
     return result
+
+
+def agent_argv(
+    work: Path, vehicle: int, endpoint: str, realtime: bool, python: bool = True
+) -> list[str]:
+    """The command line of vehicle ``vehicle``'s agent for a run whose folder is ``work``
+    (``python``: through this interpreter, else the console script a user types)."""
+    head = [sys.executable, "-m", "platoon.agent.main"] if python else ["platoon-agent"]
+    argv = [
+        *head,
+        "--id",
+        str(vehicle),
+        "--config",
+        str(work / f"agent-{vehicle}.toml"),
+        "--certs",
+        str(work / "certs"),
+        "--zenoh-connect",
+        endpoint,
+    ]
+    return argv if realtime else [*argv, "--lockstep"]
 
 
 def _drop_none(obj: Any) -> Any:

@@ -15,7 +15,7 @@ import zenoh
 from platoon.config import KillFault
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
-from platoon.sim.process import run_process
+from platoon.sim.process import agent_argv, run_process
 from platoon.v2v.link import bsm_key
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 from tests.conftest import sim_config
@@ -135,7 +135,6 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
     """--external-agents: the world spawns nothing, writes each agent's configuration and keys,
     and waits for the agents to join; here they are started by hand, as on other hosts."""
     import subprocess
-    import sys
 
     cfg = sim_config(vehicles=3, duration_s=5.0)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -151,25 +150,8 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
     deadline = time.monotonic() + 30
     while not (tmp_path / "agent-2.toml").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    procs = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "platoon.agent.main",
-                "--id",
-                str(i),
-                "--config",
-                str(tmp_path / f"agent-{i}.toml"),
-                "--certs",
-                str(tmp_path / "certs"),
-                "--lockstep",
-                "--zenoh-connect",
-                endpoint,
-            ]
-        )
-        for i in range(3)
-    ]
+    # The command lines the world prints for the user ("waiting for: ..."), run here.
+    procs = [subprocess.Popen(agent_argv(tmp_path, i, endpoint, realtime=False)) for i in range(3)]
     th.join(timeout=120)
     for p in procs:
         p.wait(timeout=30)  # they stop when the world's clock does: here, at SIGTERM or end
