@@ -396,6 +396,7 @@ def run_agent(args: argparse.Namespace) -> int:
     bus_kwargs: dict[str, Any] = {}
     if iface == "platoon-sim":
         bus_kwargs["session"] = session  # the simulator's transport rides on the V2V session
+        bus_kwargs["lockstep"] = args.lockstep
     try:
         bus = can_io.open_bus(spec, **bus_kwargs)
     except Exception:

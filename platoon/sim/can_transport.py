@@ -59,10 +59,14 @@ class SimCanBus(can.BusABC):
         connect: str | list[str] | None = None,
         listen: str | list[str] | None = None,
         session: zenoh.Session | None = None,
+        lockstep: bool = False,
         **kwargs: Any,
     ) -> None:
         """``connect``/``listen``: Zenoh endpoints for a session of the bus's own; or ``session``,
-        an open session to share (a process that already talks Zenoh saves a second runtime)."""
+        an open session to share (a process that already talks Zenoh saves a second runtime).
+        ``lockstep``: the simulator may send several ticks at once; the batch is then flushed
+        on the heartbeat of the last tick received (nothing left to read)."""
+        self._lockstep = lockstep
         self.platoon, self.vehicle_id = parse_channel(channel)
         connects = [connect] if isinstance(connect, str) else list(connect or [])
         listens = [listen] if isinstance(listen, str) else list(listen or [])
@@ -106,7 +110,10 @@ class SimCanBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._tx.append((msg.arbitration_id, bytes(msg.data)))
-        if msg.arbitration_id == HEARTBEAT or len(self._tx) >= MAX_BATCH:
+        if msg.arbitration_id == HEARTBEAT:
+            if not (self._lockstep and not self._rx.empty()):
+                self.flush_tx_buffer()
+        elif len(self._tx) >= MAX_BATCH:
             self.flush_tx_buffer()
 
     def flush_tx_buffer(self) -> None:

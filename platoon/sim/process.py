@@ -132,33 +132,54 @@ def run_process(
         wall0 = time.perf_counter()
         period_ns = round(dt * 1e9)
         next_ns = time.monotonic_ns()
-        for k in range(world.steps + 1):
-            world.sense(k)
-            if k in kill_at:
-                vid = kill_at[k]
-                proc = procs.get(vid)
-                if proc is not None and proc.poll() is None:
-                    proc.send_signal(signal.SIGKILL)
-                dead.add(vid)
-                world.event(k, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-            broadcast.put(BATCH_ENCODER.encode([_frames(codec, world, i, k) for i in range(n)]))
+        # Lockstep runs in rounds that end at a command tick (every 2nd tick: the agents' 50 Hz):
+        # the ticks before it need no answer (the cars hold their commands), so a round's frames
+        # travel in one message and its answers in one batch per agent. Real time: every tick.
+        period = 1 if realtime else agent_config(config, 0).command_period_cycles
+        k = 0
+        while True:
+            last = k if k % period == 0 else min(world.steps, k + period - k % period)
+            ticks: list[int] = []
+            per_car: list[list[tuple[int, bytes]]] = [[] for _ in range(n)]
+            for t in range(k, last + 1):
+                world.sense(t)
+                if t in kill_at:
+                    vid = kill_at[t]
+                    proc = procs.get(vid)
+                    if proc is not None and proc.poll() is None:
+                        proc.send_signal(signal.SIGKILL)
+                    dead.add(vid)
+                    world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
+                for i in range(n):
+                    per_car[i].extend(_frames(codec, world, i, t))
+                ticks.append(t)
+                if world.collision or t == last:
+                    break
+                world.advance(t)
+            broadcast.put(BATCH_ENCODER.encode(per_car))
+            t_end = ticks[-1]
             if realtime:
                 reports = _drain(inbox, codec, n)
             else:
-                reports = _collect(inbox, codec, k, n, dead, procs, world)
+                reports = _collect(inbox, codec, t_end, n, dead, procs, world)
             for i in range(1, n):
-                cmd = reports[i].get("cmd")
+                rep = reports[i]
+                hbs = rep.get("hbs", {})
+                cmd = rep.get("cmd")
                 if cmd is not None and cmd[2] != counts[i]:
                     counts[i] = cmd[2]
-                    world.command(i, k, cmd[0], cmd[1])
-                hb = reports[i].get("hb")
-                if hb is not None:
-                    world.report(i, k, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
-                else:
-                    world.report(i, k, 0.0, "safe-stop" if i in dead else world.modes[i] or "acc")
-            if world.end_of_step(k):
+                    world.command(i, t_end, cmd[0], cmd[1])
+                for t in ticks:
+                    hb = rep.get("hb") if realtime else hbs.get(t)
+                    if hb is not None:
+                        world.report(i, t, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
+                    else:
+                        mode = "safe-stop" if i in dead else world.modes[i] or "acc"
+                        world.report(i, t, 0.0, mode)
+            if world.end_of_step(t_end):
                 break
-            world.advance(k)
+            world.advance(t_end)
+            k = t_end + 1
             if realtime:
                 next_ns += period_ns
                 delay = next_ns - time.monotonic_ns()
@@ -276,6 +297,7 @@ def _parse(codec: Codec, frames: deque[tuple[int, bytes]], out: dict[str, Any]) 
             t = int(d["TICK"])
             if t < READY_TICK - 1:
                 out["hb"] = (int(d["MODE"]), d["A_DES"])
+                out.setdefault("hbs", {})[t] = out["hb"]
                 tick = t
     thr, brk = out.get("thr"), out.get("brk")
     if thr is not None and brk is not None and thr[1] == brk[1]:

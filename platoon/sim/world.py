@@ -94,9 +94,14 @@ class World:
 
     # -- sensing and recording ---------------------------------------------------------------
     def sense(self, k: int) -> None:
-        """Record the state at step k (before the agents act); flags a collision."""
+        """Record the state at step k (before the agents act); flags a collision; the
+        drive-by-wire watchdog (no command for 100 ms: brake to a stop)."""
         n = self.n
         base = k * n
+        if k > self.watchdog_steps:
+            for i in range(1, n):
+                if k - self.last_cmd[i] > self.watchdog_steps:
+                    self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
         for i in range(n):
             j = base + i
             self._X[j] = self.x[i]
@@ -125,13 +130,9 @@ class World:
         self.last_cmd[i] = k
 
     def report(self, i: int, k: int, a_des_mps2: float, mode: str) -> None:
-        """What vehicle i's agent reported for step k (its heartbeat); watchdog; record."""
-        if k - self.last_cmd[i] > self.watchdog_steps and k > self.watchdog_steps:
-            self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
+        """What vehicle i's agent reported for step k (its heartbeat): record, mode events."""
         j = k * self.n + i
         self._AD[j] = a_des_mps2
-        self._TH[j] = self.cmd_thr[i]
-        self._BR[j] = self.cmd_brk[i]
         self._M[j] = MODE_CODES.get(mode, MODE_CODES["safe-stop"])
         base_mode = "acc" if mode == "hold" else mode
         if base_mode != self.modes[i] and mode != "hold":
@@ -149,11 +150,23 @@ class World:
         if self.collision:
             self.event(k, -1, "collision", "gap <= 0")
             self.k_done = k
+            self._record_commands(k)
             return True
-        return k == self.steps
+        if k == self.steps:
+            self._record_commands(k)
+            return True
+        return False
+
+    def _record_commands(self, k: int) -> None:
+        """The commands the cars hold over step k (what the actuators get)."""
+        base = k * self.n
+        for i in range(1, self.n):
+            self._TH[base + i] = self.cmd_thr[i]
+            self._BR[base + i] = self.cmd_brk[i]
 
     # -- time ---------------------------------------------------------------------------------
     def advance(self, k: int) -> None:
+        self._record_commands(k)
         dt = self.dt
         t = k * dt
         lead = self.leader
