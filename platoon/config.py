@@ -104,7 +104,7 @@ def _drop_none(obj: object) -> object:
     return obj
 
 
-def to_toml(config: SimConfig) -> bytes:
+def to_toml(config: msgspec.Struct) -> bytes:
     """TOML of the resolved config; unset optional values (None) are left out (TOML has no null)."""
     return msgspec.toml.encode(_drop_none(msgspec.to_builtins(config)))
 

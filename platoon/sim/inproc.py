@@ -25,12 +25,10 @@ from platoon.agent.core import AgentCore, RadarTrack
 from platoon.config import SimConfig, kills
 from platoon.sim import sensors
 from platoon.sim.scenarios import Scenario, make_scenario
-from platoon.sim.trace import RunResult, Trace
-from platoon.sim.world import World, agent_config, channel_params, initial_gap_m
+from platoon.sim.trace import RunResult
+from platoon.sim.world import World, agent_config, channel_params
 from platoon.v2v.neighbours import BsmSender, NeighbourTable, v2v_summary
 from platoon.v2v.security import Pki, Signer, Verifier, make_platoon_pki
-
-__all__ = ["RunResult", "Trace", "initial_gap_m", "make_agent_core", "run_inproc"]
 
 
 def _exact(x: float) -> float:

@@ -33,7 +33,7 @@ import zenoh
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
 from platoon.agent.main import READY_TICK, AgentRunConfig
-from platoon.config import KillFault, SimConfig
+from platoon.config import KillFault, SimConfig, to_toml
 from platoon.errors import PlatoonError
 from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, broadcast_key, can_key
 from platoon.sim.scenarios import make_scenario
@@ -90,7 +90,7 @@ def run_process(
     for i in range(n):
         run = AgentRunConfig(agent=agent_config(config, i), v2v=config.v2v, seed=config.seed)
         p = work / f"agent-{i}.toml"
-        p.write_bytes(msgspec.toml.encode(_drop_none(msgspec.to_builtins(run))))
+        p.write_bytes(to_toml(run))
         cfg_paths.append(p)
     opts = zenoh_opts or ZenohOptions()
     # Agents connect to the first --zenoh-listen endpoint, or to a free loopback port.
@@ -238,12 +238,6 @@ def agent_argv(
         endpoint,
     ]
     return argv if realtime else [*argv, "--lockstep"]
-
-
-def _drop_none(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
-    return obj
 
 
 def _frames(codec: Codec, world: World, i: int, k: int) -> list[tuple[int, bytes]]:
