@@ -4,7 +4,12 @@
 - real time: N agents at 100 Hz for T s, the agents' deadline-miss ratio and loop jitter p99
   (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
 
-    python benchmarks/process_sim.py [--lockstep-s 75] [--realtime-s 30] [--sizes 8,16,32]
+    python benchmarks/process_sim.py [--lockstep-s 75] [--repeat 3] [--realtime-s 30]
+                                     [--sizes 8,16,32]
+
+On this shared 2-core machine the lockstep rate varies by up to 2x between runs with the
+machine's load (9 processes and their Zenoh threads compete for 2 cores): the lockstep case
+is repeated and the median reported with every run.
 """
 
 from __future__ import annotations
@@ -60,8 +65,16 @@ def main() -> None:
     ap.add_argument("--lockstep-s", type=float, default=75.0)
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--sizes", default="8,16,32")
+    ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    out = {"benchmark": "process_sim", "lockstep": [lockstep(8, args.lockstep_s)], "realtime": []}
+    runs = [lockstep(8, args.lockstep_s) for _ in range(args.repeat)]
+    factors = sorted(float(r["realtime_factor"]) for r in runs)  # type: ignore[arg-type]
+    out: dict[str, object] = {
+        "benchmark": "process_sim",
+        "lockstep_realtime_factor_median": factors[len(factors) // 2],
+        "lockstep": runs,
+        "realtime": [],
+    }
     for n in (int(x) for x in args.sizes.split(",") if x):
         out["realtime"].append(realtime(n, args.realtime_s))  # type: ignore[attr-defined]
     print(json.dumps(out, indent=2))
