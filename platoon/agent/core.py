@@ -21,10 +21,13 @@ import math
 from dataclasses import dataclass
 
 import msgspec
+from cryptography import x509
 
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
+from platoon.config import V2VParams
 from platoon.v2v.messages import ControlMode
-from platoon.v2v.neighbours import BsmSender, NeighbourTable
+from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
+from platoon.v2v.security import Identity, Signer, Verifier
 
 LANE_HALF_WIDTH_M = 1.75  # a 3.5 m lane
 
@@ -149,3 +152,36 @@ class AgentCore:
 
     def safe_stop(self, v_mps: float, a_mps2: float) -> tuple[float, float]:
         return self.ctl.safe_stop(v_mps, a_mps2)
+
+
+def channel_params(v2: V2VParams) -> ChannelParams:
+    """The emulated radio of a receiver, from the run's V2V settings."""
+    return ChannelParams(
+        latency_s=v2.latency_ms / 1000.0, jitter_s=v2.jitter_ms / 1000.0, loss=v2.loss,
+        burst_len=v2.burst_len, bsm_hz=v2.bsm_hz,
+        blackouts=tuple((float(a), float(b)) for a, b in v2.blackouts),
+    )  # fmt: skip
+
+
+def build_agent_core(
+    cfg: AgentConfig,
+    v2: V2VParams,
+    identity: Identity,
+    ca: x509.Certificate,
+    trusted: list[x509.Certificate],
+    seed: int,
+) -> AgentCore:
+    """An agent core with its signer, verifier and neighbour table: the agent process and the
+    in-process simulator both build theirs here."""
+    sender = BsmSender(
+        Signer(identity, signing=v2.sign),
+        cfg.vehicle_id,
+        cfg.platoon,
+        cfg.vehicle_id,
+        cfg.length_m,
+        cfg.width_m,
+        seed,
+    )
+    verifier = Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign)
+    table = NeighbourTable(verifier, cfg.vehicle_id, channel_params(v2), seed)
+    return AgentCore(cfg, sender, table)

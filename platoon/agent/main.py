@@ -32,12 +32,11 @@ import zenoh
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
-from platoon.agent.core import AgentConfig, AgentCore, RadarTrack
+from platoon.agent.core import AgentConfig, RadarTrack, build_agent_core
 from platoon.config import V2VParams
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
-from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
-from platoon.v2v.security import Signer, Verifier, load_ca, load_identity
+from platoon.v2v.security import load_ca, load_identity
 from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
 
 READY_TICK = 0xFFFF_FFFF
@@ -109,27 +108,8 @@ class Agent:
             for p in sorted(certs.glob("veh-*.pem"))
             if (certs / f"{p.stem}.key").exists()
         ] or [ident.cert]
-        v2 = run.v2v
-        verifier = Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign)
-        chan = ChannelParams(
-            latency_s=v2.latency_ms / 1000.0,
-            jitter_s=v2.jitter_ms / 1000.0,
-            loss=v2.loss,
-            burst_len=v2.burst_len,
-            bsm_hz=v2.bsm_hz,
-            blackouts=tuple((float(a), float(b)) for a, b in v2.blackouts),
-        )
-        table = NeighbourTable(verifier, cfg.vehicle_id, chan, run.seed)
-        sender = BsmSender(
-            Signer(ident, signing=v2.sign),
-            cfg.vehicle_id,
-            cfg.platoon,
-            cfg.vehicle_id,
-            cfg.length_m,
-            cfg.width_m,
-            run.seed,
-        )
-        self.core = AgentCore(cfg, sender, table)
+        self.core = build_agent_core(cfg, run.v2v, ident, ca, trusted, run.seed)
+        table = self.core.table
         self.clock_s = 0.0
         self.link = V2VLink(
             session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s, lockstep=lockstep

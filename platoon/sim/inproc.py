@@ -21,14 +21,14 @@ import time
 from collections.abc import Callable, Sequence
 
 from platoon.agent.can_io import TRACK_UPDATED
-from platoon.agent.core import AgentCore, RadarTrack
+from platoon.agent.core import AgentCore, RadarTrack, build_agent_core
 from platoon.config import SimConfig, kills
 from platoon.sim import sensors
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
-from platoon.sim.world import World, agent_config, channel_params
-from platoon.v2v.neighbours import BsmSender, NeighbourTable, v2v_summary
-from platoon.v2v.security import Pki, Signer, Verifier, make_platoon_pki
+from platoon.sim.world import World, agent_config
+from platoon.v2v.neighbours import v2v_summary
+from platoon.v2v.security import Pki, make_platoon_pki
 
 
 def _exact(x: float) -> float:
@@ -135,13 +135,12 @@ def run_inproc(
 def make_agent_core(config: SimConfig, vehicle_id: int, pki: Pki) -> AgentCore:
     """The agent core of vehicle ``vehicle_id`` for this run (each process-backend agent builds
     the same from the same configuration)."""
-    cfg = agent_config(config, vehicle_id)
-    v2 = config.v2v
-    signer = Signer(pki.vehicles[vehicle_id], signing=v2.sign)
-    sender = BsmSender(
-        signer, vehicle_id, config.platoon, vehicle_id, cfg.length_m, cfg.width_m, config.seed
-    )
     trusted = [ident.cert for ident in pki.vehicles.values()]
-    verifier = Verifier(pki.ca.cert, config.platoon, trusted, check_signatures=v2.sign)
-    table = NeighbourTable(verifier, vehicle_id, channel_params(config), config.seed)
-    return AgentCore(cfg, sender, table)
+    return build_agent_core(
+        agent_config(config, vehicle_id),
+        config.v2v,
+        pki.vehicles[vehicle_id],
+        pki.ca.cert,
+        trusted,
+        config.seed,
+    )

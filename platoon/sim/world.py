@@ -17,7 +17,6 @@ from platoon.sim import sensors
 from platoon.sim.plant import Plant
 from platoon.sim.scenarios import Scenario
 from platoon.sim.trace import Trace
-from platoon.v2v.neighbours import ChannelParams
 
 DBW_WATCHDOG_S = 0.1  # the kit disables after 100 ms without a command (facts.md)
 DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
@@ -26,15 +25,6 @@ DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
 def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
     up = config.control.upper
     return up.standstill_m + up.headway_s * speed_mps
-
-
-def channel_params(config: SimConfig) -> ChannelParams:
-    v2 = config.v2v
-    return ChannelParams(
-        latency_s=v2.latency_ms / 1000.0, jitter_s=v2.jitter_ms / 1000.0, loss=v2.loss,
-        burst_len=v2.burst_len, bsm_hz=v2.bsm_hz,
-        blackouts=tuple((float(a), float(b)) for a, b in v2.blackouts),
-    )  # fmt: skip
 
 
 def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
