@@ -225,6 +225,9 @@ def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespa
 
         write_run_folder(out, result, summary)
     print(json.dumps(summary) if as_json else _human_summary(summary))
+    if any(e["kind"] == "interrupted" for e in summary["events"]):
+        sys.stderr.write("interrupted: the summary covers the run up to the stop\n")
+        return 130
     return 0
 
 

@@ -206,3 +206,33 @@ def test_agent_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
         )
         assert p.returncode == 2, (args, p.stderr)
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
+
+
+def test_ctrl_c_keeps_the_run(tmp_path: Path) -> None:
+    """SIGINT in the middle of a process-backend run: exit status 130, and the run folder holds
+    the summary and time series up to the stop."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    exe = BIN / "platoon-sim"
+    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "platoon.cli"]
+    p = subprocess.Popen(
+        [*argv, "--vehicles", "3", "--duration", "3000", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # wait until the agents have run for a while
+        reports = out / "agents" / "agent-2.log"
+        if reports.exists() and time.monotonic() > deadline - 52:
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert any(e["kind"] == "interrupted" for e in summary["events"])
+    assert 0.0 < summary["sim_s"] < 3000.0
+    assert (out / "timeseries.csv.gz").exists() and not summary["collision"]

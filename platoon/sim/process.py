@@ -137,54 +137,62 @@ def run_process(
         # travel in one message and its answers in one batch per agent. Real time: every tick.
         period = 1 if realtime else agent_config(config, 0).command_period_cycles
         k = 0
-        while True:
-            last = k if k % period == 0 else min(world.steps, k + period - k % period)
-            ticks: list[int] = []
-            per_car: list[list[tuple[int, bytes]]] = [[] for _ in range(n)]
-            for t in range(k, last + 1):
-                world.sense(t)
-                if t in kill_at:
-                    vid = kill_at[t]
-                    proc = procs.get(vid)
-                    if proc is not None and proc.poll() is None:
-                        proc.send_signal(signal.SIGKILL)
-                    dead.add(vid)
-                    world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-                for i in range(n):
-                    per_car[i].extend(_frames(codec, world, i, t))
-                ticks.append(t)
-                if world.collision or t == last:
+        done = -1  # the last tick recorded whole (state, reports, commands)
+        try:
+            while True:
+                last = k if k % period == 0 else min(world.steps, k + period - k % period)
+                ticks: list[int] = []
+                per_car: list[list[tuple[int, bytes]]] = [[] for _ in range(n)]
+                for t in range(k, last + 1):
+                    world.sense(t)
+                    if t in kill_at:
+                        vid = kill_at[t]
+                        proc = procs.get(vid)
+                        if proc is not None and proc.poll() is None:
+                            proc.send_signal(signal.SIGKILL)
+                        dead.add(vid)
+                        world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
+                    for i in range(n):
+                        per_car[i].extend(_frames(codec, world, i, t))
+                    ticks.append(t)
+                    if world.collision or t == last:
+                        break
+                    world.advance(t)
+                broadcast.put(BATCH_ENCODER.encode(per_car))
+                t_end = ticks[-1]
+                if realtime:
+                    reports = _drain(inbox, codec, n)
+                else:
+                    reports = _collect(inbox, codec, t_end, n, dead, procs, world)
+                for i in range(1, n):
+                    rep = reports[i]
+                    hbs = rep.get("hbs", {})
+                    cmd = rep.get("cmd")
+                    if cmd is not None and cmd[2] != counts[i]:
+                        counts[i] = cmd[2]
+                        world.command(i, t_end, cmd[0], cmd[1])
+                    for t in ticks:
+                        hb = rep.get("hb") if realtime else hbs.get(t)
+                        if hb is not None:
+                            world.report(i, t, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
+                        else:
+                            mode = "safe-stop" if i in dead else world.modes[i] or "acc"
+                            world.report(i, t, 0.0, mode)
+                if world.end_of_step(t_end):
+                    done = t_end
                     break
-                world.advance(t)
-            broadcast.put(BATCH_ENCODER.encode(per_car))
-            t_end = ticks[-1]
-            if realtime:
-                reports = _drain(inbox, codec, n)
-            else:
-                reports = _collect(inbox, codec, t_end, n, dead, procs, world)
-            for i in range(1, n):
-                rep = reports[i]
-                hbs = rep.get("hbs", {})
-                cmd = rep.get("cmd")
-                if cmd is not None and cmd[2] != counts[i]:
-                    counts[i] = cmd[2]
-                    world.command(i, t_end, cmd[0], cmd[1])
-                for t in ticks:
-                    hb = rep.get("hb") if realtime else hbs.get(t)
-                    if hb is not None:
-                        world.report(i, t, hb[1], can_io.MODE_NAMES.get(hb[0], "safe-stop"))
-                    else:
-                        mode = "safe-stop" if i in dead else world.modes[i] or "acc"
-                        world.report(i, t, 0.0, mode)
-            if world.end_of_step(t_end):
-                break
-            world.advance(t_end)
-            k = t_end + 1
-            if realtime:
-                next_ns += period_ns
-                delay = next_ns - time.monotonic_ns()
-                if delay > 0:
-                    time.sleep(delay / 1e9)
+                world.advance(t_end)
+                done = t_end
+                k = t_end + 1
+                if realtime:
+                    next_ns += period_ns
+                    delay = next_ns - time.monotonic_ns()
+                    if delay > 0:
+                        time.sleep(delay / 1e9)
+        except KeyboardInterrupt:
+            # Ctrl-C: keep what ran (the run folder is still written), end at the last whole tick.
+            world.event(max(done, 0), -1, "interrupted", "the run was stopped by the user")
+            world.k_done = max(done, 0)
         wall = time.perf_counter() - wall0
     finally:
         # The end of the run, for every agent (spawned or external): a clock frame with the
