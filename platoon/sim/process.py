@@ -141,6 +141,9 @@ def run_process(
         try:
             while True:
                 last = k if k % period == 0 else min(world.steps, k + period - k % period)
+                # A kill ends the round before its tick: the agent must have run every tick
+                # before it, and none after.
+                last = min([last] + [t - 1 for t in kill_at if k < t <= last])
                 ticks: list[int] = []
                 per_car: list[list[tuple[int, bytes]]] = [[] for _ in range(n)]
                 for t in range(k, last + 1):
