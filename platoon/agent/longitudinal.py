@@ -10,6 +10,8 @@ import msgspec
 from platoon.agent.controller import UpperController, UpperParams
 from platoon.agent.lowlevel import LowLevelController, LowLevelParams
 
+SAFE_STOP_DECEL_MPS2 = 3.0  # controlled braking when the agent leaves (not an emergency stop)
+
 
 class ControlParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     upper: UpperParams = UpperParams()
@@ -39,7 +41,7 @@ class LongitudinalController:
         return self.lowlevel.step(a_des, a_mps2, v_mps, upper.holding)
 
     def safe_stop(
-        self, v_mps: float, a_mps2: float, decel_mps2: float = 3.0
+        self, v_mps: float, a_mps2: float, decel_mps2: float = SAFE_STOP_DECEL_MPS2
     ) -> tuple[float, float]:
         """Command for a safe exit: throttle released, controlled braking (then hold)."""
         if v_mps < self.upper.stop_speed_mps:

@@ -33,6 +33,7 @@ import zenoh
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
 from platoon.agent.core import AgentConfig, RadarTrack, build_agent_core
+from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
 from platoon.config import V2VParams
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
@@ -41,7 +42,6 @@ from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
 
 READY_TICK = 0xFFFF_FFFF
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
-SAFE_STOP_DECEL_MPS2 = 3.0
 LOCKSTEP_BSM_WAIT_S = 1.0
 
 
@@ -282,8 +282,7 @@ class Agent:
         if self.core.leader:
             return
         for _ in range(5):
-            thr, brk = self.core.safe_stop(s.v_mps, s.a_mps2)
-            self.send_commands(thr, max(brk, SAFE_STOP_DECEL_MPS2 if s.v_mps > 0.1 else brk))
+            self.send_commands(*self.core.safe_stop(s.v_mps, s.a_mps2))
             self.heartbeat(READY_TICK - 1, "safe-stop", -SAFE_STOP_DECEL_MPS2)
             time.sleep(0.01)
 
