@@ -37,7 +37,7 @@ from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
 from platoon.config import V2VParams
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
-from platoon.v2v.security import load_ca, load_identity
+from platoon.v2v.security import load_ca, load_identity, load_vehicle_certs
 from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
 
 READY_TICK = 0xFFFF_FFFF
@@ -103,11 +103,7 @@ class Agent:
         self.codec = Codec()
         ident = load_identity(certs, f"veh-{cfg.vehicle_id}")
         ca = load_ca(certs)
-        trusted = [
-            load_identity(certs, p.stem).cert
-            for p in sorted(certs.glob("veh-*.pem"))
-            if (certs / f"{p.stem}.key").exists()
-        ] or [ident.cert]
+        trusted = list(load_vehicle_certs(certs).values())
         self.core = build_agent_core(cfg, run.v2v, ident, ca, trusted, run.seed)
         table = self.core.table
         self.clock_s = 0.0

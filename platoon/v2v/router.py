@@ -16,26 +16,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cryptography import x509
-
 from platoon.errors import InputError
-from platoon.v2v.security import load_ca, vehicle_id_of
+from platoon.v2v.security import load_ca, load_vehicle_certs
 
 
 def vehicle_ids_in(certs: Path) -> list[int]:
-    ids = []
-    for pem in sorted(certs.glob("veh-*.pem")):
-        try:
-            cert = x509.load_pem_x509_certificate(pem.read_bytes())
-        except ValueError as exc:
-            raise InputError(f"certificates: {pem}: {exc}") from None
-        vid = vehicle_id_of(cert)
-        if vid is None:
-            raise InputError(f"certificates: {pem}: common name is not veh-<id>")
-        ids.append(vid)
+    ids = sorted(load_vehicle_certs(certs))
     if not ids:
         raise InputError(f"certificates: no veh-<id>.pem in {certs}")
-    return sorted(ids)
+    return ids
 
 
 def access_control(

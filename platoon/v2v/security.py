@@ -200,6 +200,22 @@ def load_ca(folder: Path) -> x509.Certificate:
         raise InputError(f"certificates: {folder / 'ca.pem'}: {exc}") from None
 
 
+def load_vehicle_certs(folder: Path) -> dict[int, x509.Certificate]:
+    """Every ``veh-<id>.pem`` in a platoon-keys folder, by vehicle id (certificates only: a car
+    holds its own private key and its platoon's public certificates)."""
+    certs: dict[int, x509.Certificate] = {}
+    for pem in sorted(folder.glob("veh-*.pem")):
+        try:
+            cert = x509.load_pem_x509_certificate(pem.read_bytes())
+        except ValueError as exc:
+            raise InputError(f"certificates: {pem}: {exc}") from None
+        vid = vehicle_id_of(cert)
+        if vid is None:
+            raise InputError(f"certificates: {pem}: common name is not veh-<id>")
+        certs[vid] = cert
+    return certs
+
+
 def vehicle_id_of(cert: x509.Certificate) -> int | None:
     cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     m = _CN.match(str(cns[0].value)) if cns else None
