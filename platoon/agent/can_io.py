@@ -84,12 +84,6 @@ def quantize(frame_id: int, signal: str, value: float) -> float:
     return round((v - q.offset) / q.scale) * q.scale + q.offset
 
 
-def quantizer(frame_id: int, signal: str) -> tuple[float, float, float, float]:
-    """(scale, offset, lo, hi) for a hot loop that inlines ``quantize``."""
-    q = _quant(frame_id, signal)
-    return q.scale, q.offset, q.lo, q.hi
-
-
 @dataclass(frozen=True)
 class _IntelSignal:
     name: str

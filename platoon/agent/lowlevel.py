@@ -108,9 +108,6 @@ class LowLevelController:
         self._cover_throttle = 1.0 - tb / tp if tb < tp else 0.0
         self._cover_brake = 1.0 - tp / tb if tp < tb else 0.0
 
-    def reset(self) -> None:
-        self.integrator_mps2 = 0.0
-
     def step(
         self, a_des_mps2: float, a_mps2: float, v_mps: float, hold: bool = False
     ) -> tuple[float, float]:
