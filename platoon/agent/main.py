@@ -55,6 +55,12 @@ def state_key(platoon: str, vid: int) -> str:
     return f"platoon/{platoon}/veh/{vid}/state"
 
 
+def report_key(platoon: str, vid: int | str) -> str:
+    """The agent's end-of-run report (JSON), published once as it exits: a simulator on
+    another host gets it here."""
+    return f"platoon/{platoon}/veh/{vid}/report"
+
+
 @dataclass
 class Sensors:
     v_mps: float = 0.0
@@ -398,8 +404,14 @@ def run_agent(args: argparse.Namespace) -> int:
             try:
                 agent.safe_exit()
             finally:
+                report = json.dumps(agent.report())
                 if args.report is not None:
-                    args.report.write_text(json.dumps(agent.report()))
+                    args.report.write_text(report)
+                session.put(
+                    report_key(run.agent.platoon, args.id),
+                    report.encode(),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
                 agent.link.close()
         bus.shutdown()
         session.close()  # type: ignore[no-untyped-call]

@@ -16,6 +16,8 @@ Agents' stdout/stderr and JSON reports stay in the run's work folder, readable i
 
 from __future__ import annotations
 
+import json
+import shlex
 import signal
 import subprocess
 import sys
@@ -32,9 +34,9 @@ import zenoh
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
-from platoon.agent.main import READY_TICK, AgentRunConfig
+from platoon.agent.main import READY_TICK, AgentRunConfig, report_key
 from platoon.config import KillFault, SimConfig, to_toml
-from platoon.errors import PlatoonError
+from platoon.errors import ConfigError, PlatoonError
 from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, broadcast_key, can_key
 from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
@@ -45,6 +47,7 @@ from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 
 READY_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0
+REPORT_TIMEOUT_S = 10.0
 
 
 class AgentError(PlatoonError):
@@ -70,6 +73,30 @@ class _Inbox:
             self.event.set()
 
 
+class _Reports:
+    """The agents' end-of-run reports, by vehicle id (the callback only stores)."""
+
+    def __init__(self) -> None:
+        self.received: dict[int, dict[str, Any]] = {}
+        self._cond = threading.Condition()
+
+    def on_report(self, sample: Any) -> None:
+        try:
+            vid = int(str(sample.key_expr).split("/")[3])
+            report = json.loads(sample.payload.to_bytes())
+        except (ValueError, IndexError):
+            return
+        if not isinstance(report, dict) or report.get("vehicle") != vid:
+            return
+        with self._cond:
+            self.received[vid] = report
+            self._cond.notify_all()
+
+    def wait(self, vehicles: set[int], timeout_s: float) -> None:
+        with self._cond:
+            self._cond.wait_for(lambda: vehicles <= self.received.keys(), timeout_s)
+
+
 def run_process(
     config: SimConfig,
     zenoh_opts: ZenohOptions | None = None,
@@ -93,13 +120,26 @@ def run_process(
         p.write_bytes(to_toml(run))
         cfg_paths.append(p)
     opts = zenoh_opts or ZenohOptions()
-    # Agents connect to the first --zenoh-listen endpoint, or to a free loopback port.
-    listen = list(opts.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
-    endpoint = listen[0]
+    if opts.mode == "client":
+        # Across hosts: the world and the agents are clients of the routers in --zenoh-connect.
+        if not opts.connect:
+            raise ConfigError("--zenoh-mode client needs --zenoh-connect (a router's endpoint)")
+        listen: list[str] = []
+        endpoint = opts.connect[0]
+    else:
+        # A peer on loopback: agents connect to its first --zenoh-listen endpoint, or a free port.
+        listen = list(opts.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
+        endpoint = listen[0]
     session = open_session(
-        ZenohOptions(mode="peer", connect=opts.connect, listen=listen, config_file=opts.config_file)
+        ZenohOptions(
+            mode=opts.mode, connect=opts.connect, listen=listen, config_file=opts.config_file
+        )
     )
     inbox = _Inbox(n)
+    agent_reports = _Reports()
+    report_sub = session.declare_subscriber(
+        report_key(config.platoon, "*"), agent_reports.on_report
+    )
     broadcast = session.declare_publisher(
         broadcast_key(config.platoon),
         express=True,
@@ -108,17 +148,19 @@ def run_process(
     sub = session.declare_subscriber(can_key(config.platoon, "*", "tx"), inbox.on_batch)
     procs: dict[int, subprocess.Popen[bytes]] = {}
     logs = []
+    dead: set[int] = set()
+    started = False
     try:
         if external_agents:
             for i in range(n):
-                argv = agent_argv(work, i, endpoint, realtime, python=False)
-                sys.stderr.write("waiting for: " + " ".join(argv) + "\n")
+                argv = agent_argv(work, i, endpoint, realtime, python=False, mode=opts.mode)
+                sys.stderr.write("waiting for: " + shlex.join(argv) + "\n")
         else:
             for i in range(n):
                 log = open(work / f"agent-{i}.log", "wb")  # noqa: SIM115 - closed in finally
                 logs.append(log)
                 argv = [
-                    *agent_argv(work, i, endpoint, realtime),
+                    *agent_argv(work, i, endpoint, realtime, mode=opts.mode),
                     "--report",
                     str(work / f"agent-{i}.json"),
                 ]
@@ -127,7 +169,7 @@ def run_process(
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
         codec = Codec()
         kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
-        dead: set[int] = set()
+        started = True
         counts = [-1] * n
         wall0 = time.perf_counter()
         period_ns = round(dt * 1e9)
@@ -213,10 +255,14 @@ def run_process(
                 proc.wait()
         for log in logs:
             log.close()
+        # Every agent still running publishes its report as it exits (from any host).
+        if started:
+            agent_reports.wait(set(range(1, n)) - dead, REPORT_TIMEOUT_S)
+        report_sub.undeclare()  # type: ignore[no-untyped-call]
         sub.undeclare()  # type: ignore[no-untyped-call]
         broadcast.undeclare()  # type: ignore[no-untyped-call]
         session.close()  # type: ignore[no-untyped-call]
-    v2v, timing = _reports(work, n)
+    v2v, timing = _summarize_reports(agent_reports.received, n)
     result = RunResult(
         config,
         scenario,
@@ -232,10 +278,16 @@ def run_process(
 
 
 def agent_argv(
-    work: Path, vehicle: int, endpoint: str, realtime: bool, python: bool = True
+    work: Path,
+    vehicle: int,
+    endpoint: str,
+    realtime: bool,
+    python: bool = True,
+    mode: str = "peer",
 ) -> list[str]:
     """The command line of vehicle ``vehicle``'s agent for a run whose folder is ``work``
-    (``python``: through this interpreter, else the console script a user types)."""
+    (``python``: through this interpreter, else the console script a user types; ``mode``:
+    the world's Zenoh mode, which the agents share)."""
     head = [sys.executable, "-m", "platoon.agent.main"] if python else ["platoon-agent"]
     argv = [
         *head,
@@ -248,6 +300,8 @@ def agent_argv(
         "--zenoh-connect",
         endpoint,
     ]
+    if mode != "peer":
+        argv += ["--zenoh-mode", mode]
     return argv if realtime else [*argv, "--lockstep"]
 
 
@@ -390,18 +444,19 @@ def _tail(path: Path) -> str:
     return lines[-1] if lines else "(empty log)"
 
 
-def _reports(work: Path, n: int) -> tuple[dict[str, Any], dict[str, Any]]:
-    import json
-
+def _summarize_reports(
+    received: dict[int, dict[str, Any]], n: int
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The followers' V2V statistics and loop timing, from the reports the agents published
+    (a killed agent sends none)."""
     stats = []
     cycles = misses = 0
     jitter: list[float] = []
     timeouts = 0
     for i in range(1, n):
-        try:
-            r = json.loads((work / f"agent-{i}.json").read_text())
-        except (OSError, ValueError):
-            continue  # a killed agent writes no report
+        r = received.get(i)
+        if r is None:
+            continue
         stats.append(r["v2v"])
         cycles += r["cycles"]
         misses += r["deadline_misses"]
