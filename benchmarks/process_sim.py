@@ -1,6 +1,10 @@
 """The process backend's speed (prints JSON).
 
 - lockstep: 8 agent processes on paper-idm, simulated seconds per wall second (goal >= 10x);
+- lockstep CPU: CPU seconds (the world and every agent, all threads) per simulated second, from
+  two runs of the command line that differ only in duration, so start-up cancels out. Unlike the
+  wall-clock rate it barely moves with the machine's load (this VM loses up to a fifth of its
+  time to steal), so it is the number to compare changes by;
 - real time: N agents at 100 Hz for T s, the agents' deadline-miss ratio and loop jitter p99
   (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
 
@@ -16,8 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
+import subprocess
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import msgspec
 
@@ -44,6 +52,30 @@ def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
     }
 
 
+def _cli_cpu_s(vehicles: int, seconds: float) -> float:
+    """CPU seconds of one ``platoon-sim --json`` run and all its agents."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cli = Path(sys.executable).parent / "platoon-sim"
+    subprocess.run(
+        [str(cli), "--vehicles", str(vehicles), "--duration", str(seconds), "--json"],
+        check=True,
+        capture_output=True,
+    )
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+def lockstep_cpu(vehicles: int, short_s: float, long_s: float) -> dict[str, object]:
+    short = _cli_cpu_s(vehicles, short_s)
+    long = _cli_cpu_s(vehicles, long_s)
+    return {
+        "vehicles": vehicles,
+        "cpu_s_short_run": short,
+        "cpu_s_long_run": long,
+        "cpu_s_per_sim_s": (long - short) / (long_s - short_s),
+    }
+
+
 def realtime(vehicles: int, seconds: float) -> dict[str, object]:
     cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
     with tempfile.TemporaryDirectory() as d:
@@ -66,12 +98,20 @@ def main() -> None:
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--sizes", default="8,16,32")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--cpu-only", action="store_true", help="only the lockstep CPU cost")
     args = ap.parse_args()
+    cpu = [lockstep_cpu(8, 10.0, 40.0) for _ in range(args.repeat)]
+    per_s = sorted(float(c["cpu_s_per_sim_s"]) for c in cpu)  # type: ignore[arg-type]
+    if args.cpu_only:
+        print(json.dumps({"lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2], "cpu": cpu}))
+        return
     runs = [lockstep(8, args.lockstep_s) for _ in range(args.repeat)]
     factors = sorted(float(r["realtime_factor"]) for r in runs)  # type: ignore[arg-type]
     out: dict[str, object] = {
         "benchmark": "process_sim",
         "lockstep_realtime_factor_median": factors[len(factors) // 2],
+        "lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2],
+        "cpu": cpu,
         "lockstep": runs,
         "realtime": [],
     }

@@ -98,19 +98,27 @@ class _IntelSignal:
     integer: bool
 
 
-def _intel_layout(msg: Message) -> tuple[int, list[_IntelSignal]] | None:
-    """The message's signals if all are little-endian (Intel) integers, else None."""
+def _fast_layout(msg: Message) -> tuple[int, str, list[_IntelSignal]] | None:
+    """(length, byte order, signals) if every signal is an integer of one byte order, with
+    each signal's least significant bit as a position in the frame read as one integer of that
+    byte order; None otherwise (cantools then does the work)."""
+    orders = {s.byte_order for s in msg.signals}
+    if len(orders) != 1 or any(s.is_float or s.multiplexer_ids for s in msg.signals):
+        return None
+    order = "little" if orders == {"little_endian"} else "big"
     sigs = []
     for s in msg.signals:
-        if s.byte_order != "little_endian" or s.is_float or s.multiplexer_ids:
-            return None
+        if order == "little":
+            lsb = s.start
+        else:  # DBC start bit of a Motorola signal: its MSB, bit (start % 8) of byte start // 8
+            lsb = (msg.length - 1 - s.start // 8) * 8 + s.start % 8 - s.length + 1
         lo = s.minimum if s.minimum is not None else -math.inf
         hi = s.maximum if s.maximum is not None else math.inf
         integer = float(s.scale).is_integer() and float(s.offset).is_integer()
         sigs.append(
             _IntelSignal(
                 s.name,
-                s.start,
+                lsb,
                 (1 << s.length) - 1,
                 s.length,
                 s.is_signed,
@@ -121,36 +129,37 @@ def _intel_layout(msg: Message) -> tuple[int, list[_IntelSignal]] | None:
                 integer,
             )
         )
-    return msg.length, sigs
+    return msg.length, order, sigs
 
 
 class Codec:
     """Encode and decode the project's frames, with values clamped to their signals' ranges.
 
-    Little-endian frames (all but the ESR tracks) go through a packer built from the DBC's
-    signal definitions: the same arithmetic as cantools (``round`` to raw, raw * scale + offset)
-    at a fraction of the cost, for the simulator's and the agent's hot paths; the rest through
-    cantools. tests/agent/test_can_io.py holds the two to each other.
+    Frames whose signals are integers of one byte order (all of this DBC's: Intel, and the
+    Motorola ESR tracks) go through a packer built from the DBC's signal definitions: the same
+    arithmetic as cantools (``round`` to raw, raw * scale + offset) at a fraction of the cost,
+    for the simulator's and the agent's hot paths; anything else through cantools.
+    tests/agent/test_can_io.py holds the two to each other.
     """
 
     def __init__(self) -> None:
         self._db = layout()
         self._by_id: dict[int, Message] = {m.frame_id: m for m in self._db.messages}
         self._fast = {
-            fid: lay for fid, m in self._by_id.items() if (lay := _intel_layout(m)) is not None
+            fid: lay for fid, m in self._by_id.items() if (lay := _fast_layout(m)) is not None
         }
 
     def encode(self, frame_id: int, values: dict[str, float]) -> bytes:
         fast = self._fast.get(frame_id)
         if fast is not None:
-            length, sigs = fast
+            length, order, sigs = fast
             acc = 0
             for s in sigs:
                 v = values.get(s.name, 0)
                 v = s.lo if v < s.lo else (s.hi if v > s.hi else v)
                 raw = round((v - s.offset) / s.scale)
                 acc |= (raw & s.mask) << s.start
-            return acc.to_bytes(8, "little")[:length]
+            return acc.to_bytes(length, order)  # type: ignore[arg-type]
         return self.encode_slow(frame_id, values)
 
     def encode_slow(self, frame_id: int, values: dict[str, float]) -> bytes:
@@ -169,10 +178,10 @@ class Codec:
     def decode(self, frame_id: int, data: bytes) -> dict[str, Any] | None:
         fast = self._fast.get(frame_id)
         if fast is not None:
-            length, sigs = fast
+            length, order, sigs = fast
             if len(data) < length:
                 return None
-            acc = int.from_bytes(data[:length], "little")
+            acc = int.from_bytes(data[:length], order)  # type: ignore[arg-type]
             out: dict[str, Any] = {}
             for s in sigs:
                 raw = (acc >> s.start) & s.mask

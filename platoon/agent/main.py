@@ -43,6 +43,7 @@ from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
 READY_TICK = 0xFFFF_FFFF
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
 LOCKSTEP_BSM_WAIT_S = 1.0
+TELEMETRY_ENCODER = msgspec.json.Encoder()
 
 
 class AgentRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -159,7 +160,7 @@ class Agent:
     def telemetry(self, t: float, out: Any) -> None:
         gap = out.gap_m
         self.state_pub.put(
-            json.dumps(
+            TELEMETRY_ENCODER.encode(
                 {
                     "t_s": t,
                     "vehicle": self.cfg.vehicle_id,
@@ -173,7 +174,7 @@ class Agent:
                     "brake_mps2": out.brake_mps2,
                     "members": sorted(self.link.members()),
                 }
-            ).encode()
+            )
         )
 
     # -- one cycle ----------------------------------------------------------------------------

@@ -18,6 +18,7 @@ frames are waiting. The subscriber callback only hands frames to a queue.
 from __future__ import annotations
 
 import queue
+from collections import deque
 from typing import Any
 
 import can
@@ -72,7 +73,10 @@ class SimCanBus(can.BusABC):
         listens = [listen] if isinstance(listen, str) else list(listen or [])
         self._own_session = session is None
         self._session = session or open_session(ZenohOptions(connect=connects, listen=listens))
-        self._rx: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        # One queue item per received batch (one wake-up of the reader per cycle, not per
+        # frame); the reader takes frames from ``_pending``.
+        self._rx: queue.SimpleQueue[list[can.Message]] = queue.SimpleQueue()
+        self._pending: deque[can.Message] = deque()
         self._tx: list[tuple[int, bytes]] = []
         self._pub = self._session.declare_publisher(
             can_key(self.platoon, self.vehicle_id, "tx"),
@@ -95,23 +99,28 @@ class SimCanBus(can.BusABC):
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
         if self.vehicle_id < len(per_car):
-            put = self._rx.put
-            for arb_id, data in per_car[self.vehicle_id]:
-                put(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
+            self._hand_over(per_car[self.vehicle_id])
 
     def _on_batch(self, sample: Any) -> None:
         try:
             frames = BATCH_DECODER.decode(sample.payload.to_bytes())
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        put = self._rx.put
-        for arb_id, data in frames:
-            put(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
+        self._hand_over(frames)
+
+    def _hand_over(self, frames: list[tuple[int, bytes]]) -> None:
+        if frames:
+            self._rx.put(
+                [
+                    can.Message(arbitration_id=arb_id, data=data, is_extended_id=False)
+                    for arb_id, data in frames
+                ]
+            )
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._tx.append((msg.arbitration_id, bytes(msg.data)))
         if msg.arbitration_id == HEARTBEAT:
-            if not (self._lockstep and not self._rx.empty()):
+            if not (self._lockstep and (self._pending or not self._rx.empty())):
                 self.flush_tx_buffer()
         elif len(self._tx) >= MAX_BATCH:
             self.flush_tx_buffer()
@@ -122,14 +131,18 @@ class SimCanBus(can.BusABC):
             self._tx = []
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:
-            if timeout is None:
-                return self._rx.get(), False
-            if timeout <= 0:
-                return self._rx.get_nowait(), False
-            return self._rx.get(timeout=timeout), False
-        except queue.Empty:
-            return None, False
+        if not self._pending:
+            try:
+                if timeout is None:
+                    batch = self._rx.get()
+                elif timeout <= 0:
+                    batch = self._rx.get_nowait()
+                else:
+                    batch = self._rx.get(timeout=timeout)
+            except queue.Empty:
+                return None, False
+            self._pending.extend(batch)
+        return self._pending.popleft(), False
 
     def shutdown(self) -> None:
         if self._is_shutdown:

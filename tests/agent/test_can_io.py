@@ -50,7 +50,8 @@ def test_quantize_equals_a_trip_through_the_codec(case, u: float) -> None:  # ty
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_fast_codec_equals_cantools(data) -> None:  # type: ignore[no-untyped-def]
-    """Every little-endian frame: the fast packer's bytes and values are cantools' own."""
+    """Every frame of the DBC (Intel and Motorola): the fast packer's bytes and values are
+    cantools' own."""
     codec = Codec()
     fid = data.draw(st.sampled_from(sorted(codec._fast)))  # type: ignore[attr-defined]
     msg = layout().get_message_by_frame_id(fid)
@@ -63,6 +64,11 @@ def test_fast_codec_equals_cantools(data) -> None:  # type: ignore[no-untyped-de
     slow = codec.encode_slow(fid, values)
     assert fast == slow
     assert codec.decode(fid, fast) == codec.decode_slow(fid, slow)
+
+
+def test_every_frame_takes_the_fast_path() -> None:
+    codec = Codec()
+    assert set(codec._fast) == {m.frame_id for m in layout().messages}  # type: ignore[attr-defined]
 
 
 def test_layout_has_the_frames() -> None:
