@@ -35,6 +35,14 @@ def _guarded(fn: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+    except BrokenPipeError:
+        # The reader of stdout went away (``platoon-sim ... | head``): not an error of ours;
+        # point stdout at /dev/null so that the interpreter's final flush stays quiet.
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports it
 
 
 def _finite(text: str) -> float:
@@ -232,7 +240,12 @@ def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespa
 
 
 def sim_main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
     args = sim_parser().parse_args(argv)
+    # SIGTERM (systemd, a scheduler, kill) ends a run like Ctrl-C: the agents are stopped and
+    # the run folder is written up to the last whole tick.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     return _guarded(lambda: run_sim(build_sim_config(args), args.out, args.json, args))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -208,13 +209,25 @@ def test_agent_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
 
 
-def test_ctrl_c_keeps_the_run(tmp_path: Path) -> None:
-    """SIGINT in the middle of a process-backend run: exit status 130, and the run folder holds
-    the summary and time series up to the stop."""
-    import signal
+def _agents_of(run_dir: Path) -> list[int]:
+    """Pids of live processes whose command line names this run's folder (its agents)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if str(run_dir) in cmdline and "platoon.agent.main" in cmdline and state != "Z":
+            pids.append(int(proc.name))
+    return pids
+
+
+def _start_long_run(out: Path) -> subprocess.Popen[str]:
     import time
 
-    out = tmp_path / "run"
     exe = BIN / "platoon-sim"
     argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "platoon.cli"]
     p = subprocess.Popen(
@@ -229,10 +242,44 @@ def test_ctrl_c_keeps_the_run(tmp_path: Path) -> None:
         if reports.exists() and time.monotonic() > deadline - 52:
             break
         time.sleep(0.2)
-    p.send_signal(signal.SIGINT)
+    assert len(_agents_of(out)) == 3
+    return p
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_keeps_the_run(tmp_path: Path, sig: str) -> None:
+    """SIGINT or SIGTERM in the middle of a process-backend run: exit status 130, the run
+    folder holds the summary and time series up to the stop, and no agent is left running."""
+    import signal
+
+    out = tmp_path / "run"
+    p = _start_long_run(out)
+    p.send_signal(getattr(signal, sig))
     _, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert any(e["kind"] == "interrupted" for e in summary["events"])
     assert 0.0 < summary["sim_s"] < 3000.0
     assert (out / "timeseries.csv.gz").exists() and not summary["collision"]
+    assert _agents_of(out) == []
+
+
+def test_agents_leave_when_the_simulator_is_killed(tmp_path: Path) -> None:
+    """SIGKILL of platoon-sim (no stop frame, no clean-up): its agents see the world's
+    liveliness token vanish and leave through their safe exit, instead of waiting forever."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    p = _start_long_run(out)
+    p.send_signal(signal.SIGKILL)
+    p.communicate(timeout=30)
+    deadline = time.monotonic() + 20
+    while _agents_of(out) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = _agents_of(out)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
+    for i in range(3):
+        assert "the simulator is gone" in (out / "agents" / f"agent-{i}.log").read_text()

@@ -129,6 +129,7 @@ class Agent:
         self.jitter_ms: list[float] = []
         self.overruns = 0
         self.last_out: Any = None
+        self.said_world_gone = False
 
     # -- frames out ---------------------------------------------------------------------------
     def send_commands(self, throttle: float, brake: float) -> None:
@@ -227,7 +228,7 @@ class Agent:
                 return None
             time.sleep(0.005)
         next_ready = 0.0
-        while not self.stop.is_set():
+        while not self.stop.is_set() and not self.world_gone():
             if time.monotonic() >= next_ready:
                 self.heartbeat(READY_TICK, "leader" if self.core.leader else "cacc", 0.0)
                 next_ready = time.monotonic() + 0.2
@@ -246,6 +247,8 @@ class Agent:
         while not self.stop.is_set():
             msg = self.bus.recv(timeout=0.05)
             if msg is None:
+                if self.world_gone():
+                    return
                 continue
             tick = decode_into(self.codec, msg, self.sensors)
             if tick == READY_TICK:
@@ -268,6 +271,8 @@ class Agent:
                     break
                 if decode_into(self.codec, msg, self.sensors) == READY_TICK:
                     self.stop.set()  # the simulator's end of run
+            if self.world_gone():
+                return
             self.cycle(k, time.time())
             k += 1
             next_ns += period_ns
@@ -278,6 +283,16 @@ class Agent:
                 continue
             time.sleep((next_ns - now) / 1e9)
             self.jitter_ms.append((time.monotonic_ns() - next_ns) / 1e6)
+
+    def world_gone(self) -> bool:
+        """The simulator vanished without its stop frame (killed): nothing will drive this
+        car any more, so leave (through the safe exit) instead of waiting for it forever."""
+        if getattr(self.bus, "world_gone", False):
+            if not self.said_world_gone:
+                self.said_world_gone = True
+                sys.stderr.write("platoon-agent: the simulator is gone; stopping\n")
+            return True
+        return False
 
     def safe_exit(self) -> None:
         """Throttle released, controlled braking, for 0.5 s of commands, then the bus closes."""

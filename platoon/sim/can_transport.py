@@ -42,6 +42,11 @@ def broadcast_key(platoon: str) -> str:
     return f"platoon/{platoon}/sim/can/rx"
 
 
+def world_key(platoon: str) -> str:
+    """The simulator's liveliness token: while it exists, the world is running."""
+    return f"platoon/{platoon}/sim/world"
+
+
 def parse_channel(channel: object) -> tuple[str, int]:
     text = str(channel)
     platoon, sep, vid = text.rpartition("/")
@@ -90,8 +95,21 @@ class SimCanBus(can.BusABC):
         self._sub_all = self._session.declare_subscriber(
             broadcast_key(self.platoon), self._on_broadcast
         )
+        # The world's liveliness: ``world_gone`` once it has been seen and then vanished (a
+        # simulator killed without its stop frame), so that agents do not wait for it forever.
+        self.world_seen = False
+        self.world_gone = False
+        self._world_sub = self._session.liveliness().declare_subscriber(
+            world_key(self.platoon), self._on_world, history=True
+        )
         self.channel_info = f"platoon-sim {self.platoon}/{self.vehicle_id}"
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    def _on_world(self, sample: Any) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.world_seen, self.world_gone = True, False
+        elif self.world_seen:
+            self.world_gone = True
 
     def _on_broadcast(self, sample: Any) -> None:
         try:
@@ -151,6 +169,7 @@ class SimCanBus(can.BusABC):
             self.flush_tx_buffer()
             self._sub.undeclare()  # type: ignore[no-untyped-call]
             self._sub_all.undeclare()  # type: ignore[no-untyped-call]
+            self._world_sub.undeclare()  # type: ignore[no-untyped-call]
             self._pub.undeclare()  # type: ignore[no-untyped-call]
         finally:
             if self._own_session:

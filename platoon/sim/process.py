@@ -37,7 +37,13 @@ from platoon.agent.can_io import Codec
 from platoon.agent.main import READY_TICK, AgentRunConfig, report_key
 from platoon.config import KillFault, SimConfig, to_toml
 from platoon.errors import ConfigError, PlatoonError
-from platoon.sim.can_transport import BATCH_DECODER, BATCH_ENCODER, broadcast_key, can_key
+from platoon.sim.can_transport import (
+    BATCH_DECODER,
+    BATCH_ENCODER,
+    broadcast_key,
+    can_key,
+    world_key,
+)
 from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
@@ -135,6 +141,7 @@ def run_process(
             mode=opts.mode, connect=opts.connect, listen=listen, config_file=opts.config_file
         )
     )
+    world_token = session.liveliness().declare_token(world_key(config.platoon))
     inbox = _Inbox(n)
     agent_reports = _Reports()
     report_sub = session.declare_subscriber(
@@ -259,6 +266,7 @@ def run_process(
         if started:
             agent_reports.wait(set(range(1, n)) - dead, REPORT_TIMEOUT_S)
         report_sub.undeclare()  # type: ignore[no-untyped-call]
+        world_token.undeclare()  # type: ignore[no-untyped-call]
         sub.undeclare()  # type: ignore[no-untyped-call]
         broadcast.undeclare()  # type: ignore[no-untyped-call]
         session.close()  # type: ignore[no-untyped-call]
