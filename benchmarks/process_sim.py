@@ -2,9 +2,10 @@
 
 - lockstep: 8 agent processes on paper-idm, simulated seconds per wall second (goal >= 10x);
 - lockstep CPU: CPU seconds (the world and every agent, all threads) per simulated second, from
-  two runs of the command line that differ only in duration, so start-up cancels out. Unlike the
-  wall-clock rate it barely moves with the machine's load (this VM loses up to a fifth of its
-  time to steal), so it is the number to compare changes by;
+  two runs of the command line that differ only in duration, so start-up cancels out. It says
+  whether a run was slow for want of CPU or for waiting; it too moves with the machine (this VM
+  loses time to steal and to its neighbours: 0.10-0.29 CPU-s per simulated second for the same
+  code within one session), so compare changes by interleaved runs, old and new in turn;
 - real time: N agents at 100 Hz for T s, the agents' deadline-miss ratio and loop jitter p99
   (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
 
