@@ -20,6 +20,7 @@ A bus comes from a string, python-can's interface and channel: ``socketcan:can0`
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -161,6 +162,50 @@ class Codec:
                 acc |= (raw & s.mask) << s.start
             return acc.to_bytes(length, order)  # type: ignore[arg-type]
         return self.encode_slow(frame_id, values)
+
+    def packer(self, frame_id: int, *names: str) -> Callable[..., bytes]:
+        """A function of the named signals' values, in that order, giving the same bytes as
+        ``encode`` with those values and every other signal at 0 (for hot paths that send
+        one frame many times: no dict, no loop over the signals left at 0)."""
+        fast = self._fast.get(frame_id)
+        if fast is None:
+
+            def slow(*values: float) -> bytes:
+                return self.encode_slow(frame_id, dict(zip(names, values, strict=True)))
+
+            return slow
+        length, order, sigs = fast
+        by_name = {s.name: s for s in sigs}
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise KeyError(f"frame 0x{frame_id:03X} has no signal {unknown[0]!r}")
+        fixed = self.encode(frame_id, {})  # the signals left at 0
+        base = int.from_bytes(fixed, order)  # type: ignore[arg-type]
+        chosen = [by_name[n] for n in names]
+        for sig in chosen:
+            base &= ~(sig.mask << sig.start)
+
+        if len(chosen) == 1:  # the common case, without the loop
+            (one,) = chosen
+            lo, hi, off, scale, mask, start = (
+                one.lo, one.hi, one.offset, one.scale, one.mask, one.start
+            )  # fmt: skip
+
+            def pack_one(v: float) -> bytes:
+                v = lo if v < lo else (hi if v > hi else v)
+                raw = base | (round((v - off) / scale) & mask) << start
+                return raw.to_bytes(length, order)  # type: ignore[arg-type]
+
+            return pack_one
+
+        def pack(*values: float) -> bytes:
+            acc = base
+            for sig, v in zip(chosen, values, strict=True):
+                v = sig.lo if v < sig.lo else (sig.hi if v > sig.hi else v)
+                acc |= (round((v - sig.offset) / sig.scale) & sig.mask) << sig.start
+            return acc.to_bytes(length, order)  # type: ignore[arg-type]
+
+        return pack
 
     def encode_slow(self, frame_id: int, values: dict[str, float]) -> bytes:
         """Through cantools (every frame; the reference for the fast path)."""

@@ -175,6 +175,7 @@ def run_process(
         _wait_ready(inbox, n, procs, work)
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
         codec = Codec()
+        car_frames = _CarFrames(codec)
         kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
         started = True
         counts = [-1] * n
@@ -204,8 +205,7 @@ def run_process(
                             proc.send_signal(signal.SIGKILL)
                         dead.add(vid)
                         world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-                    for i in range(n):
-                        per_car[i].extend(_frames(codec, world, i, t))
+                    car_frames.tick(world, t, per_car)
                     ticks.append(t)
                     if world.collision or t == last:
                         break
@@ -313,38 +313,43 @@ def agent_argv(
     return argv if realtime else [*argv, "--lockstep"]
 
 
-def _frames(codec: Codec, world: World, i: int, k: int) -> list[tuple[int, bytes]]:
-    """One car's CAN traffic for tick k, closed by the simulator's clock frame."""
-    enc = codec.encode
-    frames = [
-        (
-            can_io.STEERING_REPORT,
-            enc(can_io.STEERING_REPORT, {"SPEED": world.v[i] * can_io.KMH_PER_MPS}),
-        ),
-        (can_io.ACCEL, enc(can_io.ACCEL, {"ACCEL_X": world.a[i]})),
-        (can_io.GNSS, enc(can_io.GNSS, {"POS_X": world.x[i]})),
-    ]
-    if i > 0 and world.radar_due(k):
-        tr = world.radar(i)
-        values: dict[str, float] = (
-            {"TRACK_STATUS": can_io.TRACK_NONE}
-            if tr is None
-            else {
-                "TRACK_STATUS": can_io.TRACK_UPDATED,
-                "TRACK_RANGE": tr.range_m,
-                "TRACK_ANGLE": tr.angle_deg,
-                "TRACK_RANGE_RATE": tr.range_rate_mps,
-                "TRACK_WIDTH": 2.0,
-            }
+class _CarFrames:
+    """Each car's CAN traffic for a tick, closed by the simulator's clock frame (packers made
+    once: this runs for every car and tick, on the lockstep round's critical path)."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.speed = codec.packer(can_io.STEERING_REPORT, "SPEED")
+        self.accel = codec.packer(can_io.ACCEL, "ACCEL_X")
+        self.gnss = codec.packer(can_io.GNSS, "POS_X")
+        self.clock = codec.packer(can_io.SIM_CLOCK, "TICK", "TIME_MS")
+        self.no_track = codec.packer(can_io.RADAR_FIRST, "TRACK_STATUS")(can_io.TRACK_NONE)
+        self.track = codec.packer(
+            can_io.RADAR_FIRST,
+            "TRACK_STATUS",
+            "TRACK_RANGE",
+            "TRACK_ANGLE",
+            "TRACK_RANGE_RATE",
+            "TRACK_WIDTH",
         )
-        frames.append((can_io.RADAR_FIRST, enc(can_io.RADAR_FIRST, values)))
-    frames.append(
-        (
-            can_io.SIM_CLOCK,
-            enc(can_io.SIM_CLOCK, {"TICK": k, "TIME_MS": round(k * world.dt * 1000)}),
-        )
-    )
-    return frames
+
+    def tick(self, world: World, k: int, per_car: list[list[tuple[int, bytes]]]) -> None:
+        clock = (can_io.SIM_CLOCK, self.clock(k, round(k * world.dt * 1000)))
+        radar = world.radar_due(k)
+        for i, frames in enumerate(per_car):
+            frames.append((can_io.STEERING_REPORT, self.speed(world.v[i] * can_io.KMH_PER_MPS)))
+            frames.append((can_io.ACCEL, self.accel(world.a[i])))
+            frames.append((can_io.GNSS, self.gnss(world.x[i])))
+            if i > 0 and radar:
+                tr = world.radar(i)
+                data = (
+                    self.no_track
+                    if tr is None
+                    else self.track(
+                        can_io.TRACK_UPDATED, tr.range_m, tr.angle_deg, tr.range_rate_mps, 2.0
+                    )
+                )
+                frames.append((can_io.RADAR_FIRST, data))
+            frames.append(clock)
 
 
 def _parse(codec: Codec, frames: deque[tuple[int, bytes]], out: dict[str, Any]) -> int | None:

@@ -66,6 +66,20 @@ def test_fast_codec_equals_cantools(data) -> None:  # type: ignore[no-untyped-de
     assert codec.decode(fid, fast) == codec.decode_slow(fid, slow)
 
 
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_packer_equals_encode(data) -> None:  # type: ignore[no-untyped-def]
+    """A packer of some of a frame's signals: encode's bytes, the others at 0."""
+    codec = Codec()
+    msg = data.draw(st.sampled_from(layout().messages))
+    names = data.draw(
+        st.lists(st.sampled_from([s.name for s in msg.signals]), unique=True, max_size=6)
+    )
+    values = [data.draw(st.floats(-1e4, 1e4)) for _ in names]
+    expected = codec.encode(msg.frame_id, dict(zip(names, values, strict=True)))
+    assert codec.packer(msg.frame_id, *names)(*values) == expected
+
+
 def test_every_frame_takes_the_fast_path() -> None:
     codec = Codec()
     assert set(codec._fast) == {m.frame_id for m in layout().messages}  # type: ignore[attr-defined]
