@@ -61,11 +61,16 @@ class AgentError(PlatoonError):
 
 
 class _Inbox:
-    """Frames from the agents, per vehicle (callbacks only append)."""
+    """Frames from the agents, per vehicle (callbacks only append).
+
+    ``wait_for(wanted)`` sleeps until every vehicle in ``wanted`` has sent a batch since the
+    last wait: one wake-up of the world per lockstep round, not one per agent."""
 
     def __init__(self, n: int) -> None:
         self.frames: list[deque[tuple[int, bytes]]] = [deque() for _ in range(n)]
-        self.event = threading.Event()
+        self._cond = threading.Condition()
+        self._fresh: set[int] = set()
+        self._wanted: set[int] = set()
 
     def on_batch(self, sample: Any) -> None:
         key = str(sample.key_expr).split("/")
@@ -75,8 +80,18 @@ class _Inbox:
         except (ValueError, IndexError, msgspec.DecodeError, msgspec.ValidationError):
             return
         if 0 <= vid < len(self.frames):
-            self.frames[vid].extend(frames)
-            self.event.set()
+            with self._cond:
+                self.frames[vid].extend(frames)
+                self._fresh.add(vid)
+                if self._wanted and self._wanted <= self._fresh:
+                    self._cond.notify()
+
+    def wait_for(self, wanted: set[int], timeout_s: float) -> None:
+        with self._cond:
+            self._wanted = wanted
+            self._cond.wait_for(lambda: wanted <= self._fresh, timeout_s)
+            self._wanted = set()
+            self._fresh.clear()
 
 
 class _Reports:
@@ -399,6 +414,7 @@ def _collect(
     waiting = {i for i in range(n) if i not in dead}
     deadline = time.monotonic() + TICK_TIMEOUT_S
     next_liveness = time.monotonic() + 0.05
+    inbox.wait_for(set(waiting), 0.05)
     while waiting:
         for i in list(waiting):
             if _parse(codec, inbox.frames[i], reports[i]) == k:
@@ -417,8 +433,7 @@ def _collect(
                 dead.add(i)
                 world.event(k, i, "fault", f"agent {i} did not answer tick {k}")
             break
-        inbox.event.wait(0.002)
-        inbox.event.clear()
+        inbox.wait_for(set(waiting), 0.05)
     return reports
 
 
