@@ -207,6 +207,41 @@ class Codec:
 
         return pack
 
+    def unpacker(self, frame_id: int, *names: str) -> Callable[[bytes], tuple[Any, ...] | None]:
+        """A function of a frame's bytes giving the named signals' values, in that order, as
+        ``decode`` gives them (None for a frame too short)."""
+        fast = self._fast.get(frame_id)
+        if fast is None:
+
+            def slow(data: bytes) -> tuple[Any, ...] | None:
+                d = self.decode_slow(frame_id, data)
+                return None if d is None else tuple(d[n] for n in names)
+
+            return slow
+        length, order, sigs = fast
+        by_name = {s.name: s for s in sigs}
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise KeyError(f"frame 0x{frame_id:03X} has no signal {unknown[0]!r}")
+        chosen = [
+            (s.start, s.mask, s.length, s.signed, s.scale, s.offset, s.integer)
+            for s in (by_name[n] for n in names)
+        ]
+
+        def unpack(data: bytes) -> tuple[Any, ...] | None:
+            if len(data) < length:
+                return None
+            acc = int.from_bytes(data[:length], order)  # type: ignore[arg-type]
+            out = []
+            for start, mask, bits, signed, scale, offset, integer in chosen:
+                raw = (acc >> start) & mask
+                if signed and raw >> (bits - 1):
+                    raw -= 1 << bits
+                out.append(int(raw * scale + offset) if integer else raw * scale + offset)
+            return tuple(out)
+
+        return unpack
+
     def encode_slow(self, frame_id: int, values: dict[str, float]) -> bytes:
         """Through cantools (every frame; the reference for the fast path)."""
         msg = self._by_id[frame_id]

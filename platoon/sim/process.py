@@ -191,6 +191,7 @@ def run_process(
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
         codec = Codec()
         car_frames = _CarFrames(codec)
+        agent_frames = _AgentFrames(codec)
         kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
         started = True
         counts = [-1] * n
@@ -228,9 +229,9 @@ def run_process(
                 broadcast.put(BATCH_ENCODER.encode(per_car))
                 t_end = ticks[-1]
                 if realtime:
-                    reports = _drain(inbox, codec, n)
+                    reports = _drain(inbox, agent_frames, n)
                 else:
-                    reports = _collect(inbox, codec, t_end, n, dead, procs, world)
+                    reports = _collect(inbox, agent_frames, t_end, n, dead, procs, world)
                 for i in range(1, n):
                     rep = reports[i]
                     hbs = rep.get("hbs", {})
@@ -367,42 +368,50 @@ class _CarFrames:
             frames.append(clock)
 
 
-def _parse(codec: Codec, frames: deque[tuple[int, bytes]], out: dict[str, Any]) -> int | None:
-    """Fold an agent's frames into ``out`` (cmd: (throttle, brake, count); hb: (mode, a_des));
-    returns the tick of the last heartbeat seen."""
-    tick = None
-    while frames:
-        fid, data = frames.popleft()
-        d = codec.decode(fid, data)
-        if d is None:
-            continue
-        if fid == can_io.THROTTLE_CMD and d["EN"]:
-            out["thr"] = (d["PCMD"], int(d["COUNT"]))
-        elif fid == can_io.BRAKE_CMD and d["EN"]:
-            out["brk"] = (d["PCMD"], int(d["COUNT"]))
-        elif fid == can_io.HEARTBEAT:
-            t = int(d["TICK"])
-            if t < READY_TICK - 1:
-                out["hb"] = (int(d["MODE"]), d["A_DES"])
-                out.setdefault("hbs", {})[t] = out["hb"]
-                tick = t
-    thr, brk = out.get("thr"), out.get("brk")
-    if thr is not None and brk is not None and thr[1] == brk[1]:
-        out["cmd"] = (thr[0], brk[0], thr[1])
-    return tick
+class _AgentFrames:
+    """Reads an agent's frames: commands (throttle, brake, count) and heartbeats (mode, a_des)
+    (unpackers made once: this runs on the lockstep round's critical path)."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.throttle = codec.unpacker(can_io.THROTTLE_CMD, "EN", "PCMD", "COUNT")
+        self.brake = codec.unpacker(can_io.BRAKE_CMD, "EN", "PCMD", "COUNT")
+        self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES")
+
+    def parse(self, frames: deque[tuple[int, bytes]], out: dict[str, Any]) -> int | None:
+        """Fold an agent's frames into ``out`` (cmd: (throttle, brake, count); hb: (mode,
+        a_des); hbs: per tick); returns the tick of the last heartbeat seen."""
+        tick = None
+        while frames:
+            fid, data = frames.popleft()
+            if fid == can_io.THROTTLE_CMD:
+                if (v := self.throttle(data)) is not None and v[0]:
+                    out["thr"] = (v[1], v[2])
+            elif fid == can_io.BRAKE_CMD:
+                if (v := self.brake(data)) is not None and v[0]:
+                    out["brk"] = (v[1], v[2])
+            elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
+                t = v[0]
+                if t < READY_TICK - 1:
+                    out["hb"] = (v[1], v[2])
+                    out.setdefault("hbs", {})[t] = out["hb"]
+                    tick = t
+        thr, brk = out.get("thr"), out.get("brk")
+        if thr is not None and brk is not None and thr[1] == brk[1]:
+            out["cmd"] = (thr[0], brk[0], thr[1])
+        return tick
 
 
-def _drain(inbox: _Inbox, codec: Codec, n: int) -> list[dict[str, Any]]:
+def _drain(inbox: _Inbox, parser: _AgentFrames, n: int) -> list[dict[str, Any]]:
     """Real time: whatever the agents sent since the last tick."""
     reports: list[dict[str, Any]] = [{} for _ in range(n)]
     for i in range(n):
-        _parse(codec, inbox.frames[i], reports[i])
+        parser.parse(inbox.frames[i], reports[i])
     return reports
 
 
 def _collect(
     inbox: _Inbox,
-    codec: Codec,
+    parser: _AgentFrames,
     k: int,
     n: int,
     dead: set[int],
@@ -417,7 +426,7 @@ def _collect(
     inbox.wait_for(set(waiting), 0.05)
     while waiting:
         for i in list(waiting):
-            if _parse(codec, inbox.frames[i], reports[i]) == k:
+            if parser.parse(inbox.frames[i], reports[i]) == k:
                 waiting.discard(i)
         if not waiting:
             break

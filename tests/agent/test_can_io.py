@@ -80,6 +80,21 @@ def test_packer_equals_encode(data) -> None:  # type: ignore[no-untyped-def]
     assert codec.packer(msg.frame_id, *names)(*values) == expected
 
 
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_unpacker_equals_decode(data) -> None:  # type: ignore[no-untyped-def]
+    codec = Codec()
+    msg = data.draw(st.sampled_from(layout().messages))
+    names = data.draw(
+        st.lists(st.sampled_from([s.name for s in msg.signals]), unique=True, max_size=6)
+    )
+    raw = data.draw(st.binary(min_size=msg.length, max_size=msg.length))
+    decoded = codec.decode(msg.frame_id, raw)
+    assert decoded is not None
+    assert codec.unpacker(msg.frame_id, *names)(raw) == tuple(decoded[n] for n in names)
+    assert codec.unpacker(msg.frame_id, *names)(raw[:-1]) is None
+
+
 def test_every_frame_takes_the_fast_path() -> None:
     codec = Codec()
     assert set(codec._fast) == {m.frame_id for m in layout().messages}  # type: ignore[attr-defined]
