@@ -30,7 +30,8 @@ from platoon.v2v.zenoh_io import ZenohOptions, open_session
 
 BATCH_ENCODER = msgspec.msgpack.Encoder()
 BATCH_DECODER = msgspec.msgpack.Decoder(list[tuple[int, bytes]])
-BROADCAST_DECODER = msgspec.msgpack.Decoder(list[list[tuple[int, bytes]]])
+# The broadcast's outer list only: each car decodes its own element, not the platoon's.
+BROADCAST_DECODER = msgspec.msgpack.Decoder(list[msgspec.Raw])
 MAX_BATCH = 64
 
 
@@ -114,10 +115,12 @@ class SimCanBus(can.BusABC):
     def _on_broadcast(self, sample: Any) -> None:
         try:
             per_car = BROADCAST_DECODER.decode(sample.payload.to_bytes())
+            if self.vehicle_id >= len(per_car):
+                return
+            frames = BATCH_DECODER.decode(per_car[self.vehicle_id])
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        if self.vehicle_id < len(per_car):
-            self._hand_over(per_car[self.vehicle_id])
+        self._hand_over(frames)
 
     def _on_batch(self, sample: Any) -> None:
         try:
