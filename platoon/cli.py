@@ -124,8 +124,8 @@ def build_sim_config(args: argparse.Namespace) -> Any:
         top["faults"] = faults
         v2v["blackouts"] = list(cfg.v2v.blackouts) + blackouts
     backend = top.get("backend", cfg.backend)
-    if backend == "inproc" and (args.realtime or args.external_agents):
-        raise ConfigError("--realtime and --external-agents need --backend process")
+    if backend == "inproc" and (args.realtime or args.external_agents or args.certs):
+        raise ConfigError("--realtime, --external-agents and --certs need --backend process")
     control = cfg.control
     if upper:
         control = msgspec.structs.replace(
@@ -171,6 +171,13 @@ def sim_parser() -> argparse.ArgumentParser:
         help="spawn no agents; wait for N to join (process backend)",
     )
     p.add_argument("--platoon", help="platoon name (default p1)")
+    p.add_argument(
+        "--certs",
+        type=Path,
+        metavar="DIR",
+        help="platoon-keys folder (vehicles 0..N-1, sim) to use instead of fresh keys; "
+        "tls/ endpoints then use its sim pair",
+    )
     add_v2v_arguments(p)
     add_zenoh_arguments(p)
     p.add_argument("--config", type=Path, metavar="TOML", help="a run configuration file")
@@ -226,6 +233,7 @@ def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespa
             realtime=args.realtime,
             external_agents=args.external_agents,
             workdir=None if out is None else out / "agents",
+            certs=args.certs,
         )
     summary = summarize(result)
     if out is not None:

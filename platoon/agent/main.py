@@ -38,7 +38,7 @@ from platoon.config import V2VParams
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
 from platoon.v2v.security import load_ca, load_identity, load_vehicle_certs
-from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session
+from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session, tls_files
 
 READY_TICK = 0xFFFF_FFFF
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
@@ -388,6 +388,9 @@ def run_agent(args: argparse.Namespace) -> int:
         connect=list(args.zenoh_connect),
         listen=list(args.zenoh_listen),
         config_file=args.zenoh_config,
+        # tls/ endpoints: mutual TLS with this vehicle's own certificate (a router's ACL keys on
+        # its common name, veh-<id>).
+        tls=tls_files(args.certs, f"veh-{args.id}", [*args.zenoh_connect, *args.zenoh_listen]),
     )
     session = open_session(zopts)
     bus_kwargs: dict[str, Any] = {}

@@ -48,8 +48,8 @@ from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import summarize_v2v
-from platoon.v2v.security import make_platoon_pki, write_pki
-from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
+from platoon.v2v.security import SIMULATOR_CN, load_vehicle_certs, make_platoon_pki, write_pki
+from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_files
 
 READY_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0
@@ -125,15 +125,23 @@ def run_process(
     realtime: bool = False,
     external_agents: bool = False,
     workdir: Path | None = None,
+    certs: Path | None = None,
 ) -> RunResult:
+    """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
+    across hosts requires; by default the run makes its own in ``<workdir>/certs``."""
     dt = config.control.dt_s
     scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
     world = World(config, scenario)
     n = world.n
     work = Path(workdir or tempfile.mkdtemp(prefix="platoon-run-"))
     work.mkdir(parents=True, exist_ok=True)
-    certs = work / "certs"
-    write_pki(certs, make_platoon_pki(config.platoon, list(range(n))))
+    if certs is None:
+        certs = work / "certs"
+        write_pki(certs, make_platoon_pki(config.platoon, list(range(n))))
+    else:
+        missing = sorted(set(range(n)) - set(load_vehicle_certs(certs)))
+        if missing:
+            raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
     cfg_paths = []
     for i in range(n):
         run = AgentRunConfig(agent=agent_config(config, i), v2v=config.v2v, seed=config.seed)
@@ -153,7 +161,11 @@ def run_process(
         endpoint = listen[0]
     session = open_session(
         ZenohOptions(
-            mode=opts.mode, connect=opts.connect, listen=listen, config_file=opts.config_file
+            mode=opts.mode,
+            connect=opts.connect,
+            listen=listen,
+            config_file=opts.config_file,
+            tls=tls_files(certs, SIMULATOR_CN, [*opts.connect, *listen]),
         )
     )
     world_token = session.liveliness().declare_token(world_key(config.platoon))
@@ -175,14 +187,14 @@ def run_process(
     try:
         if external_agents:
             for i in range(n):
-                argv = agent_argv(work, i, endpoint, realtime, python=False, mode=opts.mode)
+                argv = agent_argv(work, i, endpoint, realtime, False, opts.mode, certs)
                 sys.stderr.write("waiting for: " + shlex.join(argv) + "\n")
         else:
             for i in range(n):
                 log = open(work / f"agent-{i}.log", "wb")  # noqa: SIM115 - closed in finally
                 logs.append(log)
                 argv = [
-                    *agent_argv(work, i, endpoint, realtime, mode=opts.mode),
+                    *agent_argv(work, i, endpoint, realtime, mode=opts.mode, certs=certs),
                     "--report",
                     str(work / f"agent-{i}.json"),
                 ]
@@ -308,6 +320,7 @@ def agent_argv(
     realtime: bool,
     python: bool = True,
     mode: str = "peer",
+    certs: Path | None = None,
 ) -> list[str]:
     """The command line of vehicle ``vehicle``'s agent for a run whose folder is ``work``
     (``python``: through this interpreter, else the console script a user types; ``mode``:
@@ -320,7 +333,7 @@ def agent_argv(
         "--config",
         str(work / f"agent-{vehicle}.toml"),
         "--certs",
-        str(work / "certs"),
+        str(certs or work / "certs"),
         "--zenoh-connect",
         endpoint,
     ]

@@ -2,7 +2,9 @@
 
 With certificates (``platoon-keys init`` output) the router accepts only TLS clients whose
 certificate chains to the platoon CA, and its ACL (default deny) lets vehicle k publish only under
-``platoon/*/veh/k/**`` and declare only its own liveliness token ``platoon/*/member/k``, while every
+``platoon/*/veh/k/**`` (and its agent's side of a simulator's CAN transport,
+``platoon/*/sim/veh/k/**``; the simulator, CN ``sim``, writes ``platoon/*/sim/**`` and declares
+its liveliness there) and declare only its own liveliness token ``platoon/*/member/k``, while every
 platoon member may subscribe to ``platoon/**`` and receive what is published there. The ACL
 does not apply to multicast and a denied put is invisible to its publisher (facts.md), so BSMs
 stay signed end to end; the ACL is the second wall, not the only one.
@@ -17,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from platoon.errors import InputError
-from platoon.v2v.security import load_ca, load_vehicle_certs
+from platoon.v2v.security import SIMULATOR_CN, load_ca, load_vehicle_certs
 
 
 def vehicle_ids_in(certs: Path) -> list[int]:
@@ -52,6 +54,21 @@ def access_control(
     policies: list[dict[str, Any]] = [
         {"rules": ["platoon-read", "platoon-deliver"], "subjects": ["platoon"]}
     ]
+    # The simulator (CN "sim") owns the simulated cars' side of the CAN transport and its
+    # clock; a vehicle writes only its own agent's side of it.
+    rules.append(
+        {
+            "id": "sim-write",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["put", "delete", "liveliness_token"],
+            "key_exprs": ["platoon/*/sim/**"],
+        }
+    )
+    subjects.append({"id": "sim", "cert_common_names": [SIMULATOR_CN]})
+    policies.append(
+        {"rules": ["platoon-read", "platoon-deliver", "sim-write"], "subjects": ["sim"]}
+    )
     for k in vehicle_ids:
         rules.append(
             {
@@ -59,7 +76,7 @@ def access_control(
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["put", "delete"],
-                "key_exprs": [f"platoon/*/veh/{k}/**"],
+                "key_exprs": [f"platoon/*/veh/{k}/**", f"platoon/*/sim/veh/{k}/**"],
             }
         )
         rules.append(

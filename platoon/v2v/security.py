@@ -3,7 +3,8 @@
 - ``make_platoon_pki`` / ``write_pki``: a platoon CA and, per vehicle, a key and an X.509
   certificate (CN ``veh-<id>``, O = platoon; clientAuth and serverAuth so the same pair serves
   Zenoh mTLS in peer mode), plus a router pair. File names: ``ca.pem``, ``ca.key``,
-  ``veh-<id>.pem``, ``veh-<id>.key``, ``router.pem``, ``router.key``.
+  ``veh-<id>.pem``, ``veh-<id>.key``, ``router.pem``, ``router.key``, ``sim.pem``, ``sim.key``
+  (the simulator's identity towards a router).
 - ``Signer``: signs (version, generation time, signer digest) + payload; attaches the full
   certificate every ``cert_period_us`` (1609.2 sends it every 450 ms for BSMs).
 - ``Verifier``: accepts a message only if the signer chains to the platoon CA, the signature
@@ -85,12 +86,16 @@ class Identity:
         return self.cert.public_bytes(serialization.Encoding.DER)
 
 
+SIMULATOR_CN = "sim"
+
+
 @dataclass(frozen=True)
 class Pki:
     platoon: str
     ca: Identity
     vehicles: dict[int, Identity]
     router: Identity
+    simulator: Identity  # CN "sim": the world's Zenoh identity when a run crosses a router
 
 
 def _name(cn: str, platoon: str) -> x509.Name:
@@ -153,7 +158,7 @@ def make_platoon_pki(platoon: str, vehicle_ids: list[int], days: int = 365) -> P
     ca = _issue(f"{platoon} platoon CA", platoon, None, days, now)
     vehicles = {vid: _issue(f"veh-{vid}", platoon, ca, days, now) for vid in vehicle_ids}
     router = _issue("router", platoon, ca, days, now)
-    return Pki(platoon, ca, vehicles, router)
+    return Pki(platoon, ca, vehicles, router, _issue(SIMULATOR_CN, platoon, ca, days, now))
 
 
 def _write_pair(folder: Path, stem: str, ident: Identity) -> None:
@@ -175,6 +180,7 @@ def write_pki(folder: Path, pki: Pki) -> list[Path]:
     for vid, ident in pki.vehicles.items():
         _write_pair(folder, f"veh-{vid}", ident)
     _write_pair(folder, "router", pki.router)
+    _write_pair(folder, SIMULATOR_CN, pki.simulator)
     return sorted(folder.iterdir())
 
 

@@ -69,6 +69,17 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def tls_files(certs: Path, stem: str, endpoints: list[str]) -> TlsFiles | None:
+    """This identity's mTLS files from a platoon-keys folder, if any endpoint is ``tls/``."""
+    if not any(e.startswith("tls/") for e in endpoints):
+        return None
+    files = TlsFiles(certs / "ca.pem", certs / f"{stem}.pem", certs / f"{stem}.key")
+    for f in (files.ca, files.cert, files.key):
+        if not f.is_file():
+            raise ConfigError(f"a tls/ endpoint needs {f} (platoon-keys init output)")
+    return files
+
+
 def options_from_args(args: argparse.Namespace, tls: TlsFiles | None = None) -> ZenohOptions:
     return ZenohOptions(
         mode=args.zenoh_mode,

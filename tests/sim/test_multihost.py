@@ -109,14 +109,28 @@ def _without_timing(s: dict) -> dict:  # type: ignore[type-arg]
     return {k: v for k, v in s.items() if k != "timing"}
 
 
+@pytest.mark.parametrize("link", ["tcp", "tls"])
 def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
-    hosts: Hosts, tmp_path: Path
+    hosts: Hosts, tmp_path: Path, link: str
 ) -> None:
+    """``tls``: the secure deployment: platoon-keys output, a router with mutual TLS and the
+    per-vehicle ACL, the world as CN ``sim`` and each agent under its own certificate."""
+    router_ep = ROUTER.replace("tcp/", f"{link}/")
+    secure: list[str] = []
+    if link == "tls":
+        certs = tmp_path / "certs"
+        keys = subprocess.run(
+            [str(BIN / "platoon-keys"), "init", str(certs), "--platoon", "p1",
+             "--vehicles", "0,1,2,3,4,5,6,7"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert keys.returncode == 0, keys.stderr
+        secure = ["--certs", str(certs)]
     procs: list[subprocess.Popen[str]] = []
     try:
         router = hosts.popen(
             "router",
-            ["platoon-router", "--listen", ROUTER],
+            ["platoon-router", "--listen", router_ep, *secure],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
         )
@@ -132,9 +146,10 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
                 "--zenoh-mode",
                 "client",
                 "--zenoh-connect",
-                ROUTER,
+                router_ep,
                 "--out",
                 str(tmp_path / "run"),
+                *secure,
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -149,7 +164,8 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
                 commands.append(shlex.split(line.removeprefix("waiting for: ")))
         # Vehicles 0-3 on one host, 4-7 on another; each is told to be a client of the router.
         for argv in commands:
-            assert argv[0] == "platoon-agent" and argv[argv.index("--zenoh-connect") + 1] == ROUTER
+            assert argv[0] == "platoon-agent"
+            assert argv[argv.index("--zenoh-connect") + 1] == router_ep
             vid = int(argv[argv.index("--id") + 1])
             log = open(tmp_path / f"agent-{vid}.log", "w")  # noqa: SIM115 - closed with the test
             procs.append(

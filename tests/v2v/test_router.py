@@ -95,6 +95,47 @@ def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path
         veh2.close()
 
 
+def test_simulator_traffic_only_from_the_simulator_and_each_cars_own_agent(
+    router: int, certs: Path
+) -> None:
+    """The simulator's CAN transport through a secure router: CN ``sim`` writes the cars' side
+    and its liveliness, vehicle k only its own agent's side; nobody else either."""
+    sim = client(router, certs / "ca.pem", certs, "sim")
+    veh1 = client(router, certs / "ca.pem", certs, "veh-1")
+    veh2 = client(router, certs / "ca.pem", certs, "veh-2")
+    try:
+        got: list[tuple[str, bytes]] = []
+        world: list[str] = []
+        for s in (sim, veh2):
+            s.declare_subscriber(
+                "platoon/p1/sim/**", lambda x: got.append((str(x.key_expr), x.payload.to_bytes()))
+            )
+        veh2.liveliness().declare_subscriber(
+            "platoon/p1/sim/world", lambda x: world.append(str(x.key_expr))
+        )
+        tokens = [  # kept: a token dropped is a token undeclared
+            sim.liveliness().declare_token("platoon/p1/sim/world"),
+            veh1.liveliness().declare_token("platoon/p1/sim/world"),  # not the simulator: denied
+        ]
+        time.sleep(1.0)
+        sim.put("platoon/p1/sim/can/rx", b"frames for every car")
+        veh1.put("platoon/p1/sim/veh/1/can/tx", b"vehicle 1's commands")
+        veh1.put("platoon/p1/sim/veh/2/can/tx", b"commands for vehicle 2")  # denied
+        veh1.put("platoon/p1/sim/can/rx", b"fake sensor frames")  # denied
+        deadline = time.monotonic() + 5
+        while len(got) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert sorted(set(got)) == [
+            ("platoon/p1/sim/can/rx", b"frames for every car"),
+            ("platoon/p1/sim/veh/1/can/tx", b"vehicle 1's commands"),
+        ]
+        assert world == ["platoon/p1/sim/world"] and len(tokens) == 2
+    finally:
+        for s in (sim, veh1, veh2):
+            s.close()
+
+
 def test_client_without_certificate_cannot_connect(router: int, certs: Path) -> None:
     with pytest.raises(zenoh.ZError):
         client(router, certs / "ca.pem", None, None)

@@ -199,6 +199,8 @@ def test_keys_on_disk_round_trip(tmp_path: Path, pki: Pki) -> None:
         "ca.key",
         "router.pem",
         "router.key",
+        "sim.pem",
+        "sim.key",
         "veh-1.pem",
         "veh-1.key",
         "veh-2.pem",
@@ -212,6 +214,10 @@ def test_keys_on_disk_round_trip(tmp_path: Path, pki: Pki) -> None:
     assert hashed_id8(ident.der) == Signer(pki.vehicles[2]).digest
     v = Verifier(load_ca(tmp_path), "p1")
     assert v.accept(Signer(ident).sign(bsm(generation_time_us=T0)), T0) is not None
+    # The simulator's and the router's certificates chain to the same CA but are no vehicle's:
+    # a BSM signed with either is refused.
+    for other in (pki.simulator, pki.router):
+        assert v.accept(Signer(other).sign(bsm(generation_time_us=T0 + 100_000)), T0) is None
 
 
 def test_attacks_on_a_running_platoon_change_nothing() -> None:
