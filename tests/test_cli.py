@@ -225,6 +225,17 @@ def _agents_of(run_dir: Path) -> list[int]:
     return pids
 
 
+def _reap(p: subprocess.Popen[str], out: Path) -> None:
+    """Whatever a failed test left running: the simulator and its agents."""
+    import signal
+
+    if p.poll() is None:
+        p.kill()
+        p.communicate(timeout=30)
+    for pid in _agents_of(out):
+        os.kill(pid, signal.SIGKILL)
+
+
 def _start_long_run(out: Path) -> subprocess.Popen[str]:
     import time
 
@@ -242,7 +253,9 @@ def _start_long_run(out: Path) -> subprocess.Popen[str]:
         if reports.exists() and time.monotonic() > deadline - 52:
             break
         time.sleep(0.2)
-    assert len(_agents_of(out)) == 3
+    if len(_agents_of(out)) != 3:
+        _reap(p, out)
+        raise AssertionError(f"the run's three agents are not running: {_agents_of(out)}")
     return p
 
 
@@ -254,8 +267,11 @@ def test_ctrl_c_or_sigterm_keeps_the_run(tmp_path: Path, sig: str) -> None:
 
     out = tmp_path / "run"
     p = _start_long_run(out)
-    p.send_signal(getattr(signal, sig))
-    _, stderr = p.communicate(timeout=60)
+    try:
+        p.send_signal(getattr(signal, sig))
+        _, stderr = p.communicate(timeout=60)
+    finally:
+        _reap(p, out)
     assert p.returncode == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert any(e["kind"] == "interrupted" for e in summary["events"])
@@ -272,14 +288,15 @@ def test_agents_leave_when_the_simulator_is_killed(tmp_path: Path) -> None:
 
     out = tmp_path / "run"
     p = _start_long_run(out)
-    p.send_signal(signal.SIGKILL)
-    p.communicate(timeout=30)
-    deadline = time.monotonic() + 20
-    while _agents_of(out) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = _agents_of(out)
-    for pid in left:
-        os.kill(pid, signal.SIGKILL)
+    try:
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=30)
+        deadline = time.monotonic() + 20
+        while _agents_of(out) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = _agents_of(out)
+    finally:
+        _reap(p, out)
     assert left == []
     for i in range(3):
         assert "the simulator is gone" in (out / "agents" / f"agent-{i}.log").read_text()

@@ -424,13 +424,16 @@ def run_agent(args: argparse.Namespace) -> int:
                 agent.safe_exit()
             finally:
                 report = json.dumps(agent.report())
-                if args.report is not None:
-                    args.report.write_text(report)
-                session.put(
-                    report_key(run.agent.platoon, args.id),
-                    report.encode(),
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                )
+                try:  # over Zenoh first (a world on another host), then the file beside the log
+                    session.put(
+                        report_key(run.agent.platoon, args.id),
+                        report.encode(),
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                    )
+                    if args.report is not None:
+                        args.report.write_text(report)
+                except (OSError, zenoh.ZError) as exc:
+                    sys.stderr.write(f"platoon-agent: could not leave the report: {exc}\n")
                 agent.link.close()
         bus.shutdown()
         session.close()  # type: ignore[no-untyped-call]

@@ -54,6 +54,7 @@ from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_
 READY_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0
 REPORT_TIMEOUT_S = 10.0
+REPORT_KEYS = {"vehicle", "cycles", "v2v", "deadline_misses", "lockstep_bsm_waits_timed_out"}
 
 
 class AgentError(PlatoonError):
@@ -109,6 +110,8 @@ class _Reports:
             return
         if not isinstance(report, dict) or report.get("vehicle") != vid:
             return
+        if not report.keys() >= REPORT_KEYS:
+            return  # not an agent's report (or another version's): not counted
         with self._cond:
             self.received[vid] = report
             self._cond.notify_all()
@@ -291,8 +294,11 @@ def run_process(
         for log in logs:
             log.close()
         # Every agent still running publishes its report as it exits (from any host).
-        if started:
-            agent_reports.wait(set(range(1, n)) - dead, REPORT_TIMEOUT_S)
+        if started:  # (not from agents killed by a signal: they had no time to send one)
+            signalled = {
+                i for i, p in procs.items() if p.returncode is not None and p.returncode < 0
+            }
+            agent_reports.wait(set(range(1, n)) - dead - signalled, REPORT_TIMEOUT_S)
         report_sub.undeclare()  # type: ignore[no-untyped-call]
         world_token.undeclare()  # type: ignore[no-untyped-call]
         sub.undeclare()  # type: ignore[no-untyped-call]

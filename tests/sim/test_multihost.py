@@ -127,6 +127,7 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
         assert keys.returncode == 0, keys.stderr
         secure = ["--certs", str(certs)]
     procs: list[subprocess.Popen[str]] = []
+    logs = []
     try:
         router = hosts.popen(
             "router",
@@ -167,7 +168,8 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
             assert argv[0] == "platoon-agent"
             assert argv[argv.index("--zenoh-connect") + 1] == router_ep
             vid = int(argv[argv.index("--id") + 1])
-            log = open(tmp_path / f"agent-{vid}.log", "w")  # noqa: SIM115 - closed with the test
+            log = open(tmp_path / f"agent-{vid}.log", "w")  # noqa: SIM115 - closed in finally
+            logs.append(log)
             procs.append(
                 hosts.popen("cars-a" if vid < 4 else "cars-b", argv, stdout=log, stderr=log)
             )
@@ -176,11 +178,17 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
         multi = json.loads(out)
         for p in procs[2:]:
             assert p.wait(timeout=30) == 0  # every agent saw the end of the run and left
-    finally:
+    finally:  # processes in a namespace outlive `ip netns del`: none may be left behind
         for p in procs:
             if p.poll() is None:
                 p.terminate()
-                p.wait(timeout=15)
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for log in logs:
+            log.close()
     single_run = subprocess.run(
         [str(BIN / "platoon-sim"), *RUN], capture_output=True, text=True, timeout=300
     )
