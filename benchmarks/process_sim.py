@@ -13,8 +13,10 @@
                                      [--sizes 8,16,32]
 
 On this shared 2-core machine the lockstep rate varies by up to 2x between runs with the
-machine's load (9 processes and their Zenoh threads compete for 2 cores): the lockstep case
-is repeated and the median reported with every run.
+machine's own speed (9 processes and their Zenoh threads compete for 2 cores, and the VM's
+neighbours for the host): the lockstep case is repeated, the median reported with every run,
+and ``calibration_ms`` (a fixed pure-Python loop, before and after) says how fast the machine
+was meanwhile.
 """
 
 from __future__ import annotations
@@ -51,6 +53,19 @@ def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
         "ticks_per_s": (r.steps + 1) / r.wall_s,
         "collision": s["collision"],
     }
+
+
+def calibration_ms() -> float:
+    """The machine's speed right now: the median time of a fixed pure-Python loop (this VM's
+    speed moves by up to 2x within an hour; read the rates against it)."""
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        acc = 0.0
+        for i in range(300_000):
+            acc += (i % 7) * 0.5
+        times.append((time.perf_counter() - t0) * 1e3)
+    return sorted(times)[2]
 
 
 def _cli_cpu_s(vehicles: int, seconds: float) -> float:
@@ -101,10 +116,19 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cpu-only", action="store_true", help="only the lockstep CPU cost")
     args = ap.parse_args()
+    calibration_before = calibration_ms()
     cpu = [lockstep_cpu(8, 10.0, 40.0) for _ in range(args.repeat)]
     per_s = sorted(float(c["cpu_s_per_sim_s"]) for c in cpu)  # type: ignore[arg-type]
     if args.cpu_only:
-        print(json.dumps({"lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2], "cpu": cpu}))
+        print(
+            json.dumps(
+                {
+                    "lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2],
+                    "cpu": cpu,
+                    "calibration_ms": [calibration_before, calibration_ms()],
+                }
+            )
+        )
         return
     runs = [lockstep(8, args.lockstep_s) for _ in range(args.repeat)]
     factors = sorted(float(r["realtime_factor"]) for r in runs)  # type: ignore[arg-type]
@@ -114,6 +138,7 @@ def main() -> None:
         "lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2],
         "cpu": cpu,
         "lockstep": runs,
+        "calibration_ms_before_after_lockstep": [calibration_before, calibration_ms()],
         "realtime": [],
     }
     for n in (int(x) for x in args.sizes.split(",") if x):
