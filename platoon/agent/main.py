@@ -50,6 +50,9 @@ class AgentRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     agent: AgentConfig
     v2v: V2VParams = V2VParams()
     seed: int = 0
+    # The simulator run this configuration belongs to: the agent's report carries it, so a
+    # world counts only its own agents' reports (another run may share the router and name).
+    run_id: str = ""
 
 
 def state_key(platoon: str, vid: int) -> str:
@@ -311,6 +314,7 @@ class Agent:
         stats = self.core.table.stats()
         return {
             "vehicle": self.cfg.vehicle_id,
+            "run_id": self.run.run_id,
             "cycles": self.cycles,
             "bsm_published": self.link.published,
             "bsm_received_raw": self.link.received_raw,

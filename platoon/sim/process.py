@@ -17,6 +17,7 @@ Agents' stdout/stderr and JSON reports stay in the run's work folder, readable i
 from __future__ import annotations
 
 import json
+import secrets
 import shlex
 import signal
 import subprocess
@@ -98,7 +99,8 @@ class _Inbox:
 class _Reports:
     """The agents' end-of-run reports, by vehicle id (the callback only stores)."""
 
-    def __init__(self) -> None:
+    def __init__(self, run_id: str) -> None:
+        self.run_id = run_id
         self.received: dict[int, dict[str, Any]] = {}
         self._cond = threading.Condition()
 
@@ -110,6 +112,8 @@ class _Reports:
             return
         if not isinstance(report, dict) or report.get("vehicle") != vid:
             return
+        if report.get("run_id") != self.run_id:
+            return  # another run's agent (same platoon name on a shared network)
         if not report.keys() >= REPORT_KEYS:
             return  # not an agent's report (or another version's): not counted
         with self._cond:
@@ -146,8 +150,11 @@ def run_process(
         if missing:
             raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
     cfg_paths = []
+    run_id = secrets.token_hex(8)
     for i in range(n):
-        run = AgentRunConfig(agent=agent_config(config, i), v2v=config.v2v, seed=config.seed)
+        run = AgentRunConfig(
+            agent=agent_config(config, i), v2v=config.v2v, seed=config.seed, run_id=run_id
+        )
         p = work / f"agent-{i}.toml"
         p.write_bytes(to_toml(run))
         cfg_paths.append(p)
@@ -173,7 +180,7 @@ def run_process(
     )
     world_token = session.liveliness().declare_token(world_key(config.platoon))
     inbox = _Inbox(n)
-    agent_reports = _Reports()
+    agent_reports = _Reports(run_id)
     report_sub = session.declare_subscriber(
         report_key(config.platoon, "*"), agent_reports.on_report
     )

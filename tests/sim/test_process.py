@@ -158,3 +158,35 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
     r = result["r"]
     s = summarize(r)  # type: ignore[arg-type]
     assert not s["collision"] and s["sim_s"] == pytest.approx(5.0)
+
+
+def test_world_counts_only_its_own_runs_reports() -> None:
+    """A report from another run (same platoon name on a shared network), or one without an
+    agent report's keys, is not counted; the run's own is."""
+    from platoon.agent.main import report_key
+    from platoon.sim.process import _Reports
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    world = open_session(ZenohOptions(listen=[endpoint]))
+    other = open_session(ZenohOptions(connect=[endpoint]))
+    reports = _Reports("this-run")
+    sub = world.declare_subscriber(report_key("p1", "*"), reports.on_report)
+    try:
+        time.sleep(0.5)
+        body = {
+            "vehicle": 1,
+            "cycles": 10,
+            "v2v": {},
+            "deadline_misses": 0,
+            "lockstep_bsm_waits_timed_out": 0,
+        }
+        other.put(report_key("p1", 1), json.dumps({**body, "run_id": "an-old-run"}))
+        other.put(report_key("p1", 2), json.dumps({"vehicle": 2, "run_id": "this-run"}))
+        other.put(report_key("p1", 3), json.dumps({**body, "vehicle": 3, "run_id": "this-run"}))
+        reports.wait({3}, 5.0)
+        time.sleep(0.3)
+        assert sorted(reports.received) == [3]
+    finally:
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        other.close()  # type: ignore[no-untyped-call]
+        world.close()  # type: ignore[no-untyped-call]
