@@ -110,8 +110,8 @@ def test_simulator_traffic_only_from_the_simulator_and_each_cars_own_agent(
             s.declare_subscriber(
                 "platoon/p1/sim/**", lambda x: got.append((str(x.key_expr), x.payload.to_bytes()))
             )
-        veh2.liveliness().declare_subscriber(
-            "platoon/p1/sim/world", lambda x: world.append(str(x.key_expr))
+        veh2.liveliness().declare_subscriber(  # history: tokens the router knew before it
+            "platoon/p1/sim/world", lambda x: world.append(str(x.key_expr)), history=True
         )
         tokens = [  # kept: a token dropped is a token undeclared
             sim.liveliness().declare_token("platoon/p1/sim/world"),
@@ -123,7 +123,7 @@ def test_simulator_traffic_only_from_the_simulator_and_each_cars_own_agent(
         veh1.put("platoon/p1/sim/veh/2/can/tx", b"commands for vehicle 2")  # denied
         veh1.put("platoon/p1/sim/can/rx", b"fake sensor frames")  # denied
         deadline = time.monotonic() + 5
-        while len(got) < 3 and time.monotonic() < deadline:
+        while (len(got) < 3 or not world) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)
         assert sorted(set(got)) == [
