@@ -76,20 +76,22 @@ def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path
         veh2.declare_subscriber(
             "platoon/p1/veh/*/bsm", lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
         )
-        veh2.liveliness().declare_subscriber(
-            "platoon/p1/member/*", lambda s: members.append(str(s.key_expr))
+        veh2.liveliness().declare_subscriber(  # history: tokens the router knew before it
+            "platoon/p1/member/*", lambda s: members.append(str(s.key_expr)), history=True
         )
-        veh1.liveliness().declare_token("platoon/p1/member/1")
-        veh1.liveliness().declare_token("platoon/p1/member/2")  # not its own: denied
+        tokens = [  # kept: a token dropped is a token undeclared
+            veh1.liveliness().declare_token("platoon/p1/member/1"),
+            veh1.liveliness().declare_token("platoon/p1/member/2"),  # not its own: denied
+        ]
         time.sleep(1.0)
         veh1.put("platoon/p1/veh/1/bsm", b"own key")
         veh1.put("platoon/p1/veh/2/bsm", b"under vehicle 2's key")
         deadline = time.monotonic() + 5
-        while not got and time.monotonic() < deadline:
+        while (not got or not members) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)
         assert got == [("platoon/p1/veh/1/bsm", b"own key")]
-        assert set(members) == {"platoon/p1/member/1"}
+        assert set(members) == {"platoon/p1/member/1"} and len(tokens) == 2
     finally:
         veh1.close()
         veh2.close()
