@@ -41,7 +41,7 @@ def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
     cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
-        r = run_process(cfg, workdir=__import__("pathlib").Path(d))
+        r = run_process(cfg, workdir=Path(d))
     total = time.perf_counter() - t0
     s = summarize(r)
     return {
@@ -95,7 +95,7 @@ def lockstep_cpu(vehicles: int, short_s: float, long_s: float) -> dict[str, obje
 def realtime(vehicles: int, seconds: float) -> dict[str, object]:
     cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
     with tempfile.TemporaryDirectory() as d:
-        r = run_process(cfg, realtime=True, workdir=__import__("pathlib").Path(d))
+        r = run_process(cfg, realtime=True, workdir=Path(d))
     s = summarize(r)
     return {
         "vehicles": vehicles,

@@ -149,15 +149,12 @@ def run_process(
         missing = sorted(set(range(n)) - set(load_vehicle_certs(certs)))
         if missing:
             raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
-    cfg_paths = []
     run_id = secrets.token_hex(8)
     for i in range(n):
         run = AgentRunConfig(
             agent=agent_config(config, i), v2v=config.v2v, seed=config.seed, run_id=run_id
         )
-        p = work / f"agent-{i}.toml"
-        p.write_bytes(to_toml(run))
-        cfg_paths.append(p)
+        (work / f"agent-{i}.toml").write_bytes(to_toml(run))
     opts = zenoh_opts or ZenohOptions()
     if opts.mode == "client":
         # Across hosts: the world and the agents are clients of the routers in --zenoh-connect.
@@ -190,6 +187,9 @@ def run_process(
         congestion_control=zenoh.CongestionControl.BLOCK,
     )
     sub = session.declare_subscriber(can_key(config.platoon, "*", "tx"), inbox.on_batch)
+    codec = Codec()
+    car_frames = _CarFrames(codec)
+    agent_frames = _AgentFrames(codec)
     procs: dict[int, subprocess.Popen[bytes]] = {}
     logs = []
     dead: set[int] = set()
@@ -209,11 +209,8 @@ def run_process(
                     str(work / f"agent-{i}.json"),
                 ]
                 procs[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
-        _wait_ready(inbox, n, procs, work)
+        _wait_ready(inbox, agent_frames, n, procs, work)
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
-        codec = Codec()
-        car_frames = _CarFrames(codec)
-        agent_frames = _AgentFrames(codec)
         kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
         started = True
         counts = [-1] * n
@@ -287,7 +284,7 @@ def run_process(
     finally:
         # The end of the run, for every agent (spawned or external): a clock frame with the
         # READY tick means "stop" (they leave their safe state and exit).
-        stop = Codec().encode(can_io.SIM_CLOCK, {"TICK": READY_TICK, "TIME_MS": 0})
+        stop = car_frames.clock(READY_TICK, 0)
         broadcast.put(BATCH_ENCODER.encode([[(can_io.SIM_CLOCK, stop)]] * n))
         for proc in procs.values():
             if proc.poll() is None:
@@ -473,9 +470,12 @@ def _collect(
 
 
 def _wait_ready(
-    inbox: _Inbox, n: int, procs: dict[int, subprocess.Popen[bytes]], work: Path
+    inbox: _Inbox,
+    parser: _AgentFrames,
+    n: int,
+    procs: dict[int, subprocess.Popen[bytes]],
+    work: Path,
 ) -> None:
-    codec = Codec()
     ready: set[int] = set()
     deadline = time.monotonic() + READY_TIMEOUT_S
     while len(ready) < n:
@@ -484,8 +484,8 @@ def _wait_ready(
             while frames:
                 fid, data = frames.popleft()
                 if fid == can_io.HEARTBEAT:
-                    d = codec.decode(fid, data)
-                    if d is not None and int(d["TICK"]) == READY_TICK:
+                    hb = parser.heartbeat(data)
+                    if hb is not None and hb[0] == READY_TICK:
                         ready.add(i)
             proc = procs.get(i)
             if proc is not None and proc.poll() is not None:
