@@ -163,6 +163,18 @@ class Codec:
             return acc.to_bytes(length, order)  # type: ignore[arg-type]
         return self.encode_slow(frame_id, values)
 
+    @staticmethod
+    def _named(
+        frame_id: int, fast: tuple[int, str, list[_IntelSignal]], names: tuple[str, ...]
+    ) -> tuple[int, str, list[_IntelSignal]]:
+        """A fast layout cut down to the named signals, in that order."""
+        length, order, sigs = fast
+        by_name = {s.name: s for s in sigs}
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise KeyError(f"frame 0x{frame_id:03X} has no signal {unknown[0]!r}")
+        return length, order, [by_name[n] for n in names]
+
     def packer(self, frame_id: int, *names: str) -> Callable[..., bytes]:
         """A function of the named signals' values, in that order, giving the same bytes as
         ``encode`` with those values and every other signal at 0 (for hot paths that send
@@ -174,14 +186,9 @@ class Codec:
                 return self.encode_slow(frame_id, dict(zip(names, values, strict=True)))
 
             return slow
-        length, order, sigs = fast
-        by_name = {s.name: s for s in sigs}
-        unknown = [n for n in names if n not in by_name]
-        if unknown:
-            raise KeyError(f"frame 0x{frame_id:03X} has no signal {unknown[0]!r}")
+        length, order, chosen = self._named(frame_id, fast, names)
         fixed = self.encode(frame_id, {})  # the signals left at 0
         base = int.from_bytes(fixed, order)  # type: ignore[arg-type]
-        chosen = [by_name[n] for n in names]
         for sig in chosen:
             base &= ~(sig.mask << sig.start)
 
@@ -218,15 +225,8 @@ class Codec:
                 return None if d is None else tuple(d[n] for n in names)
 
             return slow
-        length, order, sigs = fast
-        by_name = {s.name: s for s in sigs}
-        unknown = [n for n in names if n not in by_name]
-        if unknown:
-            raise KeyError(f"frame 0x{frame_id:03X} has no signal {unknown[0]!r}")
-        chosen = [
-            (s.start, s.mask, s.length, s.signed, s.scale, s.offset, s.integer)
-            for s in (by_name[n] for n in names)
-        ]
+        length, order, sigs = self._named(frame_id, fast, names)
+        chosen = [(s.start, s.mask, s.length, s.signed, s.scale, s.offset, s.integer) for s in sigs]
 
         def unpack(data: bytes) -> tuple[Any, ...] | None:
             if len(data) < length:
