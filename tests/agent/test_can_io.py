@@ -66,15 +66,21 @@ def test_fast_codec_equals_cantools(data) -> None:  # type: ignore[no-untyped-de
     assert codec.decode(fid, fast) == codec.decode_slow(fid, slow)
 
 
+def _frame_and_some_signals(data):  # type: ignore[no-untyped-def]
+    """A frame of the DBC and up to six of its signals' names, in a drawn order."""
+    msg = data.draw(st.sampled_from(layout().messages))
+    names = data.draw(
+        st.lists(st.sampled_from([s.name for s in msg.signals]), unique=True, max_size=6)
+    )
+    return msg, names
+
+
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_packer_equals_encode(data) -> None:  # type: ignore[no-untyped-def]
     """A packer of some of a frame's signals: encode's bytes, the others at 0."""
     codec = Codec()
-    msg = data.draw(st.sampled_from(layout().messages))
-    names = data.draw(
-        st.lists(st.sampled_from([s.name for s in msg.signals]), unique=True, max_size=6)
-    )
+    msg, names = _frame_and_some_signals(data)
     values = [data.draw(st.floats(-1e4, 1e4)) for _ in names]
     expected = codec.encode(msg.frame_id, dict(zip(names, values, strict=True)))
     assert codec.packer(msg.frame_id, *names)(*values) == expected
@@ -84,10 +90,7 @@ def test_packer_equals_encode(data) -> None:  # type: ignore[no-untyped-def]
 @given(data=st.data())
 def test_unpacker_equals_decode(data) -> None:  # type: ignore[no-untyped-def]
     codec = Codec()
-    msg = data.draw(st.sampled_from(layout().messages))
-    names = data.draw(
-        st.lists(st.sampled_from([s.name for s in msg.signals]), unique=True, max_size=6)
-    )
+    msg, names = _frame_and_some_signals(data)
     raw = data.draw(st.binary(min_size=msg.length, max_size=msg.length))
     decoded = codec.decode(msg.frame_id, raw)
     assert decoded is not None

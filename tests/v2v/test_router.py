@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -67,6 +67,14 @@ def client(port: int, ca: Path, cert_dir: Path | None, stem: str | None) -> zeno
     return zenoh.open(cfg)
 
 
+def _settle(arrived: Callable[[], bool]) -> None:
+    """Wait up to 5 s for what is expected, then 0.5 s more for anything that should not come."""
+    deadline = time.monotonic() + 5
+    while not arrived() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+
+
 def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path) -> None:
     veh1 = client(router, certs / "ca.pem", certs, "veh-1")
     veh2 = client(router, certs / "ca.pem", certs, "veh-2")
@@ -86,10 +94,7 @@ def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path
         time.sleep(1.0)
         veh1.put("platoon/p1/veh/1/bsm", b"own key")
         veh1.put("platoon/p1/veh/2/bsm", b"under vehicle 2's key")
-        deadline = time.monotonic() + 5
-        while (not got or not members) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)
+        _settle(lambda: bool(got and members))
         assert got == [("platoon/p1/veh/1/bsm", b"own key")]
         assert set(members) == {"platoon/p1/member/1"} and len(tokens) == 2
     finally:
@@ -124,10 +129,7 @@ def test_simulator_traffic_only_from_the_simulator_and_each_cars_own_agent(
         veh1.put("platoon/p1/sim/veh/1/can/tx", b"vehicle 1's commands")
         veh1.put("platoon/p1/sim/veh/2/can/tx", b"commands for vehicle 2")  # denied
         veh1.put("platoon/p1/sim/can/rx", b"fake sensor frames")  # denied
-        deadline = time.monotonic() + 5
-        while (len(got) < 3 or not world) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)
+        _settle(lambda: len(got) >= 3 and bool(world))
         assert sorted(set(got)) == [
             ("platoon/p1/sim/can/rx", b"frames for every car"),
             ("platoon/p1/sim/veh/1/can/tx", b"vehicle 1's commands"),
