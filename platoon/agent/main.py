@@ -213,12 +213,8 @@ class Agent:
         if k_bsm < 0:
             return
         want_us = round(k_bsm * self.cfg.control.dt_s * 1e6)
-        deadline = time.monotonic() + LOCKSTEP_BSM_WAIT_S
-        while not self.link.has_seen(pred, want_us):
-            if pred not in self.link.members() or time.monotonic() > deadline:
-                self.bsm_waits_timed_out += 1
-                return
-            time.sleep(0.0001)
+        if not self.link.wait_seen(pred, want_us, LOCKSTEP_BSM_WAIT_S):
+            self.bsm_waits_timed_out += 1
 
     # -- loops --------------------------------------------------------------------------------
     def wait_start(self) -> int | None:

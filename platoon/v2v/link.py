@@ -57,6 +57,8 @@ class V2VLink:
         self._seen_gen_us: dict[int, deque[int]] = {}
         self._members: set[int] = set()
         self._lock = threading.Lock()
+        # Notified when a BSM arrives or membership changes (``wait_seen``).
+        self._changed = threading.Condition(self._lock)
         self._publisher = session.declare_publisher(
             bsm_key(platoon, vehicle_id),
             congestion_control=zenoh.CongestionControl.DROP,
@@ -75,11 +77,12 @@ class V2VLink:
             vid = int(str(sample.key_expr).rsplit("/", 1)[1])
         except ValueError:
             return
-        with self._lock:
+        with self._changed:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._members.add(vid)
             else:
                 self._members.discard(vid)
+            self._changed.notify_all()
 
     def _on_bsm(self, sender_id: int, sample: zenoh.Sample) -> None:
         raw = sample.payload.to_bytes()
@@ -89,7 +92,9 @@ class V2VLink:
         with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
             gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
             t_send = gen_us * 1e-6
-            self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)
+            with self._changed:
+                self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)
+                self._changed.notify_all()
         self._table.inbox.append((sender_id, raw, t_send, None if self._lockstep else arrival))
 
     # -- the loop's side ------------------------------------------------------------------
@@ -110,6 +115,17 @@ class V2VLink:
         (unverified: for lockstep pacing only, never for control)."""
         seen = self._seen_gen_us.get(sender_id)
         return seen is not None and generation_us in seen
+
+    def wait_seen(self, sender_id: int, generation_us: int, timeout_s: float) -> bool:
+        """Sleep until ``has_seen(sender_id, generation_us)``; False if ``sender_id`` is not
+        (or no longer) a member or ``timeout_s`` passes first (lockstep pacing; the callbacks
+        wake it, so a follower waiting for its predecessor costs no CPU meanwhile)."""
+        with self._changed:
+            self._changed.wait_for(
+                lambda: self.has_seen(sender_id, generation_us) or sender_id not in self._members,
+                timeout_s,
+            )
+            return self.has_seen(sender_id, generation_us)
 
     def publish(self, raw: bytes) -> None:
         self._publisher.put(raw)

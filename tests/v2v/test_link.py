@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 
@@ -98,3 +99,37 @@ def test_emulated_latency_on_real_zenoh(sessions) -> None:  # type: ignore[no-un
         assert abs(lat[len(lat) // 2] - 0.1) < 1e-3 and abs(lat[int(len(lat) * 0.99)] - 0.1) < 1e-3
         # What the loop saw: never before 100 ms, within a couple of poll periods after it.
         assert min(deliveries) >= 0.1 - 1e-6 and sorted(deliveries)[len(deliveries) // 2] < 0.105
+
+
+def test_wait_seen_wakes_on_arrival_and_on_leaving(sessions) -> None:  # type: ignore[no-untyped-def]
+    """Lockstep pacing: a follower sleeps until its predecessor's BSM of a given generation
+    time arrives; it gives up early when the predecessor leaves, and at the timeout."""
+    a, b, c = sessions
+    pki = make_platoon_pki("p1", [1, 2, 3])
+    trusted = [pki.vehicles[1].cert, pki.vehicles[3].cert]
+    t1 = NeighbourTable(Verifier(pki.ca.cert, "p1"), 1, ChannelParams())
+    t2 = NeighbourTable(Verifier(pki.ca.cert, "p1", trusted), 2, ChannelParams())
+    with V2VLink(a, "p1", 1, t1, time.time) as l1, V2VLink(b, "p1", 2, t2, time.time) as l2:
+        l2.listen_to([1, 3])
+        assert wait_for(lambda: l2.members() >= {1, 2})
+        time.sleep(0.3)  # let the subscription propagate
+        sender = BsmSender(Signer(pki.vehicles[1]), 1, "p1", 1, 4.87, 1.85)
+        gen_us = 1_000_000
+        t0 = time.monotonic()
+        assert not l2.wait_seen(1, gen_us, 0.2)  # nothing sent yet: the timeout
+        assert 0.2 <= time.monotonic() - t0 < 1.0
+        threading.Timer(
+            0.1, lambda: l1.publish(sender.make(gen_us, 0.0, 10.0, 0.0, 0.0, "cacc", False))
+        ).start()
+        t0 = time.monotonic()
+        assert l2.wait_seen(1, gen_us, 5.0)
+        assert time.monotonic() - t0 < 1.0
+        assert not l2.wait_seen(1, gen_us + 1, 0.0)  # another generation time: not seen
+        # Vehicle 3 is present, then leaves while vehicle 2 waits for it: the wait ends then.
+        t3 = NeighbourTable(Verifier(pki.ca.cert, "p1"), 3, ChannelParams())
+        l3 = V2VLink(c, "p1", 3, t3, time.time)
+        assert wait_for(lambda: 3 in l2.members())
+        threading.Timer(0.2, l3.close).start()
+        t0 = time.monotonic()
+        assert not l2.wait_seen(3, gen_us, 10.0)
+        assert time.monotonic() - t0 < 5.0
