@@ -5,12 +5,20 @@ explicit ``tcp/127.0.0.1:<port>`` endpoints), a peer with no ``--zenoh-listen`` 
 ephemeral loopback port so that gossip can mesh the peers; client of routers when
 ``--zenoh-connect`` names them with ``mode="client"``; TLS with mutual authentication when
 given certificate files.
+
+Threads: Zenoh runs its own thread pools (two threads each for rx, tx, accept, net and app by
+default); on a small machine running many agents their wake-ups and work stealing cost more
+than the work. ``open_session`` therefore runs all of Zenoh's work on one thread
+(``COMPACT_RUNTIME``: on this 2-core machine, 8 agent processes in lockstep, 9-22 % less CPU
+and 5-45 % faster in four interleaved pairs). A ``ZENOH_RUNTIME`` in the environment wins;
+``platoon-router``, which carries many links, keeps Zenoh's pools.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +28,11 @@ import zenoh
 from platoon.errors import ConfigError
 
 LOOPBACK_ANY = "tcp/127.0.0.1:0"
+# Zenoh's runtime configuration (RON): one worker thread, every other pool handed over to it.
+COMPACT_RUNTIME = (
+    "(app: (worker_threads: 1), acc: (handover: app), rx: (handover: app),"
+    " tx: (handover: app), net: (handover: app))"
+)
 
 
 @dataclass(frozen=True)
@@ -139,6 +152,9 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a session; a bad endpoint or config is a ConfigError (one line for the user)."""
     cfg = make_config(opts)
+    # Read once, when this process's first session starts Zenoh's runtime; processes started
+    # from this one (the simulator's agents) inherit it.
+    os.environ.setdefault("ZENOH_RUNTIME", COMPACT_RUNTIME)
     try:
         return zenoh.open(cfg)
     except Exception as exc:
