@@ -123,6 +123,11 @@ class Agent:
         if cfg.predecessor is not None:
             self.link.listen_to([cfg.predecessor])
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
+        # Telemetry is built only while somebody subscribes to it (a dashboard, a logger): in a
+        # lockstep run nobody does, and each message cost an agent 20-30 us of CPU on this VM.
+        self._watch = self.state_pub.declare_matching_listener(self._on_watchers)
+        # (zenoh 1.10's stub says bool; it returns a MatchingStatus, which is always truthy)
+        self.watched = self.state_pub.matching_status.matching  # type: ignore[attr-defined]
         self.sensors = Sensors()
         self.count = 0
         self.hb = 0
@@ -181,6 +186,9 @@ class Agent:
             )
         )
 
+    def _on_watchers(self, status: zenoh.MatchingStatus) -> None:
+        self.watched = status.matching
+
     # -- one cycle ----------------------------------------------------------------------------
     def cycle(self, k: int, t: float) -> None:
         s = self.sensors
@@ -200,7 +208,7 @@ class Agent:
         if out.send_command and not self.core.leader:
             self.send_commands(out.throttle, out.brake_mps2)
         self.heartbeat(k, str(out.mode), out.a_des_mps2)
-        if k % TELEMETRY_PERIOD_CYCLES == 0:
+        if self.watched and k % TELEMETRY_PERIOD_CYCLES == 0:
             self.telemetry(t, out)
         self.last_out = out
         self.cycles += 1

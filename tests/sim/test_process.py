@@ -71,8 +71,8 @@ def test_killed_agent_no_collision_and_follower_leaves_cacc(tmp_path: Path) -> N
 
 def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Path) -> None:
     """An independent Zenoh client on the run's --zenoh-listen endpoint sees every vehicle's
-    BSMs; garbage, forged and replayed messages it injects under vehicle 2's key are counted as
-    rejected, and the lockstep run ends exactly as without them."""
+    BSMs and telemetry; garbage, forged and replayed messages it injects under vehicle 2's key
+    are counted as rejected, and the lockstep run ends exactly as without them."""
     cfg = sim_config(vehicles=4, duration_s=15.0)
     clean = run_process(cfg, workdir=tmp_path / "clean")
     port = free_tcp_port()
@@ -88,8 +88,14 @@ def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Pa
                 lambda x: seen.setdefault(str(x.key_expr), []).append(x.payload.to_bytes()),
                 allowed_origin=zenoh.Locality.REMOTE,  # not our own injections
             )
+            watching = None
             k = 0
             while not stop.is_set():
+                if watching is None and seen:  # the agents run: only now watch their telemetry
+                    watching = s.declare_subscriber(
+                        "platoon/p1/veh/*/state",
+                        lambda x: seen.setdefault(str(x.key_expr), []).append(x.payload.to_bytes()),
+                    )
                 s.put(bsm_key("p1", 2), b"\x95garbage" + bytes([k % 256]))
                 own = seen.get(bsm_key("p1", 2))
                 if own:
@@ -109,6 +115,14 @@ def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Pa
         th.join()
     assert same_traces(clean, attacked)
     assert {bsm_key("p1", i) for i in range(4)} <= set(seen)
+    # Telemetry flows once somebody subscribes, even after the start (the agents build it
+    # only then): 20 Hz in simulated time, with what a dashboard shows.
+    for i in range(4):
+        states = [json.loads(b) for b in seen[f"platoon/p1/veh/{i}/state"]]
+        assert len(states) > 50 and all(st["vehicle"] == i for st in states)
+        assert {"v_mps", "gap_m", "mode", "members"} <= states[-1].keys()
+        steps = np.diff([st["t_s"] for st in states])
+        assert np.median(steps) == pytest.approx(0.05)
     reasons = attacked.v2v["rejected_by_reason"]
     assert reasons.get("malformed", 0) > 10
     assert reasons.get("replay", 0) + reasons.get("stale", 0) > 0
