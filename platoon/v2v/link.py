@@ -5,9 +5,10 @@ Keys (DESIGN.md): ``platoon/<p>/veh/<id>/bsm`` carries the signed BSM; the livel
 its process dies and the socket closes, within the lease when it hangs).
 
 Publishers use CongestionControl.DROP (a late BSM is worthless), Priority.REAL_TIME and express
-(no batching). Subscriber callbacks only hand the bytes to the neighbour table's inbox; the
-agent's loop calls ``poll(now)``, which runs the emulated radio and verification at delivery
-time, so message ages are judged when the control loop would see them, and a lockstep run is
+(no batching). Subscriber callbacks check the signature (``Verifier.precheck``: it depends on
+the bytes alone) and hand the bytes to the neighbour table's inbox; the agent's loop calls
+``poll(now)``, which runs the emulated radio and the rest of verification at delivery time, so
+message ages are judged when the control loop would see them, and a lockstep run is
 deterministic however the callbacks interleave.
 """
 
@@ -90,7 +91,10 @@ class V2VLink:
         arrival = self._clock()
         t_send = arrival  # for garbage: the verifier will count it when it is delivered
         with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
-            gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
+            env = ENVELOPE_DECODER.decode(raw)
+            # The signature is checked here, on arrival, off the control loop's path.
+            self._table.verifier.precheck(raw, env)
+            gen_us = env.generation_time_us
             t_send = gen_us * 1e-6
             with self._changed:
                 self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)

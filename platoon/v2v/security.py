@@ -11,7 +11,9 @@
   holds, it is neither older than 2 s nor more than 220 ms in the future, it is not a replay
   (per signer: generation time strictly increasing), the payload is well formed, and its
   vehicle id and platoon are the certificate's. Every rejection is counted by reason; nothing
-  is raised.
+  is raised. ``precheck`` lets a transport thread check the signature when a message arrives
+  (as a radio's security module does), so the control loop's ``accept`` only looks the outcome
+  up; the outcome is the same, since a signature's validity depends on the bytes alone.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import ipaddress
 import os
 import re
 import struct
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +52,7 @@ from platoon.v2v.messages import (
 MAX_AGE_US = 2_000_000  # 1609.2 BSM: older than 2 s is stale
 MAX_FUTURE_US = 220_000  # ... more than 220 ms in the future is rejected
 CERT_PERIOD_US = 450_000  # full certificate every 450 ms
+CHECKED_MAX = 256  # signature outcomes kept between arrival and delivery (precheck)
 _HEADER = struct.Struct(">BQ8s")
 _CN = re.compile(r"^veh-(\d{1,5})$")
 
@@ -233,6 +236,17 @@ def platoon_of(cert: x509.Certificate) -> str | None:
     return str(orgs[0].value) if orgs else None
 
 
+def _signature_holds(env: SignedBsm, key: ec.EllipticCurvePublicKey) -> bool:
+    header = _HEADER.pack(env.version, env.generation_time_us, env.signer)
+    sig = env.signature
+    r, s = int.from_bytes(sig[:32], "big"), int.from_bytes(sig[32:], "big")
+    try:
+        key.verify(encode_dss_signature(r, s), header + env.payload, ec.ECDSA(hashes.SHA256()))
+    except (InvalidSignature, ValueError):
+        return False
+    return True
+
+
 class Signer:
     """Signs BSMs for one vehicle."""
 
@@ -301,6 +315,9 @@ class Verifier:
         self._platoon = platoon
         self._now_wall = now_wall
         self._known: dict[bytes, _Known] = {}
+        # Signature outcomes checked on arrival (``precheck``), by message bytes; bounded, since
+        # an emulated loss may drop a message before ``accept`` sees it.
+        self._checked: OrderedDict[bytes, bool] = OrderedDict()
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
         for cert in trusted or []:
@@ -327,6 +344,19 @@ class Verifier:
         known = _Known(vid, key)
         self._known[hashed_id8(der)] = known
         return known
+
+    def precheck(self, raw: bytes, env: SignedBsm) -> None:
+        """Check the signature of a message that just arrived (``env`` decoded from ``raw``),
+        for ``accept`` to use: called from a transport thread, it counts nothing and learns no
+        certificate (a signer not yet known is checked by ``accept``)."""
+        if not self._check or env.version != BSM_VERSION:
+            return
+        known = self._known.get(env.signer)
+        if known is None:
+            return
+        self._checked[raw] = _signature_holds(env, known.public_key)
+        while len(self._checked) > CHECKED_MAX:
+            self._checked.popitem(last=False)
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] += 1
@@ -358,14 +388,8 @@ class Verifier:
                 self._reject("bad_certificate")
                 return None
         if self._check:
-            header = _HEADER.pack(env.version, env.generation_time_us, env.signer)
-            sig = env.signature
-            r, s = int.from_bytes(sig[:32], "big"), int.from_bytes(sig[32:], "big")
-            try:
-                known.public_key.verify(
-                    encode_dss_signature(r, s), header + env.payload, ec.ECDSA(hashes.SHA256())
-                )
-            except (InvalidSignature, ValueError):
+            ok = self._checked.pop(raw, None)
+            if not (_signature_holds(env, known.public_key) if ok is None else ok):
                 self._reject("bad_signature")
                 return None
         t = env.generation_time_us

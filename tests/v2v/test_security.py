@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import random
 from pathlib import Path
 
@@ -10,9 +11,10 @@ import numpy as np
 import pytest
 
 from platoon.sim.inproc import run_inproc
-from platoon.v2v.messages import BSM_VERSION, SignedBsm, encode
+from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, SignedBsm, encode
 from platoon.v2v.neighbours import BsmSender
 from platoon.v2v.security import (
+    CHECKED_MAX,
     Pki,
     Signer,
     Verifier,
@@ -190,6 +192,40 @@ def test_fuzzing_100k_random_and_mutated_payloads(pki: Pki) -> None:
         n += 1
     assert v.rejected_total + accepted == 100_000
     assert v.rejected["malformed"] > 10_000 and v.rejected["bad_signature"] > 1_000
+
+
+def test_precheck_on_arrival_changes_no_outcome(pki: Pki) -> None:
+    """Checking signatures on arrival (a transport thread's ``precheck``) and looking them up
+    in ``accept`` gives every message the outcome ``accept`` alone gives it; what arrives but
+    is never delivered (emulated loss) is not kept without bound."""
+    rng = random.Random(7)
+    signer = Signer(pki.vehicles[2])
+    corpus = []
+    for k in range(150):
+        raw = signer.sign(bsm(generation_time_us=T0 + k * 10_000, msg_count=k % 128))
+        corpus.append(raw)
+        for _ in range(2):  # a tampered copy: one bit anywhere (signature, header, payload)
+            bad = bytearray(raw)
+            bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)
+            corpus.append(bytes(bad))
+    corpus += [corpus[10], corpus[0]]  # replays
+    plain, pre = verifier(pki), verifier(pki)
+    for start in range(0, len(corpus), 100):  # a batch arrives, then the loop delivers it
+        batch = corpus[start : start + 100]
+        for raw in batch:
+            with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
+                pre.precheck(raw, ENVELOPE_DECODER.decode(raw))
+        assert len(pre._checked) > 30  # checked on arrival (the genuine ones at least) ...
+        for raw in batch:
+            assert pre.accept(raw, T0 + 1_600_000) == plain.accept(raw, T0 + 1_600_000)
+        assert not pre._checked  # ... and each outcome used once, at delivery
+    assert pre.rejected == plain.rejected and pre.accepted == plain.accepted == 150
+    assert plain.rejected["bad_signature"] > 100
+    # Arrived, never delivered: at most CHECKED_MAX outcomes are kept.
+    for k in range(2 * CHECKED_MAX):
+        raw = signer.sign(bsm(generation_time_us=T0 + (200 + k) * 100_000))
+        pre.precheck(raw, ENVELOPE_DECODER.decode(raw))
+    assert len(pre._checked) == CHECKED_MAX
 
 
 def test_keys_on_disk_round_trip(tmp_path: Path, pki: Pki) -> None:
