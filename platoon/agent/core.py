@@ -25,7 +25,7 @@ from cryptography import x509
 
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
 from platoon.config import V2VParams
-from platoon.v2v.messages import ControlMode
+from platoon.v2v.messages import Bsm, ControlMode
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
 from platoon.v2v.security import Identity, Signer, Verifier
 
@@ -50,7 +50,7 @@ class CycleOutput:
     throttle: float
     brake_mps2: float
     send_command: bool
-    bsm: bytes | None
+    bsm: Bsm | None  # this cycle's BSM, to be signed (``AgentCore.sign``) and sent
     mode: ControlMode | str
     a_des_mps2: float
     gap_m: float | None
@@ -141,10 +141,15 @@ class AgentCore:
             bsm_mode: ControlMode = (
                 "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
             )
-            out.bsm = self.sender.make(
+            out.bsm = self.sender.compose(
                 round(t * 1e6), x_m, v_mps, a_mps2, out.a_des_mps2, bsm_mode, out.brake_mps2 > 0.0
             )
         return out
+
+    def sign(self, bsm: Bsm) -> bytes:
+        """A BSM of ``step``'s, signed for the radio (after the cycle's commands are out: the
+        signature is the cycle's costliest part and nothing in the loop waits for it)."""
+        return self.sender.sign(bsm)
 
     @property
     def bsm_period_cycles(self) -> int:

@@ -203,11 +203,11 @@ class Agent:
             self._await_bsm(k, pred)
             present = pred in self.link.members()
         out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
-        if out.bsm is not None:
-            self.link.publish(out.bsm)
         if out.send_command and not self.core.leader:
             self.send_commands(out.throttle, out.brake_mps2)
         self.heartbeat(k, str(out.mode), out.a_des_mps2)
+        if out.bsm is not None:  # commands first; then sign (in lockstep: the world goes on)
+            self.link.publish(self.core.sign(out.bsm))
         if self.watched and k % TELEMETRY_PERIOD_CYCLES == 0:
             self.telemetry(t, out)
         self.last_out = out
@@ -215,7 +215,7 @@ class Agent:
 
     def _await_bsm(self, k: int, pred: int) -> None:
         """Lockstep: the predecessor's BSM of its last BSM cycle before k must have arrived
-        (it is on the wire before that agent's heartbeat, but on another path)."""
+        (that agent sends it just after its heartbeat, and on another path)."""
         period = self.core.bsm_period_cycles
         k_bsm = ((k - 1) // period) * period
         if k_bsm < 0:

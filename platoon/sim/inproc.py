@@ -103,7 +103,7 @@ def run_inproc(
                 predecessor_present=(i - 1) not in dead,
             )
             if out.bsm is not None:
-                bsms.append((i, out.bsm))
+                bsms.append((i, core.sign(out.bsm)))
             if i == 0:
                 continue
             if out.send_command:

@@ -64,6 +64,30 @@ class BsmSender:
         self.width_m = width_m
         self.temp_id = link_key(seed, vehicle_id, 0xB5) & 0xFFFF_FFFF
 
+    def compose(
+        self,
+        t_us: int,
+        x_m: float,
+        speed_mps: float,
+        accel_mps2: float,
+        commanded_accel_mps2: float,
+        mode: ControlMode,
+        brake_applied: bool,
+    ) -> Bsm:
+        """The next BSM, not yet signed (``sign``): a control loop can act first and sign
+        after."""
+        bsm = Bsm(
+            BSM_VERSION, self._count, self.temp_id, self.vehicle_id, t_us, x_m, 0.0,
+            max(0.0, speed_mps), 0.0, _clip_accel(accel_mps2), 0.0, brake_applied,
+            self.length_m, self.width_m, self.platoon_id, self.platoon_index,
+            _clip_accel(commanded_accel_mps2), mode,
+        )  # fmt: skip
+        self._count = (self._count + 1) & 0x7F
+        return bsm
+
+    def sign(self, bsm: Bsm) -> bytes:
+        return self._signer.sign(bsm)
+
     def make(
         self,
         t_us: int,
@@ -74,14 +98,12 @@ class BsmSender:
         mode: ControlMode,
         brake_applied: bool,
     ) -> bytes:
-        bsm = Bsm(
-            BSM_VERSION, self._count, self.temp_id, self.vehicle_id, t_us, x_m, 0.0,
-            max(0.0, speed_mps), 0.0, _clip_accel(accel_mps2), 0.0, brake_applied,
-            self.length_m, self.width_m, self.platoon_id, self.platoon_index,
-            _clip_accel(commanded_accel_mps2), mode,
-        )  # fmt: skip
-        self._count = (self._count + 1) & 0x7F
-        return self._signer.sign(bsm)
+        """The next BSM, signed."""
+        return self.sign(
+            self.compose(
+                t_us, x_m, speed_mps, accel_mps2, commanded_accel_mps2, mode, brake_applied
+            )
+        )
 
 
 def _clip_accel(a: float) -> float:
