@@ -9,14 +9,14 @@
 - real time: N agents at 100 Hz for T s, the agents' deadline-miss ratio and loop jitter p99
   (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
 
-    python benchmarks/process_sim.py [--lockstep-s 75] [--repeat 3] [--realtime-s 30]
+    python benchmarks/process_sim.py [--lockstep-s 75] [--repeat 5] [--realtime-s 30]
                                      [--sizes 8,16,32]
 
 On this shared 2-core machine the lockstep rate varies by up to 2x between runs with the
 machine's own speed (9 processes and their Zenoh threads compete for 2 cores, and the VM's
 neighbours for the host): the lockstep case is repeated, the median reported with every run,
-and ``calibration_ms`` (a fixed pure-Python loop, before and after) says how fast the machine
-was meanwhile.
+and ``calibration_ms`` (a fixed pure-Python loop, before each run and at the end) says how fast
+the machine was meanwhile: 11-12 ms in its fast phases, up to 21 ms in its slow ones.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from platoon.sim.process import run_process
 
 def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
     cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
+    calibration = calibration_ms()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         r = run_process(cfg, workdir=Path(d))
@@ -52,6 +53,7 @@ def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
         "total_wall_s_with_startup": total,
         "ticks_per_s": (r.steps + 1) / r.wall_s,
         "collision": s["collision"],
+        "calibration_ms_before": calibration,
     }
 
 
@@ -113,7 +115,7 @@ def main() -> None:
     ap.add_argument("--lockstep-s", type=float, default=75.0)
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--sizes", default="8,16,32")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--cpu-only", action="store_true", help="only the lockstep CPU cost")
     args = ap.parse_args()
     calibration_before = calibration_ms()
