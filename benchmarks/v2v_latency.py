@@ -46,7 +46,7 @@ def publisher(args: argparse.Namespace) -> None:
     end = next_ns + int(args.seconds * 1e9)
     while next_ns < end:
         t_us = time.time_ns() // 1000
-        pub.put(sender.make(t_us, 0.0, 10.0, 0.1, 0.1, "cacc", False))
+        pub.put(sender.sign(sender.compose(t_us, 0.0, 10.0, 0.1, 0.1, "cacc", False)))
         next_ns += period
         delay = next_ns - time.monotonic_ns()
         if delay > 0:

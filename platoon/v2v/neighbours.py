@@ -88,23 +88,6 @@ class BsmSender:
     def sign(self, bsm: Bsm) -> bytes:
         return self._signer.sign(bsm)
 
-    def make(
-        self,
-        t_us: int,
-        x_m: float,
-        speed_mps: float,
-        accel_mps2: float,
-        commanded_accel_mps2: float,
-        mode: ControlMode,
-        brake_applied: bool,
-    ) -> bytes:
-        """The next BSM, signed."""
-        return self.sign(
-            self.compose(
-                t_us, x_m, speed_mps, accel_mps2, commanded_accel_mps2, mode, brake_applied
-            )
-        )
-
 
 def _clip_accel(a: float) -> float:
     return 20.0 if a > 20.0 else (-20.0 if a < -20.0 else a)

@@ -50,8 +50,9 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
         sender = BsmSender(Signer(pki.vehicles[1]), 1, "p1", 1, 4.87, 1.85)
         time.sleep(0.3)  # let the subscription propagate
         for k in range(20):
+            now_us = round(time.time() * 1e6)
             l1.publish(
-                sender.make(round(time.time() * 1e6), 10.0 * k, 10.0, 0.05 * k, 0.1, "cacc", False)
+                sender.sign(sender.compose(now_us, 10.0 * k, 10.0, 0.05 * k, 0.1, "cacc", False))
             )
             time.sleep(0.01)
         # An outsider publishes garbage under vehicle 1's key.
@@ -87,7 +88,11 @@ def test_emulated_latency_on_real_zenoh(sessions) -> None:  # type: ignore[no-un
         while time.time() - start < 2.0:
             now = time.time()
             if now >= next_pub:
-                l1.publish(sender.make(round(now * 1e6), 0.0, 10.0, 0.0, 0.0, "cacc", False))
+                l1.publish(
+                    sender.sign(
+                        sender.compose(round(now * 1e6), 0.0, 10.0, 0.0, 0.0, "cacc", False)
+                    )
+                )
                 next_pub += 0.02
             before = table.verifier.accepted
             l2.poll(now)
@@ -119,7 +124,10 @@ def test_wait_seen_wakes_on_arrival_and_on_leaving(sessions) -> None:  # type: i
         assert not l2.wait_seen(1, gen_us, 0.2)  # nothing sent yet: the timeout
         assert 0.2 <= time.monotonic() - t0 < 1.0
         threading.Timer(
-            0.1, lambda: l1.publish(sender.make(gen_us, 0.0, 10.0, 0.0, 0.0, "cacc", False))
+            0.1,
+            lambda: l1.publish(
+                sender.sign(sender.compose(gen_us, 0.0, 10.0, 0.0, 0.0, "cacc", False))
+            ),
         ).start()
         t0 = time.monotonic()
         assert l2.wait_seen(1, gen_us, 5.0)

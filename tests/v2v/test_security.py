@@ -297,7 +297,9 @@ def test_attacks_on_a_running_platoon_change_nothing() -> None:
                     accel_mps2=-9.0,
                 )
             ),
-            insider.make(us, 0.0, 10.0, -8.0, -8.0, "cacc", True),  # vehicle 4 posing as 2
+            insider.sign(
+                insider.compose(us, 0.0, 10.0, -8.0, -8.0, "cacc", True)
+            ),  # vehicle 4 posing as 2
             outsider_own.sign(bsm(vehicle_id=2, platoon_id=cfg.platoon, generation_time_us=us)),
         ]
         env = msgspec.msgpack.decode(attacks[1], type=SignedBsm)
