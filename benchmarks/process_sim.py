@@ -32,7 +32,7 @@ from pathlib import Path
 
 import msgspec
 
-from platoon.config import SimConfig
+from platoon.sim.config import SimConfig
 from platoon.sim.metrics import summarize
 from platoon.sim.process import run_process
 

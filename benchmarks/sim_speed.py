@@ -17,7 +17,7 @@ import time
 
 import msgspec
 
-from platoon.config import SimConfig
+from platoon.sim.config import SimConfig
 from platoon.sim.inproc import run_inproc
 
 

@@ -26,7 +26,8 @@ import numpy as np
 def publisher(args: argparse.Namespace) -> None:
     from platoon.v2v.link import bsm_key
     from platoon.v2v.neighbours import BsmSender
-    from platoon.v2v.security import Signer, load_identity
+    from platoon.v2v.pki import load_identity
+    from platoon.v2v.security import Signer
     from platoon.v2v.zenoh_io import ZenohOptions, open_session
 
     ident = load_identity(Path(args.certs), f"veh-{args.id}")
@@ -57,7 +58,8 @@ def publisher(args: argparse.Namespace) -> None:
 
 def run_case(sign: bool, args: argparse.Namespace, certs: Path) -> dict[str, object]:
     from platoon.v2v.messages import ENVELOPE_DECODER
-    from platoon.v2v.security import Verifier, load_ca
+    from platoon.v2v.pki import load_ca
+    from platoon.v2v.security import Verifier
     from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 
     port = free_tcp_port()
@@ -123,7 +125,8 @@ def run_case(sign: bool, args: argparse.Namespace, certs: Path) -> dict[str, obj
 
 def crypto_cost(n: int = 5000) -> dict[str, float]:
     from platoon.v2v.messages import BSM_VERSION, Bsm
-    from platoon.v2v.security import Signer, Verifier, make_platoon_pki
+    from platoon.v2v.pki import make_platoon_pki
+    from platoon.v2v.security import Signer, Verifier
 
     pki = make_platoon_pki("bench", [1])
     signer = Signer(pki.vehicles[1], cert_period_us=10**15)
@@ -179,7 +182,7 @@ def main() -> None:
     if args.role == "pub":
         publisher(args)
         return
-    from platoon.v2v.security import make_platoon_pki, write_pki
+    from platoon.v2v.pki import make_platoon_pki, write_pki
 
     with tempfile.TemporaryDirectory() as d:
         certs = Path(d)

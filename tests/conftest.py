@@ -8,7 +8,7 @@ from typing import Any
 import msgspec
 import pytest
 
-from platoon.config import SimConfig
+from platoon.sim.config import SimConfig
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 

@@ -14,17 +14,7 @@ BIN = Path(sys.executable).parent
 
 
 def run(cmd: str, *args: str) -> subprocess.CompletedProcess[str]:
-    exe = BIN / cmd
-    argv = (
-        [str(exe)]
-        if exe.exists()
-        else [
-            sys.executable,
-            "-c",
-            f"from platoon.cli import {cmd.split('-')[1]}_main as m; raise SystemExit(m())",
-        ]
-    )
-    return subprocess.run(argv + list(args), capture_output=True, text=True, timeout=300)
+    return subprocess.run([str(BIN / cmd), *args], capture_output=True, text=True, timeout=300)
 
 
 def test_json_summary_has_the_design_keys() -> None:
@@ -239,10 +229,8 @@ def _reap(p: subprocess.Popen[str], out: Path) -> None:
 def _start_long_run(out: Path) -> subprocess.Popen[str]:
     import time
 
-    exe = BIN / "platoon-sim"
-    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "platoon.cli"]
     p = subprocess.Popen(
-        [*argv, "--vehicles", "3", "--duration", "3000", "--out", str(out)],
+        [str(BIN / "platoon-sim"), "--vehicles", "3", "--duration", "3000", "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

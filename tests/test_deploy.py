@@ -11,7 +11,7 @@ from pathlib import Path
 import yaml
 
 from platoon.agent.main import agent_parser
-from platoon.cli import router_main
+from platoon.v2v.router import main as router_main
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 SCRIPTS = tomllib.loads((DEPLOY.parent / "pyproject.toml").read_text())["project"]["scripts"]

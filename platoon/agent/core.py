@@ -17,19 +17,18 @@ rate; between 20 Hz scans the gap is extrapolated with the range rate.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import msgspec
 from cryptography import x509
 
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
+from platoon.agent.perception import LANE_HALF_WIDTH_M, RadarTrack, select_in_lane_target
 from platoon.config import V2VParams
 from platoon.v2v.messages import Bsm, ControlMode
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
-from platoon.v2v.security import Identity, Signer, Verifier
-
-LANE_HALF_WIDTH_M = 1.75  # a 3.5 m lane
+from platoon.v2v.pki import Identity
+from platoon.v2v.security import Signer, Verifier
 
 
 class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -54,29 +53,6 @@ class CycleOutput:
     mode: ControlMode | str
     a_des_mps2: float
     gap_m: float | None
-
-
-@dataclass(slots=True)
-class RadarTrack:
-    range_m: float
-    angle_deg: float  # positive to the right (ESR convention)
-    range_rate_mps: float
-    status: int
-
-
-def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) -> RadarTrack | None:
-    """Nearest track (longitudinally) with |lateral offset| < half a lane width (eqs. 8-9)."""
-    best: RadarTrack | None = None
-    best_x = math.inf
-    for tr in tracks:
-        if tr.status == 0:
-            continue
-        a = math.radians(tr.angle_deg)
-        x = tr.range_m * math.cos(a)
-        y = tr.range_m * math.sin(a)
-        if abs(y) < lane_half_width_m and x < best_x:
-            best, best_x = tr, x
-    return best
 
 
 class AgentCore:

@@ -47,7 +47,7 @@ from platoon.vehicle import FUSION, VehicleParams, max_drive_force_n, road_load_
 # Identified closed-loop lag of this controller on the default Fusion plant: least-squares fit of
 # a(t) = a_step (1 - exp(-t/tau)) to the first 2 s of step responses of a_des (+0.5 m/s^2 on the
 # throttle, -0.5 m/s^2 on the brake) from steady cruising at 5, 10, 20 and 30 m/s, 100 Hz control
-# (``python -m platoon.agent.identification``): 0.2356, 0.2313, 0.2359, 0.2315, 0.2397, 0.2323,
+# (``python -m platoon.sim.identification``): 0.2356, 0.2313, 0.2359, 0.2315, 0.2397, 0.2323,
 # 0.2398, 0.2327 s; mean 0.2348 s, spread 3.6 %. The design target was 0.25 s: the measured
 # acceleration at the end of each step and the zero-order hold make the loop a little faster.
 # tests/agent/test_lowlevel.py re-identifies it and holds this constant to 3 %.

@@ -15,7 +15,6 @@ braking, then the hold at standstill) before the bus closes, and writes its repo
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
 import sys
@@ -32,37 +31,28 @@ import zenoh
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
-from platoon.agent.core import AgentConfig, RadarTrack, build_agent_core
+from platoon.agent.core import build_agent_core
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
-from platoon.config import V2VParams
+from platoon.agent.perception import RadarTrack
+from platoon.agent.protocol import (
+    READY_TICK,
+    REPORT_ENCODER,
+    SAFE_STOP_TICK,
+    AgentReport,
+    AgentRunConfig,
+    report_key,
+    state_key,
+)
+from platoon.cmdline import Parser, guarded
+from platoon.config import load_toml
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
-from platoon.v2v.security import load_ca, load_identity, load_vehicle_certs
+from platoon.v2v.pki import load_ca, load_identity, load_vehicle_certs
 from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session, tls_files
 
-READY_TICK = 0xFFFF_FFFF
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
 LOCKSTEP_BSM_WAIT_S = 1.0
 TELEMETRY_ENCODER = msgspec.json.Encoder()
-
-
-class AgentRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    agent: AgentConfig
-    v2v: V2VParams = V2VParams()
-    seed: int = 0
-    # The simulator run this configuration belongs to: the agent's report carries it, so a
-    # world counts only its own agents' reports (another run may share the router and name).
-    run_id: str = ""
-
-
-def state_key(platoon: str, vid: int) -> str:
-    return f"platoon/{platoon}/veh/{vid}/state"
-
-
-def report_key(platoon: str, vid: int | str) -> str:
-    """The agent's end-of-run report (JSON), published once as it exits: a simulator on
-    another host gets it here."""
-    return f"platoon/{platoon}/veh/{vid}/report"
 
 
 @dataclass
@@ -308,32 +298,29 @@ class Agent:
             return
         for _ in range(5):
             self.send_commands(*self.core.safe_stop(s.v_mps, s.a_mps2))
-            self.heartbeat(READY_TICK - 1, "safe-stop", -SAFE_STOP_DECEL_MPS2)
+            self.heartbeat(SAFE_STOP_TICK, "safe-stop", -SAFE_STOP_DECEL_MPS2)
             time.sleep(0.01)
 
-    def report(self) -> dict[str, Any]:
+    def report(self) -> AgentReport:
         import numpy as np
 
         j = np.asarray(self.jitter_ms)
-        stats = self.core.table.stats()
-        return {
-            "vehicle": self.cfg.vehicle_id,
-            "run_id": self.run.run_id,
-            "cycles": self.cycles,
-            "bsm_published": self.link.published,
-            "bsm_received_raw": self.link.received_raw,
-            "lockstep_bsm_waits_timed_out": self.bsm_waits_timed_out,
-            "v2v": stats,
-            "deadline_misses": self.overruns,
-            "loop_jitter_ms_p99": float(np.percentile(j, 99)) if j.size else None,
-            "loop_jitter_ms": [round(x, 4) for x in self.jitter_ms],
-        }
+        return AgentReport(
+            vehicle=self.cfg.vehicle_id,
+            run_id=self.run.run_id,
+            cycles=self.cycles,
+            bsm_published=self.link.published,
+            bsm_received_raw=self.link.received_raw,
+            lockstep_bsm_waits_timed_out=self.bsm_waits_timed_out,
+            v2v=self.core.table.stats(),
+            deadline_misses=self.overruns,
+            loop_jitter_ms_p99=float(np.percentile(j, 99)) if j.size else None,
+            loop_jitter_ms=[round(x, 4) for x in self.jitter_ms],
+        )
 
 
 def agent_parser() -> argparse.ArgumentParser:
-    from platoon.cli import _Parser
-
-    p = _Parser(prog="platoon-agent", description="One vehicle's CACC agent.")
+    p = Parser(prog="platoon-agent", description="One vehicle's CACC agent.")
     p.add_argument("--id", type=int, required=True, help="vehicle id (0 leads)")
     p.add_argument(
         "--config",
@@ -363,12 +350,7 @@ def agent_parser() -> argparse.ArgumentParser:
 
 
 def load_run_config(path: Path, vehicle_id: int) -> AgentRunConfig:
-    try:
-        run = msgspec.toml.decode(path.read_bytes(), type=AgentRunConfig)
-    except OSError as exc:
-        raise InputError(f"agent config {path}: cannot read it ({exc.strerror})") from None
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"agent config {path}: {exc}") from None
+    run = load_toml(path, AgentRunConfig, "agent config")
     if run.agent.vehicle_id != vehicle_id:
         raise ConfigError(
             f"agent config {path} is for vehicle {run.agent.vehicle_id}, not {vehicle_id}"
@@ -378,9 +360,7 @@ def load_run_config(path: Path, vehicle_id: int) -> AgentRunConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = agent_parser().parse_args(argv)
-    from platoon.cli import _guarded
-
-    return _guarded(lambda: run_agent(args))
+    return guarded(lambda: run_agent(args))
 
 
 def run_agent(args: argparse.Namespace) -> int:
@@ -389,6 +369,7 @@ def run_agent(args: argparse.Namespace) -> int:
         run = msgspec.structs.replace(
             run, agent=msgspec.structs.replace(run.agent, platoon=args.platoon)
         )
+    lockstep = args.lockstep or run.lockstep
     spec = args.can or f"platoon-sim:{run.agent.platoon}/{args.id}"
     iface, _ = can_io.parse_can_spec(spec)
     zopts = ZenohOptions(
@@ -404,7 +385,7 @@ def run_agent(args: argparse.Namespace) -> int:
     bus_kwargs: dict[str, Any] = {}
     if iface == "platoon-sim":
         bus_kwargs["session"] = session  # the simulator's transport rides on the V2V session
-        bus_kwargs["lockstep"] = args.lockstep
+        bus_kwargs["lockstep"] = lockstep
     try:
         bus = can_io.open_bus(spec, **bus_kwargs)
     except Exception:
@@ -413,11 +394,11 @@ def run_agent(args: argparse.Namespace) -> int:
     agent: Agent | None = None
     code = 0
     try:
-        agent = Agent(run, args.certs, bus, session, args.lockstep)
+        agent = Agent(run, args.certs, bus, session, lockstep)
         a = agent
         signal.signal(signal.SIGTERM, lambda *_: a.stop.set())
         signal.signal(signal.SIGINT, lambda *_: a.stop.set())
-        if args.lockstep:
+        if lockstep:
             agent.run_lockstep()
         else:
             agent.run_realtime()
@@ -431,15 +412,15 @@ def run_agent(args: argparse.Namespace) -> int:
             try:
                 agent.safe_exit()
             finally:
-                report = json.dumps(agent.report())
+                report = REPORT_ENCODER.encode(agent.report())
                 try:  # over Zenoh first (a world on another host), then the file beside the log
                     session.put(
                         report_key(run.agent.platoon, args.id),
-                        report.encode(),
+                        report,
                         congestion_control=zenoh.CongestionControl.BLOCK,
                     )
                     if args.report is not None:
-                        args.report.write_text(report)
+                        args.report.write_bytes(report)
                 except (OSError, zenoh.ZError) as exc:
                     sys.stderr.write(f"platoon-agent: could not leave the report: {exc}\n")
                 agent.link.close()

@@ -21,14 +21,15 @@ import time
 from collections.abc import Callable, Sequence
 
 from platoon.agent.can_io import TRACK_UPDATED
-from platoon.agent.core import AgentCore, RadarTrack, build_agent_core
-from platoon.config import SimConfig, kills
+from platoon.agent.core import AgentCore, build_agent_core
+from platoon.agent.perception import RadarTrack
 from platoon.sim import sensors
+from platoon.sim.config import SimConfig, faults, radio
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import v2v_summary
-from platoon.v2v.security import Pki, make_platoon_pki
+from platoon.v2v.pki import Pki, make_platoon_pki
 
 
 def _exact(x: float) -> float:
@@ -74,7 +75,7 @@ def run_inproc(
         radar = _exact_track
         radar_period = 1
     x, v, a = world.x, world.v, world.a
-    kill_at = {round(f.t_s / dt): f.vehicle for f in kills(config)}
+    kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
     dead: set[int] = set()
     wall0 = time.perf_counter()
     for k in range(world.steps + 1):
@@ -138,7 +139,7 @@ def make_agent_core(config: SimConfig, vehicle_id: int, pki: Pki) -> AgentCore:
     trusted = [ident.cert for ident in pki.vehicles.values()]
     return build_agent_core(
         agent_config(config, vehicle_id),
-        config.v2v,
+        radio(config),
         pki.vehicles[vehicle_id],
         pki.ca.cert,
         trusted,

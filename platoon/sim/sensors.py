@@ -20,7 +20,7 @@ from platoon.agent.can_io import (
     TRACK_UPDATED,
     quantize,
 )
-from platoon.agent.core import RadarTrack
+from platoon.agent.perception import RadarTrack
 
 RADAR_PERIOD_S = 0.05  # ESR scan period (facts.md)
 RADAR_MAX_RANGE_M = 204.7

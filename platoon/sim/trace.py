@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from platoon.config import SimConfig
+from platoon.sim.config import SimConfig
 from platoon.sim.scenarios import Scenario
 
 

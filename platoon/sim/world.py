@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.agent.can_io import MODE_CODES
-from platoon.agent.core import AgentConfig, RadarTrack
-from platoon.config import SimConfig
+from platoon.agent.core import AgentConfig
+from platoon.agent.perception import RadarTrack
 from platoon.sim import sensors
+from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
 from platoon.sim.scenarios import Scenario
 from platoon.sim.trace import Trace

@@ -147,7 +147,7 @@ class V2VLink:
             return set(self._members)
 
     def neighbour_ages_s(self, now_s: float) -> dict[int, float]:
-        return {vid: now_s - got[0] for vid, got in self._table.newest.items()}
+        return {vid: now_s - got.t_gen_s for vid, got in self._table.newest.items()}
 
     def close(self) -> None:
         for sub in self._subscribers:

@@ -13,6 +13,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from platoon.v2v.channel import LinkChannel, link_key
@@ -29,6 +30,25 @@ class ChannelParams:
     bsm_hz: float = 10.0
     range_m: float | None = None
     blackouts: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Heard:
+    """The newest verified BSM from one sender, with its generation time (s)."""
+
+    t_gen_s: float
+    accel_mps2: float
+    bsm: Bsm | None  # None: seeded (a platoon that starts formed)
+
+
+class LinkStats(msgspec.Struct, frozen=True):
+    """One receiver's radio and verifier counts (``NeighbourTable.stats``)."""
+
+    sent: int
+    lost: int
+    latencies_s: list[float]
+    accepted: int
+    rejected: dict[str, int]
 
 
 class BsmSender:
@@ -102,8 +122,7 @@ class NeighbourTable:
         self._params = params
         self._seed = seed
         self._channels: dict[int, LinkChannel[bytes]] = {}
-        # newest[sender] = (generation time s, acceleration m/s^2, the Bsm or None if seeded)
-        self.newest: dict[int, tuple[float, float, Bsm | None]] = {}
+        self.newest: dict[int, Heard] = {}
         # Bytes handed over by a transport thread: (sender, bytes, generation s, arrival s).
         self.inbox: deque[tuple[int, bytes, float, float | None]] = deque()
 
@@ -121,7 +140,7 @@ class NeighbourTable:
 
     def seed_neighbour(self, sender_id: int, t_s: float, accel_mps2: float) -> None:
         """Start as if a BSM had been received (a platoon that is already formed)."""
-        self.newest[sender_id] = (t_s, accel_mps2, None)
+        self.newest[sender_id] = Heard(t_s, accel_mps2, None)
 
     def offer(
         self, sender_id: int, raw: bytes, t_send_s: float, distance_m: float | None = None
@@ -156,26 +175,23 @@ class NeighbourTable:
                     continue
                 t_gen = bsm.generation_time_us * 1e-6
                 old = self.newest.get(sender_id)
-                if old is None or t_gen > old[0]:
-                    self.newest[sender_id] = (t_gen, bsm.accel_mps2, bsm)
+                if old is None or t_gen > old.t_gen_s:
+                    self.newest[sender_id] = Heard(t_gen, bsm.accel_mps2, bsm)
 
     def fresh_accel(self, sender_id: int, now_s: float, stale_after_s: float) -> float | None:
         got = self.newest.get(sender_id)
-        if got is None or now_s - got[0] > stale_after_s:
+        if got is None or now_s - got.t_gen_s > stale_after_s:
             return None
-        return got[1]
+        return got.accel_mps2
 
-    def stats(self) -> dict[str, Any]:
-        sent = sum(ch.sent for ch in self._channels.values())
-        lost = sum(ch.lost for ch in self._channels.values())
-        lat = [x for ch in self._channels.values() for x in ch.latencies_s]
-        return {
-            "sent": sent,
-            "lost": lost,
-            "latencies_s": lat,
-            "accepted": self.verifier.accepted,
-            "rejected": dict(self.verifier.rejected),
-        }
+    def stats(self) -> LinkStats:
+        return LinkStats(
+            sent=sum(ch.sent for ch in self._channels.values()),
+            lost=sum(ch.lost for ch in self._channels.values()),
+            latencies_s=[x for ch in self._channels.values() for x in ch.latencies_s],
+            accepted=self.verifier.accepted,
+            rejected=dict(self.verifier.rejected),
+        )
 
 
 def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
@@ -183,18 +199,18 @@ def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
     return summarize_v2v([tb.stats() for tb in tables])
 
 
-def summarize_v2v(stats: Iterable[dict[str, Any]], lockstep_timeouts: int = 0) -> dict[str, Any]:
+def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> dict[str, Any]:
     """The ``v2v`` block from receivers' ``NeighbourTable.stats()`` (in this process, or from
     the agents' reports). ``lockstep_timeouts``: the process backend's pacing waits that gave up."""
     sent = lost = accepted = 0
     lat: list[float] = []
     rejected = dict.fromkeys(REJECT_REASONS, 0)
     for s in stats:
-        sent += s["sent"]
-        lost += s["lost"]
-        accepted += s["accepted"]
-        lat.extend(s["latencies_s"])
-        for k, n in s["rejected"].items():
+        sent += s.sent
+        lost += s.lost
+        accepted += s.accepted
+        lat.extend(s.latencies_s)
+        for k, n in s.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
     arr = np.asarray(lat) * 1000.0
     return {

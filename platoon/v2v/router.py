@@ -10,16 +10,19 @@ does not apply to multicast and a denied put is invisible to its publisher (fact
 stay signed end to end; the ACL is the second wall, not the only one.
 
 The same configuration, as JSON5 for ``zenohd``, is in ``deploy/zenoh/`` (``--print-config``).
+``platoon-router`` is ``main``.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from platoon.errors import InputError
-from platoon.v2v.security import SIMULATOR_CN, load_ca, load_vehicle_certs
+from platoon.cmdline import Parser, guarded
+from platoon.errors import ConfigError, InputError
+from platoon.v2v.pki import SIMULATOR_CN, load_ca, load_vehicle_certs
 
 
 def vehicle_ids_in(certs: Path) -> list[int]:
@@ -133,3 +136,69 @@ def router_config(
 
 def config_json5(cfg: dict[str, Any]) -> str:
     return json.dumps(cfg, indent=2) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``platoon-router [--listen E] [--certs DIR | --config FILE] [--print-config]``"""
+    p = Parser(
+        prog="platoon-router",
+        description="Open a Zenoh router (mTLS and per-vehicle ACL with --certs).",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="E",
+        help="endpoint (repeatable); default tcp/127.0.0.1:7447, tls/... with --certs",
+    )
+    p.add_argument("--certs", type=Path, metavar="DIR", help="platoon-keys output folder")
+    p.add_argument("--config", type=Path, metavar="FILE", help="a zenoh JSON5 config instead")
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the generated configuration (for zenohd) and exit",
+    )
+    args = p.parse_args(argv)
+
+    def run() -> int:
+        import signal
+        import sys
+        import threading
+
+        import zenoh
+
+        if args.config is not None and args.certs is not None:
+            raise ConfigError("--config and --certs exclude each other")
+        listen = args.listen or [
+            "tls/127.0.0.1:7447" if args.certs is not None else "tcp/127.0.0.1:7447"
+        ]
+        if args.config is not None:
+            try:
+                cfg = zenoh.Config.from_file(str(args.config))
+            except Exception as exc:
+                raise ConfigError(f"zenoh config {args.config}: {exc}") from None
+        else:
+            text = config_json5(router_config(args.certs, listen))
+            if args.print_config:
+                sys.stdout.write(text)
+                return 0
+            cfg = zenoh.Config.from_json5(text)
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        try:
+            session = zenoh.open(cfg)
+        except Exception as exc:
+            raise ConfigError(f"cannot open the router: {exc}") from None
+        try:
+            print(f"platoon-router: listening on {', '.join(listen)}", flush=True)
+            stop.wait()
+        finally:
+            session.close()  # type: ignore[no-untyped-call]
+        return 0
+
+    return guarded(run)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,10 +1,6 @@
-"""IEEE 1609.2-style signing of BSMs with ECDSA P-256 and a platoon certificate authority.
+"""IEEE 1609.2-style signing and verification of BSMs with ECDSA P-256 (the platoon's
+certificates are ``platoon.v2v.pki``'s).
 
-- ``make_platoon_pki`` / ``write_pki``: a platoon CA and, per vehicle, a key and an X.509
-  certificate (CN ``veh-<id>``, O = platoon; clientAuth and serverAuth so the same pair serves
-  Zenoh mTLS in peer mode), plus a router pair. File names: ``ca.pem``, ``ca.key``,
-  ``veh-<id>.pem``, ``veh-<id>.key``, ``router.pem``, ``router.key``, ``sim.pem``, ``sim.key``
-  (the simulator's identity towards a router).
 - ``Signer``: signs (version, generation time, signer digest) + payload; attaches the full
   certificate every ``cert_period_us`` (1609.2 sends it every 450 ms for BSMs).
 - ``Verifier``: accepts a message only if the signer chains to the platoon CA, the signature
@@ -19,14 +15,9 @@
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
-import ipaddress
-import os
-import re
 import struct
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 
 import msgspec
 from cryptography import x509
@@ -37,9 +28,7 @@ from cryptography.hazmat.primitives.asymmetric.utils import (
     decode_dss_signature,
     encode_dss_signature,
 )
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from platoon.errors import InputError
 from platoon.v2v.messages import (
     BSM_DECODER,
     BSM_VERSION,
@@ -48,13 +37,13 @@ from platoon.v2v.messages import (
     SignedBsm,
     encode,
 )
+from platoon.v2v.pki import Identity, hashed_id8, platoon_of, vehicle_id_of
 
 MAX_AGE_US = 2_000_000  # 1609.2 BSM: older than 2 s is stale
 MAX_FUTURE_US = 220_000  # ... more than 220 ms in the future is rejected
 CERT_PERIOD_US = 450_000  # full certificate every 450 ms
 CHECKED_MAX = 256  # signature outcomes kept between arrival and delivery (precheck)
 _HEADER = struct.Struct(">BQ8s")
-_CN = re.compile(r"^veh-(\d{1,5})$")
 
 REJECT_REASONS = (
     "malformed",  # not a SignedBsm
@@ -70,170 +59,6 @@ REJECT_REASONS = (
     "impersonation",  # payload vehicle id is not the certificate's
     "wrong_platoon",
 )
-
-
-def hashed_id8(cert_der: bytes) -> bytes:
-    """1609.2 HashedId8: the low-order 8 bytes of SHA-256 over the certificate."""
-    return hashlib.sha256(cert_der).digest()[-8:]
-
-
-@dataclass(frozen=True)
-class Identity:
-    """A private key and its certificate."""
-
-    key: ec.EllipticCurvePrivateKey
-    cert: x509.Certificate
-
-    @property
-    def der(self) -> bytes:
-        return self.cert.public_bytes(serialization.Encoding.DER)
-
-
-SIMULATOR_CN = "sim"
-
-
-@dataclass(frozen=True)
-class Pki:
-    platoon: str
-    ca: Identity
-    vehicles: dict[int, Identity]
-    router: Identity
-    simulator: Identity  # CN "sim": the world's Zenoh identity when a run crosses a router
-
-
-def _name(cn: str, platoon: str) -> x509.Name:
-    return x509.Name(
-        [
-            x509.NameAttribute(NameOID.ORGANIZATION_NAME, platoon),
-            x509.NameAttribute(NameOID.COMMON_NAME, cn),
-        ]
-    )
-
-
-def _issue(
-    subject_cn: str, platoon: str, ca: Identity | None, days: int, now: dt.datetime
-) -> Identity:
-    key = ec.generate_private_key(ec.SECP256R1())
-    subject = _name(subject_cn, platoon)
-    builder = (
-        x509.CertificateBuilder()
-        .subject_name(subject)
-        .issuer_name(ca.cert.subject if ca else subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - dt.timedelta(hours=1))
-        .not_valid_after(now + dt.timedelta(days=days))
-    )
-    if ca is None:
-        builder = builder.add_extension(x509.BasicConstraints(ca=True, path_length=0), True)
-        builder = builder.add_extension(
-            x509.KeyUsage(False, False, False, False, False, True, True, False, False), True
-        )
-        signing_key = key
-    else:
-        builder = builder.add_extension(x509.BasicConstraints(ca=False, path_length=None), True)
-        builder = builder.add_extension(
-            x509.KeyUsage(True, False, False, False, False, False, False, False, False), True
-        )
-        builder = builder.add_extension(
-            x509.ExtendedKeyUsage(
-                [ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH]
-            ),
-            False,
-        )
-        builder = builder.add_extension(
-            x509.SubjectAlternativeName(
-                [
-                    x509.DNSName(subject_cn),
-                    x509.DNSName("localhost"),
-                    x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
-                ]
-            ),
-            False,
-        )
-        signing_key = ca.key
-    cert = builder.sign(signing_key, hashes.SHA256())
-    return Identity(key, cert)
-
-
-def make_platoon_pki(platoon: str, vehicle_ids: list[int], days: int = 365) -> Pki:
-    now = dt.datetime.now(dt.UTC)
-    ca = _issue(f"{platoon} platoon CA", platoon, None, days, now)
-    vehicles = {vid: _issue(f"veh-{vid}", platoon, ca, days, now) for vid in vehicle_ids}
-    router = _issue("router", platoon, ca, days, now)
-    return Pki(platoon, ca, vehicles, router, _issue(SIMULATOR_CN, platoon, ca, days, now))
-
-
-def _write_pair(folder: Path, stem: str, ident: Identity) -> None:
-    (folder / f"{stem}.pem").write_bytes(ident.cert.public_bytes(serialization.Encoding.PEM))
-    key_path = folder / f"{stem}.key"
-    key_path.write_bytes(
-        ident.key.private_bytes(
-            serialization.Encoding.PEM,
-            serialization.PrivateFormat.PKCS8,
-            serialization.NoEncryption(),
-        )
-    )
-    os.chmod(key_path, 0o600)
-
-
-def write_pki(folder: Path, pki: Pki) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
-    _write_pair(folder, "ca", pki.ca)
-    for vid, ident in pki.vehicles.items():
-        _write_pair(folder, f"veh-{vid}", ident)
-    _write_pair(folder, "router", pki.router)
-    _write_pair(folder, SIMULATOR_CN, pki.simulator)
-    return sorted(folder.iterdir())
-
-
-def load_identity(folder: Path, stem: str) -> Identity:
-    try:
-        cert = x509.load_pem_x509_certificate((folder / f"{stem}.pem").read_bytes())
-        key = serialization.load_pem_private_key((folder / f"{stem}.key").read_bytes(), None)
-    except FileNotFoundError as exc:
-        raise InputError(f"certificates: {exc.filename} is missing") from None
-    except ValueError as exc:
-        raise InputError(f"certificates: {folder / stem}: {exc}") from None
-    if not isinstance(key, ec.EllipticCurvePrivateKey):
-        raise InputError(f"certificates: {folder / stem}.key is not an EC key")
-    return Identity(key, cert)
-
-
-def load_ca(folder: Path) -> x509.Certificate:
-    try:
-        return x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
-    except FileNotFoundError:
-        raise InputError(f"certificates: {folder / 'ca.pem'} is missing") from None
-    except ValueError as exc:
-        raise InputError(f"certificates: {folder / 'ca.pem'}: {exc}") from None
-
-
-def load_vehicle_certs(folder: Path) -> dict[int, x509.Certificate]:
-    """Every ``veh-<id>.pem`` in a platoon-keys folder, by vehicle id (certificates only: a car
-    holds its own private key and its platoon's public certificates)."""
-    certs: dict[int, x509.Certificate] = {}
-    for pem in sorted(folder.glob("veh-*.pem")):
-        try:
-            cert = x509.load_pem_x509_certificate(pem.read_bytes())
-        except ValueError as exc:
-            raise InputError(f"certificates: {pem}: {exc}") from None
-        vid = vehicle_id_of(cert)
-        if vid is None:
-            raise InputError(f"certificates: {pem}: common name is not veh-<id>")
-        certs[vid] = cert
-    return certs
-
-
-def vehicle_id_of(cert: x509.Certificate) -> int | None:
-    cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
-    m = _CN.match(str(cns[0].value)) if cns else None
-    return int(m.group(1)) if m else None
-
-
-def platoon_of(cert: x509.Certificate) -> str | None:
-    orgs = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)
-    return str(orgs[0].value) if orgs else None
 
 
 def _signature_holds(env: SignedBsm, key: ec.EllipticCurvePublicKey) -> bool:

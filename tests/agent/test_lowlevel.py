@@ -2,7 +2,6 @@
 
 import pytest
 
-from platoon.agent.identification import identify_tau, step_response, summary_tau
 from platoon.agent.lowlevel import (
     BRAKE,
     LOW_LEVEL_TAU_S,
@@ -10,6 +9,7 @@ from platoon.agent.lowlevel import (
     LowLevelController,
     LowLevelParams,
 )
+from platoon.sim.identification import identify_tau, step_response, summary_tau
 from platoon.sim.plant import Plant
 from platoon.vehicle import FUSION
 

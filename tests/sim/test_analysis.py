@@ -9,7 +9,7 @@ from scipy import signal
 
 from platoon.agent.controller import UpperParams
 from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
-from platoon.config import SimConfig, V2VParams
+from platoon.config import V2VParams
 from platoon.sim.analysis import (
     acc_low_frequency_min_headway,
     gamma_magnitude,
@@ -17,6 +17,7 @@ from platoon.sim.analysis import (
     peak_gamma,
     string_transfer_function,
 )
+from platoon.sim.config import SimConfig
 from platoon.sim.inproc import run_inproc
 from platoon.sim.profiles import SinusoidLeader
 from platoon.sim.scenarios import Scenario

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from platoon.config import KillFault
+from platoon.sim.config import KillFault
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 from platoon.sim.process import agent_argv, run_process
@@ -176,9 +176,10 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
 
 def test_world_counts_only_its_own_runs_reports() -> None:
     """A report from another run (same platoon name on a shared network), or one without an
-    agent report's keys, is not counted; the run's own is."""
-    from platoon.agent.main import report_key
+    agent report's fields, is not counted; the run's own is."""
+    from platoon.agent.protocol import REPORT_ENCODER, AgentReport, report_key
     from platoon.sim.process import _Reports
+    from platoon.v2v.neighbours import LinkStats
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     world = open_session(ZenohOptions(listen=[endpoint]))
@@ -187,16 +188,17 @@ def test_world_counts_only_its_own_runs_reports() -> None:
     sub = world.declare_subscriber(report_key("p1", "*"), reports.on_report)
     try:
         time.sleep(0.5)
-        body = {
-            "vehicle": 1,
-            "cycles": 10,
-            "v2v": {},
-            "deadline_misses": 0,
-            "lockstep_bsm_waits_timed_out": 0,
-        }
-        other.put(report_key("p1", 1), json.dumps({**body, "run_id": "an-old-run"}))
+        def report(vehicle: int, run_id: str) -> bytes:
+            return REPORT_ENCODER.encode(
+                AgentReport(
+                    vehicle, run_id, 10, 1, 1, 0, LinkStats(1, 0, [0.0], 1, {}), 0, None, []
+                )
+            )
+
+        other.put(report_key("p1", 1), report(1, "an-old-run"))
         other.put(report_key("p1", 2), json.dumps({"vehicle": 2, "run_id": "this-run"}))
-        other.put(report_key("p1", 3), json.dumps({**body, "vehicle": 3, "run_id": "this-run"}))
+        other.put(report_key("p1", 4), report(3, "this-run"))  # under another vehicle's key
+        other.put(report_key("p1", 3), report(3, "this-run"))
         reports.wait({3}, 5.0)
         time.sleep(0.3)
         assert sorted(reports.received) == [3]

@@ -11,7 +11,8 @@ import zenoh
 
 from platoon.v2v.link import V2VLink, bsm_key
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
-from platoon.v2v.security import Signer, Verifier, make_platoon_pki
+from platoon.v2v.pki import make_platoon_pki
+from platoon.v2v.security import Signer, Verifier
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 
 
@@ -59,7 +60,7 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
         outsider.put(bsm_key("p1", 1), b"\x00garbage")
         assert wait_for(lambda: (l2.poll(time.time()), t2.verifier.accepted >= 20)[1])
         assert wait_for(lambda: (l2.poll(time.time()), t2.verifier.rejected["malformed"] == 1)[1])
-        got = t2.newest[1][2]
+        got = t2.newest[1].bsm
         assert got is not None and got.accel_mps2 == pytest.approx(0.95)
         ages = l2.neighbour_ages_s(time.time())
         assert 0.0 <= ages[1] < 1.0
@@ -97,9 +98,9 @@ def test_emulated_latency_on_real_zenoh(sessions) -> None:  # type: ignore[no-un
             before = table.verifier.accepted
             l2.poll(now)
             if table.verifier.accepted > before:
-                deliveries.append(now - table.newest[1][0])
+                deliveries.append(now - table.newest[1].t_gen_s)
             time.sleep(0.001)
-        lat = sorted(table.stats()["latencies_s"])
+        lat = sorted(table.stats().latencies_s)
         assert len(lat) >= 80
         assert abs(lat[len(lat) // 2] - 0.1) < 1e-3 and abs(lat[int(len(lat) * 0.99)] - 0.1) < 1e-3
         # What the loop saw: never before 100 ms, within a couple of poll periods after it.

@@ -13,11 +13,8 @@ import pytest
 from platoon.sim.inproc import run_inproc
 from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, SignedBsm, encode
 from platoon.v2v.neighbours import BsmSender
-from platoon.v2v.security import (
-    CHECKED_MAX,
+from platoon.v2v.pki import (
     Pki,
-    Signer,
-    Verifier,
     hashed_id8,
     load_ca,
     load_identity,
@@ -25,6 +22,7 @@ from platoon.v2v.security import (
     vehicle_id_of,
     write_pki,
 )
+from platoon.v2v.security import CHECKED_MAX, Signer, Verifier
 from tests.conftest import sim_config
 from tests.v2v.test_messages import bsm
 

@@ -1,77 +1,42 @@
-"""Command lines. Each ``*_main(argv)`` parses, builds a typed config and calls a ``run``.
+"""``platoon-sim`` (run a scenario) and ``platoon-compare`` (overlay run folders).
 
-Any :class:`~platoon.errors.PlatoonError` and any usage error ends with exit status 2 and one
-line on stderr naming the problem.
+Each ``*_main(argv)`` parses, builds a typed configuration and calls a ``run``. Any
+:class:`~platoon.errors.PlatoonError` and any usage error ends with exit status 2 and one line on
+stderr naming the problem.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-from platoon.errors import ConfigError, InputError, PlatoonError
+import msgspec
+
+from platoon.cmdline import Parser, finite, guarded
+from platoon.config import replace
+from platoon.errors import ConfigError, InputError
+from platoon.sim.config import SimConfig, faults, load_config, parse_fault
 from platoon.v2v.zenoh_io import add_zenoh_arguments
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line on stderr and exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _guarded(fn: Callable[[], int]) -> int:
-    try:
-        return fn()
-    except PlatoonError as exc:
-        sys.stderr.write(f"error: {exc}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
-        return 130
-    except BrokenPipeError:
-        # The reader of stdout went away (``platoon-sim ... | head``): not an error of ours;
-        # point stdout at /dev/null so that the interpreter's final flush stays quiet.
-        import os
-
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 141  # 128 + SIGPIPE, as a shell reports it
-
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
 
 
 def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("V2V radio emulation (per sender -> receiver link)")
-    g.add_argument("--latency-ms", type=_finite, help="base one-way latency (default 0)")
-    g.add_argument("--jitter-ms", type=_finite, help="uniform jitter +- around the latency")
-    g.add_argument("--loss", type=_finite, help="message loss probability 0..1")
+    g.add_argument("--latency-ms", type=finite, help="base one-way latency (default 0)")
+    g.add_argument("--jitter-ms", type=finite, help="uniform jitter +- around the latency")
+    g.add_argument("--loss", type=finite, help="message loss probability 0..1")
     g.add_argument(
         "--burst-len",
-        type=_finite,
+        type=finite,
         help="mean loss burst length in messages (Gilbert-Elliott); 1 = independent",
     )
-    g.add_argument("--bsm-hz", type=_finite, help="BSM rate (default 10 Hz)")
+    g.add_argument("--bsm-hz", type=finite, help="BSM rate (default 10 Hz)")
 
 
-def build_sim_config(args: argparse.Namespace) -> Any:
-    import msgspec
-
-    from platoon.config import SimConfig, load_config, parse_fault, replace
+def build_sim_config(args: argparse.Namespace) -> SimConfig:
     from platoon.sim.scenarios import SCENARIOS
 
     cfg = load_config(args.config) if args.config else SimConfig()
@@ -119,10 +84,10 @@ def build_sim_config(args: argparse.Namespace) -> Any:
     }
     vehicles = args.vehicles if args.vehicles is not None else cfg.vehicles
     faults = list(cfg.faults) + list(args.fault)
-    blackouts = [f for s in faults if isinstance(f := parse_fault(s, vehicles), tuple)]
+    for spec in faults:
+        parse_fault(spec, vehicles)  # a bad one is a usage error before anything runs
     if faults:
         top["faults"] = faults
-        v2v["blackouts"] = list(cfg.v2v.blackouts) + blackouts
     backend = top.get("backend", cfg.backend)
     if backend == "inproc" and (args.realtime or args.external_agents or args.certs):
         raise ConfigError("--realtime, --external-agents and --certs need --backend process")
@@ -135,7 +100,7 @@ def build_sim_config(args: argparse.Namespace) -> Any:
 
 
 def sim_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="platoon-sim", description="Run a CACC platoon scenario.")
+    p = Parser(prog="platoon-sim", description="Run a CACC platoon scenario.")
     p.add_argument("--vehicles", type=int, help="platoon size including the leader (default 8)")
     p.add_argument("--scenario", help="paper-idm (default), urban, sinusoid, braking")
     p.add_argument(
@@ -145,8 +110,8 @@ def sim_parser() -> argparse.ArgumentParser:
         help="replay a time_s,speed_mps trace as the leader (replaces the scenario)",
     )
     p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
-    p.add_argument("--headway", type=_finite, metavar="S", help="time headway h (default 0.6 s)")
-    p.add_argument("--duration", type=_finite, metavar="S", help="default: the scenario's")
+    p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
+    p.add_argument("--duration", type=finite, metavar="S", help="default: the scenario's")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument(
         "--backend",
@@ -212,8 +177,7 @@ def _human_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
-    from platoon.config import kills
+def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
     from platoon.sim.metrics import summarize
 
     if out is not None and out.exists() and not out.is_dir():
@@ -229,7 +193,7 @@ def run_sim(config: Any, out: Path | None, as_json: bool, args: argparse.Namespa
         result = run_process(
             config,
             options_from_args(args),
-            kills=kills(config),
+            kills=list(faults(config).kills),
             realtime=args.realtime,
             external_agents=args.external_agents,
             workdir=None if out is None else out / "agents",
@@ -254,11 +218,11 @@ def sim_main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM (systemd, a scheduler, kill) ends a run like Ctrl-C: the agents are stopped and
     # the run folder is written up to the last whole tick.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    return _guarded(lambda: run_sim(build_sim_config(args), args.out, args.json, args))
+    return guarded(lambda: run_sim(build_sim_config(args), args.out, args.json, args))
 
 
 def compare_main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(
+    p = Parser(
         prog="platoon-compare",
         description="Overlay several run folders (from platoon-sim --out) in one figure.",
     )
@@ -292,107 +256,7 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote {args.output}")
         return 0
 
-    return _guarded(run)
-
-
-def _vehicle_list(text: str) -> list[int]:
-    try:
-        ids = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a list of vehicle ids: {text!r}") from None
-    if not ids or any(not 0 <= i <= 65535 for i in ids) or len(set(ids)) != len(ids):
-        raise argparse.ArgumentTypeError(f"vehicle ids must be distinct, 0..65535: {text!r}")
-    return ids
-
-
-def keys_main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(prog="platoon-keys", description="Make a platoon CA and per-vehicle keys.")
-    sub = p.add_subparsers(dest="command", required=True)
-    init = sub.add_parser("init", help="write ca.pem, veh-<id>.pem/.key and router.pem/.key")
-    init.error = p.error  # type: ignore[method-assign]  # one line, exit 2
-    init.add_argument("dir", type=Path)
-    init.add_argument("--platoon", required=True)
-    init.add_argument("--vehicles", required=True, type=_vehicle_list, metavar="1,2,...")
-    init.add_argument("--days", type=int, default=365, help="validity (default 365)")
-    init.add_argument("--force", action="store_true", help="overwrite existing keys")
-    args = p.parse_args(argv)
-
-    def run() -> int:
-        from platoon.v2v.security import make_platoon_pki, write_pki
-
-        if args.days < 1:
-            raise ConfigError(f"--days must be at least 1 (got {args.days})")
-        if args.dir.exists() and not args.dir.is_dir():
-            raise InputError(f"{args.dir}: exists and is not a folder")
-        if (args.dir / "ca.key").exists() and not args.force:
-            raise InputError(f"{args.dir}: already holds a platoon CA (use --force to replace it)")
-        files = write_pki(args.dir, make_platoon_pki(args.platoon, args.vehicles, args.days))
-        print(f"wrote {len(files)} files to {args.dir}: " + ", ".join(f.name for f in files))
-        return 0
-
-    return _guarded(run)
-
-
-def router_main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(
-        prog="platoon-router",
-        description="Open a Zenoh router (mTLS and per-vehicle ACL with --certs).",
-    )
-    p.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="E",
-        help="endpoint (repeatable); default tcp/127.0.0.1:7447, tls/... with --certs",
-    )
-    p.add_argument("--certs", type=Path, metavar="DIR", help="platoon-keys output folder")
-    p.add_argument("--config", type=Path, metavar="FILE", help="a zenoh JSON5 config instead")
-    p.add_argument(
-        "--print-config",
-        action="store_true",
-        help="print the generated configuration (for zenohd) and exit",
-    )
-    args = p.parse_args(argv)
-
-    def run() -> int:
-        import signal
-        import threading
-
-        import zenoh
-
-        from platoon.v2v.router import config_json5, router_config
-
-        if args.config is not None and args.certs is not None:
-            raise ConfigError("--config and --certs exclude each other")
-        listen = args.listen or [
-            "tls/127.0.0.1:7447" if args.certs is not None else "tcp/127.0.0.1:7447"
-        ]
-        if args.config is not None:
-            try:
-                cfg = zenoh.Config.from_file(str(args.config))
-            except Exception as exc:
-                raise ConfigError(f"zenoh config {args.config}: {exc}") from None
-        else:
-            text = config_json5(router_config(args.certs, listen))
-            if args.print_config:
-                sys.stdout.write(text)
-                return 0
-            cfg = zenoh.Config.from_json5(text)
-        stop = threading.Event()
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
-        try:
-            session = zenoh.open(cfg)
-        except Exception as exc:
-            raise ConfigError(f"cannot open the router: {exc}") from None
-        try:
-            print(f"platoon-router: listening on {', '.join(listen)}", flush=True)
-            stop.wait()
-        finally:
-            session.close()  # type: ignore[no-untyped-call]
-        return 0
-
-    return _guarded(run)
+    return guarded(run)
 
 
 if __name__ == "__main__":  # pragma: no cover

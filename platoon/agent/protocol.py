@@ -1,0 +1,70 @@
+"""What an agent and a simulated world agree on: the run configuration, the lockstep clock, and
+the Zenoh keys of the agent's telemetry and its end-of-run report.
+
+Lockstep (``--lockstep``, or ``lockstep = true`` in the run configuration): the world sends each
+car's CAN frames for a tick closed by its ``SimClock`` frame (``can_io.SIM_CLOCK``, signal
+``TICK``); the agent runs one control cycle per clock frame and closes it with its heartbeat
+(``can_io.HEARTBEAT``) carrying the same tick. Before the start the agent sends heartbeats with
+``READY_TICK`` until the first clock frame arrives; a clock frame with ``READY_TICK`` ends the
+run. The safe exit's heartbeats carry ``SAFE_STOP_TICK``.
+
+A world publishes each vehicle's run configuration under ``config_key`` (a Zenoh queryable,
+signed with the simulator's certificate: ``platoon.agent.runconfig``).
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from platoon.agent.core import AgentConfig
+from platoon.config import V2VParams
+from platoon.v2v.neighbours import LinkStats
+
+READY_TICK = 0xFFFF_FFFF
+SAFE_STOP_TICK = READY_TICK - 1
+
+
+class AgentRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    agent: AgentConfig
+    v2v: V2VParams = V2VParams()
+    seed: int = 0
+    # The simulator run this configuration belongs to: the agent's report carries it, so a
+    # world counts only its own agents' reports (another run may share the router and name).
+    run_id: str = ""
+    # Follow the world's clock frames (a simulated run in lockstep) instead of the wall clock.
+    lockstep: bool = False
+
+
+class AgentReport(msgspec.Struct, frozen=True):
+    """An agent's end-of-run report (JSON under ``report_key``, and ``--report FILE``)."""
+
+    vehicle: int
+    run_id: str
+    cycles: int
+    bsm_published: int
+    bsm_received_raw: int
+    lockstep_bsm_waits_timed_out: int
+    v2v: LinkStats
+    deadline_misses: int
+    loop_jitter_ms_p99: float | None
+    loop_jitter_ms: list[float]
+
+
+REPORT_ENCODER = msgspec.json.Encoder()
+REPORT_DECODER = msgspec.json.Decoder(AgentReport)
+
+
+def state_key(platoon: str, vid: int | str) -> str:
+    """The agent's telemetry (JSON, 20 Hz while somebody subscribes): the dashboard reads it."""
+    return f"platoon/{platoon}/veh/{vid}/state"
+
+
+def report_key(platoon: str, vid: int | str) -> str:
+    """The agent's end-of-run report (JSON), published once as it exits: a simulator on
+    another host gets it here."""
+    return f"platoon/{platoon}/veh/{vid}/report"
+
+
+def config_key(platoon: str, vid: int | str) -> str:
+    """The world's queryable for vehicle ``vid``'s run configuration."""
+    return f"platoon/{platoon}/sim/config/{vid}"

@@ -1,0 +1,56 @@
+"""What every command line shares: a parser whose usage errors are one line, the guard that
+turns the project's errors into exit status 2, and argument types.
+
+Each command's ``main`` lives beside what it runs (``platoon/agent/main.py``,
+``platoon/sim/main.py``, ``platoon/v2v/pki.py``, ``platoon/v2v/router.py``); this module sits at
+the bottom of the layers so that all of them can use it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Callable
+from typing import NoReturn
+
+from platoon.errors import PlatoonError
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def guarded(fn: Callable[[], int]) -> int:
+    """Run a command's body: a :class:`PlatoonError` is one line on stderr and exit status 2,
+    Ctrl-C is 130, a closed stdout (``| head``) is 141; never a traceback for any of them."""
+    try:
+        return fn()
+    except PlatoonError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+    except BrokenPipeError:
+        # The reader of stdout went away: not an error of ours; point stdout at /dev/null so
+        # that the interpreter's final flush stays quiet.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports it
+
+
+def finite(text: str) -> float:
+    """An argparse type: a finite float (``nan`` and ``inf`` are usage errors)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value

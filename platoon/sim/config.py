@@ -1,0 +1,93 @@
+"""The simulator's run configuration and its faults (typed, read from TOML, overridden from the
+command line; the resolved configuration goes into every run folder as ``config.toml``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+
+from platoon.agent.longitudinal import ControlParams
+from platoon.config import V2VParams, load_toml
+from platoon.errors import ConfigError
+from platoon.vehicle import FUSION, VehicleParams
+
+
+class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    vehicles: Annotated[int, msgspec.Meta(ge=2, le=1024)] = 8
+    scenario: str = "paper-idm"
+    leader_profile: str | None = None
+    duration_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
+    seed: int = 0
+    backend: Literal["process", "inproc"] = "process"
+    # --fault: "kill-agent:ID@T" (SIGKILL at simulated time T), "v2v-blackout:T0-T1".
+    faults: list[str] = []
+    platoon: str = "p1"
+    lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
+    # In-process runs only: "can" gives the agents exactly what their CAN bus would carry
+    # (DBC-quantised signals, a radar scan every 50 ms), as the process backend does; "ideal"
+    # gives exact ground truth every step, to study the control law apart from the sensors.
+    sensors: Literal["can", "ideal"] = "can"
+    vehicle: VehicleParams = FUSION
+    control: ControlParams = ControlParams()
+    v2v: V2VParams = V2VParams()
+
+
+@dataclass(frozen=True)
+class KillFault:
+    vehicle: int
+    t_s: float
+
+
+@dataclass(frozen=True)
+class Faults:
+    """``SimConfig.faults`` parsed: agents to kill, and radio blackouts."""
+
+    kills: tuple[KillFault, ...]
+    blackouts: tuple[tuple[float, float], ...]
+
+
+def parse_fault(spec: str, vehicles: int) -> KillFault | tuple[float, float]:
+    """``kill-agent:ID@T`` -> KillFault; ``v2v-blackout:T0-T1`` -> (T0, T1)."""
+    kind, _, arg = spec.partition(":")
+    try:
+        if kind == "kill-agent":
+            vid_s, _, t_s = arg.partition("@")
+            vid, t = int(vid_s), float(t_s)
+            if not 0 <= vid < vehicles or not t >= 0.0:
+                raise ValueError
+            return KillFault(vid, t)
+        if kind == "v2v-blackout":
+            a_s, _, b_s = arg.partition("-")
+            a, b = float(a_s), float(b_s)
+            if not 0.0 <= a < b:
+                raise ValueError
+            return (a, b)
+    except ValueError:
+        pass
+    raise ConfigError(
+        f"--fault {spec!r}: expected kill-agent:ID@T (0 <= ID < {vehicles}) or v2v-blackout:T0-T1"
+    )
+
+
+def faults(config: SimConfig) -> Faults:
+    kills: list[KillFault] = []
+    blackouts = [(float(a), float(b)) for a, b in config.v2v.blackouts]
+    for spec in config.faults:
+        f = parse_fault(spec, config.vehicles)
+        if isinstance(f, KillFault):
+            kills.append(f)
+        elif f not in blackouts:
+            blackouts.append(f)
+    return Faults(tuple(kills), tuple(sorted(blackouts)))
+
+
+def radio(config: SimConfig) -> V2VParams:
+    """The agents' radio settings: the configuration's, with the faults' blackouts."""
+    return msgspec.structs.replace(config.v2v, blackouts=list(faults(config).blackouts))
+
+
+def load_config(path: str | Path) -> SimConfig:
+    return load_toml(path, SimConfig, "config")
