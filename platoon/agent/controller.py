@@ -33,6 +33,7 @@ import msgspec
 
 from platoon.agent.feedforward import LeadLagFilter
 from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
+from platoon.agent.spacing import spacing_error_m, spacing_error_rate_mps
 
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -145,9 +146,9 @@ class UpperController:
         if gap_m is None:
             raw = cruise
         else:
-            e = gap_m - (self._s0 + self._h * v_mps)
-            e_rate = range_rate_mps - self._h * a_mps2
-            raw = wk * (wk * e + e_rate)
+            e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
+            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
+            raw = pd_accel_mps2(e, e_rate, wk)
             # Feedforward. Without a fresh value the filter keeps running on the last one received
             # while its weight fades to zero (ACC); a fresh value fades it back in (CACC).
             if a_pred_mps2 is not None:

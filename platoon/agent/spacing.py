@@ -1,34 +1,46 @@
-"""Constant time-headway spacing policy (paper eqs. 1-3).
+"""Constant time-headway spacing policy (paper eqs. 1-3): the one place the law is written.
 
     gap          = x_pred - x_own - l_pred                 (1)
     gap_desired  = standstill + h v_own                    (2)
     e            = gap - gap_desired                       (3)
 
 ``gap`` is rear bumper of the predecessor to front bumper of the host (positions are front
-bumpers). The time gap gap / v is only meaningful while moving; it is counted from 2 m/s.
+bumpers). The controller, the simulator's world, the metrics and the run folders all call these
+functions; they take floats or numpy arrays alike (plain arithmetic), so a whole trace goes
+through the same law as one control step.
+
+Time gaps are only meaningful while moving; they are counted from TIME_GAP_MIN_SPEED_MPS
+(DESIGN.md): ``time_gap_s`` = gap / v, the paper's plotted time headway (gap - standstill) / v,
+and the time-gap error e / v (the time gap minus the policy's own, (standstill + h v) / v).
 """
 
 from __future__ import annotations
 
+from typing import TypeVar
+
+import numpy as np
+
 TIME_GAP_MIN_SPEED_MPS = 2.0  # below this the time gap gap/v is not counted (DESIGN.md)
 
+F = TypeVar("F", float, np.ndarray)
 
-def gap_m(x_pred_m: float, x_own_m: float, length_pred_m: float) -> float:
+
+def gap_m(x_pred_m: F, x_own_m: F, length_pred_m: float) -> F:
     """Eq. (1): bumper-to-bumper distance to the predecessor."""
-    return x_pred_m - x_own_m - length_pred_m
+    return x_pred_m - x_own_m - length_pred_m  # type: ignore[no-any-return]  # ndarray - ndarray
 
 
-def desired_gap_m(v_own_mps: float, headway_s: float, standstill_m: float) -> float:
+def desired_gap_m(v_own_mps: F, headway_s: float, standstill_m: float) -> F:
     """Eq. (2): constant time-headway policy."""
     return standstill_m + headway_s * v_own_mps
 
 
-def spacing_error_m(gap: float, v_own_mps: float, headway_s: float, standstill_m: float) -> float:
+def spacing_error_m(gap: F, v_own_mps: F, headway_s: float, standstill_m: float) -> F:
     """Eq. (3): positive when the host is farther back than the policy asks."""
     return gap - (standstill_m + headway_s * v_own_mps)
 
 
-def spacing_error_rate_mps(range_rate_mps: float, a_own_mps2: float, headway_s: float) -> float:
+def spacing_error_rate_mps(range_rate_mps: F, a_own_mps2: F, headway_s: float) -> F:
     """de/dt = (v_pred - v_own) - h a_own, the derivative of eq. (3) from measurable signals."""
     return range_rate_mps - headway_s * a_own_mps2
 
@@ -38,3 +50,26 @@ def time_gap_s(gap: float, v_own_mps: float) -> float | None:
     if v_own_mps < TIME_GAP_MIN_SPEED_MPS:
         return None
     return gap / v_own_mps
+
+
+def _moving(v: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.where(v >= TIME_GAP_MIN_SPEED_MPS, values, np.nan)
+
+
+def time_gaps_s(gap: np.ndarray, v_own_mps: np.ndarray) -> np.ndarray:
+    """``time_gap_s`` over arrays: gap / v, NaN below TIME_GAP_MIN_SPEED_MPS."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _moving(v_own_mps, gap / v_own_mps)
+
+
+def time_headways_s(gap: np.ndarray, v_own_mps: np.ndarray, standstill_m: float) -> np.ndarray:
+    """The paper's plotted time headway: the part of the gap the headway term sets, over v,
+    (gap - standstill) / v; NaN below TIME_GAP_MIN_SPEED_MPS. Equal to h when e = 0."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _moving(v_own_mps, (gap - standstill_m) / v_own_mps)
+
+
+def time_gap_errors_s(e_m: np.ndarray, v_own_mps: np.ndarray) -> np.ndarray:
+    """e / v: the time gap minus the policy's desired time gap; NaN below the minimum speed."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _moving(v_own_mps, e_m / v_own_mps)

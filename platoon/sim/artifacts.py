@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from platoon.agent.spacing import time_gaps_s, time_headways_s
 from platoon.config import to_toml
 from platoon.errors import InputError
 from platoon.sim.metrics import spacing_errors_m
@@ -36,10 +37,8 @@ def trace_series(trace: Trace, headway_s: float, standstill_m: float) -> dict[st
     """The columns of COLUMNS as (steps, vehicles) arrays (``t_s``: (steps,))."""
     e = np.full_like(trace.gap_m, np.nan)
     e[:, 1:] = spacing_errors_m(trace, headway_s, standstill_m)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tg = np.where(trace.v_mps >= 2.0, trace.gap_m / trace.v_mps, np.nan)
-        # The paper's time-headway plot: the part of the gap the headway term sets, over v.
-        th = np.where(trace.v_mps >= 2.0, (trace.gap_m - standstill_m) / trace.v_mps, np.nan)
+    tg = time_gaps_s(trace.gap_m, trace.v_mps)
+    th = time_headways_s(trace.gap_m, trace.v_mps, standstill_m)
     return {
         "t_s": trace.t_s,
         "x_m": trace.x_m,

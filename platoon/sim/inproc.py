@@ -94,7 +94,7 @@ def run_inproc(
                 continue
             core = agents[i]
             if i > 0 and scan:
-                track = radar(x[i - 1] - x[i] - world.length, v[i - 1] - v[i])
+                track = radar(world.gap(i), v[i - 1] - v[i])
                 core.on_radar(t, [] if track is None else [track])
             out = core.step(
                 k,

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from platoon.agent.spacing import TIME_GAP_MIN_SPEED_MPS
+from platoon.agent.spacing import spacing_error_m, time_gap_errors_s
 from platoon.sim.trace import RunResult, Trace
 
 STRING_STABLE_TOL = 1e-3
@@ -29,7 +29,7 @@ def l2_norms(a_mps2: np.ndarray, dt_s: float) -> np.ndarray:
 
 def spacing_errors_m(trace: Trace, headway_s: float, standstill_m: float) -> np.ndarray:
     """e_i for followers (columns 1..N-1)."""
-    return trace.gap_m[:, 1:] - (standstill_m + headway_s * trace.v_mps[:, 1:])
+    return spacing_error_m(trace.gap_m[:, 1:], trace.v_mps[:, 1:], headway_s, standstill_m)
 
 
 def _ratio(num: float, den: float) -> float:
@@ -60,8 +60,8 @@ def summarize(result: RunResult) -> dict[str, Any]:
     for i in range(1, n):
         v = tr.v_mps[:, i]
         gap = tr.gap_m[:, i]
-        moving = v >= TIME_GAP_MIN_SPEED_MPS
-        tg_err = e[moving, i - 1] / v[moving]
+        tg_err = time_gap_errors_s(e[:, i - 1], v)
+        tg_err = tg_err[np.isfinite(tg_err)]
         followers.append(
             {
                 "index": i,

@@ -13,6 +13,7 @@ import numpy as np
 from platoon.agent.can_io import MODE_CODES
 from platoon.agent.core import AgentConfig
 from platoon.agent.perception import RadarTrack
+from platoon.agent.spacing import desired_gap_m, gap_m
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
@@ -24,8 +25,9 @@ DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
 
 
 def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
+    """The platoon starts formed: every follower at the policy's gap for the start speed."""
     up = config.control.upper
-    return up.standstill_m + up.headway_s * speed_mps
+    return desired_gap_m(speed_mps, up.headway_s, up.standstill_m)
 
 
 def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
@@ -99,14 +101,14 @@ class World:
             self._V[j] = self.v[i]
             self._A[j] = self.a[i]
             if i > 0:
-                gap = self.x[i - 1] - self.x[i] - self.length
+                gap = gap_m(self.x[i - 1], self.x[i], self.length)
                 self._G[j] = gap
                 if gap <= 0.0:
                     self.collision = True
         self._M[base] = MODE_CODES["leader"]
 
     def gap(self, i: int) -> float:
-        return self.x[i - 1] - self.x[i] - self.length
+        return gap_m(self.x[i - 1], self.x[i], self.length)
 
     def radar_due(self, k: int) -> bool:
         return k % self.radar_period == 0
