@@ -1,4 +1,4 @@
-# A router, N agents and the dashboard on one host's network (no Docker engine runs on the
+# A router and N agents on one host's network (no Docker engine runs on the
 # development machines: tests/test_deploy.py parses and checks this file). The agents here run
 # against the simulator's CAN transport; in a car each agent gets --can socketcan:can0.
 # ./run/certs is `platoon-keys init run/certs --platoon p1 --vehicles 0,1,2,3` and ./run holds
@@ -7,6 +7,7 @@
 #   platoon-sim --vehicles 4 --external-agents --certs run/certs --out run \
 #     --zenoh-mode client --zenoh-connect tls/127.0.0.1:7447
 # and copy run/agents/agent-<id>.toml to run/ (the world prints each agent's command line).
+# The dashboard issue adds the platoon-dashboard command and its service here.
 name: platoon
 x-agent: &agent
   image: platoon:latest
@@ -36,8 +37,3 @@ services:
   agent-3:
     <<: *agent
     command: ["platoon-agent", "--id", "3", "--config", "/run/platoon/agent-3.toml", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447", "--lockstep"]
-  dashboard:
-    image: platoon:latest
-    network_mode: host
-    command: ["platoon-dashboard", "--zenoh-connect", "tcp/127.0.0.1:7448", "--port", "8080"]
-    depends_on: [router]
