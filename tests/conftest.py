@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,10 @@ def run_summary(**kw: Any) -> dict[str, Any]:
 
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
+    """``../shared/data``: skipped on a developer's machine without it, a failure in CI."""
     if not DATA.exists():
-        pytest.skip(f"shared/data is not beside this checkout ({DATA})")
+        message = f"shared/data is not beside this checkout ({DATA})"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(message + ": CI must run the recorded-leader tests")
+        pytest.skip(message)
     return DATA

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BIN = Path(sys.executable).parent
@@ -50,6 +51,8 @@ def test_json_summary_has_the_design_keys() -> None:
         "rms_time_gap_error_s",
         "max_abs_accel_mps2",
         "min_gap_m",
+        "rms_accel_mps2",
+        "rms_jerk_mps3",
     }
     assert set(s["v2v"]) >= {
         "sent",
@@ -69,9 +72,19 @@ def test_json_summary_has_the_design_keys() -> None:
     }
 
 
-def test_braking_summary_says_when() -> None:
-    p = run("platoon-sim", "--scenario", "braking", "--vehicles", "2", "--json")
-    assert json.loads(p.stdout)["scenario_events"]["braking_start_s"] == 10.0
+def test_braking_summary_says_when_the_leader_brakes(tmp_path: Path) -> None:
+    """The summary's scenario_events give the time the leader's recorded deceleration starts."""
+    p = run(
+        "platoon-sim", "--scenario", "braking", "--vehicles", "2", "--backend", "inproc",
+        "--duration", "12", "--json", "--out", str(tmp_path),
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    from platoon.sim.artifacts import read_timeseries
+
+    ts = read_timeseries(tmp_path / "timeseries.csv.gz")
+    first = ts["t_s"][np.nonzero(ts["a_mps2"][:, 0] < -1.0)[0][0]]
+    t_brake = json.loads(p.stdout)["scenario_events"]["braking_start_s"]
+    assert first == pytest.approx(t_brake, abs=0.011)
 
 
 def test_run_folder_and_overlay(tmp_path: Path) -> None:

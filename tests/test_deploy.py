@@ -449,9 +449,9 @@ def test_compose_agents_stop_under_control_after_the_router_as_their_service_nam
         assert compose_argv(svc)[0] == "platoon-agent", name
         args = agent_parser().parse_args(compose_argv(svc)[1:])
         assert name == f"agent-{args.id}"
-        # The simulator writes agent-<id>.toml; the agent refuses another vehicle's.
-        assert args.config.name == f"agent-{args.id}.toml", name
-        mounted(name, svc)(str(args.config))  # inside one of its volumes
+        # Joined with its id alone: the world hands out the run configuration, signed.
+        assert args.config is None and not args.lockstep, name
+        mounted(name, svc)(str(args.certs))  # its keys inside one of its volumes
     assert compose_argv(services["router"])[0] == "platoon-router"
 
 

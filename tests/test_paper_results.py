@@ -9,7 +9,8 @@ import pytest
 
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import l2_norms
-from platoon.sim.scenarios import paper_idm
+from platoon.sim.profiles import BrakingLeader
+from platoon.sim.scenarios import Scenario, paper_idm
 from tests.conftest import run_summary, sim_config
 
 
@@ -82,24 +83,41 @@ def test_behind_the_openacc_leader_the_disturbance_shrinks(data_dir: Path) -> No
     assert ours < 1.0
 
 
-def test_ahead_of_sumo_and_plexe_on_an_idm_leader_trace(tmp_path: Path) -> None:
-    """SUMO 1.28's CACC: worst spacing error 15 m; Plexe's Ploeg CACC: 0.66 m and a
-    follower-to-follower L2 acceleration ratio of 0.989 (8 cars, h = 0.6 s, ideal 10 Hz V2V).
-    Ours replays the paper-idm leader as a 10 Hz CSV trace."""
+def idm_leader_csv(folder: Path) -> Path:
+    """The paper-idm leader's speed as a 10 Hz CSV trace (how the SUMO/Plexe runs were fed)."""
     sc = paper_idm(0, 0.01)
     lines = ["time_s,speed_mps", "0.0,0.0"]
     for k in range(round(sc.duration_s / 0.01)):
         sc.leader.step(k * 0.01, 0.01)
         if (k + 1) % 10 == 0:
             lines.append(f"{(k + 1) * 0.01:.2f},{sc.leader.v_mps:.6f}")
-    csv_path = tmp_path / "idm_leader.csv"
-    csv_path.write_text("\n".join(lines) + "\n")
-    s = run_summary(vehicles=8, headway_s=0.6, bsm_hz=10.0, leader_profile=str(csv_path))
-    worst_e = max(f["max_abs_spacing_error_m"] for f in s["followers"])
-    follower_ratios = s["amplification_l2_accel"][1:]
-    assert not s["collision"]
-    assert worst_e < 0.66  # measured 0.07 m
-    assert max(follower_ratios) < 0.989  # measured 0.988 at the last car, 0.978 at the second
+    path = folder / "idm_leader.csv"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+PLEXE_WORST_E_M = 0.66  # Plexe's Ploeg CACC on this trace (core issue)
+SUMO_WORST_E_M = 15.0  # SUMO 1.28's CACC
+
+
+def test_ahead_of_sumo_and_plexe_on_an_idm_leader_trace(tmp_path: Path) -> None:
+    """8 cars, h = 0.6 s, 10 Hz V2V, the paper-idm leader replayed from a 10 Hz trace: SUMO's
+    CACC errs by 15 m, Plexe's Ploeg CACC by 0.66 m (noise-free, both). Ours, with noisy
+    sensors, over three seeds: at most half Plexe's worst spacing error in every run (measured
+    0.19-0.21 m), string stable. On the follower-to-follower L2 ratio it does not beat Plexe's
+    0.989: noise-free it ties (0.9889), and each car's own sensor noise adds about 0.3 % of
+    acceleration energy (0.991-0.992); that figure is not claimed."""
+    csv_path = idm_leader_csv(tmp_path)
+    worst = []
+    for seed in (0, 1, 2):
+        s = run_summary(
+            vehicles=8, headway_s=0.6, bsm_hz=10.0, leader_profile=str(csv_path), seed=seed
+        )
+        assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
+        worst.append(max(f["max_abs_spacing_error_m"] for f in s["followers"]))
+    assert max(worst) <= 0.5 * PLEXE_WORST_E_M
+    spread = max(worst) - min(worst)
+    assert 0.5 * PLEXE_WORST_E_M - max(worst) > 3 * spread  # the margin is not the noise's
 
 
 def test_runs_are_deterministic() -> None:
@@ -110,26 +128,42 @@ def test_runs_are_deterministic() -> None:
 
 
 def test_bursty_loss_and_latency_no_collision() -> None:
-    for kw in ({"loss": 0.2, "burst_len": 4.0}, {"latency_ms": 100.0}):
-        s = run_summary(vehicles=8, headway_s=0.6, **kw)
-        assert not s["collision"]
-        if "loss" in kw:
-            assert s["v2v"]["loss_ratio"] == pytest.approx(0.2, abs=0.05)
-        else:
-            assert s["v2v"]["latency_ms_p50"] == pytest.approx(100.0)
+    s = run_summary(vehicles=8, headway_s=0.6, loss=0.2, burst_len=4.0)
+    assert not s["collision"]
+    assert s["v2v"]["loss_ratio"] == pytest.approx(0.2, abs=0.05)
+
+
+def test_latency_and_jitter_reach_the_summary() -> None:
+    """100 ms +- 20 ms of uniform jitter: the delivered latencies' median is 100 ms and their
+    99th percentile 100 + 0.98 x 20 = 119.6 ms (the uniform distribution's), measured over the
+    run's 5,000-odd BSMs (their sampling spread: about 0.3 ms at the median)."""
+    s = run_summary(vehicles=8, headway_s=0.6, latency_ms=100.0, jitter_ms=20.0)
+    assert not s["collision"]
+    assert s["v2v"]["latency_ms_p50"] == pytest.approx(100.0, abs=1.0)
+    assert s["v2v"]["latency_ms_p99"] == pytest.approx(119.6, abs=1.0)
 
 
 def test_v2v_blackout_degrades_to_acc_and_back() -> None:
-    s = run_summary(
-        vehicles=8, headway_s=0.6, faults=["v2v-blackout:20-25"], blackouts=[(20.0, 25.0)]
-    )
+    """The blackout comes as the command line gives it, a fault spec; the simulator turns it
+    into the radios' blackout."""
+    s = run_summary(vehicles=8, headway_s=0.6, faults=["v2v-blackout:20-25"])
     assert not s["collision"]
-    to_acc = [e for e in s["events"] if e["kind"] == "mode" and e["detail"] == "cacc -> acc"]
-    back = [e for e in s["events"] if e["kind"] == "mode" and e["detail"] == "acc -> cacc"]
+    mode = [e for e in s["events"] if e["kind"] == "mode" and e["t_s"] > 1.0]
+    to_acc = [e for e in mode if e["detail"] == "cacc -> acc"]
+    back = [e for e in mode if e["detail"] == "acc -> cacc"]
     assert {e["vehicle"] for e in to_acc} == set(range(1, 8)) == {e["vehicle"] for e in back}
     # Stale after 0.5 s without a BSM; back with the first BSM after the blackout.
     assert all(20.3 <= e["t_s"] <= 20.6 for e in to_acc)
     assert all(25.0 <= e["t_s"] <= 25.3 for e in back)
+
+
+def test_cacc_engages_on_the_first_bsm_not_before() -> None:
+    """The simulator starts the platoon formed, but nothing is made up: every follower is in
+    ACC until its predecessor's first BSM (made at 0, heard at the next step), then CACC."""
+    s = run_summary(vehicles=4, scenario="sinusoid", duration_s=2.0, latency_ms=100.0)
+    first = {e["vehicle"]: e for e in s["events"] if e["kind"] == "mode"}
+    assert {v: e["detail"] for v, e in first.items()} == {i: "acc -> cacc" for i in (1, 2, 3)}
+    assert all(e["t_s"] == pytest.approx(0.1, abs=0.011) for e in first.values())
 
 
 def test_inproc_kill_agent_the_follower_falls_back_at_once() -> None:
@@ -137,3 +171,48 @@ def test_inproc_kill_agent_the_follower_falls_back_at_once() -> None:
     assert not s["collision"]
     left = [e for e in s["events"] if e["vehicle"] == 4 and e["detail"] == "cacc -> acc"]
     assert left and left[0]["t_s"] == 30.0
+
+
+STEADY_RMS_GOAL_MPS2 = 0.05
+
+
+def steady_cruise(controller: str, seed: int) -> np.ndarray:
+    """8 cars behind a leader at a constant 100 km/h, noisy sensors; RMS acceleration of every
+    follower over 20-40 s (after the filters' start)."""
+    v = 27.8
+    sc = Scenario("steady", BrakingLeader(v, 8.0, 1e9), 40.0, v)
+    r = run_inproc(sim_config(vehicles=8, controller=controller, seed=seed), scenario=sc)
+    sel = r.trace.t_s >= 20.0
+    return np.sqrt(np.mean(r.trace.a_mps2[sel, 1:] ** 2, axis=0))
+
+
+def test_steady_following_is_smooth_with_noisy_sensors() -> None:
+    """Today's followers oscillated at 0.7 Hz with an RMS acceleration of 0.11 m/s^2 at a
+    constant leader speed, from the radar's 0.1 m quantisation alone. With the sensors' real
+    noise on and the filters in, CACC stays under 0.05 m/s^2 at every follower of 8, in each of
+    three seeds (measured 0.019-0.026); the margin to the goal is several times the spread."""
+    rms = np.array([steady_cruise("cacc", seed) for seed in (0, 1, 2)])
+    assert rms.max() <= STEADY_RMS_GOAL_MPS2
+    assert STEADY_RMS_GOAL_MPS2 - rms.max() > 3 * (rms.max(axis=1) - rms.max(axis=1).min()).max()
+
+
+def test_steady_following_on_the_paper_idm_leader() -> None:
+    """The issue's own measurement: paper-idm, the leader at constant speed from 12 to 24 s,
+    follower 1 (0.11 m/s^2 on today's code): under 0.05 in CACC and ACC alike."""
+    for controller in ("cacc", "acc"):
+        r = run_inproc(sim_config(vehicles=2, controller=controller))
+        sel = (r.trace.t_s >= 12.0) & (r.trace.t_s <= 24.0)
+        assert np.sqrt(np.mean(r.trace.a_mps2[sel, 1] ** 2)) <= STEADY_RMS_GOAL_MPS2, controller
+
+
+def test_no_launch_behind_a_stopped_leader() -> None:
+    """The braking scenario: the leader brakes at 8 m/s^2 to a stop. Today's followers then
+    launched at up to 3.2 m/s^2 to close the 1-1.4 m left beyond the standstill distance; now
+    every one that has stopped stays stopped, and none accelerates once the leader stands."""
+    r = run_inproc(sim_config(vehicles=8, scenario="braking", headway_s=0.6))
+    tr = r.trace
+    assert not r.collision
+    t_stop = tr.t_s[np.nonzero(tr.v_mps[:, 0] == 0.0)[0][0]]
+    after = tr.t_s > t_stop + 0.5
+    assert np.max(tr.a_mps2[after, 1:]) <= 0.0
+    assert np.min(tr.gap_m[:, 1:]) >= 2.0 - 0.1  # never closer than the standstill distance

@@ -1,12 +1,13 @@
 # A router and N agents on one host's network (no Docker engine runs on the
 # development machines: tests/test_deploy.py parses and checks this file). The agents here run
 # against the simulator's CAN transport; in a car each agent gets --can socketcan:can0.
-# ./run/certs is `platoon-keys init run/certs --platoon p1 --vehicles 0,1,2,3` and ./run holds
-# the agents' configurations. The router enforces mutual TLS and the per-vehicle ACL; start the
-# world beside it as CN "sim" (what tests/sim/test_multihost.py runs across network namespaces):
+# ./run/certs is `platoon-keys init run/certs --platoon p1 --vehicles 0,1,2,3`. The router
+# enforces mutual TLS and the per-vehicle ACL; start the world beside it as CN "sim" (what
+# tests/sim/test_multihost.py runs across network namespaces):
 #   platoon-sim --vehicles 4 --external-agents --certs run/certs --out run \
 #     --zenoh-mode client --zenoh-connect tls/127.0.0.1:7447
-# and copy run/agents/agent-<id>.toml to run/ (the world prints each agent's command line).
+# Each agent joins with its id and keys alone: the world hands it its run configuration over
+# Zenoh, signed with the simulator's certificate.
 # The dashboard issue adds the platoon-dashboard command and its service here.
 name: platoon
 x-agent: &agent
@@ -27,13 +28,13 @@ services:
       - ./run:/run/platoon:ro
   agent-0:
     <<: *agent
-    command: ["platoon-agent", "--id", "0", "--config", "/run/platoon/agent-0.toml", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447", "--lockstep"]
+    command: ["platoon-agent", "--id", "0", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]
   agent-1:
     <<: *agent
-    command: ["platoon-agent", "--id", "1", "--config", "/run/platoon/agent-1.toml", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447", "--lockstep"]
+    command: ["platoon-agent", "--id", "1", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]
   agent-2:
     <<: *agent
-    command: ["platoon-agent", "--id", "2", "--config", "/run/platoon/agent-2.toml", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447", "--lockstep"]
+    command: ["platoon-agent", "--id", "2", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]
   agent-3:
     <<: *agent
-    command: ["platoon-agent", "--id", "3", "--config", "/run/platoon/agent-3.toml", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447", "--lockstep"]
+    command: ["platoon-agent", "--id", "3", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]

@@ -17,16 +17,33 @@ Around the control law sit the safety layers:
 - a rate limit: jerk up to +5 m/s^3 (ISO 15622 comfort range 2.5-5) but -30 m/s^3 when braking
   harder, so braking is never delayed by the comfort limit;
 - standstill: below 0.1 m/s, unless the law asks for more than 0.3 m/s^2, the car holds its
-  brake; it starts again only when the law asks for more than 0.3 m/s^2 and the gap is at least
-  the standstill distance (no creeping into the car ahead). The same threshold for entering and
-  leaving the hold, with the speed condition, is the hysteresis that keeps it from chattering
-  between brake and throttle at a stop; the rate limiter restarts from zero (a clean start);
-- mode change CACC <-> ACC (predecessor's acceleration unavailable) fades the feedforward out or
-  in over ``ff_fade_s`` rather than stepping it (bumpless).
+  brake. It starts again only when the law asks for more than 0.3 m/s^2, the gap is at least
+  the standstill distance (no creeping into the car ahead), and the car ahead is itself moving
+  or the gap is more than ``creep_excess_m`` beyond the standstill distance (a driver leaves a
+  metre or two behind a stopped car; a queue's worth of road is closed up). The same threshold
+  for entering and leaving the hold, with the speed condition, is the hysteresis that keeps it
+  from chattering between brake and throttle at a stop; the rate limiter restarts from zero;
+- low-speed envelope: behind a car that stands (its speed v + range rate below
+  ``target_stopped_mps``, and in CACC its BSM says no launch either), below
+  2 ``creep_speed_mps``: with more than ``creep_excess_m`` of room beyond the standstill
+  distance the car creeps up, at most ``creep_accel_mps2`` and towards at most
+  ``creep_speed_mps`` (ISO 22179-style stop and go; drivers judge a creep by its jerk and
+  speed, facts.md); with less it comes to rest where it is (at most v / ``creep_stop_s`` of
+  deceleration), never a 3 m/s^2 launch to close a metre;
+- the feedforward when the predecessor's acceleration is no longer heard (BSMs stale, the
+  predecessor gone, or its BSM not the radar target's): its contribution is cut at once when it
+  pushes (the car never accelerates on an acceleration it no longer hears) and decays with
+  ``ff_decay_s`` when it brakes (it never lets go of a brake it was told about all at once); it
+  is never extrapolated. When the input returns, the filter restarts in its steady state for
+  that input and its weight fades in over ``ff_fade_s`` (bumpless); in a platoon that starts
+  formed (the simulator says so) the first input is taken at full weight;
+- a non-finite input (a sensor fault upstream) gives the safe output: the last command, held
+  for this step, never NaN.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 import msgspec
@@ -60,6 +77,14 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     stop_speed_mps: Pos = 0.1
     start_accel_mps2: Pos = 0.3
     ff_fade_s: Pos = 1.0
+    ff_decay_s: Pos = 0.2
+    # Low-speed envelope behind a stopped car (module docstring).
+    target_stopped_mps: Pos = 0.2
+    creep_speed_mps: Pos = 1.5  # 5.4 km/h
+    creep_accel_mps2: Pos = 1.0
+    creep_gain_per_s: Pos = 2.0
+    creep_excess_m: NonNeg = 3.0
+    creep_stop_s: Pos = 1.0
 
 
 def accel_limit_mps2(v_mps: float, params: UpperParams) -> float:
@@ -82,17 +107,21 @@ class UpperController:
 
     __slots__ = (
         "_cacc",
+        "_decay",
         "_dt",
         "_fade_step",
         "_ff",
+        "_ff_out",
+        "_formed",
         "_h",
         "_jdn",
         "_jup",
-        "_last_pred",
         "_p",
         "_s0",
+        "_tail",
         "_wk",
         "a_des_mps2",
+        "ff_mps2",
         "ff_weight",
         "holding",
         "mode",
@@ -106,25 +135,54 @@ class UpperController:
         self._wk = params.wk_radps
         self._cacc = params.controller == CACC
         self._ff = LeadLagFilter(params.tau_ff_s, params.headway_s, dt_s)
-        self._last_pred = 0.0
+        self._ff_out = 0.0  # F(s)'s output at the last step with an input
+        self._tail = 0.0  # a braking feedforward decaying after its input went
+        self._decay = math.exp(-dt_s / params.ff_decay_s)
         self._fade_step = dt_s / params.ff_fade_s
         self._jup = params.jerk_up_mps3 * dt_s
         self._jdn = params.jerk_down_mps3 * dt_s
+        self._formed = False
         self.a_des_mps2 = 0.0
-        self.ff_weight = 1.0 if self._cacc else 0.0
+        self.ff_weight = 0.0
+        self.ff_mps2 = 0.0  # the feedforward's contribution to this step's a_des
         self.holding = False
-        self.mode = CACC if self._cacc else ACC
+        self.mode = ACC
 
     @property
     def stop_speed_mps(self) -> float:
         return self._p.stop_speed_mps
 
-    def start_moving(self, v_mps: float, a_mps2: float) -> None:
-        """Initialise for a platoon already in equilibrium motion (simulation start)."""
+    def start_moving(self, v_mps: float, a_mps2: float, formed: bool = False) -> None:
+        """Initialise at speed v_mps and acceleration a_mps2. ``formed``: the platoon starts
+        formed and in equilibrium (the simulator says so): the first feedforward input is taken
+        at full weight instead of fading in."""
         self.a_des_mps2 = a_mps2
         self.holding = v_mps < self._p.stop_speed_mps
-        self._ff.reset(a_mps2)
-        self._last_pred = a_mps2
+        self._formed = formed and self._cacc
+
+    def _feedforward(self, a_pred_mps2: float | None) -> float:
+        """This step's feedforward contribution (module docstring)."""
+        if not self._cacc:
+            return 0.0
+        if a_pred_mps2 is not None:
+            if self.mode != CACC:  # (re)engaged: the filter starts in its steady state
+                self._ff.reset(a_pred_mps2)
+                self._tail = 0.0
+                if self._formed:
+                    self.ff_weight = 1.0
+                self._formed = False
+            self.mode = CACC
+            self._ff_out = self._ff.step(a_pred_mps2)
+            w = self.ff_weight + self._fade_step
+            self.ff_weight = w if w < 1.0 else 1.0
+            return self.ff_weight * self._ff_out
+        if self.mode == CACC:  # just lost: cut a push, let a brake decay
+            lost = self.ff_weight * self._ff_out
+            self._tail = lost if lost < 0.0 else 0.0
+            self.ff_weight = 0.0
+            self.mode = ACC
+        self._tail *= self._decay
+        return self._tail
 
     def step(
         self,
@@ -138,36 +196,44 @@ class UpperController:
 
         gap_m: bumper-to-bumper distance to the in-lane target, None without a target.
         range_rate_mps: v_pred - v_own. a_pred_mps2: the predecessor's acceleration from V2V,
-        None when no fresh message is available (the loop then runs as ACC).
+        None when no fresh, verified message of the radar target's is available (the loop then
+        runs as ACC).
         """
         p = self._p
-        wk = self._wk
+        if not (
+            math.isfinite(range_rate_mps)
+            and math.isfinite(v_mps)
+            and math.isfinite(a_mps2)
+            and (gap_m is None or math.isfinite(gap_m))
+            and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
+        ):
+            return self.a_des_mps2
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
+        ff = self._feedforward(a_pred_mps2 if gap_m is not None else None)
+        self.ff_mps2 = ff
+        target_stopped = False
         if gap_m is None:
             raw = cruise
         else:
             e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
             e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
-            raw = pd_accel_mps2(e, e_rate, wk)
-            # Feedforward. Without a fresh value the filter keeps running on the last one received
-            # while its weight fades to zero (ACC); a fresh value fades it back in (CACC).
-            if a_pred_mps2 is not None:
-                self._last_pred = a_pred_mps2
-                self.mode = CACC if self._cacc else ACC
-            else:
-                self.mode = ACC
-            if self._cacc:
-                ff = self._ff.step(self._last_pred)
-                w = self.ff_weight
-                if self.mode == CACC:
-                    self.ff_weight = w + self._fade_step if w + self._fade_step < 1.0 else 1.0
-                else:
-                    self.ff_weight = w - self._fade_step if w > self._fade_step else 0.0
-                raw += self.ff_weight * ff
+            raw = pd_accel_mps2(e, e_rate, self._wk) + ff
             if cruise < raw:
                 raw = cruise
             if gap_m < self._s0 and raw > 0.0 and v_mps < 2.0:
                 raw = 0.0  # never creep into the car ahead
+            # It stands: no speed on the radar, and (CACC) no launch in its BSM either.
+            target_stopped = v_mps + range_rate_mps < p.target_stopped_mps and not (
+                self.mode == CACC and a_pred_mps2 is not None and a_pred_mps2 > p.start_accel_mps2
+            )
+            if target_stopped and v_mps < 2.0 * p.creep_speed_mps:
+                if gap_m - self._s0 > p.creep_excess_m:  # a queue's worth of room: creep up
+                    creep = p.creep_gain_per_s * (p.creep_speed_mps - v_mps)
+                    creep = p.creep_accel_mps2 if creep > p.creep_accel_mps2 else creep
+                else:  # leave the metre or two: come to rest where it is
+                    creep = -v_mps / p.creep_stop_s
+                if raw > creep:
+                    raw = creep
         # Saturation: comfort envelope up, tyre limit down.
         amax = accel_limit_mps2(v_mps, p)
         if raw > amax:
@@ -176,7 +242,11 @@ class UpperController:
             raw = -p.decel_max_mps2
         # Standstill hold and clean start.
         if self.holding:
-            if raw > p.start_accel_mps2 and (gap_m is None or gap_m >= self._s0):
+            may_start = gap_m is None or (
+                gap_m >= self._s0
+                and (not target_stopped or gap_m > self._s0 + p.creep_excess_m)
+            )
+            if raw > p.start_accel_mps2 and may_start:
                 self.holding = False
                 self.a_des_mps2 = 0.0
             else:

@@ -17,13 +17,22 @@ rate; between 20 Hz scans the gap is extrapolated with the range rate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Literal
 
 import msgspec
 from cryptography import x509
 
+from platoon.agent import spacing
+from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
-from platoon.agent.perception import LANE_HALF_WIDTH_M, RadarTrack, select_in_lane_target
+from platoon.agent.perception import (
+    LANE_HALF_WIDTH_M,
+    RadarTrack,
+    TargetTracker,
+    select_in_lane_target,
+)
 from platoon.config import V2VParams
 from platoon.v2v.messages import Bsm, ControlMode
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
@@ -42,6 +51,25 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lane_half_width_m: float = LANE_HALF_WIDTH_M
     length_m: float = 4.87
     width_m: float = 1.85
+    # "filtered": the own motion from wheel speed and accelerometer together and the target
+    # through a tracking filter (platoon.agent.estimation, .perception), as in a car; "raw":
+    # the readings as they come (exact simulated sensors, for analysis).
+    estimation: Literal["filtered", "raw"] = "filtered"
+    sensing: SensingParams = SensingParams()
+    # The simulator's word that the platoon starts formed and in equilibrium (a car never
+    # assumes it): the first verified BSM engages CACC at full feedforward weight.
+    formed_start: bool = False
+    # A BSM is the radar target's when the gap its position gives (both cars' GNSS, a metre of
+    # error each: 3 sigma of the difference is 4.2 m) and the speed difference agree with the
+    # radar's range and range rate within these (a car cutting in sits a car length and a gap
+    # away; a car two ahead, a whole spacing).
+    bsm_match_gap_m: float = 5.0
+    bsm_match_speed_mps: float = 1.0
+    # The V2V relative speed (predecessor's BSM speed, extrapolated by its acceleration, minus
+    # the own filtered speed) fused into the tracker's cruising model: both speeds are filtered
+    # to about 0.004 m/s; the extrapolation's error grows with the BSM's age.
+    v2v_speed_sigma_mps: float = 0.008
+    v2v_speed_sigma_per_s: float = 0.05
 
 
 @dataclass(slots=True)
@@ -64,19 +92,35 @@ class AgentCore:
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
         self._bsm_period = max(1, round(1.0 / (cfg.bsm_hz * self._dt)))
-        self._target: RadarTrack | None = None
-        self._scan_t = 0.0
+        raw = cfg.estimation == "raw"
+        sens = cfg.sensing
+        self.ego = EgoMotion(sens, self._dt, raw=raw)
+        self.tracker = TargetTracker(
+            self._dt,
+            sens.radar_range_sigma_m,
+            sens.radar_range_rate_sigma_mps,
+            sens.target_jerk_cruise_mps3,
+            sens.target_jerk_manoeuvre_mps3,
+            sens.accel_noise_sigma_mps2,
+            raw=raw,
+        )
+        self._scan: list[RadarTrack] | None = None
+        self._checked_gen_s: float | None = None  # the newest BSM compared with the radar
+        self.matched = False  # the predecessor's BSMs are the radar target's
+        # ACC is the radar-only baseline (the paper's): no V2V in its loop or its perception.
+        self._cooperative = cfg.control.upper.controller == "cacc"
         self.mode: str = "leader" if self.leader else self.ctl.upper.mode
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
-        """The platoon starts formed: controller in equilibrium, the predecessor's BSM 'heard'."""
-        self.ctl.upper.start_moving(v_mps, 0.0)
-        if self.cfg.predecessor is not None:
-            self.table.seed_neighbour(self.cfg.predecessor, t_s - self._dt, 0.0)
+        """Start at speed v_mps (the first reading, or the simulator's start), in equilibrium.
+        With ``formed_start`` the simulator says the platoon is formed: the first verified BSM
+        of the radar target engages CACC at once (the agent still waits for it)."""
+        self.ctl.upper.start_moving(v_mps, 0.0, formed=self.cfg.formed_start)
+        self.ego.start(v_mps, 0.0)
 
     def on_radar(self, t_s: float, tracks: list[RadarTrack]) -> None:
-        self._target = select_in_lane_target(tracks, self.cfg.lane_half_width_m)
-        self._scan_t = t_s
+        """A radar scan arrived: the next ``step`` folds it in."""
+        self._scan = tracks
 
     def step(
         self,
@@ -92,22 +136,28 @@ class AgentCore:
         """
         t = k * self._dt if t_s is None else t_s
         cfg = self.cfg
+        ego = self.ego
+        ego.step(v_mps, a_mps2)
         if self.leader:
-            out = CycleOutput(0.0, 0.0, False, None, "leader", a_mps2, None)
+            out = CycleOutput(0.0, 0.0, False, None, "leader", ego.a_smooth_mps2, None)
         else:
             self.table.poll(t)
             pred = cfg.predecessor
             assert pred is not None
-            a_pred = (
-                self.table.fresh_accel(pred, t, cfg.stale_after_s) if predecessor_present else None
-            )
-            tgt = self._target
-            if tgt is None:
-                gap, rr = None, 0.0
+            gap, rr = self._perceive()
+            heard = self.table.fresh(pred, t, cfg.stale_after_s) if predecessor_present else None
+            a_pred = None
+            if heard is None or heard.bsm is None or gap is None:
+                self.matched = False
             else:
-                rr = tgt.range_rate_mps
-                gap = tgt.range_m + rr * (t - self._scan_t)
-            thr, brk = self.ctl.step(v_mps, a_mps2, gap, rr, a_pred)
+                if heard.t_gen_s != self._checked_gen_s:
+                    self._checked_gen_s = heard.t_gen_s
+                    self.matched = self._agrees(heard.bsm, t, x_m, gap, rr)
+                    if self.matched and self._cooperative:
+                        gap, rr = self._fuse(heard.bsm, t)
+                if self.matched and self._cooperative:
+                    a_pred = heard.accel_mps2
+            thr, brk = self.ctl.step(ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2)
             up = self.ctl.upper
             mode = "hold" if up.holding else up.mode
             self.mode = up.mode
@@ -118,9 +168,49 @@ class AgentCore:
                 "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
             )
             out.bsm = self.sender.compose(
-                round(t * 1e6), x_m, v_mps, a_mps2, out.a_des_mps2, bsm_mode, out.brake_mps2 > 0.0
-            )
+                round(t * 1e6), x_m, ego.v_mps, ego.a_smooth_mps2, out.a_des_mps2, bsm_mode,
+                out.brake_mps2 > 0.0,
+            )  # fmt: skip
         return out
+
+    def _perceive(self) -> tuple[float | None, float]:
+        """(gap, range rate) of the in-lane target now, (None, 0) without one."""
+        tracker = self.tracker
+        a_own = self.ego.a_mps2
+        tracker.predict(a_own, self._dt)
+        if self._scan is not None:
+            tgt = select_in_lane_target(self._scan, self.cfg.lane_half_width_m)
+            self._scan = None
+            if tgt is None:
+                tracker.reset()
+            else:
+                tracker.update(tgt.range_m, tgt.range_rate_mps, a_own)
+        if not tracker.valid:
+            return None, 0.0
+        return tracker.extrapolated()
+
+    def _agrees(self, bsm: Bsm, t_s: float, x_m: float, gap_m: float, rr_mps: float) -> bool:
+        """Whether the BSM comes from the radar target: the gap its position gives now (moved on
+        by its speed and acceleration since it was made) and its speed against the own,
+        compared with the radar's range and range rate."""
+        age = t_s - bsm.generation_time_us * 1e-6
+        x_now = bsm.x_m + (bsm.speed_mps + 0.5 * bsm.accel_mps2 * age) * age
+        v_now = bsm.speed_mps + bsm.accel_mps2 * age
+        gap_v2v = spacing.gap_m(x_now, x_m, bsm.length_m)
+        cfg = self.cfg
+        return (
+            abs(gap_v2v - gap_m) <= cfg.bsm_match_gap_m
+            and abs(v_now - self.ego.v_mps - rr_mps) <= cfg.bsm_match_speed_mps
+        )
+
+    def _fuse(self, bsm: Bsm, t_s: float) -> tuple[float, float]:
+        """Fold the BSM's relative speed into the tracker; (gap, range rate) after it."""
+        age = t_s - bsm.generation_time_us * 1e-6
+        rr = bsm.speed_mps + bsm.accel_mps2 * age - self.ego.v_mps
+        cfg = self.cfg
+        sigma = math.hypot(cfg.v2v_speed_sigma_mps, cfg.v2v_speed_sigma_per_s * age)
+        self.tracker.update_range_rate(rr, sigma)
+        return self.tracker.extrapolated()
 
     def sign(self, bsm: Bsm) -> bytes:
         """A BSM of ``step``'s, signed for the radio (after the cycle's commands are out: the

@@ -43,7 +43,8 @@ from platoon.agent.protocol import (
     report_key,
     state_key,
 )
-from platoon.cmdline import Parser, guarded
+from platoon.agent.runconfig import fetch_run_config
+from platoon.cmdline import Parser, finite, guarded
 from platoon.config import load_toml
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
@@ -325,9 +326,10 @@ def agent_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config",
         type=Path,
-        required=True,
+        default=None,
         metavar="TOML",
-        help="agent configuration (the simulator writes one per vehicle)",
+        help="a run configuration to use instead of the one the world hands out over Zenoh "
+        "(signed by the simulator)",
     )
     p.add_argument(
         "--certs",
@@ -342,8 +344,19 @@ def agent_parser() -> argparse.ArgumentParser:
         metavar="IFACE:CHANNEL",
         help="socketcan:can0 in a car; default platoon-sim:<platoon>/<id>",
     )
-    p.add_argument("--platoon", default=None, help="platoon name (default: the config's)")
-    p.add_argument("--lockstep", action="store_true", help="follow the simulator's clock frames")
+    p.add_argument("--platoon", default=None, help="platoon name (default p1, or --config's)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="follow the simulator's clock frames (the world's configuration says so itself)",
+    )
+    p.add_argument(
+        "--join-timeout",
+        type=finite,
+        default=60.0,
+        metavar="S",
+        help="how long to wait for the world's configuration (default 60 s)",
+    )
     p.add_argument("--report", type=Path, default=None, help="write a JSON report on exit")
     add_zenoh_arguments(p)
     return p
@@ -364,14 +377,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run_agent(args: argparse.Namespace) -> int:
-    run = load_run_config(args.config, args.id)
-    if args.platoon is not None and args.platoon != run.agent.platoon:
+    ca = load_ca(args.certs)  # the keys first: a car without them has nothing to join with
+    load_identity(args.certs, f"veh-{args.id}")
+    run = None if args.config is None else load_run_config(args.config, args.id)
+    if run is not None and args.platoon is not None and args.platoon != run.agent.platoon:
         run = msgspec.structs.replace(
             run, agent=msgspec.structs.replace(run.agent, platoon=args.platoon)
         )
-    lockstep = args.lockstep or run.lockstep
-    spec = args.can or f"platoon-sim:{run.agent.platoon}/{args.id}"
-    iface, _ = can_io.parse_can_spec(spec)
+    platoon = run.agent.platoon if run is not None else (args.platoon or "p1")
     zopts = ZenohOptions(
         mode=args.zenoh_mode,
         connect=list(args.zenoh_connect),
@@ -382,6 +395,26 @@ def run_agent(args: argparse.Namespace) -> int:
         tls=tls_files(args.certs, f"veh-{args.id}", [*args.zenoh_connect, *args.zenoh_listen]),
     )
     session = open_session(zopts)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        if run is None:
+            run = fetch_run_config(session, platoon, args.id, ca, args.join_timeout, stop)
+    except BaseException:
+        session.close()  # type: ignore[no-untyped-call]
+        raise
+    if stop.is_set():
+        session.close()  # type: ignore[no-untyped-call]
+        sys.stderr.write("platoon-agent: stopped before the run began\n")
+        return 130
+    lockstep = args.lockstep or run.lockstep
+    spec = args.can or f"platoon-sim:{run.agent.platoon}/{args.id}"
+    try:
+        iface, _ = can_io.parse_can_spec(spec)
+    except ConfigError:
+        session.close()  # type: ignore[no-untyped-call]
+        raise
     bus_kwargs: dict[str, Any] = {}
     if iface == "platoon-sim":
         bus_kwargs["session"] = session  # the simulator's transport rides on the V2V session
@@ -395,9 +428,7 @@ def run_agent(args: argparse.Namespace) -> int:
     code = 0
     try:
         agent = Agent(run, args.certs, bus, session, lockstep)
-        a = agent
-        signal.signal(signal.SIGTERM, lambda *_: a.stop.set())
-        signal.signal(signal.SIGINT, lambda *_: a.stop.set())
+        agent.stop = stop
         if lockstep:
             agent.run_lockstep()
         else:

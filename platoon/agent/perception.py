@@ -35,3 +35,282 @@ def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) ->
         if abs(y) < lane_half_width_m and x < best_x:
             best, best_x = tr, x
     return best
+
+
+def _white_jerk_q(dt: float, jerk: float, accel_sigma: float) -> tuple[float, ...]:
+    """Process noise over dt for state [r, r_dot, a_t], as (q00, q01, q02, q11, q12, q22):
+    white jerk of the target (spectral density jerk^2) and white noise on the own acceleration
+    (the known input)."""
+    qj, qa = jerk * jerk, accel_sigma * accel_sigma
+    return (
+        qj * dt**5 / 20 + qa * dt**4 / 4,
+        qj * dt**4 / 8 + qa * dt**3 / 2,
+        qj * dt**3 / 6,
+        qj * dt**3 / 3 + qa * dt**2,
+        qj * dt**2 / 2,
+        qj * dt,
+    )
+
+
+class _Model:
+    """One Kalman filter of the IMM: state and symmetric covariance, as plain floats (this
+    runs for every car at the control rate; numpy's per-call cost is larger than the sums)."""
+
+    __slots__ = ("at", "p00", "p01", "p02", "p11", "p12", "p22", "q", "r", "rd")
+
+    def __init__(self, q: tuple[float, ...]) -> None:
+        self.q = q  # process noise of one control step
+        self.r = self.rd = self.at = 0.0
+        self.p00 = self.p11 = self.p22 = 1.0
+        self.p01 = self.p02 = self.p12 = 0.0
+
+    def start(self, r: float, rd: float, at: float, var: tuple[float, float, float]) -> None:
+        self.r, self.rd, self.at = r, rd, at
+        self.p00, self.p11, self.p22 = var
+        self.p01 = self.p02 = self.p12 = 0.0
+
+    def propagate(self, n: int, dt: float) -> None:
+        """P <- F^n P F^n' + sum of the n steps' noise (the state moves every step; the
+        covariance only when it is needed)."""
+        for _ in range(n):  # n is the steps since a scan: a handful
+            t, c = dt, 0.5 * dt * dt
+            # A = F P
+            a00 = self.p00 + t * self.p01 + c * self.p02
+            a01 = self.p01 + t * self.p11 + c * self.p12
+            a02 = self.p02 + t * self.p12 + c * self.p22
+            a11 = self.p11 + t * self.p12
+            a12 = self.p12 + t * self.p22
+            a22 = self.p22
+            q = self.q
+            # P = A F' + Q
+            self.p00 = a00 + t * a01 + c * a02 + q[0]
+            self.p01 = a01 + t * a02 + q[1]
+            self.p02 = a02 + q[2]
+            self.p11 = a11 + t * a12 + q[3]
+            self.p12 = a12 + q[4]
+            self.p22 = a22 + q[5]
+
+    def update(self, z0: float, z1: float, r0: float, r1: float) -> float:
+        """Range and range-rate measurement; returns the likelihood of it."""
+        s00, s01, s11 = self.p00 + r0, self.p01, self.p11 + r1
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S^-1
+        v0, v1 = z0 - self.r, z1 - self.rd
+        # M = P H' (rows: r, rd, at; columns: the two measurements)
+        m00, m01 = self.p00, self.p01
+        m10, m11 = self.p01, self.p11
+        m20, m21 = self.p02, self.p12
+        k00, k01 = m00 * i00 + m01 * i01, m00 * i01 + m01 * i11
+        k10, k11 = m10 * i00 + m11 * i01, m10 * i01 + m11 * i11
+        k20, k21 = m20 * i00 + m21 * i01, m20 * i01 + m21 * i11
+        self.r += k00 * v0 + k01 * v1
+        self.rd += k10 * v0 + k11 * v1
+        self.at += k20 * v0 + k21 * v1
+        # P - K S K' = P - K M' (symmetric: K M'_ik = M_i S^-1 M_k')
+        self.p00 -= k00 * m00 + k01 * m01
+        self.p01 -= k00 * m10 + k01 * m11
+        self.p02 -= k00 * m20 + k01 * m21
+        self.p11 -= k10 * m10 + k11 * m11
+        self.p12 -= k10 * m20 + k11 * m21
+        self.p22 -= k20 * m20 + k21 * m21
+        nis = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+        return math.exp(-0.5 * min(nis, 200.0)) / (2.0 * math.pi * math.sqrt(det))
+
+    def update_rate(self, z: float, var: float) -> None:
+        s = self.p11 + var
+        k0, k1, k2 = self.p01 / s, self.p11 / s, self.p12 / s
+        v = z - self.rd
+        self.r += k0 * v
+        self.rd += k1 * v
+        self.at += k2 * v
+        m0, m1, m2 = self.p01, self.p11, self.p12
+        self.p00 -= k0 * m0
+        self.p01 -= k0 * m1
+        self.p02 -= k0 * m2
+        self.p11 -= k1 * m1
+        self.p12 -= k1 * m2
+        self.p22 -= k2 * m2
+
+    def healthy(self) -> bool:
+        return (
+            self.p00 > 0.0 and self.p11 > 0.0 and self.p22 > 0.0
+            and math.isfinite(self.r + self.rd + self.at)
+        )  # fmt: skip
+
+
+class TargetTracker:
+    """The in-lane target's range, range rate and acceleration, filtered as a production ACC
+    filters them: an interacting-multiple-model (IMM) Kalman filter (Bar-Shalom, Li and
+    Kirubarajan, "Estimation with Applications to Tracking and Navigation", ch. 11), with the
+    own acceleration as a known input.
+
+        state   s = [r, r_dot, a_t]     range (m), range rate (m/s), target's acceleration
+        predict r += r_dot dt + (a_t - a_own) dt^2/2,  r_dot += (a_t - a_own) dt,  a_t const
+        models  "cruise": the target's acceleration barely changes (white jerk ``jerk_low``);
+                "manoeuvre": it changes fast (``jerk_high``). Markov switching between them
+                at every scan (``SWITCH``); each model's likelihood of the scan weighs it.
+        measure z = [r, r_dot] from each radar scan, R = diag(sigma_r^2, sigma_rdot^2) plus the
+                DBC's quantisation (step^2/12)
+
+    One model alone cannot do both jobs: tuned for a car cruising behind another (low process
+    noise) it lags a braking target by metres; tuned for braking it passes the range rate's
+    noise (0.06 m/s) on to the spacing law's derivative term, where kD = 2.5 makes it
+    0.1 m/s^2 of jitter. The IMM runs the two and mixes them by how well each explains the
+    scans.
+
+    ``predict`` runs every control cycle, ``update`` with each scan of the target; a scan whose
+    range is far from the prediction (a different object: a cut-in, a lost and found target)
+    restarts the filter there. Without filtering (``raw``) the newest scan is extrapolated with
+    its range rate, as before the filter existed.
+    """
+
+    __slots__ = ("_dt", "_m", "_mu0", "_n", "_r0", "_r1", "_raw", "_since_scan_s", "valid")
+
+    GATE_M = 3.0  # a scan farther than this (and 5 sigma) from the prediction: another object
+    # P(model j at the next scan | model i now), i, j = cruise, manoeuvre (per 50 ms scan).
+    SWITCH = ((0.9995, 0.0005), (0.02, 0.98))
+
+    def __init__(
+        self,
+        dt_s: float,
+        range_sigma_m: float,
+        range_rate_sigma_mps: float,
+        jerk_low_mps3: float,
+        jerk_high_mps3: float,
+        accel_sigma_mps2: float,
+        raw: bool = False,
+    ) -> None:
+        self._raw = raw
+        self._dt = dt_s
+        self._m = (
+            _Model(_white_jerk_q(dt_s, jerk_low_mps3, accel_sigma_mps2)),
+            _Model(_white_jerk_q(dt_s, jerk_high_mps3, accel_sigma_mps2)),
+        )
+        # + the DBC's quantisation of range (0.1 m) and range rate (0.01 m/s)
+        self._r0 = range_sigma_m**2 + 0.1**2 / 12
+        self._r1 = range_rate_sigma_mps**2 + 0.01**2 / 12
+        self._mu0 = 0.5  # probability of the cruise model (the manoeuvre's is 1 - mu0)
+        self._n = 0  # control steps since the covariances were last propagated
+        self._since_scan_s = 0.0
+        self.valid = False
+
+    def _mixed(self, i: int) -> float:
+        a, b = self._m
+        mu = self._mu0
+        if i == 0:
+            return mu * a.r + (1.0 - mu) * b.r
+        if i == 1:
+            return mu * a.rd + (1.0 - mu) * b.rd
+        return mu * a.at + (1.0 - mu) * b.at
+
+    @property
+    def gap_m(self) -> float:
+        return self._mixed(0)
+
+    @property
+    def range_rate_mps(self) -> float:
+        return self._mixed(1)
+
+    @property
+    def target_accel_mps2(self) -> float:
+        return self._mixed(2)
+
+    @property
+    def manoeuvre_probability(self) -> float:
+        return 1.0 - self._mu0
+
+    def reset(self) -> None:
+        self.valid = False
+
+    def _start(self, range_m: float, range_rate_mps: float, a_own_mps2: float) -> None:
+        var = (self._r0, self._r1, 1.0)
+        for m in self._m:
+            m.start(range_m, range_rate_mps, a_own_mps2, var)
+        self._mu0 = 0.5
+        self._n = 0
+        self._since_scan_s = 0.0
+        self.valid = True
+
+    def predict(self, a_own_mps2: float, dt_s: float) -> None:
+        """Advance one control cycle of dt_s with the own acceleration (m/s^2) as input."""
+        if not self.valid:
+            return
+        self._since_scan_s += dt_s
+        if self._raw:
+            return
+        half = 0.5 * dt_s * dt_s
+        for m in self._m:
+            rel = m.at - a_own_mps2
+            m.r += m.rd * dt_s + rel * half
+            m.rd += rel * dt_s
+        self._n += 1
+
+    def _propagate(self) -> None:
+        if self._n:
+            for m in self._m:
+                m.propagate(self._n, self._dt)
+            self._n = 0
+
+    def update(self, range_m: float, range_rate_mps: float, a_own_mps2: float) -> None:
+        """Fold in one radar scan of the target."""
+        if self._raw or not self.valid:
+            self._start(range_m, range_rate_mps, a_own_mps2)
+            return
+        self._propagate()
+        cruise, manoeuvre = self._m
+        gate = max(self.GATE_M, 5.0 * math.sqrt(cruise.p00 + self._r0))
+        if not abs(range_m - self.gap_m) <= gate:  # (NaN too: start again from the scan)
+            self._start(range_m, range_rate_mps, a_own_mps2)
+            return
+        l0 = cruise.update(range_m, range_rate_mps, self._r0, self._r1)
+        l1 = manoeuvre.update(range_m, range_rate_mps, self._r0, self._r1)
+        # Model probabilities (the prior is the mixing's prediction after the last scan).
+        post0, post1 = self._mu0 * l0, (1.0 - self._mu0) * l1
+        total = post0 + post1
+        if total > 0.0 and math.isfinite(total):
+            self._mu0 = post0 / total
+        self._mix()
+        self._since_scan_s = 0.0
+        if not (cruise.healthy() and manoeuvre.healthy()):
+            self._start(range_m, range_rate_mps, a_own_mps2)  # never pass a NaN on
+
+    def _mix(self) -> None:
+        """IMM interaction: each model restarts from the mixture the switching predicts."""
+        mu = (self._mu0, 1.0 - self._mu0)
+        sw = self.SWITCH
+        c = (sw[0][0] * mu[0] + sw[1][0] * mu[1], sw[0][1] * mu[0] + sw[1][1] * mu[1])
+        old = [(m.r, m.rd, m.at, m.p00, m.p01, m.p02, m.p11, m.p12, m.p22) for m in self._m]
+        for j, m in enumerate(self._m):
+            w0 = sw[0][j] * mu[0] / c[j] if c[j] > 0.0 else 0.5
+            w = (w0, 1.0 - w0)
+            x = [w[0] * old[0][i] + w[1] * old[1][i] for i in range(3)]
+            p = [0.0] * 6
+            for i in (0, 1):
+                o = old[i]
+                d0, d1, d2 = o[0] - x[0], o[1] - x[1], o[2] - x[2]
+                p[0] += w[i] * (o[3] + d0 * d0)
+                p[1] += w[i] * (o[4] + d0 * d1)
+                p[2] += w[i] * (o[5] + d0 * d2)
+                p[3] += w[i] * (o[6] + d1 * d1)
+                p[4] += w[i] * (o[7] + d1 * d2)
+                p[5] += w[i] * (o[8] + d2 * d2)
+            m.r, m.rd, m.at = x
+            m.p00, m.p01, m.p02, m.p11, m.p12, m.p22 = p
+        self._mu0 = c[0]
+
+    def update_range_rate(self, range_rate_mps: float, sigma_mps: float) -> None:
+        """Fold an independent measurement of the range rate (the V2V relative speed) into the
+        cruising model only: it is exact while the target cruises, and the radar's scans alone
+        decide whether it manoeuvres (a delayed message must never mask a braking target)."""
+        if self._raw or not self.valid:
+            return
+        self._propagate()
+        self._m[0].update_rate(range_rate_mps, sigma_mps * sigma_mps)
+
+    def extrapolated(self) -> tuple[float, float]:
+        """(gap, range rate) now: the filter's state, or the newest scan moved on by its range
+        rate (``raw``)."""
+        if self._raw:
+            m = self._m[0]
+            return m.r + m.rd * self._since_scan_s, m.rd
+        return self._mixed(0), self._mixed(1)

@@ -12,6 +12,7 @@ import msgspec
 from platoon.agent.longitudinal import ControlParams
 from platoon.config import V2VParams, load_toml
 from platoon.errors import ConfigError
+from platoon.sim.sensors import SensorParams
 from platoon.vehicle import FUSION, VehicleParams
 
 
@@ -26,10 +27,12 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     faults: list[str] = []
     platoon: str = "p1"
     lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
-    # In-process runs only: "can" gives the agents exactly what their CAN bus would carry
-    # (DBC-quantised signals, a radar scan every 50 ms), as the process backend does; "ideal"
-    # gives exact ground truth every step, to study the control law apart from the sensors.
-    sensors: Literal["can", "ideal"] = "can"
+    # What the cars' sensors report (platoon.sim.sensors): "noisy" (noise, bias and the DBC's
+    # quantisation, as a real car's bus carries them), "can" (quantisation only), "ideal"
+    # (in-process only: exact ground truth every step, to study the control law apart from the
+    # sensors; the agents then use their measurements as they come, unfiltered).
+    sensors: Literal["noisy", "can", "ideal"] = "noisy"
+    sensor_model: SensorParams = SensorParams()
     vehicle: VehicleParams = FUSION
     control: ControlParams = ControlParams()
     v2v: V2VParams = V2VParams()

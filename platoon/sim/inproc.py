@@ -20,7 +20,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 
-from platoon.agent.can_io import TRACK_UPDATED
 from platoon.agent.core import AgentCore, build_agent_core
 from platoon.agent.perception import RadarTrack
 from platoon.sim import sensors
@@ -36,8 +35,8 @@ def _exact(x: float) -> float:
     return x
 
 
-def _exact_track(gap_m: float, range_rate_mps: float) -> RadarTrack:
-    return RadarTrack(gap_m, 0.0, range_rate_mps, TRACK_UPDATED)
+def _exact_track(track: RadarTrack | None) -> RadarTrack | None:
+    return track
 
 
 def run_inproc(
@@ -68,13 +67,13 @@ def run_inproc(
     thr_q: Callable[[float], float] = sensors.throttle_cmd
     brk_q: Callable[[float], float] = sensors.brake_cmd
     ad_q: Callable[[float], float] = sensors.a_des_report
-    radar: Callable[[float, float], RadarTrack | None] = sensors.radar_track
+    radar_q: Callable[[RadarTrack | None], RadarTrack | None] = sensors.radar_track
     radar_period = world.radar_period
     if ideal:
         speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
-        radar = _exact_track
+        radar_q = _exact_track
         radar_period = 1
-    x, v, a = world.x, world.v, world.a
+    meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
     kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
     dead: set[int] = set()
     wall0 = time.perf_counter()
@@ -94,13 +93,13 @@ def run_inproc(
                 continue
             core = agents[i]
             if i > 0 and scan:
-                track = radar(world.gap(i), v[i - 1] - v[i])
+                track = radar_q(world.radar(i, k))
                 core.on_radar(t, [] if track is None else [track])
             out = core.step(
                 k,
-                speed_q(v[i]),
-                accel_q(a[i]),
-                pos_q(x[i]),
+                speed_q(meas_v[i]),
+                accel_q(meas_a[i]),
+                pos_q(meas_x[i]),
                 predecessor_present=(i - 1) not in dead,
             )
             if out.bsm is not None:

@@ -6,7 +6,8 @@ only while v_i >= 2 m/s, and its error is the time gap minus the policy's desire
 (standstill + h v_i)/v_i, i.e. e_i / v_i (with a standstill distance the time gap itself is
 h + standstill/v, not h, so comparing gap/v with h would charge both controllers the same
 standstill term); a_i is the measured acceleration of vehicle i over the whole run;
-||a||_2 = sqrt(sum a^2 dt).
+||a||_2 = sqrt(sum a^2 dt). Ride comfort per follower: the RMS acceleration and the RMS jerk
+(first difference of the acceleration) over the run.
 """
 
 from __future__ import annotations
@@ -30,6 +31,13 @@ def l2_norms(a_mps2: np.ndarray, dt_s: float) -> np.ndarray:
 def spacing_errors_m(trace: Trace, headway_s: float, standstill_m: float) -> np.ndarray:
     """e_i for followers (columns 1..N-1)."""
     return spacing_error_m(trace.gap_m[:, 1:], trace.v_mps[:, 1:], headway_s, standstill_m)
+
+
+def rms_jerk_mps3(a_mps2: np.ndarray, dt_s: float) -> float:
+    """RMS of the jerk, the acceleration's first difference over dt (0 for a single sample)."""
+    if a_mps2.size < 2:
+        return 0.0
+    return float(np.sqrt(np.mean((np.diff(a_mps2) / dt_s) ** 2)))
 
 
 def _ratio(num: float, den: float) -> float:
@@ -70,6 +78,9 @@ def summarize(result: RunResult) -> dict[str, Any]:
                 "rms_time_gap_error_s": float(np.sqrt(np.mean(tg_err**2))) if tg_err.size else None,
                 "max_abs_accel_mps2": float(np.max(np.abs(tr.a_mps2[:, i]))),
                 "min_gap_m": float(np.min(gap)),
+                # Ride comfort: what a passenger feels (the whole run).
+                "rms_accel_mps2": float(np.sqrt(np.mean(tr.a_mps2[:, i] ** 2))),
+                "rms_jerk_mps3": rms_jerk_mps3(tr.a_mps2[:, i], dt),
             }
         )
     sim_s = float(tr.t_s[-1]) if tr.t_s.size else 0.0

@@ -44,8 +44,10 @@ from platoon.agent.protocol import (
     REPORT_DECODER,
     AgentReport,
     AgentRunConfig,
+    config_key,
     report_key,
 )
+from platoon.agent.runconfig import nonce_of, sign_run_config
 from platoon.config import to_toml
 from platoon.errors import ConfigError, PlatoonError
 from platoon.sim.can_transport import (
@@ -60,7 +62,13 @@ from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import summarize_v2v
-from platoon.v2v.pki import SIMULATOR_CN, load_vehicle_certs, make_platoon_pki, write_pki
+from platoon.v2v.pki import (
+    SIMULATOR_CN,
+    load_identity,
+    load_vehicle_certs,
+    make_platoon_pki,
+    write_pki,
+)
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_files
 
 READY_TIMEOUT_S = 60.0
@@ -191,11 +199,13 @@ class _CarFrames:
         clock = (can_io.SIM_CLOCK, self.clock(k, round(k * world.dt * 1000)))
         radar = world.radar_due(k)
         for i, frames in enumerate(per_car):
-            frames.append((can_io.STEERING_REPORT, self.speed(world.v[i] * can_io.KMH_PER_MPS)))
-            frames.append((can_io.ACCEL, self.accel(world.a[i])))
-            frames.append((can_io.GNSS, self.gnss(world.x[i])))
+            frames.append(
+                (can_io.STEERING_REPORT, self.speed(world.meas_v[i] * can_io.KMH_PER_MPS))
+            )
+            frames.append((can_io.ACCEL, self.accel(world.meas_a[i])))
+            frames.append((can_io.GNSS, self.gnss(world.meas_x[i])))
             if i > 0 and radar:
-                tr = world.radar(i)
+                tr = world.radar(i, k)
                 data = (
                     self.no_track
                     if tr is None
@@ -262,6 +272,10 @@ class ProcessRun:
     ) -> None:
         """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
         across hosts requires; by default the run makes its own in ``<workdir>/certs``."""
+        if config.sensors == "ideal":
+            raise ConfigError(
+                'sensors = "ideal" needs --backend inproc (over CAN every reading is quantised)'
+            )
         self.config = config
         self.realtime = realtime
         self.external = external_agents
@@ -280,8 +294,9 @@ class ProcessRun:
             if missing:
                 raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
         self.certs = certs
+        self.identity = load_identity(certs, SIMULATOR_CN)  # signs the agents' configurations
         self.run_id = secrets.token_hex(8)
-        self._write_agent_configs()
+        self.agent_runs = self._agent_runs()
         opts = zenoh_opts or ZenohOptions()
         self.mode = opts.mode
         if opts.mode == "client":
@@ -311,6 +326,7 @@ class ProcessRun:
             self.session.liveliness().declare_token(world_key(platoon)),
             self.session.declare_subscriber(report_key(platoon, "*"), self.reports.on_report),
             self.session.declare_subscriber(can_key(platoon, "*", "tx"), self.inbox.on_batch),
+            self.session.declare_queryable(config_key(platoon, "*"), self._on_config_query),
         ]
         self.broadcast = self.session.declare_publisher(
             broadcast_key(platoon),
@@ -326,8 +342,11 @@ class ProcessRun:
         self.started = False
         self.wall_s = 0.0
 
-    def _write_agent_configs(self) -> None:
+    def _agent_runs(self) -> list[AgentRunConfig]:
+        """Each vehicle's run configuration; also written to the work folder (``--config`` for
+        an agent started by hand, and a record of what each agent was told)."""
         v2v = radio(self.config)
+        runs = []
         for i in range(self.n):
             run = AgentRunConfig(
                 agent=agent_config(self.config, i),
@@ -337,10 +356,25 @@ class ProcessRun:
                 lockstep=not self.realtime,
             )
             (self.work / f"agent-{i}.toml").write_bytes(to_toml(run))
+            runs.append(run)
+        return runs
+
+    def _on_config_query(self, query: zenoh.Query) -> None:
+        """An agent asks for its run configuration: it gets it signed for its query's nonce
+        (``platoon.agent.runconfig``). A query for no vehicle of this run, or without a nonce,
+        gets no answer."""
+        try:
+            vid = int(str(query.key_expr).rsplit("/", 1)[1])
+        except ValueError:
+            return
+        nonce = nonce_of(str(query.parameters))
+        if nonce is None or not 0 <= vid < self.n:
+            return
+        query.reply(query.key_expr, sign_run_config(self.agent_runs[vid], self.identity, nonce))
 
     def argv(self, vehicle: int, python: bool = True) -> list[str]:
         return agent_argv(
-            self.work, vehicle, self.endpoint, self.realtime, python, self.mode, self.certs
+            vehicle, self.endpoint, self.certs, python, self.mode, self.config.platoon
         )
 
     # -- phases ---------------------------------------------------------------------------
@@ -522,10 +556,14 @@ class ProcessRun:
                 i for i, p in self.procs.items() if p.returncode is not None and p.returncode < 0
             }
             self.reports.wait(set(range(1, self.n)) - self.dead - signalled, REPORT_TIMEOUT_S)
-        for decl in self._declared:
-            decl.undeclare()
-        self.broadcast.undeclare()  # type: ignore[no-untyped-call]
-        self.session.close()  # type: ignore[no-untyped-call]
+        try:
+            for decl in self._declared:
+                decl.undeclare()
+            self.broadcast.undeclare()  # type: ignore[no-untyped-call]
+            self.session.close()  # type: ignore[no-untyped-call]
+        except zenoh.ZError as exc:
+            # The run is over and recorded; a session that will not close must not lose it.
+            sys.stderr.write(f"platoon-sim: the Zenoh session did not close cleanly ({exc})\n")
 
     def result(self) -> RunResult:
         v2v, timing = _summarize_reports(self.reports.received, self.n)
@@ -555,32 +593,24 @@ def run_process(
 
 
 def agent_argv(
-    work: Path,
     vehicle: int,
     endpoint: str,
-    realtime: bool,
+    certs: Path,
     python: bool = True,
     mode: str = "peer",
-    certs: Path | None = None,
+    platoon: str = "p1",
 ) -> list[str]:
-    """The command line of vehicle ``vehicle``'s agent for a run whose folder is ``work``
-    (``python``: through this interpreter, else the console script a user types; ``mode``:
-    the world's Zenoh mode, which the agents share)."""
+    """The command line of vehicle ``vehicle``'s agent: its id, its keys and the world's Zenoh
+    endpoint, nothing else (it fetches its run configuration from the world, signed).
+    ``python``: through this interpreter, else the console script a user types; ``mode``: the
+    world's Zenoh mode, which the agents share."""
     head = [sys.executable, "-m", "platoon.agent.main"] if python else ["platoon-agent"]
-    argv = [
-        *head,
-        "--id",
-        str(vehicle),
-        "--config",
-        str(work / f"agent-{vehicle}.toml"),
-        "--certs",
-        str(certs or work / "certs"),
-        "--zenoh-connect",
-        endpoint,
-    ]
+    argv = [*head, "--id", str(vehicle), "--certs", str(certs), "--zenoh-connect", endpoint]
     if mode != "peer":
         argv += ["--zenoh-mode", mode]
-    return argv if realtime else [*argv, "--lockstep"]
+    if platoon != "p1":
+        argv += ["--platoon", platoon]
+    return argv
 
 
 def _tail(path: Path) -> str:

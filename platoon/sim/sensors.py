@@ -1,12 +1,33 @@
-"""What the simulated car puts on its CAN bus, as the numbers an agent decodes from it.
+"""The simulated car's sensors: true state in, what its CAN bus carries out.
 
-The in-process simulator hands these to the agent's core directly; the process backend encodes
-the same physical values into frames (``platoon.sim.world``), and the agent decodes them to the
-same numbers (``quantize`` is exact for a trip through the codec). Radar: one ESR-like scan
-every 50 ms with the predecessor as an updated track, while it is within 204.7 m.
+Two steps, kept apart:
+
+1. ``CarSensors`` turns ground truth into what a real sensor reports, in physical units: noise,
+   bias, the coarse wheel speed of a tone ring at low speed (``SensorParams``, with sources);
+2. the DBC quantises it (``speed_mps``, ``accel_mps2``, ``position_m``, ``radar_track``...):
+   the in-process simulator applies ``quantize`` directly, the process backend encodes frames
+   that the agent decodes to the same numbers (``quantize`` is exact for a trip through the
+   codec; tests hold the two equal).
+
+``sensors = "noisy"`` (the default) applies both, ``"can"`` only the quantisation (noise-free
+sensors behind a CAN bus), ``"ideal"`` neither (in-process only: ground truth every step, to
+study the control law apart from its sensors).
+
+The noise is a pure function of (seed, vehicle, sensor, step): normals drawn in blocks of
+steps from a generator keyed on all four, so both backends, whatever order they read in, give
+the agents the same numbers.
+
+Radar: one ESR-like scan every 50 ms with the predecessor as an updated track while it is
+within 204.7 m (the track frame's range); the perception issue adds the other objects.
 """
 
 from __future__ import annotations
+
+import math
+from typing import Annotated
+
+import msgspec
+import numpy as np
 
 from platoon.agent.can_io import (
     ACCEL,
@@ -21,11 +42,147 @@ from platoon.agent.can_io import (
     quantize,
 )
 from platoon.agent.perception import RadarTrack
+from platoon.units import G_MPS2
 
 RADAR_PERIOD_S = 0.05  # ESR scan period (facts.md)
 RADAR_MAX_RANGE_M = 204.7
 
+NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 
+
+class SensorParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Sensor errors (``shared/reference/facts.md``, "Sensors: noise and limits"). A
+    datasheet's "accuracy +-X" is read as a 2-sigma (95 %) bound: sigma = X / 2."""
+
+    # Delphi ESR 2.5: mid-range beam (1-60 m) range accuracy +-0.25 m, long range +-0.5 m;
+    # range rate +-0.12 m/s; angle +-1.0 deg mid range, +-0.5 deg long range.
+    radar_mid_range_m: NonNeg = 60.0
+    radar_range_sigma_mid_m: NonNeg = 0.125
+    radar_range_sigma_long_m: NonNeg = 0.25
+    radar_range_rate_sigma_mps: NonNeg = 0.06
+    radar_angle_sigma_mid_deg: NonNeg = 0.5
+    radar_angle_sigma_long_deg: NonNeg = 0.25
+    # Longitudinal MEMS accelerometer (airbag/ESC grade): white noise 0.01-0.05 m/s^2 at
+    # 100 Hz (the middle taken), bias of order 0.05 m/s^2 (one draw per car, held for the run);
+    # it also reads the grade, g sin(theta).
+    accel_noise_sigma_mps2: NonNeg = 0.03
+    accel_bias_sigma_mps2: NonNeg = 0.05
+    # Vehicle speed from the wheels' tone rings (the kit's 0x065 report, 0.01 km/h steps).
+    # Edge-timing jitter, relative: an assumed 0.1 % (0.02 m/s at 72 km/h), and at least the
+    # report's resolution (0.003 m/s). Below 1 m/s too few edges arrive per report: the speed
+    # moves in 0.1 m/s steps and reads 0 below half a step (facts.md: "coarse below about
+    # 1 m/s").
+    wheel_speed_sigma_rel: NonNeg = 0.001
+    wheel_speed_sigma_min_mps: NonNeg = 0.003
+    wheel_speed_coarse_below_mps: NonNeg = 1.0
+    wheel_speed_coarse_step_mps: NonNeg = 0.1
+    # GNSS (no RTK): an offset per car of 1 m (sigma, held for the run) plus 0.1 m of noise.
+    gnss_bias_sigma_m: NonNeg = 1.0
+    gnss_noise_sigma_m: NonNeg = 0.1
+
+
+_BLOCK = 1024  # steps of normals drawn at once
+# Stream ids (the third element of a generator's key).
+_SPEED, _ACCEL, _GNSS, _RANGE, _RATE, _ANGLE, _BIAS = range(7)
+
+
+class NoiseStream:
+    """Standard normals n(k), k = 0, 1, ..., a pure function of (seed, vehicle, stream, k)."""
+
+    __slots__ = ("_block", "_key", "_values")
+
+    def __init__(self, seed: int, vehicle: int, stream: int) -> None:
+        self._key = (seed & 0xFFFF_FFFF, vehicle, stream)
+        self._block = -1
+        self._values: list[float] = []
+
+    def __call__(self, k: int) -> float:
+        block, i = divmod(k, _BLOCK)
+        if block != self._block:
+            rng = np.random.default_rng([*self._key, block])
+            self._values = rng.standard_normal(_BLOCK).tolist()
+            self._block = block
+        return self._values[i]
+
+
+class CarSensors:
+    """What one car's sensors report at step k (physical units, before the DBC)."""
+
+    __slots__ = (
+        "_accel",
+        "_accel_bias",
+        "_angle",
+        "_gnss",
+        "_gnss_bias",
+        "_noisy",
+        "_p",
+        "_range",
+        "_rate",
+        "_speed",
+    )
+
+    def __init__(self, params: SensorParams, seed: int, vehicle: int, noisy: bool) -> None:
+        self._p = params
+        self._noisy = noisy
+        self._speed = NoiseStream(seed, vehicle, _SPEED)
+        self._accel = NoiseStream(seed, vehicle, _ACCEL)
+        self._gnss = NoiseStream(seed, vehicle, _GNSS)
+        self._range = NoiseStream(seed, vehicle, _RANGE)
+        self._rate = NoiseStream(seed, vehicle, _RATE)
+        self._angle = NoiseStream(seed, vehicle, _ANGLE)
+        bias = NoiseStream(seed, vehicle, _BIAS)
+        self._accel_bias = params.accel_bias_sigma_mps2 * bias(0) if noisy else 0.0
+        self._gnss_bias = params.gnss_bias_sigma_m * bias(1) if noisy else 0.0
+
+    @property
+    def accel_bias_mps2(self) -> float:
+        return self._accel_bias
+
+    def speed_mps(self, k: int, v_mps: float) -> float:
+        if not self._noisy:
+            return v_mps
+        p = self._p
+        sigma = p.wheel_speed_sigma_rel * abs(v_mps)
+        if sigma < p.wheel_speed_sigma_min_mps:
+            sigma = p.wheel_speed_sigma_min_mps
+        v = v_mps + sigma * self._speed(k)
+        if v < p.wheel_speed_coarse_below_mps:
+            step = p.wheel_speed_coarse_step_mps
+            v = round(v / step) * step if v > 0.5 * step else 0.0
+        return v if v > 0.0 else 0.0
+
+    def accel_mps2(self, k: int, a_mps2: float, grade_rad: float = 0.0) -> float:
+        if not self._noisy:
+            return a_mps2
+        p = self._p
+        grade = G_MPS2 * math.sin(grade_rad) if grade_rad else 0.0
+        return a_mps2 + grade + self._accel_bias + p.accel_noise_sigma_mps2 * self._accel(k)
+
+    def position_m(self, k: int, x_m: float) -> float:
+        if not self._noisy:
+            return x_m
+        return x_m + self._gnss_bias + self._p.gnss_noise_sigma_m * self._gnss(k)
+
+    def radar(self, k: int, gap_m: float, range_rate_mps: float) -> RadarTrack | None:
+        """The predecessor as one radar track (straight ahead on a straight road), or None out
+        of range."""
+        if not 0.0 <= gap_m <= RADAR_MAX_RANGE_M:
+            return None
+        if not self._noisy:
+            return RadarTrack(gap_m, 0.0, range_rate_mps, TRACK_UPDATED)
+        p = self._p
+        mid = gap_m <= p.radar_mid_range_m
+        r = gap_m + (
+            p.radar_range_sigma_mid_m if mid else p.radar_range_sigma_long_m
+        ) * self._range(k)
+        angle = (
+            p.radar_angle_sigma_mid_deg if mid else p.radar_angle_sigma_long_deg
+        ) * self._angle(k)
+        rate = range_rate_mps + p.radar_range_rate_sigma_mps * self._rate(k)
+        return RadarTrack(max(r, 0.0), angle, rate, TRACK_UPDATED)
+
+
+# -- the DBC's quantisation: what a value reads as after a trip through its frame -----------
 def speed_mps(v: float) -> float:
     return quantize(STEERING_REPORT, "SPEED", v * KMH_PER_MPS) / KMH_PER_MPS
 
@@ -38,14 +195,14 @@ def position_m(x: float) -> float:
     return quantize(GNSS, "POS_X", x)
 
 
-def radar_track(gap_m: float, range_rate_mps: float) -> RadarTrack | None:
-    if not 0.0 <= gap_m <= RADAR_MAX_RANGE_M:
+def radar_track(track: RadarTrack | None) -> RadarTrack | None:
+    if track is None:
         return None
     return RadarTrack(
-        quantize(RADAR_FIRST, "TRACK_RANGE", gap_m),
-        quantize(RADAR_FIRST, "TRACK_ANGLE", 0.0),
-        quantize(RADAR_FIRST, "TRACK_RANGE_RATE", range_rate_mps),
-        TRACK_UPDATED,
+        quantize(RADAR_FIRST, "TRACK_RANGE", track.range_m),
+        quantize(RADAR_FIRST, "TRACK_ANGLE", track.angle_deg),
+        quantize(RADAR_FIRST, "TRACK_RANGE_RATE", track.range_rate_mps),
+        track.status,
     )
 
 

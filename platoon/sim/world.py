@@ -40,6 +40,8 @@ def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
         stale_after_s=config.v2v.stale_after_s,
         length_m=config.vehicle.length_m,
         width_m=config.vehicle.width_m,
+        estimation="raw" if config.sensors == "ideal" else "filtered",
+        formed_start=True,
     )
 
 
@@ -60,6 +62,14 @@ class World:
         self.plants = [Plant(veh, x_m=-(gap0 + self.length) * i, v_mps=v_init) for i in range(1, n)]
         self.leader.x_m = 0.0
         self.radar_period = max(1, round(sensors.RADAR_PERIOD_S / self.dt))
+        noisy = config.sensors == "noisy"
+        self.car_sensors = [
+            sensors.CarSensors(config.sensor_model, config.seed, i, noisy) for i in range(n)
+        ]
+        # What each car's sensors read at the last sensed step (physical units, before the DBC).
+        self.meas_v = [0.0] * n
+        self.meas_a = [0.0] * n
+        self.meas_x = [0.0] * n
         self.watchdog_steps = round(DBW_WATCHDOG_S / self.dt)
         self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
         self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
@@ -87,14 +97,19 @@ class World:
 
     # -- sensing and recording ---------------------------------------------------------------
     def sense(self, k: int) -> None:
-        """Record the state at step k (before the agents act); flags a collision; the
-        drive-by-wire watchdog (no command for 100 ms: brake to a stop)."""
+        """Record the state at step k (before the agents act) and what the sensors read of it;
+        flags a collision; the drive-by-wire watchdog (no command for 100 ms: brake to a
+        stop)."""
         n = self.n
         base = k * n
         if k > self.watchdog_steps:
             for i in range(1, n):
                 if k - self.last_cmd[i] > self.watchdog_steps:
                     self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
+        for i, cs in enumerate(self.car_sensors):
+            self.meas_v[i] = cs.speed_mps(k, self.v[i])
+            self.meas_a[i] = cs.accel_mps2(k, self.a[i])
+            self.meas_x[i] = cs.position_m(k, self.x[i])
         for i in range(n):
             j = base + i
             self._X[j] = self.x[i]
@@ -113,8 +128,9 @@ class World:
     def radar_due(self, k: int) -> bool:
         return k % self.radar_period == 0
 
-    def radar(self, i: int) -> RadarTrack | None:
-        return sensors.radar_track(self.gap(i), self.v[i - 1] - self.v[i])
+    def radar(self, i: int, k: int) -> RadarTrack | None:
+        """Vehicle i's radar scan at step k (physical units, before the DBC's quantisation)."""
+        return self.car_sensors[i].radar(k, self.gap(i), self.v[i - 1] - self.v[i])
 
     def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
         """A drive-by-wire command arrived (already as the DBC carries it)."""

@@ -38,7 +38,7 @@ class Heard:
 
     t_gen_s: float
     accel_mps2: float
-    bsm: Bsm | None  # None: seeded (a platoon that starts formed)
+    bsm: Bsm
 
 
 class LinkStats(msgspec.Struct, frozen=True):
@@ -138,10 +138,6 @@ class NeighbourTable:
             self._channels[sender_id] = ch
         return ch
 
-    def seed_neighbour(self, sender_id: int, t_s: float, accel_mps2: float) -> None:
-        """Start as if a BSM had been received (a platoon that is already formed)."""
-        self.newest[sender_id] = Heard(t_s, accel_mps2, None)
-
     def offer(
         self, sender_id: int, raw: bytes, t_send_s: float, distance_m: float | None = None
     ) -> None:
@@ -178,11 +174,12 @@ class NeighbourTable:
                 if old is None or t_gen > old.t_gen_s:
                     self.newest[sender_id] = Heard(t_gen, bsm.accel_mps2, bsm)
 
-    def fresh_accel(self, sender_id: int, now_s: float, stale_after_s: float) -> float | None:
+    def fresh(self, sender_id: int, now_s: float, stale_after_s: float) -> Heard | None:
+        """The newest verified BSM from ``sender_id`` if it is at most ``stale_after_s`` old."""
         got = self.newest.get(sender_id)
         if got is None or now_s - got.t_gen_s > stale_after_s:
             return None
-        return got.accel_mps2
+        return got
 
     def stats(self) -> LinkStats:
         return LinkStats(

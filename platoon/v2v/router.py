@@ -49,13 +49,21 @@ def access_control(
             "id": "platoon-deliver",
             "permission": "allow",
             "flows": ["egress"],
-            "messages": ["put", "delete", "liveliness_token"],
+            "messages": ["put", "delete", "liveliness_token", "declare_queryable"],
             "key_exprs": ["platoon/**"],
+        },
+        {
+            # An agent asks the world for its run configuration, which answers signed.
+            "id": "platoon-join",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["query", "reply"],
+            "key_exprs": ["platoon/*/sim/config/**"],
         },
     ]
     subjects: list[dict[str, Any]] = [{"id": "platoon", "cert_common_names": readers}]
     policies: list[dict[str, Any]] = [
-        {"rules": ["platoon-read", "platoon-deliver"], "subjects": ["platoon"]}
+        {"rules": ["platoon-read", "platoon-deliver", "platoon-join"], "subjects": ["platoon"]}
     ]
     # The simulator (CN "sim") owns the simulated cars' side of the CAN transport and its
     # clock; a vehicle writes only its own agent's side of it.
@@ -64,13 +72,16 @@ def access_control(
             "id": "sim-write",
             "permission": "allow",
             "flows": ["ingress"],
-            "messages": ["put", "delete", "liveliness_token"],
+            "messages": ["put", "delete", "liveliness_token", "declare_queryable"],
             "key_exprs": ["platoon/*/sim/**"],
         }
     )
     subjects.append({"id": "sim", "cert_common_names": [SIMULATOR_CN]})
     policies.append(
-        {"rules": ["platoon-read", "platoon-deliver", "sim-write"], "subjects": ["sim"]}
+        {
+            "rules": ["platoon-read", "platoon-deliver", "platoon-join", "sim-write"],
+            "subjects": ["sim"],
+        }
     )
     for k in vehicle_ids:
         rules.append(
@@ -161,11 +172,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def run() -> int:
+        import os
         import signal
         import sys
         import threading
 
         import zenoh
+
+        from platoon.v2v.zenoh_io import COMPACT_RUNTIME
+
+        # A router carries every link: it keeps Zenoh's own thread pools, also when started
+        # from a process of ours that set the one-thread runtime for its agents.
+        if os.environ.get("ZENOH_RUNTIME") == COMPACT_RUNTIME:
+            del os.environ["ZENOH_RUNTIME"]
 
         if args.config is not None and args.certs is not None:
             raise ConfigError("--config and --certs exclude each other")

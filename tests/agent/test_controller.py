@@ -1,39 +1,59 @@
-"""Upper controller: the law, its limits, the standstill logic and the mode fade."""
+"""Upper controller: the law against its closed forms, its limits, the standstill and low-speed
+logic, and the feedforward's hand-over when its input comes and goes."""
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import signal
 
-from platoon.agent.controller import (
-    UpperController,
-    UpperParams,
-    accel_limit_mps2,
-    pd_accel_mps2,
-)
+from platoon.agent.controller import UpperController, UpperParams, accel_limit_mps2
 
 DT = 0.01
+# Limits lifted, so that the law itself is observed (the safety layers are tested apart).
+UNLIMITED = dict(
+    jerk_up_mps3=1e9,
+    jerk_down_mps3=1e9,
+    accel_max_low_mps2=1e3,
+    accel_max_high_mps2=1e3,
+    decel_max_mps2=1e3,
+    set_speed_mps=1e3,
+)
 
 
-def test_pd_law_is_kp_e_plus_kd_edot() -> None:
-    p = UpperParams(controller="acc", headway_s=0.6, wk_radps=2.5)
+def on_policy_gap(p: UpperParams, v: float) -> float:
+    return p.standstill_m + p.headway_s * v
+
+
+@pytest.mark.parametrize(("e", "rr", "a"), [(0.1, 0.02, 0.1), (-0.4, 0.3, -0.5), (1.5, -0.2, 0.8)])
+def test_pd_law_equals_its_closed_form(e: float, rr: float, a: float) -> None:
+    """a_des = kP e + kD de/dt with kP = wK^2, kD = wK, de/dt = rr - h a (paper; eqs. 1-3),
+    written out here by hand with the paper's numbers: wK = 2.5 rad/s, h = 0.6 s, s0 = 2 m."""
+    p = UpperParams(controller="acc", headway_s=0.6, wk_radps=2.5, standstill_m=2.0, **UNLIMITED)
     ctl = UpperController(p, DT)
-    ctl.a_des_mps2 = 0.5  # pretend we were already there (no rate limit in the way)
-    gap, v, rr, a = 2.0 + 0.6 * 10.0 + 0.1, 10.0, 0.02, 0.1
-    e, edot = 0.1, 0.02 - 0.6 * 0.1
-    expected = 2.5**2 * e + 2.5 * edot
-    assert pd_accel_mps2(e, edot, 2.5) == pytest.approx(expected)
-    ctl.a_des_mps2 = expected
-    assert ctl.step(gap, rr, v, a, None) == pytest.approx(expected)
+    v = 10.0
+    gap = 2.0 + 0.6 * v + e
+    expected = 6.25 * e + 2.5 * (rr - 0.6 * a)
+    assert ctl.step(gap, rr, v, a, None) == pytest.approx(expected, abs=1e-12)
 
 
-def test_cacc_adds_the_filtered_predecessor_acceleration() -> None:
-    p = UpperParams(controller="cacc", headway_s=0.6)
+@pytest.mark.parametrize("h", [0.6, 1.0])
+def test_cacc_adds_f_of_s_of_the_predecessor_acceleration(h: float) -> None:
+    """In equilibrium (e = 0, de/dt = 0), engaged, the output after a step of the predecessor's
+    acceleration is the step response of F(s) = (tau s + 1)/(h s + 1) (scipy), sample by
+    sample (the zero-order-hold discretisation is step invariant)."""
+    p = UpperParams(controller="cacc", headway_s=h, **UNLIMITED)
     ctl = UpperController(p, DT)
     ctl.start_moving(10.0, 0.0)
-    # In equilibrium (e = 0, de/dt = 0) the output is F(s) of the predecessor's acceleration:
-    # its first sample after a step of 1 m/s^2 is tau/h (then the rate limit, 5 m/s^3 x dt).
-    out = ctl.step(2.0 + 0.6 * 10.0, 0.0, 10.0, 0.0, 1.0)
-    assert out == pytest.approx(min(p.tau_ff_s / p.headway_s, p.jerk_up_mps3 * DT))
+    gap = on_policy_gap(p, 10.0)
+    for _ in range(round(2 * p.ff_fade_s / DT)):  # engaged on a = 0, faded in to full weight
+        assert ctl.step(gap, 0.0, 10.0, 0.0, 0.0) == pytest.approx(0.0, abs=1e-12)
+    assert ctl.ff_weight == 1.0
+    out = np.array([ctl.step(gap, 0.0, 10.0, 0.0, 1.0) for _ in range(300)])
+    t = np.arange(300) * DT
+    _, ref = signal.step(signal.TransferFunction([p.tau_ff_s, 1.0], [h, 1.0]), T=t)
+    assert np.max(np.abs(out - ref)) < 1e-9
+    assert out[0] == pytest.approx(p.tau_ff_s / h)
 
 
 @settings(max_examples=300, deadline=None)
@@ -58,6 +78,18 @@ def test_output_respects_saturation_and_rate_limits(gap, rr, v, a, a_pred, prev)
     assert prev - out <= p.jerk_down_mps3 * DT + 1e-12
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_input_holds_the_last_command(bad: float) -> None:
+    p = UpperParams()
+    ctl = UpperController(p, DT)
+    ctl.start_moving(20.0, 0.0)
+    gap = on_policy_gap(p, 20.0)
+    first = ctl.step(gap + 1.0, 0.0, 20.0, 0.0, 0.0)
+    for args in [(bad, 0.0, 20.0, 0.0, 0.0), (gap, bad, 20.0, 0.0, 0.0), (gap, 0.0, 20.0, bad, 0.0),
+                 (gap, 0.0, bad, 0.0, 0.0), (gap, 0.0, 20.0, 0.0, bad)]:  # fmt: skip
+        assert ctl.step(*args) == first
+
+
 def test_iso_acceleration_envelope() -> None:
     p = UpperParams()
     assert accel_limit_mps2(0.0, p) == 4.0
@@ -65,17 +97,14 @@ def test_iso_acceleration_envelope() -> None:
     assert accel_limit_mps2(30.0, p) == 2.0
 
 
-def test_standstill_hold_and_clean_start() -> None:
+def test_standstill_hold_and_clean_start_behind_a_car_that_drives_off() -> None:
     p = UpperParams()
     ctl = UpperController(p, DT)
     # Stopped at the standstill distance behind a stopped car: hold.
     assert ctl.step(p.standstill_m, 0.0, 0.0, 0.0, 0.0) == 0.0
     assert ctl.holding
-    # A little farther than the standstill distance: still hold (no creeping up).
-    ctl.step(p.standstill_m + 0.03, 0.0, 0.0, 0.0, 0.0)
-    assert ctl.holding
-    # Closer than the standstill distance and the car ahead pulls away hard: stays held
-    # until the gap is back to the standstill distance.
+    # Closer than the standstill distance and the car ahead pulls away: held until the gap is
+    # back to the standstill distance.
     ctl.step(p.standstill_m - 0.5, 3.0, 0.0, 0.0, 1.0)
     assert ctl.holding
     out = ctl.step(p.standstill_m + 0.5, 1.0, 0.0, 0.0, 1.0)
@@ -83,17 +112,128 @@ def test_standstill_hold_and_clean_start() -> None:
     assert 0.0 < out <= p.jerk_up_mps3 * DT + 1e-12  # starts from zero, rate limited
 
 
-def test_mode_fades_between_cacc_and_acc() -> None:
-    p = UpperParams(controller="cacc", ff_fade_s=1.0)
+@pytest.mark.parametrize("excess", [0.3, 1.4, 2.9])
+def test_a_metre_or_two_behind_a_stopped_car_is_left_as_it_is(excess: float) -> None:
+    """Today's code launched at up to 3 m/s^2 to close 1.4 m behind a stopped car (the braking
+    scenario's figure): the car stays held, for as long as the car ahead stands."""
+    p = UpperParams()
     ctl = UpperController(p, DT)
-    ctl.start_moving(20.0, 0.0)
-    gap = 2.0 + 0.6 * 20.0
-    for _ in range(50):
-        ctl.step(gap, 0.0, 20.0, 0.0, 1.0)
-    assert ctl.mode == "cacc" and ctl.ff_weight == 1.0
-    ctl.step(gap, 0.0, 20.0, 0.0, None)
+    gap = p.standstill_m + excess
+    outs = [ctl.step(gap, 0.0, 0.0, 0.0, 0.0) for _ in range(500)]
+    assert ctl.holding and max(outs) == 0.0
+
+
+def test_arriving_slowly_behind_a_stopped_car_it_comes_to_rest_without_pushing() -> None:
+    p = UpperParams()
+    ctl = UpperController(p, DT)
+    ctl.start_moving(0.8, 0.0)
+    v = 0.8
+    outs = []
+    for _ in range(300):  # the car ahead stands: range rate = -v
+        a = ctl.step(p.standstill_m + 1.3, -v, v, 0.0, 0.0)
+        outs.append(a)
+        v = 0.0 if ctl.holding else max(0.0, v + a * DT)  # the hold brake stops the car
+    assert max(outs) <= 0.0 and v == 0.0 and ctl.holding
+
+
+def test_a_queues_worth_of_room_is_closed_at_a_creep() -> None:
+    """8 m behind a stopped car: it creeps up, at most 1 m/s^2 and 1.5 m/s, and stops at the
+    standstill distance."""
+    p = UpperParams()
+    ctl = UpperController(p, DT)
+    gap, v = p.standstill_m + 8.0, 0.0
+    peak_a = peak_v = 0.0
+    for _ in range(3000):
+        a = ctl.step(gap, -v, v, 0.0, 0.0)
+        peak_a, peak_v = max(peak_a, a), max(peak_v, v)
+        v = 0.0 if ctl.holding else max(0.0, v + a * DT)  # the hold brake stops the car
+        gap -= v * DT
+    assert peak_a <= p.creep_accel_mps2 + 1e-12
+    assert peak_v <= p.creep_speed_mps + 1e-3
+    assert v == 0.0 and p.standstill_m <= gap <= p.standstill_m + p.creep_excess_m
+
+
+def test_it_launches_normally_once_the_car_ahead_moves() -> None:
+    """Behind a car that drives off (radar: its speed 2 m/s), the low-speed envelope is off: the
+    start is the ordinary law's, rate limited, beyond the creep's 1 m/s^2."""
+    p = UpperParams()
+    ctl = UpperController(p, DT)
+    ctl.step(p.standstill_m + 1.4, 0.0, 0.0, 0.0, 0.0)
+    assert ctl.holding
+    outs = [ctl.step(p.standstill_m + 1.4, 2.0, 0.0, 0.0, None) for _ in range(100)]
+    assert not ctl.holding and max(outs) > p.creep_accel_mps2
+
+
+def engaged_pair(p_cacc: UpperParams, v: float) -> tuple[UpperController, UpperController]:
+    cacc = UpperController(p_cacc, DT)
+    acc = UpperController(UpperParams(controller="acc", headway_s=p_cacc.headway_s), DT)
+    for c in (cacc, acc):
+        c.start_moving(v, 0.0)
+    return cacc, acc
+
+
+def test_the_car_never_accelerates_on_an_acceleration_it_no_longer_hears() -> None:
+    """The predecessor's BSMs said +2 m/s^2 (engaged, faded in); then they stop (stale). From
+    the first step without them the feedforward adds nothing: the CACC's output falls to the
+    ACC law's as fast as the braking jerk allows and never rises above it. Today's code kept
+    filtering the held +2 m/s^2 while its weight faded over 1 s (about 1.5 s of push)."""
+    p = UpperParams(controller="cacc", headway_s=0.6)
+    cacc, acc = engaged_pair(p, 20.0)
+    gap = on_policy_gap(p, 20.0)
+    for _ in range(300):
+        cacc.step(gap, 0.0, 20.0, 0.0, 2.0)
+        acc.step(gap, 0.0, 20.0, 0.0, None)
+    assert cacc.a_des_mps2 > 1.5
+    gone = [(cacc.step(gap, 0.0, 20.0, 0.0, None), acc.step(gap, 0.0, 20.0, 0.0, None))
+            for _ in range(200)]  # fmt: skip
+    excess = np.array([c - a for c, a in gone])
+    assert np.all(np.diff(excess) <= 1e-12)  # only ever coming down
+    settle = int(np.ceil(2.0 / (p.jerk_down_mps3 * DT))) + 1
+    assert np.all(np.abs(excess[settle:]) < 1e-12)
+    assert cacc.ff_mps2 == 0.0 and cacc.mode == "acc"
+
+
+def test_a_braking_feedforward_decays_when_its_input_goes() -> None:
+    """A feedforward that was braking (-3 m/s^2) is not dropped at once: it decays with
+    ff_decay_s (the car does not let go of a brake it was told about all at once)."""
+    p = UpperParams(controller="cacc", headway_s=0.6)
+    cacc, _ = engaged_pair(p, 20.0)
+    gap = on_policy_gap(p, 20.0)
+    for _ in range(300):
+        cacc.step(gap, 0.0, 20.0, 0.0, -3.0)
+    before = cacc.ff_mps2
+    cacc.step(gap, 0.0, 20.0, 0.0, None)
+    tail = [cacc.ff_mps2]
+    for _ in range(99):
+        cacc.step(gap, 0.0, 20.0, 0.0, None)
+        tail.append(cacc.ff_mps2)
+    assert before < -2.9
+    k = np.exp(-DT / p.ff_decay_s)
+    assert tail == pytest.approx([before * k ** (i + 1) for i in range(100)], rel=1e-9)
+
+
+def test_the_feedforward_fades_in_when_its_input_returns() -> None:
+    """Re-engaged on a constant +1 m/s^2: the filter starts in its steady state (no step
+    response replayed) and the weight rises linearly over ff_fade_s."""
+    p = UpperParams(controller="cacc", headway_s=0.6, ff_fade_s=1.0)
+    cacc, _ = engaged_pair(p, 20.0)
+    gap = on_policy_gap(p, 20.0)
+    cacc.step(gap, 0.0, 20.0, 0.0, None)
+    ff = []
+    for _ in range(150):
+        cacc.step(gap, 0.0, 20.0, 0.0, 1.0)
+        ff.append(cacc.ff_mps2)
+    ramp = [min(1.0, (i + 1) * DT / 1.0) for i in range(150)]
+    assert ff == pytest.approx(ramp, abs=1e-9)
+    assert cacc.mode == "cacc"
+
+
+def test_a_formed_start_takes_the_first_input_at_full_weight() -> None:
+    p = UpperParams(controller="cacc", headway_s=0.6)
+    ctl = UpperController(p, DT)
+    ctl.start_moving(20.0, 0.0, formed=True)
+    gap = on_policy_gap(p, 20.0)
+    ctl.step(gap, 0.0, 20.0, 0.0, None)  # no BSM yet: ACC
     assert ctl.mode == "acc"
-    assert ctl.ff_weight == pytest.approx(1.0 - DT / 1.0)
-    for _ in range(200):
-        ctl.step(gap, 0.0, 20.0, 0.0, None)
-    assert ctl.ff_weight == 0.0
+    ctl.step(gap, 0.0, 20.0, 0.0, 0.5)
+    assert ctl.mode == "cacc" and ctl.ff_weight == 1.0 and ctl.ff_mps2 == pytest.approx(0.5)

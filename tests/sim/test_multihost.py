@@ -83,6 +83,9 @@ class Hosts:
 
     def popen(self, host: str, argv: list[str], **kw: object) -> subprocess.Popen[str]:
         env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+        # Each host is a fresh machine: nothing inherited from this test process's own Zenoh
+        # sessions (open_session sets ZENOH_RUNTIME for the processes it starts).
+        env.pop("ZENOH_RUNTIME", None)
         return subprocess.Popen(  # type: ignore[call-overload, no-any-return]
             ["ip", "netns", "exec", self.ns(host), *argv], env=env, text=True, **kw
         )

@@ -140,11 +140,6 @@ def test_realtime_run_reports_timing(tmp_path: Path) -> None:
     assert s["timing"]["loop_jitter_ms_p99"] is not None
 
 
-def test_zenoh_is_closed_cleanly() -> None:
-    with zenoh.open(zenoh.Config()) as s:
-        assert s is not None
-
-
 def test_external_agents_join_and_run(tmp_path: Path) -> None:
     """--external-agents: the world spawns nothing, writes each agent's configuration and keys,
     and waits for the agents to join; here they are started by hand, as on other hosts."""
@@ -165,7 +160,7 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
     while not (tmp_path / "agent-2.toml").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     # The command lines the world prints for the user ("waiting for: ..."), run here.
-    procs = [subprocess.Popen(agent_argv(tmp_path, i, endpoint, realtime=False)) for i in range(3)]
+    procs = [subprocess.Popen(agent_argv(i, endpoint, tmp_path / "certs")) for i in range(3)]
     th.join(timeout=120)
     for p in procs:
         p.wait(timeout=30)  # they stop when the world's clock does: here, at SIGTERM or end

@@ -1,0 +1,130 @@
+"""The agent core as it runs in a car: CACC only on a verified BSM of the radar target, nothing
+made up at the start, and a link that goes quiet stops pushing the car.
+
+Two real cores (leader and follower) with real keys: the leader's signed BSMs go through the
+follower's emulated radio and verifier; the follower's radar sees one track.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from platoon.agent.can_io import TRACK_UPDATED
+from platoon.agent.core import AgentConfig, AgentCore, build_agent_core
+from platoon.agent.perception import RadarTrack
+from platoon.config import V2VParams
+from platoon.v2v.pki import make_platoon_pki
+
+PKI = make_platoon_pki("p1", [0, 1])
+DT = 0.01
+LENGTH = 4.87
+
+
+def core(vid: int, **kw: object) -> AgentCore:
+    cfg = AgentConfig(vehicle_id=vid, predecessor=None if vid == 0 else vid - 1, **kw)  # type: ignore[arg-type]
+    trusted = [i.cert for i in PKI.vehicles.values()]
+    return build_agent_core(cfg, V2VParams(), PKI.vehicles[vid], PKI.ca.cert, trusted, 0)
+
+
+@dataclass
+class Drive:
+    """A leader at constant speed v, the follower at the policy's gap, both measured exactly."""
+
+    follower: AgentCore
+    v: float = 20.0
+    gap: float = 14.0
+    # The leader reports its readings as they are (its accelerometer's +2 m/s^2 at a constant
+    # speed would otherwise be taken for a bias by its own filter).
+    leader: AgentCore = field(default_factory=lambda: core(0, estimation="raw"))
+    modes: list[str] = field(default_factory=list)
+    ff: list[float] = field(default_factory=list)
+    k: int = 0
+
+    def __post_init__(self) -> None:
+        self.leader.start_moving(self.v, 0.0)
+        self.follower.start_moving(self.v, 0.0)
+
+    def run(self, seconds: float, radar_gap: float | None = None, bsms: bool = True,
+            leader_accel: float = 0.0) -> None:  # fmt: skip
+        for _ in range(round(seconds / DT)):
+            k, t = self.k, self.k * DT
+            x_lead = self.v * t
+            out = self.leader.step(k, self.v, leader_accel, x_lead)
+            if out.bsm is not None and bsms:
+                self.follower.table.offer(0, self.leader.sign(out.bsm), t)
+            if k % 5 == 0:
+                r = self.gap if radar_gap is None else radar_gap
+                self.follower.on_radar(t, [RadarTrack(r, 0.0, 0.0, TRACK_UPDATED)])
+            x_own = x_lead - LENGTH - self.gap
+            f = self.follower.step(k, self.v, 0.0, x_own)
+            self.modes.append(str(f.mode))
+            self.ff.append(self.follower.ctl.upper.ff_mps2)
+            self.k += 1
+
+
+@pytest.mark.parametrize("formed", [False, True])
+def test_no_bsm_no_cacc_even_at_a_formed_start(formed: bool) -> None:
+    """Today's code planted a predecessor BSM at the start: 0.5 s of CACC on a made-up 0."""
+    d = Drive(core(1, formed_start=formed))
+    d.run(1.0, bsms=False)
+    assert set(d.modes) == {"acc"} and max(map(abs, d.ff)) == 0.0
+
+
+def test_cacc_engages_on_the_first_verified_bsm_of_the_radar_target() -> None:
+    d = Drive(core(1, formed_start=True))
+    d.run(1.0)
+    first = d.modes.index("cacc")
+    assert first <= 2  # the leader's BSM of step 0, heard at step 1 (and checked on arrival)
+    assert set(d.modes[first:]) == {"cacc"}
+    assert d.follower.matched
+
+
+def test_a_bsm_that_is_not_the_radar_targets_never_engages_cacc() -> None:
+    """The radar's target is 9 m closer than the predecessor's BSM says (a car cut in between):
+    the BSM is genuine and verified, but it is not the target's: ACC."""
+    d = Drive(core(1, formed_start=True))
+    d.run(2.0, radar_gap=d.gap - 9.0)
+    assert set(d.modes) <= {"acc", "hold"} and not d.follower.matched
+
+
+def test_cacc_leaves_within_a_bsm_period_of_a_cut_in() -> None:
+    d = Drive(core(1, formed_start=True))
+    d.run(1.0)
+    assert d.modes[-1] == "cacc"
+    n = len(d.modes)
+    d.run(1.0, radar_gap=d.gap - 9.0)
+    left = d.modes.index("acc", n) - n
+    assert left * DT <= 0.1 + 1e-9 and "cacc" not in d.modes[n + left :]
+
+
+def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale() -> None:
+    """The leader's BSMs said +2 m/s^2; then they stop coming. Until stale (0.5 s) the held value
+    is used, as a BSM period's hold; from then on the feedforward adds nothing."""
+    d = Drive(core(1, formed_start=True))
+    d.run(2.0, leader_accel=2.0)
+    assert d.modes[-1] == "cacc" and d.ff[-1] > 1.5
+    n = len(d.ff)
+    d.run(1.0, bsms=False, leader_accel=2.0)
+    last_bsm_t = (n - 1) // 10 * 10 * DT  # the last BSM made before the link went quiet
+    stale_k = next(i for i in range(n, len(d.ff)) if i * DT - last_bsm_t > 0.5)
+    assert all(f > 1.5 for f in d.ff[n:stale_k])
+    assert max(d.ff[stale_k:]) <= 0.0 and set(d.modes[stale_k:]) == {"acc"}
+
+
+def test_acc_is_the_radar_only_baseline() -> None:
+    """An ACC car hears its predecessor too, but uses nothing of it: no feedforward, no V2V in
+    its perception."""
+    d = Drive(core(1, control=_acc_control()))
+    d.run(1.0, leader_accel=2.0)
+    assert set(d.modes) == {"acc"} and max(map(abs, d.ff)) == 0.0
+
+
+def _acc_control():  # type: ignore[no-untyped-def]
+    import msgspec
+
+    from platoon.agent.longitudinal import ControlParams
+
+    c = ControlParams()
+    return msgspec.structs.replace(c, upper=msgspec.structs.replace(c.upper, controller="acc"))
