@@ -301,3 +301,40 @@ def test_agents_leave_when_the_simulator_is_killed(tmp_path: Path) -> None:
     assert left == []
     for i in range(3):
         assert "the simulator is gone" in (out / "agents" / f"agent-{i}.log").read_text()
+
+
+def _stderr_on_a_terminal(*args: str) -> tuple[int, str, str]:
+    """Run platoon-sim with its stderr on a pseudo-terminal (stdout a pipe)."""
+    import pty
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen([str(BIN / "platoon-sim"), *args], stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    err = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed its end
+            break
+        if not chunk:
+            break
+        err += chunk
+    out, _ = p.communicate(timeout=120)
+    os.close(master)
+    return p.returncode, out.decode(), err.decode(errors="replace")
+
+
+@pytest.mark.parametrize("backend", ["inproc", "process"])
+def test_a_long_run_shows_progress_on_a_terminal_only(backend: str) -> None:
+    code, out, err = _stderr_on_a_terminal(
+        "--vehicles", "3", "--duration", "10", "--backend", backend
+    )
+    assert code == 0 and "collision: False" in out
+    assert "simulated" in err and "x real time" in err and "/10.0 s" in err
+    code, out, err = _stderr_on_a_terminal(
+        "--vehicles", "3", "--duration", "10", "--backend", backend, "--json"
+    )
+    assert code == 0 and json.loads(out)["sim_s"] == pytest.approx(10.0)
+    assert "simulated" not in err  # --json: nothing extra
+    p = run("platoon-sim", "--vehicles", "3", "--duration", "10", "--backend", backend)
+    assert p.returncode == 0 and p.stderr == ""  # not a terminal: nothing extra

@@ -30,6 +30,8 @@ from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import v2v_summary
 from platoon.v2v.pki import Pki, make_platoon_pki
 
+PROGRESS_PERIOD_S = 0.5
+
 
 def _exact(x: float) -> float:
     return x
@@ -44,8 +46,10 @@ def run_inproc(
     scenario: Scenario | None = None,
     inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
     pki: Pki | None = None,
+    progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
     """Run ``config``; ``scenario`` overrides the named one (for analysis and tests).
+    ``progress(sim_s, total_s)`` is called every simulated half second.
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
@@ -77,7 +81,11 @@ def run_inproc(
     kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
     dead: set[int] = set()
     wall0 = time.perf_counter()
+    every = max(1, round(PROGRESS_PERIOD_S / dt))
+    total_s = world.steps * dt
     for k in range(world.steps + 1):
+        if progress is not None and k % every == 0:
+            progress(k * dt, total_s)
         t = k * dt
         world.sense(k)
         if k in kill_at:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -177,28 +178,68 @@ def _human_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+class Progress:
+    """A long run shows it is alive: simulated time and the real-time factor on stderr, while
+    stderr is a terminal and the summary is not JSON (tqdm, a well-kept progress bar rather
+    than carriage returns by hand); nothing otherwise."""
+
+    def __init__(self, enabled: bool) -> None:
+        self._bar: Any = None
+        self._enabled = enabled
+        self._wall0 = time.perf_counter()
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def update(self, sim_s: float, total_s: float) -> None:
+        if not self._enabled:
+            return
+        if self._bar is None:
+            import shutil
+
+            from tqdm import tqdm
+
+            size = shutil.get_terminal_size()
+            self._bar = tqdm(
+                total=round(total_s, 2), file=sys.stderr, desc="simulated", leave=False,
+                bar_format="{desc} {n:.1f}/{total:.1f} s |{bar}|{postfix}",
+                # a terminal that does not tell its size (a bare pty: 0 x 0) still gets a bar
+                ncols=size.columns, nrows=size.lines,
+            )  # fmt: skip
+            self._wall0 = time.perf_counter()
+        wall = time.perf_counter() - self._wall0
+        self._bar.n = round(sim_s, 2)
+        self._bar.set_postfix_str(f"{sim_s / wall:.1f}x real time" if wall > 0 else "")
+
+
 def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
     from platoon.sim.metrics import summarize
 
     if out is not None and out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
-    if config.backend == "inproc":
-        from platoon.sim.inproc import run_inproc
+    with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
+        if config.backend == "inproc":
+            from platoon.sim.inproc import run_inproc
 
-        result = run_inproc(config)
-    else:
-        from platoon.sim.process import run_process
-        from platoon.v2v.zenoh_io import options_from_args
+            result = run_inproc(config, progress=progress.update)
+        else:
+            from platoon.sim.process import run_process
+            from platoon.v2v.zenoh_io import options_from_args
 
-        result = run_process(
-            config,
-            options_from_args(args),
-            kills=list(faults(config).kills),
-            realtime=args.realtime,
-            external_agents=args.external_agents,
-            workdir=None if out is None else out / "agents",
-            certs=args.certs,
-        )
+            result = run_process(
+                config,
+                options_from_args(args),
+                kills=list(faults(config).kills),
+                realtime=args.realtime,
+                external_agents=args.external_agents,
+                workdir=None if out is None else out / "agents",
+                certs=args.certs,
+                progress=progress.update,
+            )
     summary = summarize(result)
     if out is not None:
         from platoon.sim.artifacts import write_run_folder

@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -269,9 +270,12 @@ class ProcessRun:
         external_agents: bool = False,
         workdir: Path | None = None,
         certs: Path | None = None,
+        progress: Callable[[float, float], None] | None = None,
     ) -> None:
         """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
-        across hosts requires; by default the run makes its own in ``<workdir>/certs``."""
+        across hosts requires; by default the run makes its own in ``<workdir>/certs``.
+        ``progress(sim_s, total_s)`` is called about every simulated half second."""
+        self.progress = progress
         if config.sensors == "ideal":
             raise ConfigError(
                 'sensors = "ideal" needs --backend inproc (over CAN every reading is quantised)'
@@ -407,6 +411,8 @@ class ProcessRun:
         wall0 = time.perf_counter()
         next_ns = time.monotonic_ns()
         period_ns = round(self.dt * 1e9)
+        every = max(1, round(0.5 / self.dt))  # progress every simulated half second
+        shown = 0
         k = 0
         done = -1  # the last tick recorded whole (state, reports, commands)
         try:
@@ -425,6 +431,9 @@ class ProcessRun:
                 world.advance(t_end)
                 done = t_end
                 k = t_end + 1
+                if self.progress is not None and k // every > shown:
+                    shown = k // every
+                    self.progress(k * self.dt, world.steps * self.dt)
                 if self.realtime:
                     next_ns += period_ns
                     delay = next_ns - time.monotonic_ns()
@@ -582,8 +591,11 @@ def run_process(
     external_agents: bool = False,
     workdir: Path | None = None,
     certs: Path | None = None,
+    progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
-    run = ProcessRun(config, zenoh_opts, kills, realtime, external_agents, workdir, certs)
+    run = ProcessRun(
+        config, zenoh_opts, kills, realtime, external_agents, workdir, certs, progress
+    )
     try:
         run.start()
         run.rounds()
