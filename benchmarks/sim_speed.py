@@ -6,22 +6,34 @@ issue): SUMO 1.28 with TraCI runs the same 8-vehicle scenario at about 25,000 ve
 on this 2-core machine.
 
     python benchmarks/sim_speed.py [--repeat 3]
+    python benchmarks/sim_speed.py --baseline /path/to/other/checkout [--repeat 5]
+
+With ``--baseline`` each measurement runs in a fresh interpreter, alternating between this
+tree and the baseline's (interleaved, so that the machine's drift hits both alike), and the
+result is the ratio this/baseline per pair: its median and spread, which is what can be read
+on a machine whose speed moves several-fold from hour to hour.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
-import msgspec
-
-from platoon.sim.config import SimConfig
-from platoon.sim.inproc import run_inproc
+HERE = Path(__file__).resolve().parents[1]
 
 
 def measure(vehicles: int, scenario: str, duration_s: float, repeat: int) -> dict[str, object]:
+    import msgspec
+
+    from platoon.sim.config import SimConfig
+    from platoon.sim.inproc import run_inproc
+
     cfg = msgspec.structs.replace(
         SimConfig(), vehicles=vehicles, scenario=scenario, duration_s=duration_s
     )
@@ -41,10 +53,63 @@ def measure(vehicles: int, scenario: str, duration_s: float, repeat: int) -> dic
     }
 
 
+def one_rate(tree: Path, vehicles: int, duration_s: float) -> float:
+    """One run's vehicle-steps/s with ``tree``'s code, in a fresh interpreter."""
+    code = (
+        "import json, sys; sys.path.insert(0, sys.argv[1]);"
+        "from benchmarks.sim_speed import measure;"
+        "print(json.dumps(measure(int(sys.argv[2]), 'paper-idm', float(sys.argv[3]), 1)))"
+    )
+    if not (tree / "benchmarks" / "sim_speed.py").exists():
+        # an older tree without this script's measure(): time its run_inproc directly
+        code = (
+            "import json, sys, time, msgspec; sys.path.insert(0, sys.argv[1]);"
+            "from platoon.sim.inproc import run_inproc\n"
+            "try:\n from platoon.sim.config import SimConfig\n"
+            "except ImportError:\n from platoon.config import SimConfig\n"
+            "cfg = msgspec.structs.replace(SimConfig(), vehicles=int(sys.argv[2]),"
+            " duration_s=float(sys.argv[3]))\n"
+            "t0 = time.perf_counter(); r = run_inproc(cfg); w = time.perf_counter() - t0\n"
+            "print(json.dumps({'vehicle_steps_per_s_median': (r.steps + 1) * cfg.vehicles / w}))"
+        )
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tree), str(vehicles), str(duration_s)],
+        capture_output=True, text=True, check=True, env=env, cwd=tree,
+    )  # fmt: skip
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["vehicle_steps_per_s_median"])
+
+
+def compare(baseline: Path, repeat: int, vehicles: int, duration_s: float) -> dict[str, object]:
+    pairs = []
+    for i in range(repeat):
+        # alternate which goes first, so that neither always runs on a warmer machine
+        first, second = (HERE, baseline) if i % 2 == 0 else (baseline, HERE)
+        a = one_rate(first, vehicles, duration_s)
+        b = one_rate(second, vehicles, duration_s)
+        this, base = (a, b) if first == HERE else (b, a)
+        pairs.append({"this": this, "baseline": base, "ratio": this / base})
+    ratios = [p["ratio"] for p in pairs]
+    return {
+        "vehicles": vehicles,
+        "sim_s": duration_s,
+        "ratio_median": statistics.median(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
+        "pairs": pairs,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline", type=Path, help="another checkout to compare with, interleaved")
     args = ap.parse_args()
+    if args.baseline is not None:
+        result = compare(args.baseline.resolve(), args.repeat, 8, 30.0)
+        print(json.dumps({"benchmark": "sim_speed", "baseline": str(args.baseline), **result},
+                         indent=2))  # fmt: skip
+        return
     results = [
         measure(8, "paper-idm", 75.0, args.repeat),
         measure(64, "paper-idm", 75.0, args.repeat),
