@@ -85,6 +85,20 @@ def quantize(frame_id: int, signal: str, value: float) -> float:
     return round((v - q.offset) / q.scale) * q.scale + q.offset
 
 
+def quantizer(frame_id: int, signal: str, unit: float = 1.0) -> Callable[[float], float]:
+    """``quantize`` for one signal, looked up once (the in-process simulator's hot path);
+    ``unit`` converts the value into the signal's unit and back (km/h for a speed in m/s)."""
+    q = _quant(frame_id, signal)
+    lo, hi, off, scale = q.lo, q.hi, q.offset, q.scale
+
+    def quantized(value: float) -> float:
+        v = value * unit
+        v = lo if v < lo else (hi if v > hi else v)
+        return (round((v - off) / scale) * scale + off) / unit
+
+    return quantized
+
+
 @dataclass(frozen=True)
 class _IntelSignal:
     name: str

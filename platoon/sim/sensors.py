@@ -39,7 +39,7 @@ from platoon.agent.can_io import (
     STEERING_REPORT,
     THROTTLE_CMD,
     TRACK_UPDATED,
-    quantize,
+    quantizer,
 )
 from platoon.agent.perception import RadarTrack
 from platoon.units import G_MPS2
@@ -183,36 +183,20 @@ class CarSensors:
 
 
 # -- the DBC's quantisation: what a value reads as after a trip through its frame -----------
-def speed_mps(v: float) -> float:
-    return quantize(STEERING_REPORT, "SPEED", v * KMH_PER_MPS) / KMH_PER_MPS
-
-
-def accel_mps2(a: float) -> float:
-    return quantize(ACCEL, "ACCEL_X", a)
-
-
-def position_m(x: float) -> float:
-    return quantize(GNSS, "POS_X", x)
+speed_mps = quantizer(STEERING_REPORT, "SPEED", KMH_PER_MPS)
+accel_mps2 = quantizer(ACCEL, "ACCEL_X")
+position_m = quantizer(GNSS, "POS_X")
+throttle_cmd = quantizer(THROTTLE_CMD, "PCMD")
+brake_cmd = quantizer(BRAKE_CMD, "PCMD")
+a_des_report = quantizer(HEARTBEAT, "A_DES")
+_range = quantizer(RADAR_FIRST, "TRACK_RANGE")
+_angle = quantizer(RADAR_FIRST, "TRACK_ANGLE")
+_rate = quantizer(RADAR_FIRST, "TRACK_RANGE_RATE")
 
 
 def radar_track(track: RadarTrack | None) -> RadarTrack | None:
     if track is None:
         return None
     return RadarTrack(
-        quantize(RADAR_FIRST, "TRACK_RANGE", track.range_m),
-        quantize(RADAR_FIRST, "TRACK_ANGLE", track.angle_deg),
-        quantize(RADAR_FIRST, "TRACK_RANGE_RATE", track.range_rate_mps),
-        track.status,
+        _range(track.range_m), _angle(track.angle_deg), _rate(track.range_rate_mps), track.status
     )
-
-
-def throttle_cmd(throttle: float) -> float:
-    return quantize(THROTTLE_CMD, "PCMD", throttle)
-
-
-def brake_cmd(decel_mps2: float) -> float:
-    return quantize(BRAKE_CMD, "PCMD", decel_mps2)
-
-
-def a_des_report(a: float) -> float:
-    return quantize(HEARTBEAT, "A_DES", a)
