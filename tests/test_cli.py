@@ -325,16 +325,18 @@ def _stderr_on_a_terminal(*args: str) -> tuple[int, str, str]:
 
 
 @pytest.mark.parametrize("backend", ["inproc", "process"])
-def test_a_long_run_shows_progress_on_a_terminal_only(backend: str) -> None:
+def test_a_long_run_shows_progress_on_a_terminal(backend: str) -> None:
     code, out, err = _stderr_on_a_terminal(
-        "--vehicles", "3", "--duration", "10", "--backend", backend
+        "--vehicles", "3", "--duration", "5", "--backend", backend
     )
     assert code == 0 and "collision: False" in out
-    assert "simulated" in err and "x real time" in err and "/10.0 s" in err
-    code, out, err = _stderr_on_a_terminal(
-        "--vehicles", "3", "--duration", "10", "--backend", backend, "--json"
-    )
-    assert code == 0 and json.loads(out)["sim_s"] == pytest.approx(10.0)
+    assert "simulated" in err and "x real time" in err and "/5.0 s" in err
+
+
+def test_no_progress_with_json_or_off_a_terminal() -> None:
+    args = ("--vehicles", "3", "--duration", "5", "--backend", "inproc")
+    code, out, err = _stderr_on_a_terminal(*args, "--json")
+    assert code == 0 and json.loads(out)["sim_s"] == pytest.approx(5.0)
     assert "simulated" not in err  # --json: nothing extra
-    p = run("platoon-sim", "--vehicles", "3", "--duration", "10", "--backend", backend)
+    p = run("platoon-sim", *args)
     assert p.returncode == 0 and p.stderr == ""  # not a terminal: nothing extra

@@ -4,15 +4,21 @@ Both the agent process (``platoon.agent.main``, which feeds it from a CAN bus an
 and the in-process simulator (which feeds it the same quantised numbers directly) run this
 object; there is no simulator-only copy.
 
-Per control cycle (100 Hz): take the sensors (speed, acceleration, position; radar tracks when a
-scan arrived), pick the in-lane target, run the upper and low-level controllers, and say whether
-this cycle sends the drive-by-wire commands (every 2nd cycle: 50 Hz, the Dataspeed period) and
-a BSM (every 1/bsm_hz).
+Per control cycle (100 Hz):
 
-Perception here is ideal-from-radar (the radar/camera issue replaces it): the nearest track
-whose lateral offset is inside half a lane width on a straight road (the paper's fallback when no
-lane line is visible), its range as the gap (the radar sits at the front bumper) and its range
-rate; between 20 Hz scans the gap is extrapolated with the range rate.
+1. the own speed and acceleration from the wheel speed and the accelerometer together
+   (``estimation.EgoMotion``);
+2. the in-lane target (``perception``: the nearest track inside half a lane width straight
+   ahead, the paper's fallback without lane lines; the radar/camera issue adds the lanes),
+   tracked through an IMM Kalman filter between and across the 20 Hz scans; the gap is its
+   range (the radar sits at the front bumper);
+3. the predecessor's newest verified BSM, if it is fresh (``stale_after_s``) and it is the
+   radar target's: its position and speed, moved on to now, agree with the radar's range and
+   range rate (``bsm_match_gap_m``, ``bsm_match_speed_mps``). Only then does CACC use its
+   acceleration (and, for the tracker, its speed); otherwise the loop runs as ACC;
+4. the upper and low-level controllers; whether this cycle sends the drive-by-wire commands
+   (every 2nd cycle: 50 Hz, the Dataspeed period) and a BSM (every 1/bsm_hz), which carries the
+   filtered speed and acceleration.
 """
 
 from __future__ import annotations

@@ -144,7 +144,7 @@ def fetch_run_config(
     refused_at = 0.0
     while time.monotonic() < deadline:
         if stop is not None and getattr(stop, "is_set", lambda: False)():
-            break
+            raise KeyboardInterrupt  # SIGTERM or Ctrl-C while waiting: "interrupted", 130
         nonce = secrets.token_bytes(NONCE_BYTES)
         replies = session.get(
             f"{config_key(platoon, vehicle_id)}?nonce={nonce.hex()}",
