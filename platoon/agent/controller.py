@@ -23,6 +23,12 @@ Around the control law sit the safety layers:
   metre or two behind a stopped car; a queue's worth of road is closed up). The same threshold
   for entering and leaving the hold, with the speed condition, is the hysteresis that keeps it
   from chattering between brake and throttle at a stop; the rate limiter restarts from zero;
+- approach envelope: the car is never faster than the speed from which it can still stop, at
+  ``approach_decel_mps2``, at the standstill distance behind the target were the target to keep
+  its speed: a <= k_a (sqrt(v_t^2 + 2 b (gap - s0)) - v). The linear law alone, with its
+  saturations, drove a car at 3 m/s into a car standing 40 m ahead (it accelerated to 4 m/s^2
+  on the large spacing error, then braked too late); in steady following the envelope lies
+  far above the law's output;
 - low-speed envelope: behind a car that stands (its speed v + range rate below
   ``target_stopped_mps``, and in CACC its BSM says no launch either), below
   2 ``creep_speed_mps``: with more than ``creep_excess_m`` of room beyond the standstill
@@ -33,12 +39,13 @@ Around the control law sit the safety layers:
 - the feedforward when the predecessor's acceleration is no longer heard (BSMs stale, the
   predecessor gone, or its BSM not the radar target's): its contribution is cut at once when it
   pushes (the car never accelerates on an acceleration it no longer hears) and decays with
-  ``ff_decay_s`` when it brakes (it never lets go of a brake it was told about all at once); it
-  is never extrapolated. When the input returns, the filter restarts in its steady state for
-  that input and its weight fades in over ``ff_fade_s`` (bumpless); in a platoon that starts
-  formed (the simulator says so) the first input is taken at full weight;
-- a non-finite input (a sensor fault upstream) gives the safe output: the last command, held
-  for this step, never NaN.
+  ``ff_decay_s`` when it brakes (it never lets go of a brake it was told about all at once,
+  also when the input returns meanwhile); it is never extrapolated. When the input returns,
+  the filter restarts in its steady state for that input and its weight fades in over
+  ``ff_fade_s`` (bumpless); in a platoon that starts formed (the simulator says so) the first
+  input is taken at full weight;
+- a non-finite input (a sensor fault upstream) gives the safe output, never NaN: a braking
+  command is held, a pushing one released.
 """
 
 from __future__ import annotations
@@ -85,6 +92,9 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     creep_gain_per_s: Pos = 2.0
     creep_excess_m: NonNeg = 3.0
     creep_stop_s: Pos = 1.0
+    # Approach envelope (module docstring): ISO 15622's ACC deceleration is up to 3.5 m/s^2.
+    approach_decel_mps2: Pos = 3.0
+    approach_gain_per_s: Pos = 2.0
 
 
 def accel_limit_mps2(v_mps: float, params: UpperParams) -> float:
@@ -167,7 +177,6 @@ class UpperController:
         if a_pred_mps2 is not None:
             if self.mode != CACC:  # (re)engaged: the filter starts in its steady state
                 self._ff.reset(a_pred_mps2)
-                self._tail = 0.0
                 if self._formed:
                     self.ff_weight = 1.0
                 self._formed = False
@@ -175,7 +184,12 @@ class UpperController:
             self._ff_out = self._ff.step(a_pred_mps2)
             w = self.ff_weight + self._fade_step
             self.ff_weight = w if w < 1.0 else 1.0
-            return self.ff_weight * self._ff_out
+            ff = self.ff_weight * self._ff_out
+            if self._tail < 0.0:  # a brake it was told about before the gap: still decaying
+                self._tail *= self._decay
+                if self._tail < ff:
+                    return self._tail
+            return ff
         if self.mode == CACC:  # just lost: cut a push, let a brake decay
             lost = self.ff_weight * self._ff_out
             self._tail = lost if lost < 0.0 else 0.0
@@ -207,6 +221,10 @@ class UpperController:
             and (gap_m is None or math.isfinite(gap_m))
             and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
         ):
+            # Never accelerate on garbage: hold a braking command, drop a pushing one (as fast
+            # as the braking jerk allows).
+            prev = self.a_des_mps2
+            self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
             return self.a_des_mps2
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
         ff = self._feedforward(a_pred_mps2 if gap_m is not None else None)
@@ -222,6 +240,14 @@ class UpperController:
                 raw = cruise
             if gap_m < self._s0 and raw > 0.0 and v_mps < 2.0:
                 raw = 0.0  # never creep into the car ahead
+            # Approach envelope: never faster than what stops, at the approach deceleration,
+            # at the standstill distance behind the target if it kept its speed.
+            v_t = v_mps + range_rate_mps
+            room = gap_m - self._s0
+            v_safe = math.sqrt(max(v_t, 0.0) ** 2 + 2.0 * p.approach_decel_mps2 * max(room, 0.0))
+            approach = p.approach_gain_per_s * (v_safe - v_mps)
+            if raw > approach:
+                raw = approach
             # It stands: no speed on the radar, and (CACC) no launch in its BSM either.
             target_stopped = v_mps + range_rate_mps < p.target_stopped_mps and not (
                 self.mode == CACC and a_pred_mps2 is not None and a_pred_mps2 > p.start_accel_mps2

@@ -65,11 +65,12 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # The simulator's word that the platoon starts formed and in equilibrium (a car never
     # assumes it): the first verified BSM engages CACC at full feedforward weight.
     formed_start: bool = False
-    # A BSM is the radar target's when the gap its position gives (both cars' GNSS, a metre of
-    # error each: 3 sigma of the difference is 4.2 m) and the speed difference agree with the
-    # radar's range and range rate within these (a car cutting in sits a car length and a gap
-    # away; a car two ahead, a whole spacing).
-    bsm_match_gap_m: float = 5.0
+    # A BSM is the radar target's when the gap its position gives and the speed difference
+    # agree with the radar's range and range rate within these. Two cars' GNSS errors are
+    # mostly common (differential GNSS's basis): about 0.3 m of its own each, 0.42 m for the
+    # difference, of which 2.5 m is 6 sigma; a car cutting in sits a car length and a gap
+    # (6-7 m) nearer, a car two ahead a whole spacing farther.
+    bsm_match_gap_m: float = 2.5
     bsm_match_speed_mps: float = 1.0
     # The V2V relative speed (predecessor's BSM speed, extrapolated by its acceleration, minus
     # the own filtered speed) fused into the tracker's cruising model: both speeds are filtered
@@ -113,6 +114,7 @@ class AgentCore:
         self._scan: list[RadarTrack] | None = None
         self._checked_gen_s: float | None = None  # the newest BSM compared with the radar
         self.matched = False  # the predecessor's BSMs are the radar target's
+        self._restarts = 0  # the tracker's restarts seen (a new object ends a match)
         # ACC is the radar-only baseline (the paper's): no V2V in its loop or its perception.
         self._cooperative = cfg.control.upper.controller == "cacc"
         self.mode: str = "leader" if self.leader else self.ctl.upper.mode
@@ -191,6 +193,11 @@ class AgentCore:
                 tracker.reset()
             else:
                 tracker.update(tgt.range_m, tgt.range_rate_mps, a_own)
+            if tracker.restarts != self._restarts or not tracker.valid:
+                # Another object (or none): whatever matched the old one is checked again.
+                self._restarts = tracker.restarts
+                self.matched = False
+                self._checked_gen_s = None
         if not tracker.valid:
             return None, 0.0
         return tracker.extrapolated()
@@ -200,8 +207,8 @@ class AgentCore:
         by its speed and acceleration since it was made) and its speed against the own,
         compared with the radar's range and range rate."""
         age = t_s - bsm.generation_time_us * 1e-6
-        x_now = bsm.x_m + (bsm.speed_mps + 0.5 * bsm.accel_mps2 * age) * age
-        v_now = bsm.speed_mps + bsm.accel_mps2 * age
+        v_now = max(0.0, bsm.speed_mps + bsm.accel_mps2 * age)  # a car stops, never reverses
+        x_now = bsm.x_m + 0.5 * (bsm.speed_mps + v_now) * age
         gap_v2v = spacing.gap_m(x_now, x_m, bsm.length_m)
         cfg = self.cfg
         return (
@@ -212,7 +219,7 @@ class AgentCore:
     def _fuse(self, bsm: Bsm, t_s: float) -> tuple[float, float]:
         """Fold the BSM's relative speed into the tracker; (gap, range rate) after it."""
         age = t_s - bsm.generation_time_us * 1e-6
-        rr = bsm.speed_mps + bsm.accel_mps2 * age - self.ego.v_mps
+        rr = max(0.0, bsm.speed_mps + bsm.accel_mps2 * age) - self.ego.v_mps
         cfg = self.cfg
         sigma = math.hypot(cfg.v2v_speed_sigma_mps, cfg.v2v_speed_sigma_per_s * age)
         self.tracker.update_range_rate(rr, sigma)

@@ -101,8 +101,16 @@ class EgoMotion:
         self._p00 = max(self._r_min, self._r_rel * v_mps * v_mps)
 
     def step(self, v_meas_mps: float, a_meas_mps2: float) -> None:
+        """One cycle's readings. A non-finite one is skipped (the accelerometer's: the last
+        acceleration is used; the wheel speed's: no update), never taken into the state."""
+        if not math.isfinite(a_meas_mps2):
+            a_meas_mps2 = self.a_mps2 + self.bias_mps2
+        if not math.isfinite(v_meas_mps):
+            v_meas_mps = math.nan
         if self._raw:
-            self.v_mps, self.a_mps2, self.a_smooth_mps2 = v_meas_mps, a_meas_mps2, a_meas_mps2
+            if math.isfinite(v_meas_mps):
+                self.v_mps = v_meas_mps
+            self.a_mps2 = self.a_smooth_mps2 = a_meas_mps2
             return
         dt = self._dt
         # Predict: v += (a_m - b) dt; P = F P F' + Q with F = [[1, -dt], [0, 1]].
@@ -110,6 +118,13 @@ class EgoMotion:
         p00 = self._p00 - 2.0 * dt * self._p01 + dt * dt * self._p11 + self._q0
         p01 = self._p01 - dt * self._p11
         p11 = self._p11 + self._q1
+        if not math.isfinite(v_meas_mps):  # no wheel speed this cycle: prediction only
+            self.v_mps = v if v > 0.0 else 0.0
+            self._p00, self._p01, self._p11 = p00, p01, p11
+            a = a_meas_mps2 - self.bias_mps2
+            self.a_mps2 = a
+            self.a_smooth_mps2 += self._lp * (a - self.a_smooth_mps2)
+            return
         # Update with the wheel speed.
         if v_meas_mps < self._coarse_below:
             r = self._coarse_var

@@ -84,6 +84,7 @@ class LowLevelController:
         "_kp",
         "_p",
         "_phi_hat",
+        "_v_last",
         "actuator",
         "integrator_mps2",
     )
@@ -103,6 +104,7 @@ class LowLevelController:
         self._kp = math.exp(-dt_s / veh.powertrain_lag_s)
         self._kb = math.exp(-dt_s / veh.brake_lag_s)
         self._phi_hat = 0.0
+        self._v_last = 0.0
         self._beta_hat = 0.0
         tp, tb = veh.powertrain_lag_s, veh.brake_lag_s
         self._cover_throttle = 1.0 - tb / tp if tb < tp else 0.0
@@ -111,8 +113,18 @@ class LowLevelController:
     def step(
         self, a_des_mps2: float, a_mps2: float, v_mps: float, hold: bool = False
     ) -> tuple[float, float]:
-        """One control step; returns (throttle 0..1, brake deceleration command m/s^2)."""
+        """One control step; returns (throttle 0..1, brake deceleration command m/s^2).
+        Non-finite readings never reach the actuators: the acceleration feedback is then taken
+        as met (a = a_des), an unknown speed as the last known one."""
         veh = self._p.vehicle
+        if not math.isfinite(a_des_mps2):
+            a_des_mps2 = 0.0
+        if not math.isfinite(a_mps2):
+            a_mps2 = a_des_mps2
+        if math.isfinite(v_mps):
+            self._v_last = v_mps
+        else:
+            v_mps = self._v_last
         if hold:
             self.integrator_mps2 = 0.0
             self.actuator = BRAKE

@@ -91,7 +91,7 @@ class _Model:
             self.p22 = a22 + q[5]
 
     def update(self, z0: float, z1: float, r0: float, r1: float) -> float:
-        """Range and range-rate measurement; returns the likelihood of it."""
+        """Range and range-rate measurement; returns its log-likelihood."""
         s00, s01, s11 = self.p00 + r0, self.p01, self.p11 + r1
         det = s00 * s11 - s01 * s01
         i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S^-1
@@ -114,7 +114,7 @@ class _Model:
         self.p12 -= k10 * m20 + k11 * m21
         self.p22 -= k20 * m20 + k21 * m21
         nis = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
-        return math.exp(-0.5 * min(nis, 200.0)) / (2.0 * math.pi * math.sqrt(det))
+        return -0.5 * nis - math.log(2.0 * math.pi * math.sqrt(det))
 
     def update_rate(self, z: float, var: float) -> None:
         s = self.p11 + var
@@ -164,7 +164,9 @@ class TargetTracker:
     its range rate, as before the filter existed.
     """
 
-    __slots__ = ("_dt", "_m", "_mu0", "_n", "_r0", "_r1", "_raw", "_since_scan_s", "valid")
+    __slots__ = (
+        "_dt", "_m", "_mu0", "_n", "_r0", "_r1", "_raw", "_since_scan_s", "restarts", "valid",
+    )  # fmt: skip
 
     GATE_M = 3.0  # a scan farther than this (and 5 sigma) from the prediction: another object
     # P(model j at the next scan | model i now), i, j = cruise, manoeuvre (per 50 ms scan).
@@ -192,6 +194,7 @@ class TargetTracker:
         self._mu0 = 0.5  # probability of the cruise model (the manoeuvre's is 1 - mu0)
         self._n = 0  # control steps since the covariances were last propagated
         self._since_scan_s = 0.0
+        self.restarts = 0  # how often the track started afresh (a new object, or after none)
         self.valid = False
 
     def _mixed(self, i: int) -> float:
@@ -229,6 +232,7 @@ class TargetTracker:
         self._mu0 = 0.5
         self._n = 0
         self._since_scan_s = 0.0
+        self.restarts += 1
         self.valid = True
 
     def predict(self, a_own_mps2: float, dt_s: float) -> None:
@@ -253,8 +257,14 @@ class TargetTracker:
 
     def update(self, range_m: float, range_rate_mps: float, a_own_mps2: float) -> None:
         """Fold in one radar scan of the target."""
-        if self._raw or not self.valid:
+        if not self.valid:
             self._start(range_m, range_rate_mps, a_own_mps2)
+            return
+        if self._raw:  # the scan as it is; a jump beyond the gate is another object
+            same = abs(range_m - self.extrapolated()[0]) <= self.GATE_M
+            n = self.restarts
+            self._start(range_m, range_rate_mps, a_own_mps2)
+            self.restarts = n if same else n + 1
             return
         self._propagate()
         cruise, manoeuvre = self._m
@@ -262,13 +272,14 @@ class TargetTracker:
         if not abs(range_m - self.gap_m) <= gate:  # (NaN too: start again from the scan)
             self._start(range_m, range_rate_mps, a_own_mps2)
             return
-        l0 = cruise.update(range_m, range_rate_mps, self._r0, self._r1)
-        l1 = manoeuvre.update(range_m, range_rate_mps, self._r0, self._r1)
-        # Model probabilities (the prior is the mixing's prediction after the last scan).
-        post0, post1 = self._mu0 * l0, (1.0 - self._mu0) * l1
-        total = post0 + post1
-        if total > 0.0 and math.isfinite(total):
-            self._mu0 = post0 / total
+        ll0 = cruise.update(range_m, range_rate_mps, self._r0, self._r1)
+        ll1 = manoeuvre.update(range_m, range_rate_mps, self._r0, self._r1)
+        # Model probabilities (the prior is the mixing's prediction after the last scan), from
+        # the log-likelihoods: a scan both models find unlikely still weighs them right.
+        mu0 = self._mu0
+        if 0.0 < mu0 < 1.0 and math.isfinite(ll0 + ll1):
+            d = math.log(1.0 - mu0) + ll1 - math.log(mu0) - ll0  # log(post1 / post0)
+            self._mu0 = 1.0 / (1.0 + math.exp(d)) if d < 700.0 else 0.0
         self._mix()
         self._since_scan_s = 0.0
         if not (cruise.healthy() and manoeuvre.healthy()):

@@ -375,6 +375,7 @@ class ProcessRun:
         if nonce is None or not 0 <= vid < self.n:
             return
         query.reply(query.key_expr, sign_run_config(self.agent_runs[vid], self.identity, nonce))
+        # (a signature per query: the nonce is the agent's; ECDSA P-256 signs in ~50 us)
 
     def argv(self, vehicle: int, python: bool = True) -> list[str]:
         return agent_argv(

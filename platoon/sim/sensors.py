@@ -76,14 +76,19 @@ class SensorParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     wheel_speed_sigma_min_mps: NonNeg = 0.003
     wheel_speed_coarse_below_mps: NonNeg = 1.0
     wheel_speed_coarse_step_mps: NonNeg = 0.1
-    # GNSS (no RTK): an offset per car of 1 m (sigma, held for the run) plus 0.1 m of noise.
-    gnss_bias_sigma_m: NonNeg = 1.0
+    # GNSS (no RTK): most of a receiver's error (satellite orbits and clocks, the atmosphere)
+    # is common to receivers a few hundred metres apart (what differential GNSS exploits):
+    # 1.5 m shared by every car of the run, 0.3 m of its own per car (multipath, receiver),
+    # both held for the run, plus 0.1 m of noise per fix.
+    gnss_common_sigma_m: NonNeg = 1.5
+    gnss_bias_sigma_m: NonNeg = 0.3
     gnss_noise_sigma_m: NonNeg = 0.1
 
 
 _BLOCK = 1024  # steps of normals drawn at once
 # Stream ids (the third element of a generator's key).
 _SPEED, _ACCEL, _GNSS, _RANGE, _RATE, _ANGLE, _BIAS = range(7)
+_COMMON = 0xFFFF_FFFF  # the "vehicle" of errors every car shares
 
 
 class NoiseStream:
@@ -131,8 +136,13 @@ class CarSensors:
         self._rate = NoiseStream(seed, vehicle, _RATE)
         self._angle = NoiseStream(seed, vehicle, _ANGLE)
         bias = NoiseStream(seed, vehicle, _BIAS)
+        common = NoiseStream(seed, _COMMON, _BIAS)  # the same stream for every car
         self._accel_bias = params.accel_bias_sigma_mps2 * bias(0) if noisy else 0.0
-        self._gnss_bias = params.gnss_bias_sigma_m * bias(1) if noisy else 0.0
+        self._gnss_bias = (
+            params.gnss_bias_sigma_m * bias(1) + params.gnss_common_sigma_m * common(0)
+            if noisy
+            else 0.0
+        )
 
     @property
     def accel_bias_mps2(self) -> float:

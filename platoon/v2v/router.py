@@ -53,17 +53,42 @@ def access_control(
             "key_exprs": ["platoon/**"],
         },
         {
-            # An agent asks the world for its run configuration, which answers signed.
-            "id": "platoon-join",
+            # An agent asks the world for its run configuration and gets the answer ...
+            "id": "join-ask",
             "permission": "allow",
-            "flows": ["ingress", "egress"],
-            "messages": ["query", "reply"],
+            "flows": ["ingress"],
+            "messages": ["query"],
+            "key_exprs": ["platoon/*/sim/config/**"],
+        },
+        {
+            "id": "join-hear",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["reply"],
+            "key_exprs": ["platoon/*/sim/config/**"],
+        },
+        {
+            # ... which only the simulator is asked for and answers (signed).
+            "id": "join-answer",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["query"],
+            "key_exprs": ["platoon/*/sim/config/**"],
+        },
+        {
+            "id": "join-reply",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["reply"],
             "key_exprs": ["platoon/*/sim/config/**"],
         },
     ]
     subjects: list[dict[str, Any]] = [{"id": "platoon", "cert_common_names": readers}]
     policies: list[dict[str, Any]] = [
-        {"rules": ["platoon-read", "platoon-deliver", "platoon-join"], "subjects": ["platoon"]}
+        {
+            "rules": ["platoon-read", "platoon-deliver", "join-ask", "join-hear"],
+            "subjects": ["platoon"],
+        }
     ]
     # The simulator (CN "sim") owns the simulated cars' side of the CAN transport and its
     # clock; a vehicle writes only its own agent's side of it.
@@ -79,7 +104,7 @@ def access_control(
     subjects.append({"id": "sim", "cert_common_names": [SIMULATOR_CN]})
     policies.append(
         {
-            "rules": ["platoon-read", "platoon-deliver", "platoon-join", "sim-write"],
+            "rules": ["platoon-read", "platoon-deliver", "join-answer", "join-reply", "sim-write"],
             "subjects": ["sim"],
         }
     )

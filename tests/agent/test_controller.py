@@ -18,6 +18,7 @@ UNLIMITED = dict(
     accel_max_high_mps2=1e3,
     decel_max_mps2=1e3,
     set_speed_mps=1e3,
+    approach_decel_mps2=1e6,
 )
 
 
@@ -79,15 +80,27 @@ def test_output_respects_saturation_and_rate_limits(gap, rr, v, a, a_pred, prev)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_a_non_finite_input_holds_the_last_command(bad: float) -> None:
+def test_a_non_finite_input_never_pushes_and_never_comes_out(bad: float) -> None:
+    """A sensor fault upstream: a braking command is held, a pushing one released (as fast as
+    the braking jerk allows); the output is never NaN."""
     p = UpperParams()
-    ctl = UpperController(p, DT)
-    ctl.start_moving(20.0, 0.0)
     gap = on_policy_gap(p, 20.0)
-    first = ctl.step(gap + 1.0, 0.0, 20.0, 0.0, 0.0)
-    for args in [(bad, 0.0, 20.0, 0.0, 0.0), (gap, bad, 20.0, 0.0, 0.0), (gap, 0.0, 20.0, bad, 0.0),
-                 (gap, 0.0, bad, 0.0, 0.0), (gap, 0.0, 20.0, 0.0, bad)]:  # fmt: skip
-        assert ctl.step(*args) == first
+    cases = [(bad, 0.0, 20.0, 0.0, 0.0), (gap, bad, 20.0, 0.0, 0.0), (gap, 0.0, 20.0, bad, 0.0),
+             (gap, 0.0, bad, 0.0, 0.0), (gap, 0.0, 20.0, 0.0, bad)]  # fmt: skip
+    for args in cases:
+        ctl = UpperController(p, DT)
+        ctl.start_moving(20.0, 0.0)
+        for _ in range(100):
+            pushing = ctl.step(gap + 1.0, 0.0, 20.0, 0.0, 0.0)
+        assert pushing > 0.5
+        outs = [ctl.step(*args) for _ in range(10)]
+        assert all(np.isfinite(outs)) and outs[0] < pushing and outs[-1] == 0.0
+        ctl = UpperController(p, DT)
+        ctl.start_moving(20.0, 0.0)
+        for _ in range(100):
+            braking = ctl.step(gap - 3.0, 0.0, 20.0, 0.0, 0.0)
+        assert braking < -0.5
+        assert [ctl.step(*args) for _ in range(10)] == [braking] * 10
 
 
 def test_iso_acceleration_envelope() -> None:
@@ -237,3 +250,48 @@ def test_a_formed_start_takes_the_first_input_at_full_weight() -> None:
     assert ctl.mode == "acc"
     ctl.step(gap, 0.0, 20.0, 0.0, 0.5)
     assert ctl.mode == "cacc" and ctl.ff_weight == 1.0 and ctl.ff_mps2 == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(
+    ("v0", "gap0"), [(0.0, 40.0), (3.1, 40.0), (3.1, 200.0), (10.0, 100.0), (20.0, 200.0)]
+)
+@pytest.mark.parametrize("controller", ["acc", "cacc"])
+def test_a_car_standing_far_ahead_is_approached_and_stopped_behind(
+    controller: str, v0: float, gap0: float
+) -> None:
+    """The simulator's car (plant, low-level loop) towards a car standing gap0 ahead. The linear
+    law alone accelerated at 4 m/s^2 on the large spacing error and braked too late: from
+    3.1 m/s it hit a car 40 m ahead at 3.8 m/s, one 200 m ahead at 22 m/s."""
+    from platoon.agent.longitudinal import ControlParams, LongitudinalController
+    from platoon.sim.plant import Plant
+    from platoon.vehicle import FUSION
+
+    up = UpperParams(controller=controller)
+    lc = LongitudinalController(ControlParams(upper=up))
+    lc.upper.start_moving(v0, 0.0)
+    car = Plant(FUSION, 0.0, v0)
+    a_pred = 0.0 if controller == "cacc" else None
+    for _ in range(9000):
+        gap = gap0 - car.x_m
+        assert gap > up.standstill_m - 0.5, f"within {gap:.2f} m at {car.v_mps:.1f} m/s"
+        thr, brk = lc.step(car.v_mps, car.accel_mps2, gap, -car.v_mps, a_pred)
+        car.step(thr, brk, DT)
+    assert car.v_mps == 0.0 and gap0 - car.x_m <= up.standstill_m + up.creep_excess_m + 0.5
+
+
+def test_a_brake_it_was_told_about_is_not_dropped_when_the_input_returns() -> None:
+    """The predecessor brakes at -6 m/s^2; its BSMs go missing for a moment (stale, or one that
+    failed the radar check), then come back still saying -6: the feedforward keeps braking
+    (the tail decays; the re-engaged input fades in), instead of falling to about 0."""
+    p = UpperParams(controller="cacc", headway_s=0.6)
+    cacc, _ = engaged_pair(p, 20.0)
+    gap = on_policy_gap(p, 20.0)
+    for _ in range(300):
+        cacc.step(gap, 0.0, 20.0, 0.0, -6.0)
+    ff = []
+    for k in range(60):
+        cacc.step(gap, 0.0, 20.0, 0.0, None if k < 8 else -6.0)
+        ff.append(cacc.ff_mps2)
+    k = np.exp(-DT / p.ff_decay_s)
+    assert ff[8] <= ff[7] * k + 1e-9  # the brake goes on decaying, not to the fade's 0.06
+    assert max(ff) <= -6.0 * k**60 + 1e-9

@@ -50,3 +50,29 @@ def test_below_the_coarse_speed_it_does_not_go_negative_and_settles_at_rest() ->
         ego.step(0.0, 0.04)  # standing; the accelerometer's bias says it creeps forward
         assert ego.v_mps >= 0.0
     assert ego.v_mps < 0.02
+
+
+def test_a_non_finite_reading_is_skipped_not_kept() -> None:
+    """One NaN from the accelerometer or the wheel speed used to stay in the filter for good
+    (bias NaN, speed clamped to 0)."""
+    ego = EgoMotion(SensingParams(), DT)
+    ego.start(20.0, 0.0)
+    for k in range(300):
+        bad = k in (100, 200)
+        ego.step(float("nan") if bad and k == 200 else 20.0, float("inf") if k == 100 else 0.0)
+        assert np.isfinite([ego.v_mps, ego.a_mps2, ego.bias_mps2, ego.a_smooth_mps2]).all()
+    assert ego.v_mps == pytest.approx(20.0, abs=0.01) and abs(ego.bias_mps2) < 0.01
+
+
+def test_the_low_level_loop_never_sends_nan() -> None:
+    from platoon.agent.lowlevel import LowLevelController, LowLevelParams
+
+    ll = LowLevelController(LowLevelParams(), DT)
+    ll.step(0.5, 0.4, 20.0)
+    for a_des, a, v in (
+        (0.5, float("nan"), 20.0),
+        (0.5, 0.4, float("nan")),
+        (float("inf"), 0.0, 20.0),
+    ):
+        thr, brk = ll.step(a_des, a, v)
+        assert np.isfinite([thr, brk]).all() and 0.0 <= thr <= 1.0 and brk >= 0.0

@@ -61,3 +61,16 @@ def test_noise_free_sensors_report_the_truth() -> None:
         25.0, 0.0, -0.3,
     )  # fmt: skip
     assert cs.radar(5, 250.0, 0.0) is None  # beyond the track frame's 204.7 m
+
+
+def test_gnss_errors_are_mostly_common_to_the_platoons_cars() -> None:
+    """Satellite and atmosphere errors are shared by nearby receivers: across 200 runs the
+    offset of car 3 against car 2 has the per-car spread (0.3 m x sqrt 2), however large the
+    offset each car has alone (1.5 m in common)."""
+    pairs = []
+    for seed in range(200):
+        a, b = CarSensors(P, seed, 2, True), CarSensors(P, seed, 3, True)
+        pairs.append((a.position_m(0, 0.0), b.position_m(0, 0.0)))
+    x = np.array(pairs)
+    assert np.std(x[:, 0]) == pytest.approx(np.hypot(1.5, 0.3), rel=0.2)
+    assert np.std(x[:, 1] - x[:, 0]) == pytest.approx(0.3 * np.sqrt(2), rel=0.2)
