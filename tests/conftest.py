@@ -21,7 +21,7 @@ def sim_config(**kw: Any) -> SimConfig:
     upper = {k: kw.pop(k) for k in ("controller", "headway_s") if k in kw}
     v2v = {
         k: kw.pop(k)
-        for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len", "blackouts")
+        for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len", "blackouts", "sign")
         if k in kw
     }
     cfg = SimConfig(**kw)

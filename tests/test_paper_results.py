@@ -38,7 +38,11 @@ def test_eight_vehicle_cacc_is_string_stable_without_collision(scenario: str) ->
 
 @pytest.mark.parametrize("profile", ["epa_udds.csv", "openacc_zalazone_handling16_leader.csv"])
 def test_eight_vehicle_cacc_on_recorded_leaders(profile: str, data_dir: Path) -> None:
-    s = run_summary(vehicles=8, leader_profile=str(data_dir / profile), headway_s=0.6)
+    # Unsigned BSMs (in-process only): the control law's test, 23 minutes of driving; the
+    # signatures' checks are the V2V tests' (and they cost a fifth of this run).
+    s = run_summary(
+        vehicles=8, leader_profile=str(data_dir / profile), headway_s=0.6, sign=False
+    )
     assert not s["collision"]
     assert s["string_stable"], s["amplification_l2_accel"]
 
