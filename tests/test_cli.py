@@ -88,36 +88,28 @@ def test_braking_summary_says_when_the_leader_brakes(tmp_path: Path) -> None:
 
 
 def test_run_folder_and_overlay(tmp_path: Path) -> None:
-    for c in ("acc", "cacc"):
+    for c, backend in (("acc", "inproc"), ("cacc", "process")):
         p = run(
-            "platoon-sim",
-            "--vehicles",
-            "3",
-            "--controller",
-            c,
-            "--duration",
-            "30",
-            "--out",
-            str(tmp_path / c),
-        )
+            "platoon-sim", "--vehicles", "3", "--controller", c, "--duration", "30",
+            "--backend", backend, "--out", str(tmp_path / c),
+        )  # fmt: skip
         assert p.returncode == 0, p.stderr
         assert "collision: False" in p.stdout
         names = {f.name for f in (tmp_path / c).iterdir()}
-        assert names == {
-            "summary.json",
-            "config.toml",
-            "timeseries.csv.gz",
-            "platoon.png",
-            "agents",
-        }
-        agents = {f.name for f in (tmp_path / c / "agents").iterdir()}
-        assert {"agent-1.toml", "agent-1.log", "agent-1.json", "certs"} <= agents
+        run_files = {"summary.json", "config.toml", "timeseries.csv.gz", "platoon.png"}
+        assert names == (run_files | {"agents"} if backend == "process" else run_files)
+    agents = {f.name for f in (tmp_path / "cacc" / "agents").iterdir()}
+    assert {"agent-1.toml", "agent-1.log", "agent-1.json", "certs"} <= agents
     import tomllib
 
     cfg = tomllib.loads((tmp_path / "cacc" / "config.toml").read_text())
     assert cfg["vehicles"] == 3 and cfg["control"]["upper"]["controller"] == "cacc"
-    # The resolved config runs again as --config and gives the same result.
-    p = run("platoon-sim", "--config", str(tmp_path / "cacc" / "config.toml"), "--json")
+    # The resolved config runs again as --config and gives the same result (in-process: the
+    # lockstep traces of the two backends are the same).
+    p = run(
+        "platoon-sim", "--config", str(tmp_path / "cacc" / "config.toml"), "--backend", "inproc",
+        "--json",
+    )  # fmt: skip
     first = json.loads((tmp_path / "cacc" / "summary.json").read_text())
     again = json.loads(p.stdout)
     assert again["followers"] == first["followers"]

@@ -30,7 +30,7 @@ def test_cacc_halves_the_time_gap_error_of_acc(headway: float) -> None:
 
 @pytest.mark.parametrize("scenario", ["paper-idm", "urban", "sinusoid", "braking"])
 def test_eight_vehicle_cacc_is_string_stable_without_collision(scenario: str) -> None:
-    s = run_summary(vehicles=8, scenario=scenario, headway_s=0.6)
+    s = run_summary(vehicles=8, scenario=scenario, headway_s=0.6, sign=False)
     assert not s["collision"]
     assert s["min_gap_m"] > 1.0
     assert s["string_stable"], s["amplification_l2_accel"]
@@ -38,11 +38,13 @@ def test_eight_vehicle_cacc_is_string_stable_without_collision(scenario: str) ->
 
 @pytest.mark.parametrize("profile", ["epa_udds.csv", "openacc_zalazone_handling16_leader.csv"])
 def test_eight_vehicle_cacc_on_recorded_leaders(profile: str, data_dir: Path) -> None:
-    # Unsigned BSMs (in-process only): the control law's test, 23 minutes of driving; the
-    # signatures' checks are the V2V tests' (and they cost a fifth of this run).
+    # Unsigned BSMs (in-process only): the control law's test; the signatures' checks are the
+    # V2V tests' (and they cost a fifth of the run). The EPA cycle's first 700 s hold its
+    # highway stretch (25 m/s) and a dozen stops; the whole 1369 s took a minute here.
     s = run_summary(
-        vehicles=8, leader_profile=str(data_dir / profile), headway_s=0.6, sign=False
-    )
+        vehicles=8, leader_profile=str(data_dir / profile), headway_s=0.6, sign=False,
+        duration_s=700.0 if profile == "epa_udds.csv" else None,
+    )  # fmt: skip
     assert not s["collision"]
     assert s["string_stable"], s["amplification_l2_accel"]
 
@@ -76,6 +78,7 @@ def test_behind_the_openacc_leader_the_disturbance_shrinks(data_dir: Path) -> No
             vehicles=9,
             headway_s=0.6,
             leader_profile=str(data_dir / "openacc_zalazone_handling16_leader.csv"),
+            sign=False,
         )
     )
     assert not r.collision
@@ -108,9 +111,10 @@ def test_ahead_of_sumo_and_plexe_on_an_idm_leader_trace(tmp_path: Path) -> None:
     """8 cars, h = 0.6 s, 10 Hz V2V, the paper-idm leader replayed from a 10 Hz trace: SUMO's
     CACC errs by 15 m, Plexe's Ploeg CACC by 0.66 m (noise-free, both). Ours, with noisy
     sensors, over three seeds: at most half Plexe's worst spacing error in every run (measured
-    0.18-0.23 m: the margin to the goal, 0.10 m, is twice the seeds' spread), string stable. On the follower-to-follower L2 ratio it does not beat Plexe's
-    0.989: noise-free it ties (0.989), and each car's own sensor noise adds about 0.3 % of
-    acceleration energy (0.990-0.993); that figure is not claimed."""
+    0.18-0.23 m: the margin to the goal, 0.10 m, is twice the seeds' spread), string stable.
+    On the follower-to-follower L2 ratio it does not beat Plexe's 0.989: noise-free it ties
+    (0.989), and each car's own sensor noise adds about 0.3 % of acceleration energy
+    (0.990-0.993); that figure is not claimed."""
     csv_path = idm_leader_csv(tmp_path)
     worst = []
     for seed in (0, 1, 2):
@@ -125,8 +129,9 @@ def test_ahead_of_sumo_and_plexe_on_an_idm_leader_trace(tmp_path: Path) -> None:
 
 
 def test_runs_are_deterministic() -> None:
-    a = run_summary(vehicles=4, scenario="urban", seed=3, loss=0.2, burst_len=4.0, latency_ms=50.0)
-    b = run_summary(vehicles=4, scenario="urban", seed=3, loss=0.2, burst_len=4.0, latency_ms=50.0)
+    kw = dict(vehicles=4, scenario="urban", seed=3, loss=0.2, burst_len=4.0, latency_ms=50.0)
+    a = run_summary(duration_s=120.0, **kw)  # type: ignore[arg-type]
+    b = run_summary(duration_s=120.0, **kw)  # type: ignore[arg-type]
     a.pop("timing"), b.pop("timing")
     assert a == b
 

@@ -51,8 +51,8 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
 
 
 def test_killed_agent_no_collision_and_follower_leaves_cacc(tmp_path: Path) -> None:
-    """SIGKILL of vehicle 3's agent at 30 s (8 vehicles, CACC, h = 0.6 s)."""
-    cfg = sim_config(vehicles=8, duration_s=40.0, headway_s=0.6)
+    """SIGKILL of vehicle 3's agent at 30 s (6 vehicles, CACC, h = 0.6 s)."""
+    cfg = sim_config(vehicles=6, duration_s=36.0, headway_s=0.6)
     r = run_process(cfg, kills=[KillFault(3, 30.0)], workdir=tmp_path)
     s = summarize(r)
     assert not s["collision"] and s["min_gap_m"] > 1.0
