@@ -28,6 +28,7 @@ from typing import Any
 import can
 import msgspec
 import zenoh
+from cryptography import x509
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
@@ -48,7 +49,7 @@ from platoon.cmdline import Parser, finite, guarded
 from platoon.config import load_toml
 from platoon.errors import ConfigError, InputError
 from platoon.v2v.link import V2VLink
-from platoon.v2v.pki import load_ca, load_identity, load_vehicle_certs
+from platoon.v2v.pki import Identity, load_ca, load_identity, load_vehicle_certs
 from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session, tls_files
 
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
@@ -87,14 +88,32 @@ def decode_into(codec: Codec, msg: can.Message, s: Sensors) -> int | None:
     return None
 
 
+@dataclass(frozen=True)
+class Keys:
+    """A car's keys (``--certs``): its own identity, the platoon CA, the platoon's vehicles."""
+
+    identity: Identity
+    ca: x509.Certificate
+    trusted: list[x509.Certificate]
+
+    @classmethod
+    def load(cls, certs: Path, vehicle_id: int) -> Keys:
+        return cls(
+            load_identity(certs, f"veh-{vehicle_id}"),
+            load_ca(certs),
+            list(load_vehicle_certs(certs).values()),
+        )
+
+
 class Agent:
     def __init__(
         self,
         run: AgentRunConfig,
-        certs: Path,
+        keys: Keys,
         bus: can.BusABC,
         session: zenoh.Session,
         lockstep: bool,
+        stop: threading.Event,
     ) -> None:
         cfg = run.agent
         self.cfg = cfg
@@ -102,10 +121,7 @@ class Agent:
         self.bus = bus
         self.lockstep = lockstep
         self.codec = Codec()
-        ident = load_identity(certs, f"veh-{cfg.vehicle_id}")
-        ca = load_ca(certs)
-        trusted = list(load_vehicle_certs(certs).values())
-        self.core = build_agent_core(cfg, run.v2v, ident, ca, trusted, run.seed)
+        self.core = build_agent_core(cfg, run.v2v, keys.identity, keys.ca, keys.trusted, run.seed)
         table = self.core.table
         self.clock_s = 0.0
         self.link = V2VLink(
@@ -122,7 +138,7 @@ class Agent:
         self.sensors = Sensors()
         self.count = 0
         self.hb = 0
-        self.stop = threading.Event()
+        self.stop = stop  # set by SIGTERM or SIGINT, or by the simulator's end of run
         self.bsm_waits_timed_out = 0
         self.cycles = 0
         self.jitter_ms: list[float] = []
@@ -377,8 +393,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run_agent(args: argparse.Namespace) -> int:
-    ca = load_ca(args.certs)  # the keys first: a car without them has nothing to join with
-    load_identity(args.certs, f"veh-{args.id}")
+    keys = Keys.load(args.certs, args.id)  # first: a car without them has nothing to join with
     run = None if args.config is None else load_run_config(args.config, args.id)
     if run is not None and args.platoon is not None and args.platoon != run.agent.platoon:
         run = msgspec.structs.replace(
@@ -400,7 +415,7 @@ def run_agent(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         if run is None:
-            run = fetch_run_config(session, platoon, args.id, ca, args.join_timeout, stop)
+            run = fetch_run_config(session, platoon, args.id, keys.ca, args.join_timeout, stop)
     except BaseException:
         session.close()  # type: ignore[no-untyped-call]
         raise
@@ -427,8 +442,7 @@ def run_agent(args: argparse.Namespace) -> int:
     agent: Agent | None = None
     code = 0
     try:
-        agent = Agent(run, args.certs, bus, session, lockstep)
-        agent.stop = stop
+        agent = Agent(run, keys, bus, session, lockstep, stop)
         if lockstep:
             agent.run_lockstep()
         else:
