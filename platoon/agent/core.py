@@ -155,7 +155,7 @@ class AgentCore:
             gap, rr = self._perceive()
             heard = self.table.fresh(pred, t, cfg.stale_after_s) if predecessor_present else None
             a_pred = None
-            if heard is None or heard.bsm is None or gap is None:
+            if heard is None or gap is None:
                 self.matched = False
             else:
                 if heard.t_gen_s != self._checked_gen_s:
@@ -164,7 +164,7 @@ class AgentCore:
                     if self.matched and self._cooperative:
                         gap, rr = self._fuse(heard.bsm, t)
                 if self.matched and self._cooperative:
-                    a_pred = heard.accel_mps2
+                    a_pred = heard.bsm.accel_mps2
             thr, brk = self.ctl.step(ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2)
             up = self.ctl.upper
             mode = "hold" if up.holding else up.mode
@@ -202,13 +202,18 @@ class AgentCore:
             return None, 0.0
         return tracker.extrapolated()
 
-    def _agrees(self, bsm: Bsm, t_s: float, x_m: float, gap_m: float, rr_mps: float) -> bool:
-        """Whether the BSM comes from the radar target: the gap its position gives now (moved on
-        by its speed and acceleration since it was made) and its speed against the own,
-        compared with the radar's range and range rate."""
+    @staticmethod
+    def _sender_now(bsm: Bsm, t_s: float) -> tuple[float, float, float]:
+        """(age, speed, position) of the BSM's sender at t_s: moved on by its speed and
+        acceleration since the BSM was made (a car stops, it never reverses)."""
         age = t_s - bsm.generation_time_us * 1e-6
-        v_now = max(0.0, bsm.speed_mps + bsm.accel_mps2 * age)  # a car stops, never reverses
-        x_now = bsm.x_m + 0.5 * (bsm.speed_mps + v_now) * age
+        v_now = max(0.0, bsm.speed_mps + bsm.accel_mps2 * age)
+        return age, v_now, bsm.x_m + 0.5 * (bsm.speed_mps + v_now) * age
+
+    def _agrees(self, bsm: Bsm, t_s: float, x_m: float, gap_m: float, rr_mps: float) -> bool:
+        """Whether the BSM comes from the radar target: the gap its sender's position gives now
+        and its speed against the own, compared with the radar's range and range rate."""
+        _, v_now, x_now = self._sender_now(bsm, t_s)
         gap_v2v = spacing.gap_m(x_now, x_m, bsm.length_m)
         cfg = self.cfg
         return (
@@ -218,8 +223,8 @@ class AgentCore:
 
     def _fuse(self, bsm: Bsm, t_s: float) -> tuple[float, float]:
         """Fold the BSM's relative speed into the tracker; (gap, range rate) after it."""
-        age = t_s - bsm.generation_time_us * 1e-6
-        rr = max(0.0, bsm.speed_mps + bsm.accel_mps2 * age) - self.ego.v_mps
+        age, v_now, _ = self._sender_now(bsm, t_s)
+        rr = v_now - self.ego.v_mps
         cfg = self.cfg
         sigma = math.hypot(cfg.v2v_speed_sigma_mps, cfg.v2v_speed_sigma_per_s * age)
         self.tracker.update_range_rate(rr, sigma)

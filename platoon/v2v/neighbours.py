@@ -37,7 +37,6 @@ class Heard:
     """The newest verified BSM from one sender, with its generation time (s)."""
 
     t_gen_s: float
-    accel_mps2: float
     bsm: Bsm
 
 
@@ -172,7 +171,7 @@ class NeighbourTable:
                 t_gen = bsm.generation_time_us * 1e-6
                 old = self.newest.get(sender_id)
                 if old is None or t_gen > old.t_gen_s:
-                    self.newest[sender_id] = Heard(t_gen, bsm.accel_mps2, bsm)
+                    self.newest[sender_id] = Heard(t_gen, bsm)
 
     def fresh(self, sender_id: int, now_s: float, stale_after_s: float) -> Heard | None:
         """The newest verified BSM from ``sender_id`` if it is at most ``stale_after_s`` old."""
