@@ -229,7 +229,7 @@ class UpperController:
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
         ff = self._feedforward(a_pred_mps2 if gap_m is not None else None)
         self.ff_mps2 = ff
-        target_stopped = False
+        leave_it = False  # behind a car that stands, with no more than a metre or two of room
         if gap_m is None:
             raw = cruise
         else:
@@ -249,15 +249,16 @@ class UpperController:
             if raw > approach:
                 raw = approach
             # It stands: no speed on the radar, and (CACC) no launch in its BSM either.
-            target_stopped = v_mps + range_rate_mps < p.target_stopped_mps and not (
+            target_stopped = v_t < p.target_stopped_mps and not (
                 self.mode == CACC and a_pred_mps2 is not None and a_pred_mps2 > p.start_accel_mps2
             )
+            leave_it = target_stopped and room <= p.creep_excess_m
             if target_stopped and v_mps < 2.0 * p.creep_speed_mps:
-                if gap_m - self._s0 > p.creep_excess_m:  # a queue's worth of room: creep up
+                if leave_it:  # come to rest where it is
+                    creep = -v_mps / p.creep_stop_s
+                else:  # a queue's worth of room: creep up
                     creep = p.creep_gain_per_s * (p.creep_speed_mps - v_mps)
                     creep = p.creep_accel_mps2 if creep > p.creep_accel_mps2 else creep
-                else:  # leave the metre or two: come to rest where it is
-                    creep = -v_mps / p.creep_stop_s
                 if raw > creep:
                     raw = creep
         # Saturation: comfort envelope up, tyre limit down.
@@ -268,10 +269,7 @@ class UpperController:
             raw = -p.decel_max_mps2
         # Standstill hold and clean start.
         if self.holding:
-            may_start = gap_m is None or (
-                gap_m >= self._s0
-                and (not target_stopped or gap_m > self._s0 + p.creep_excess_m)
-            )
+            may_start = gap_m is None or (gap_m >= self._s0 and not leave_it)
             if raw > p.start_accel_mps2 and may_start:
                 self.holding = False
                 self.a_des_mps2 = 0.0

@@ -72,8 +72,8 @@ class _Model:
     def propagate(self, n: int, dt: float) -> None:
         """P <- F^n P F^n' + sum of the n steps' noise (the state moves every step; the
         covariance only when it is needed)."""
+        t, c, q = dt, 0.5 * dt * dt, self.q
         for _ in range(n):  # n is the steps since a scan: a handful
-            t, c = dt, 0.5 * dt * dt
             # A = F P
             a00 = self.p00 + t * self.p01 + c * self.p02
             a01 = self.p01 + t * self.p11 + c * self.p12
@@ -81,7 +81,6 @@ class _Model:
             a11 = self.p11 + t * self.p12
             a12 = self.p12 + t * self.p22
             a22 = self.p22
-            q = self.q
             # P = A F' + Q
             self.p00 = a00 + t * a01 + c * a02 + q[0]
             self.p01 = a01 + t * a02 + q[1]
@@ -197,27 +196,6 @@ class TargetTracker:
         self.restarts = 0  # how often the track started afresh (a new object, or after none)
         self.valid = False
 
-    def _mixed(self, i: int) -> float:
-        a, b = self._m
-        mu = self._mu0
-        if i == 0:
-            return mu * a.r + (1.0 - mu) * b.r
-        if i == 1:
-            return mu * a.rd + (1.0 - mu) * b.rd
-        return mu * a.at + (1.0 - mu) * b.at
-
-    @property
-    def gap_m(self) -> float:
-        return self._mixed(0)
-
-    @property
-    def range_rate_mps(self) -> float:
-        return self._mixed(1)
-
-    @property
-    def target_accel_mps2(self) -> float:
-        return self._mixed(2)
-
     @property
     def manoeuvre_probability(self) -> float:
         return 1.0 - self._mu0
@@ -225,14 +203,18 @@ class TargetTracker:
     def reset(self) -> None:
         self.valid = False
 
-    def _start(self, range_m: float, range_rate_mps: float, a_own_mps2: float) -> None:
+    def _start(
+        self, range_m: float, range_rate_mps: float, a_own_mps2: float, new: bool = True
+    ) -> None:
+        """The track from this scan alone; ``new``: of another object (counted in restarts)."""
         var = (self._r0, self._r1, 1.0)
         for m in self._m:
             m.start(range_m, range_rate_mps, a_own_mps2, var)
         self._mu0 = 0.5
         self._n = 0
         self._since_scan_s = 0.0
-        self.restarts += 1
+        if new:
+            self.restarts += 1
         self.valid = True
 
     def predict(self, a_own_mps2: float, dt_s: float) -> None:
@@ -260,17 +242,14 @@ class TargetTracker:
         if not self.valid:
             self._start(range_m, range_rate_mps, a_own_mps2)
             return
-        if self._raw:  # the scan as it is; a jump beyond the gate is another object
-            same = abs(range_m - self.extrapolated()[0]) <= self.GATE_M
-            n = self.restarts
-            self._start(range_m, range_rate_mps, a_own_mps2)
-            self.restarts = n if same else n + 1
-            return
         self._propagate()
         cruise, manoeuvre = self._m
-        gate = max(self.GATE_M, 5.0 * math.sqrt(cruise.p00 + self._r0))
-        if not abs(range_m - self.gap_m) <= gate:  # (NaN too: start again from the scan)
-            self._start(range_m, range_rate_mps, a_own_mps2)
+        gate = (
+            self.GATE_M if self._raw else max(self.GATE_M, 5.0 * math.sqrt(cruise.p00 + self._r0))
+        )
+        same = abs(range_m - self.extrapolated()[0]) <= gate  # (False for NaN too)
+        if self._raw or not same:  # raw: the scan as it is; beyond the gate: another object
+            self._start(range_m, range_rate_mps, a_own_mps2, new=not same)
             return
         ll0 = cruise.update(range_m, range_rate_mps, self._r0, self._r1)
         ll1 = manoeuvre.update(range_m, range_rate_mps, self._r0, self._r1)
@@ -321,7 +300,8 @@ class TargetTracker:
     def extrapolated(self) -> tuple[float, float]:
         """(gap, range rate) now: the filter's state, or the newest scan moved on by its range
         rate (``raw``)."""
+        a, b = self._m
         if self._raw:
-            m = self._m[0]
-            return m.r + m.rd * self._since_scan_s, m.rd
-        return self._mixed(0), self._mixed(1)
+            return a.r + a.rd * self._since_scan_s, a.rd
+        mu = self._mu0
+        return mu * a.r + (1.0 - mu) * b.r, mu * a.rd + (1.0 - mu) * b.rd
