@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 from platoon.agent.core import AgentCore, build_agent_core
 from platoon.agent.perception import RadarTrack
@@ -33,12 +34,12 @@ from platoon.v2v.pki import Pki, make_platoon_pki
 PROGRESS_PERIOD_S = 0.5
 
 
-def _exact(x: float) -> float:
+T = TypeVar("T")
+
+
+def _exact(x: T) -> T:
+    """What an ideal sensor reads: the value itself."""
     return x
-
-
-def _exact_track(track: RadarTrack | None) -> RadarTrack | None:
-    return track
 
 
 def run_inproc(
@@ -75,7 +76,7 @@ def run_inproc(
     radar_period = world.radar_period
     if ideal:
         speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
-        radar_q = _exact_track
+        radar_q = _exact
         radar_period = 1
     meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
     kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}

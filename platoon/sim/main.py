@@ -20,7 +20,7 @@ import msgspec
 from platoon.cmdline import Parser, finite, guarded
 from platoon.config import replace
 from platoon.errors import ConfigError, InputError
-from platoon.sim.config import SimConfig, faults, load_config, parse_fault
+from platoon.sim.config import SimConfig, load_config, parse_fault
 from platoon.v2v.zenoh_io import add_zenoh_arguments
 
 
@@ -233,7 +233,6 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
             result = run_process(
                 config,
                 options_from_args(args),
-                kills=list(faults(config).kills),
                 realtime=args.realtime,
                 external_agents=args.external_agents,
                 workdir=None if out is None else out / "agents",

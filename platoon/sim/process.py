@@ -58,7 +58,7 @@ from platoon.sim.can_transport import (
     can_key,
     world_key,
 )
-from platoon.sim.config import KillFault, SimConfig, radio
+from platoon.sim.config import SimConfig, faults, radio
 from platoon.sim.scenarios import make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
@@ -265,7 +265,6 @@ class ProcessRun:
         self,
         config: SimConfig,
         zenoh_opts: ZenohOptions | None = None,
-        kills: list[KillFault] | None = None,
         realtime: bool = False,
         external_agents: bool = False,
         workdir: Path | None = None,
@@ -287,7 +286,8 @@ class ProcessRun:
         self.scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
         self.world = World(config, self.scenario)
         self.n = n = self.world.n
-        self.kill_at = {round(k.t_s / dt): k.vehicle for k in (kills or [])}
+        # The configuration's kill-agent faults, read as the in-process backend reads them.
+        self.kill_at = {round(k.t_s / dt): k.vehicle for k in faults(config).kills}
         self.work = Path(workdir or tempfile.mkdtemp(prefix="platoon-run-"))
         self.work.mkdir(parents=True, exist_ok=True)
         if certs is None:
@@ -587,7 +587,6 @@ class ProcessRun:
 def run_process(
     config: SimConfig,
     zenoh_opts: ZenohOptions | None = None,
-    kills: list[KillFault] | None = None,
     realtime: bool = False,
     external_agents: bool = False,
     workdir: Path | None = None,
@@ -595,7 +594,7 @@ def run_process(
     progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
     run = ProcessRun(
-        config, zenoh_opts, kills, realtime, external_agents, workdir, certs, progress
+        config, zenoh_opts, realtime, external_agents, workdir, certs, progress
     )
     try:
         run.start()

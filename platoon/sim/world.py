@@ -110,7 +110,6 @@ class World:
             self.meas_v[i] = cs.speed_mps(k, self.v[i])
             self.meas_a[i] = cs.accel_mps2(k, self.a[i])
             self.meas_x[i] = cs.position_m(k, self.x[i])
-        for i in range(n):
             j = base + i
             self._X[j] = self.x[i]
             self._V[j] = self.v[i]

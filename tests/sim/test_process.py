@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import zenoh
 
-from platoon.sim.config import KillFault
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 from platoon.sim.process import agent_argv, run_process
@@ -52,8 +51,8 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
 
 def test_killed_agent_no_collision_and_follower_leaves_cacc(tmp_path: Path) -> None:
     """SIGKILL of vehicle 3's agent at 30 s (6 vehicles, CACC, h = 0.6 s)."""
-    cfg = sim_config(vehicles=6, duration_s=36.0, headway_s=0.6)
-    r = run_process(cfg, kills=[KillFault(3, 30.0)], workdir=tmp_path)
+    cfg = sim_config(vehicles=6, duration_s=36.0, headway_s=0.6, faults=["kill-agent:3@30"])
+    r = run_process(cfg, workdir=tmp_path)
     s = summarize(r)
     assert not s["collision"] and s["min_gap_m"] > 1.0
     events = s["events"]
