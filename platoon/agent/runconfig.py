@@ -21,6 +21,7 @@ from __future__ import annotations
 import datetime as dt
 import secrets
 import struct
+import threading
 import time
 
 import msgspec
@@ -33,7 +34,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from platoon.agent.protocol import AgentRunConfig, config_key
 from platoon.config import decode_toml, to_toml
 from platoon.errors import ConfigError, PlatoonError
-from platoon.v2v.pki import SIMULATOR_CN, Identity, platoon_of
+from platoon.v2v.pki import SIMULATOR_CN, Identity, common_name_of, platoon_of
 
 DOMAIN = b"platoon-run-config/1"
 NONCE_BYTES = 16
@@ -93,8 +94,7 @@ def verify_run_config(
         raise ConfigError(
             "run configuration: signed by a certificate the platoon CA did not issue"
         ) from None
-    cns = cert.subject.get_attributes_for_oid(x509.oid.NameOID.COMMON_NAME)
-    cn = str(cns[0].value) if cns else ""
+    cn = common_name_of(cert)
     if cn != SIMULATOR_CN or platoon_of(cert) != platoon:
         raise ConfigError(
             f"run configuration: signed by {cn or 'an unnamed certificate'!r} of platoon "
@@ -134,7 +134,7 @@ def fetch_run_config(
     vehicle_id: int,
     ca: x509.Certificate,
     timeout_s: float = 30.0,
-    stop: object = None,
+    stop: threading.Event | None = None,
 ) -> AgentRunConfig:
     """Ask the world for this vehicle's configuration until one verifies or ``timeout_s``
     passes. If only answers that do not verify come (for ``REFUSED_WAIT_S``), they are refused:
@@ -143,7 +143,7 @@ def fetch_run_config(
     refused: ConfigError | None = None
     refused_at = 0.0
     while time.monotonic() < deadline:
-        if stop is not None and getattr(stop, "is_set", lambda: False)():
+        if stop is not None and stop.is_set():
             raise KeyboardInterrupt  # SIGTERM or Ctrl-C while waiting: "interrupted", 130
         nonce = secrets.token_bytes(NONCE_BYTES)
         replies = session.get(

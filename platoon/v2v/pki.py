@@ -186,9 +186,14 @@ def load_vehicle_certs(folder: Path) -> dict[int, x509.Certificate]:
     return certs
 
 
-def vehicle_id_of(cert: x509.Certificate) -> int | None:
+def common_name_of(cert: x509.Certificate) -> str:
+    """The certificate's CN ("veh-3", "sim", "router"), or "" without one."""
     cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
-    m = _CN.match(str(cns[0].value)) if cns else None
+    return str(cns[0].value) if cns else ""
+
+
+def vehicle_id_of(cert: x509.Certificate) -> int | None:
+    m = _CN.match(common_name_of(cert))
     return int(m.group(1)) if m else None
 
 
