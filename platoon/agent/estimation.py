@@ -105,8 +105,6 @@ class EgoMotion:
         acceleration is used; the wheel speed's: no update), never taken into the state."""
         if not math.isfinite(a_meas_mps2):
             a_meas_mps2 = self.a_mps2 + self.bias_mps2
-        if not math.isfinite(v_meas_mps):
-            v_meas_mps = math.nan
         if self._raw:
             if math.isfinite(v_meas_mps):
                 self.v_mps = v_meas_mps
@@ -118,27 +116,20 @@ class EgoMotion:
         p00 = self._p00 - 2.0 * dt * self._p01 + dt * dt * self._p11 + self._q0
         p01 = self._p01 - dt * self._p11
         p11 = self._p11 + self._q1
-        if not math.isfinite(v_meas_mps):  # no wheel speed this cycle: prediction only
-            self.v_mps = v if v > 0.0 else 0.0
-            self._p00, self._p01, self._p11 = p00, p01, p11
-            a = a_meas_mps2 - self.bias_mps2
-            self.a_mps2 = a
-            self.a_smooth_mps2 += self._lp * (a - self.a_smooth_mps2)
-            return
-        # Update with the wheel speed.
-        if v_meas_mps < self._coarse_below:
-            r = self._coarse_var
-        else:
-            r = self._r_rel * v_meas_mps * v_meas_mps
-            r = r if r > self._r_min else self._r_min
-        s = p00 + r
-        k0, k1 = p00 / s, p01 / s
-        innov = v_meas_mps - v
-        v += k0 * innov
-        self.bias_mps2 += k1 * innov
-        self._p00 = (1.0 - k0) * p00
-        self._p01 = (1.0 - k0) * p01
-        self._p11 = p11 - k1 * p01
+        if math.isfinite(v_meas_mps):  # update with the wheel speed (none this cycle: no update)
+            if v_meas_mps < self._coarse_below:
+                r = self._coarse_var
+            else:
+                r = self._r_rel * v_meas_mps * v_meas_mps
+                r = r if r > self._r_min else self._r_min
+            s = p00 + r
+            k0, k1 = p00 / s, p01 / s
+            innov = v_meas_mps - v
+            v += k0 * innov
+            self.bias_mps2 += k1 * innov
+            p11 -= k1 * p01
+            p00, p01 = (1.0 - k0) * p00, (1.0 - k0) * p01
+        self._p00, self._p01, self._p11 = p00, p01, p11
         self.v_mps = v if v > 0.0 else 0.0
         a = a_meas_mps2 - self.bias_mps2
         self.a_mps2 = a
