@@ -9,10 +9,13 @@ the bottom of the layers so that all of them can use it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from typing import NoReturn
 
 from platoon.errors import PlatoonError
@@ -54,3 +57,42 @@ def finite(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
     return value
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM wait until the block is done (a run folder being written is
+    finished, never left half-written); the list says which arrived meanwhile. Outside the
+    main thread (a run in a thread of a test or a service), where Python delivers no signal,
+    it changes nothing."""
+    got: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in handlers:
+        signal.signal(sig, lambda signum, _frame: got.append(signum))
+    try:
+        yield got
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
+class StopOnce:
+    """A SIGINT/SIGTERM handler for a long run: the first signal stops it (KeyboardInterrupt,
+    as Ctrl-C); later ones are counted, not raised, so that stopping the agents and writing
+    what ran are never cut short by a second Ctrl-C or a scheduler's repeated SIGTERM."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.count += 1
+        if self.count == 1:
+            raise KeyboardInterrupt
+
+    def install(self) -> StopOnce:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self)
+        return self

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -178,6 +179,20 @@ def test_bad_config_file_exits_2(tmp_path: Path) -> None:
     assert p.returncode == 2 and "wheels" in p.stderr
 
 
+@pytest.mark.parametrize("where", ["under-a-file", "proc"])
+def test_out_that_cannot_be_written_exits_2_before_the_run(tmp_path: Path, where: str) -> None:
+    """Checked before the run: a 3000 s run (a minute here) would otherwise end in a lost run."""
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "file" / "run" if where == "under-a-file" else Path("/proc/platoon-run")
+    p = subprocess.run(
+        [str(BIN / "platoon-sim"), "--backend", "inproc", "--duration", "3000", "--out", str(out)],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert lines == [f"error: --out {out}: cannot write there ({lines[0].split('(')[-1]}"]
+
+
 def test_compare_rejects_a_folder_without_a_run(tmp_path: Path) -> None:
     p = run("platoon-compare", str(tmp_path), "-o", str(tmp_path / "x.png"))
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
@@ -232,40 +247,64 @@ def _reap(p: subprocess.Popen[str], out: Path) -> None:
 
 
 def _start_long_run(out: Path) -> subprocess.Popen[str]:
-    import time
+    """A 3000 s process-backend run of 3 vehicles, returned once it is running: the test
+    listens on the world's network for the followers' BSMs, which only a running loop sends
+    (a loaded machine may take many seconds to start the agents)."""
+    import threading
 
+    import zenoh
+
+    from platoon.v2v.link import bsm_key
+    from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     p = subprocess.Popen(
-        [str(BIN / "platoon-sim"), "--vehicles", "3", "--duration", "3000", "--out", str(out)],
+        [str(BIN / "platoon-sim"), "--vehicles", "3", "--duration", "3000", "--out", str(out),
+         "--zenoh-listen", endpoint],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:  # wait until the agents have run for a while
-        reports = out / "agents" / "agent-2.log"
-        if reports.exists() and time.monotonic() > deadline - 52:
-            break
-        time.sleep(0.2)
-    if len(_agents_of(out)) != 3:
+    )  # fmt: skip
+    heard = threading.Event()
+    try:
+        with open_session(ZenohOptions(connect=[endpoint])) as s:
+            s.declare_subscriber(
+                bsm_key("p1", 2), lambda _: heard.set(), allowed_origin=zenoh.Locality.REMOTE
+            )
+            heard.wait(90)
+    except BaseException:
+        _reap(p, out)
+        raise
+    if not heard.is_set() or len(_agents_of(out)) != 3:
         _reap(p, out)
         raise AssertionError(f"the run's three agents are not running: {_agents_of(out)}")
     return p
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGTERM-storm"])
 def test_ctrl_c_or_sigterm_keeps_the_run(tmp_path: Path, sig: str) -> None:
     """SIGINT or SIGTERM in the middle of a process-backend run: exit status 130, the run
-    folder holds the summary and time series up to the stop, and no agent is left running."""
+    folder holds the summary and time series up to the stop, and no agent is left running.
+    ``storm``: SIGTERM every 20 ms from then on, while the agents are stopped and the run folder
+    is written: it is finished all the same, without a traceback."""
     import signal
+    import time
 
     out = tmp_path / "run"
     p = _start_long_run(out)
     try:
-        p.send_signal(getattr(signal, sig))
+        p.send_signal(getattr(signal, sig.split("-")[0]))
+        if sig.endswith("storm"):
+            while p.poll() is None:
+                time.sleep(0.02)
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGTERM)
         _, stderr = p.communicate(timeout=60)
     finally:
         _reap(p, out)
     assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr and stderr.strip().splitlines()[-1].startswith("interrupted")
+    assert (out / "platoon.png").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert any(e["kind"] == "interrupted" for e in summary["events"])
     assert 0.0 < summary["sim_s"] < 3000.0

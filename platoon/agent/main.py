@@ -10,6 +10,17 @@ Clocks: ``--lockstep`` follows the simulator's clock frame (one cycle per tick, 
 otherwise a fixed-rate loop with absolute deadlines on the monotonic clock, jitter and overruns
 measured. On SIGTERM, SIGINT or an error it leaves a safe state (throttle released, controlled
 braking, then the hold at standstill) before the bus closes, and writes its report.
+
+Ways out (the exit status; every one but the end of a run says why, in one line on stderr):
+
+    0    the end of the run (the simulator's stop frame)
+    1    a bug: the traceback follows
+    2    bad input: its keys, its configuration, the bus (or the world's configuration refused
+         or not handed out within ``--join-timeout``)
+    3    gave up: the predecessor did not appear within ``--predecessor-timeout``, or the run
+         had ended before this agent joined it
+    4    the simulator vanished without its stop frame (killed)
+    128+N  stopped by signal N (SIGINT 130, SIGTERM 143)
 """
 
 from __future__ import annotations
@@ -53,6 +64,8 @@ from platoon.v2v.pki import Identity, load_ca, load_identity, load_vehicle_certs
 from platoon.v2v.zenoh_io import ZenohOptions, add_zenoh_arguments, open_session, tls_files
 
 TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
+EXIT_GAVE_UP = 3
+EXIT_WORLD_GONE = 4
 LOCKSTEP_BSM_WAIT_S = 1.0
 TELEMETRY_ENCODER = msgspec.json.Encoder()
 
@@ -89,6 +102,28 @@ def decode_into(codec: Codec, msg: can.Message, s: Sensors) -> int | None:
 
 
 @dataclass(frozen=True)
+class Leave:
+    """Why a loop ended: the exit status and the line that says why (None at the end of a
+    run, which needs no words)."""
+
+    code: int
+    why: str | None = None
+
+
+END_OF_RUN = Leave(0)
+
+
+class Stop(threading.Event):
+    """Set by SIGTERM or SIGINT (``on_signal`` is their handler); ``signum`` says which."""
+
+    signum: int = signal.SIGTERM
+
+    def on_signal(self, signum: int, _frame: object) -> None:
+        self.signum = signum
+        self.set()
+
+
+@dataclass(frozen=True)
 class Keys:
     """A car's keys (``--certs``): its own identity, the platoon CA, the platoon's vehicles."""
 
@@ -113,7 +148,8 @@ class Agent:
         bus: can.BusABC,
         session: zenoh.Session,
         lockstep: bool,
-        stop: threading.Event,
+        stop: Stop,
+        predecessor_timeout_s: float = 30.0,
     ) -> None:
         cfg = run.agent
         self.cfg = cfg
@@ -138,13 +174,13 @@ class Agent:
         self.sensors = Sensors()
         self.count = 0
         self.hb = 0
-        self.stop = stop  # set by SIGTERM or SIGINT, or by the simulator's end of run
+        self.stop = stop
+        self.predecessor_timeout_s = predecessor_timeout_s
         self.bsm_waits_timed_out = 0
         self.cycles = 0
         self.jitter_ms: list[float] = []
         self.overruns = 0
         self.last_out: Any = None
-        self.said_world_gone = False
 
     # -- frames out ---------------------------------------------------------------------------
     def send_commands(self, throttle: float, brake: float) -> None:
@@ -232,61 +268,82 @@ class Agent:
             self.bsm_waits_timed_out += 1
 
     # -- loops --------------------------------------------------------------------------------
-    def wait_start(self) -> int | None:
+    def _interrupted(self) -> Leave | None:
+        """A signal or a vanished world ends the loop (None while neither happened)."""
+        if self.stop.is_set():
+            name = signal.Signals(self.stop.signum).name
+            at = f" at t = {self.clock_s:.2f} s" if self.cycles else " before the run began"
+            return Leave(128 + self.stop.signum, f"stopped by {name}{at}")
+        if self.world_gone():
+            return Leave(EXIT_WORLD_GONE, "the simulator is gone; stopping")
+        return None
+
+    def wait_start(self) -> int | Leave:
         """Ready once the predecessor is present: say so (a heartbeat with the READY tick) until
-        the first clock frame arrives; returns its tick (None if stopped first)."""
+        the first clock frame arrives; returns its tick, or why it gave up."""
         pred = self.cfg.predecessor
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + self.predecessor_timeout_s
         while pred is not None and pred not in self.link.members():
-            if self.stop.is_set() or time.monotonic() > deadline:
-                return None
+            if (why := self._interrupted()) is not None:
+                return why
+            if time.monotonic() > deadline:
+                return Leave(
+                    EXIT_GAVE_UP,
+                    f"vehicle {self.cfg.vehicle_id}'s predecessor (vehicle {pred}) did not "
+                    f"appear on the platoon's network within {self.predecessor_timeout_s:g} s; "
+                    "giving up",
+                )
             time.sleep(0.005)
         next_ready = 0.0
-        while not self.stop.is_set() and not self.world_gone():
+        while (why := self._interrupted()) is None:
             if time.monotonic() >= next_ready:
                 self.heartbeat(READY_TICK, "leader" if self.core.leader else "cacc", 0.0)
                 next_ready = time.monotonic() + 0.2
             msg = self.bus.recv(timeout=0.05)
             if msg is not None and (tick := decode_into(self.codec, msg, self.sensors)) is not None:
+                if tick == READY_TICK:  # the stop frame before any tick: nothing to join
+                    return Leave(EXIT_GAVE_UP, "the run had ended before this agent joined it")
                 return tick
-        return None
+        return why
 
-    def run_lockstep(self) -> None:
-        tick = self.wait_start()
-        if tick is None or tick == READY_TICK:
-            return
+    def run_lockstep(self) -> Leave:
+        first = self.wait_start()
+        if isinstance(first, Leave):
+            return first
         dt = self.cfg.control.dt_s
-        self.core.start_moving(self.sensors.v_mps, tick * dt)
-        self.cycle(tick, tick * dt)
-        while not self.stop.is_set():
+        self.core.start_moving(self.sensors.v_mps, first * dt)
+        self.cycle(first, first * dt)
+        while True:
             msg = self.bus.recv(timeout=0.05)
-            if msg is None:
-                if self.world_gone():
-                    return
-                continue
+            if msg is None or self.stop.is_set():
+                if (why := self._interrupted()) is not None:
+                    return why
+                if msg is None:
+                    continue
             tick = decode_into(self.codec, msg, self.sensors)
             if tick == READY_TICK:
-                return  # the simulator's end of run
+                return END_OF_RUN
             if tick is not None:
                 self.cycle(tick, tick * dt)
 
-    def run_realtime(self) -> None:
-        if self.wait_start() in (None, READY_TICK):
-            return
+    def run_realtime(self) -> Leave:
+        started = self.wait_start()
+        if isinstance(started, Leave):
+            return started
         dt = self.cfg.control.dt_s
         period_ns = round(dt * 1e9)
         next_ns = time.monotonic_ns()
         k = 0
         self.core.start_moving(self.sensors.v_mps, time.time())
-        while not self.stop.is_set():
+        while True:
             while True:
                 msg = self.bus.recv(timeout=0.0)
                 if msg is None:
                     break
                 if decode_into(self.codec, msg, self.sensors) == READY_TICK:
-                    self.stop.set()  # the simulator's end of run
-            if self.world_gone():
-                return
+                    return END_OF_RUN
+            if (why := self._interrupted()) is not None:
+                return why
             self.cycle(k, time.time())
             k += 1
             next_ns += period_ns
@@ -301,12 +358,7 @@ class Agent:
     def world_gone(self) -> bool:
         """The simulator vanished without its stop frame (killed): nothing will drive this
         car any more, so leave (through the safe exit) instead of waiting for it forever."""
-        if getattr(self.bus, "world_gone", False):
-            if not self.said_world_gone:
-                self.said_world_gone = True
-                sys.stderr.write("platoon-agent: the simulator is gone; stopping\n")
-            return True
-        return False
+        return bool(getattr(self.bus, "world_gone", False))
 
     def safe_exit(self) -> None:
         """Throttle released, controlled braking, for 0.5 s of commands, then the bus closes."""
@@ -373,6 +425,13 @@ def agent_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="how long to wait for the world's configuration (default 60 s)",
     )
+    p.add_argument(
+        "--predecessor-timeout",
+        type=finite,
+        default=30.0,
+        metavar="S",
+        help="how long to wait for the predecessor to appear before giving up (default 30 s)",
+    )
     p.add_argument("--report", type=Path, default=None, help="write a JSON report on exit")
     add_zenoh_arguments(p)
     return p
@@ -410,9 +469,9 @@ def run_agent(args: argparse.Namespace) -> int:
         tls=tls_files(args.certs, f"veh-{args.id}", [*args.zenoh_connect, *args.zenoh_listen]),
     )
     session = open_session(zopts)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = Stop()
+    signal.signal(signal.SIGTERM, stop.on_signal)
+    signal.signal(signal.SIGINT, stop.on_signal)
     try:
         if run is None:
             run = fetch_run_config(session, platoon, args.id, keys.ca, args.join_timeout, stop)
@@ -421,8 +480,10 @@ def run_agent(args: argparse.Namespace) -> int:
         raise
     if stop.is_set():
         session.close()  # type: ignore[no-untyped-call]
-        sys.stderr.write("platoon-agent: stopped before the run began\n")
-        return 130
+        sys.stderr.write(
+            f"platoon-agent: stopped by {signal.Signals(stop.signum).name} before the run began\n"
+        )
+        return 128 + stop.signum
     lockstep = args.lockstep or run.lockstep
     spec = args.can or f"platoon-sim:{run.agent.platoon}/{args.id}"
     try:
@@ -442,11 +503,11 @@ def run_agent(args: argparse.Namespace) -> int:
     agent: Agent | None = None
     code = 0
     try:
-        agent = Agent(run, keys, bus, session, lockstep, stop)
-        if lockstep:
-            agent.run_lockstep()
-        else:
-            agent.run_realtime()
+        agent = Agent(run, keys, bus, session, lockstep, stop, args.predecessor_timeout)
+        leave = agent.run_lockstep() if lockstep else agent.run_realtime()
+        if leave.why is not None:
+            sys.stderr.write(f"platoon-agent: {leave.why}\n")
+        code = leave.code
     except (ConfigError, InputError):
         raise
     except Exception:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,19 @@ def read_timeseries(path: Path) -> dict[str, np.ndarray]:
     out = {name: np.asarray(data[name]).reshape(-1, n) for name in COLUMNS if name != "vehicle"}
     out["t_s"] = out["t_s"][:, 0]
     return out
+
+
+def prepare_run_folder(out: Path) -> None:
+    """Make ``out`` and prove it can be written, before a run that would otherwise be lost at
+    its end: an InputError naming the problem if not."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
 
 
 def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -17,7 +18,7 @@ from typing import Any
 
 import msgspec
 
-from platoon.cmdline import Parser, finite, guarded
+from platoon.cmdline import Parser, StopOnce, finite, guarded, signals_deferred
 from platoon.config import replace
 from platoon.errors import ConfigError, InputError
 from platoon.sim.config import SimConfig, load_config, parse_fault
@@ -219,8 +220,10 @@ class Progress:
 def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
     from platoon.sim.metrics import summarize
 
-    if out is not None and out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    if out is not None:
+        from platoon.sim.artifacts import prepare_run_folder
+
+        prepare_run_folder(out)  # before the run: a folder that cannot be written loses nothing
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
         if config.backend == "inproc":
             from platoon.sim.inproc import run_inproc
@@ -239,25 +242,29 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
                 certs=args.certs,
                 progress=progress.update,
             )
-    summary = summarize(result)
-    if out is not None:
-        from platoon.sim.artifacts import write_run_folder
+    with signals_deferred() as signals:  # the run is over: what it made is kept whole
+        summary = summarize(result)
+        if out is not None:
+            from platoon.sim.artifacts import write_run_folder
 
-        write_run_folder(out, result, summary)
-    print(json.dumps(summary) if as_json else _human_summary(summary))
-    if any(e["kind"] == "interrupted" for e in summary["events"]):
+            write_run_folder(out, result, summary)
+        print(json.dumps(summary) if as_json else _human_summary(summary))
+        sys.stdout.flush()
+    # Everything is kept: from here to the exit a signal could only turn a complete run's
+    # status into a kill.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    if any(e["kind"] == "interrupted" for e in summary["events"]) or signals:
         sys.stderr.write("interrupted: the summary covers the run up to the stop\n")
         return 130
     return 0
 
 
 def sim_main(argv: Sequence[str] | None = None) -> int:
-    import signal
-
     args = sim_parser().parse_args(argv)
     # SIGTERM (systemd, a scheduler, kill) ends a run like Ctrl-C: the agents are stopped and
-    # the run folder is written up to the last whole tick.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # the run folder is written up to the last whole tick; signals after the first wait.
+    StopOnce().install()
     return guarded(lambda: run_sim(build_sim_config(args), args.out, args.json, args))
 
 

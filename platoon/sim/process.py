@@ -20,6 +20,7 @@ reports, Zenoh) and ``result``; ``run_process`` chains them.
 
 from __future__ import annotations
 
+import contextlib
 import secrets
 import shlex
 import signal
@@ -49,6 +50,7 @@ from platoon.agent.protocol import (
     report_key,
 )
 from platoon.agent.runconfig import nonce_of, sign_run_config
+from platoon.cmdline import signals_deferred
 from platoon.config import to_toml
 from platoon.errors import ConfigError, PlatoonError
 from platoon.sim.can_transport import (
@@ -75,6 +77,7 @@ from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_
 READY_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0
 REPORT_TIMEOUT_S = 10.0
+STOP_GRACE_S = 3.0  # for agents to leave on the stop frame before they get SIGTERM
 
 
 class AgentError(PlatoonError):
@@ -548,6 +551,12 @@ class ProcessRun:
         and the Zenoh session closes."""
         stop = self.car_frames.clock(READY_TICK, 0)
         self.broadcast.put(BATCH_ENCODER.encode([[(can_io.SIM_CLOCK, stop)]] * self.n))
+        # The stop frame ends a run that began (exit 0); SIGTERM only those still running after
+        # a grace period (which then say they were stopped by it), or that never started.
+        grace = time.monotonic() + (STOP_GRACE_S if self.started else 0.0)
+        for proc in self.procs.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=max(0.0, grace - time.monotonic()))
         for proc in self.procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -600,7 +609,10 @@ def run_process(
         run.start()
         run.rounds()
     finally:
-        run.stop()
+        # A signal after the last tick (a second Ctrl-C, a scheduler's repeated SIGTERM) waits:
+        # the agents are stopped and their reports kept, the run is whole.
+        with signals_deferred():
+            run.stop()
     return run.result()
 
 

@@ -43,9 +43,10 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
     assert without_timing(sp) == without_timing(si)
     assert sp["v2v"]["lost"] > 0 and sp["v2v"]["latency_ms_p50"] == pytest.approx(50.0)
     assert sp["v2v"]["lockstep_bsm_waits_timed_out"] == 0
-    # Every agent left its report and log in the work folder.
+    # Every agent left its report and log in the work folder; at the end of a run it leaves
+    # without a word (any other way out says why).
     for i in range(8):
-        assert (tmp_path / f"agent-{i}.log").exists()
+        assert (tmp_path / f"agent-{i}.log").read_text() == ""
         assert json.loads((tmp_path / f"agent-{i}.json").read_text())["cycles"] == 2001
 
 
