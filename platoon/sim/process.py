@@ -270,11 +270,15 @@ class ProcessRun:
         workdir: Path | None = None,
         certs: Path | None = None,
         progress: Callable[[float, float], None] | None = None,
+        agent_command: list[str] | None = None,
     ) -> None:
         """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
         across hosts requires; by default the run makes its own in ``<workdir>/certs``.
-        ``progress(sim_s, total_s)`` is called about every simulated half second."""
+        ``progress(sim_s, total_s)`` is called about every simulated half second.
+        ``agent_command``: what starts a spawned agent, before its options (``agent_argv``);
+        a benchmark's stand-in agent (``benchmarks/floor_agent.py``)."""
         self.progress = progress
+        self.agent_command = agent_command
         if config.sensors == "ideal":
             raise ConfigError(
                 'sensors = "ideal" needs --backend inproc (over CAN every reading is quantised)'
@@ -379,8 +383,9 @@ class ProcessRun:
 
     def argv(self, vehicle: int, python: bool = True) -> list[str]:
         return agent_argv(
-            vehicle, self.endpoint, self.certs, python, self.mode, self.config.platoon
-        )
+            vehicle, self.endpoint, self.certs, python, self.mode, self.config.platoon,
+            self.agent_command,
+        )  # fmt: skip
 
     # -- phases ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -592,9 +597,10 @@ def run_process(
     workdir: Path | None = None,
     certs: Path | None = None,
     progress: Callable[[float, float], None] | None = None,
+    agent_command: list[str] | None = None,
 ) -> RunResult:
     run = ProcessRun(
-        config, zenoh_opts, realtime, external_agents, workdir, certs, progress
+        config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command
     )
     try:
         run.start()
@@ -611,12 +617,17 @@ def agent_argv(
     python: bool = True,
     mode: str = "peer",
     platoon: str = "p1",
+    command: list[str] | None = None,
 ) -> list[str]:
     """The command line of vehicle ``vehicle``'s agent: its id, its keys and the world's Zenoh
     endpoint, nothing else (it fetches its run configuration from the world, signed).
     ``python``: through this interpreter, else the console script a user types; ``mode``: the
-    world's Zenoh mode, which the agents share."""
-    head = [sys.executable, "-m", "platoon.agent.main"] if python else ["platoon-agent"]
+    world's Zenoh mode, which the agents share; ``command``: another program that takes
+    ``platoon-agent``'s options, in place of either."""
+    if command is not None:
+        head = command
+    else:
+        head = [sys.executable, "-m", "platoon.agent.main"] if python else ["platoon-agent"]
     argv = [*head, "--id", str(vehicle), "--certs", str(certs), "--zenoh-connect", endpoint]
     if mode != "peer":
         argv += ["--zenoh-mode", mode]
