@@ -1,6 +1,14 @@
 """The process backend's speed (prints JSON).
 
 - lockstep: 8 agent processes on paper-idm, simulated seconds per wall second (goal >= 10x);
+- lockstep against its floor: the same run with floor agents (``floor_agent.py``: the same
+  processes, Zenoh sessions, CAN frames, BSMs signed, verified and awaited, but no perception,
+  estimation or control: they replay what the real agents sent), right after each real run:
+  ``ratio`` = realtime_factor / floor_realtime_factor per pair, its median and spread over the
+  pairs (goal: >= 0.75, and >= 10x real time whenever the floor is above 15x). The machine's
+  speed moves several-fold from hour to hour; the ratio of two runs a minute apart moves much
+  less. Each pair also says whether the floor completed the same ticks (``k_done``) with the
+  same trace as the real run;
 - lockstep CPU: CPU seconds (the world and every agent, all threads) per simulated second, from
   two runs of the command line that differ only in duration, so start-up cancels out. It says
   whether a run was slow for want of CPU or for waiting; it too moves with the machine (this VM
@@ -10,7 +18,7 @@
   (goal for 8 agents: misses <= 0.1 %, jitter p99 <= 2 ms), for N = 8, 16, 32.
 
     python benchmarks/process_sim.py [--lockstep-s 75] [--repeat 5] [--realtime-s 30]
-                                     [--sizes 8,16,32]
+                                     [--sizes 8,16,32] [--floor-only | --cpu-only]
 
 On this shared 2-core machine the lockstep rate varies by up to 2x between runs with the
 machine's own speed (9 processes and their Zenoh threads compete for 2 cores, and the VM's
@@ -24,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,29 +40,104 @@ import time
 from pathlib import Path
 
 import msgspec
+import numpy as np
+from floor_agent import floor_command, write_replays
 
 from platoon.sim.config import SimConfig
 from platoon.sim.metrics import summarize
 from platoon.sim.process import run_process
+from platoon.sim.trace import RunResult
+
+TRACE_FIELDS = ("x_m", "v_mps", "a_mps2", "throttle", "brake_mps2", "a_des_mps2", "mode")
+FLOOR_GOAL_RATIO = 0.75
+FLOOR_GOAL_RATE = 10.0  # ... whenever the floor runs above FLOOR_GOAL_ABOVE
+FLOOR_GOAL_ABOVE = 15.0
 
 
-def lockstep(vehicles: int, seconds: float) -> dict[str, object]:
+def lockstep_run(
+    vehicles: int, seconds: float, replay_of: RunResult | None = None
+) -> tuple[dict[str, object], RunResult]:
+    """One lockstep run of the real agents, or with ``replay_of`` of floor agents replaying
+    that run."""
     cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
     calibration = calibration_ms()
-    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
-        r = run_process(cfg, workdir=Path(d))
-    total = time.perf_counter() - t0
+        command = None
+        if replay_of is not None:
+            write_replays(replay_of.trace, Path(d) / "replay")
+            command = floor_command(Path(d) / "replay")
+        t0 = time.perf_counter()
+        world0 = resource.getrusage(resource.RUSAGE_SELF)
+        agents0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        r = run_process(cfg, workdir=Path(d), agent_command=command)
+        agents1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the agents, once reaped
+        world1 = resource.getrusage(resource.RUSAGE_SELF)
+        total = time.perf_counter() - t0
     s = summarize(r)
     return {
+        "agents": "real" if replay_of is None else "floor",
         "vehicles": vehicles,
         "sim_s": s["sim_s"],
+        "k_done": r.steps,
         "loop_wall_s": r.wall_s,
         "realtime_factor": s["timing"]["realtime_factor"],
         "total_wall_s_with_startup": total,
         "ticks_per_s": (r.steps + 1) / r.wall_s,
         "collision": s["collision"],
+        "lockstep_bsm_waits_timed_out": s["v2v"]["lockstep_bsm_waits_timed_out"],
+        # CPU seconds, all threads, start-up included (imports, keys, Zenoh sessions): it says
+        # how much of the agents' work the floor leaves out, and moves less than wall time.
+        "agents_cpu_s": _cpu_s(agents1) - _cpu_s(agents0),
+        "world_cpu_s": _cpu_s(world1) - _cpu_s(world0),
         "calibration_ms_before": calibration,
+    }, r
+
+
+def _cpu_s(usage: resource.struct_rusage) -> float:
+    return usage.ru_utime + usage.ru_stime
+
+
+def floor_pair(vehicles: int, seconds: float) -> dict[str, object]:
+    """A real lockstep run, then the floor's replay of it: their rate ratio, and whether the
+    floor ran the same ticks to the same trace (it replays the same commands)."""
+    real, real_run = lockstep_run(vehicles, seconds)
+    floor, floor_run = lockstep_run(vehicles, seconds, replay_of=real_run)
+    a, b = real_run.trace, floor_run.trace
+    return {
+        "ratio": float(real["realtime_factor"]) / float(floor["realtime_factor"]),  # type: ignore[arg-type]
+        "agents_cpu_ratio": float(real["agents_cpu_s"]) / float(floor["agents_cpu_s"]),  # type: ignore[arg-type]
+        "same_ticks": real_run.steps == floor_run.steps and real["sim_s"] == floor["sim_s"],
+        "same_trace": all(np.array_equal(getattr(a, f), getattr(b, f)) for f in TRACE_FIELDS),
+        "real": real,
+        "floor": floor,
+    }
+
+
+def against_floor(vehicles: int, seconds: float, pairs: int) -> dict[str, object]:
+    """``pairs`` interleaved pairs (real, floor, real, floor, ...): the ratio's median and
+    spread, both rates' medians, and the goals read from them."""
+    calibration = calibration_ms()
+    runs = [floor_pair(vehicles, seconds) for _ in range(pairs)]
+    ratios = [float(p["ratio"]) for p in runs]  # type: ignore[arg-type]
+    real = statistics.median(float(p["real"]["realtime_factor"]) for p in runs)  # type: ignore[index]
+    floor = statistics.median(float(p["floor"]["realtime_factor"]) for p in runs)  # type: ignore[index]
+    ratio = statistics.median(ratios)
+    return {
+        "vehicles": vehicles,
+        "lockstep_s": seconds,
+        "ratio_median": ratio,
+        "ratio_spread": [min(ratios), max(ratios)],
+        # The real agents' CPU over the floor's (per pair, median): > 1 by the control work.
+        "agents_cpu_ratio_median": statistics.median(float(p["agents_cpu_ratio"]) for p in runs),  # type: ignore[arg-type]
+        "realtime_factor_median": real,
+        "floor_realtime_factor_median": floor,
+        "goal_ratio_met": ratio >= FLOOR_GOAL_RATIO,
+        # Judged on the medians; None when the floor itself is not above 15x.
+        "goal_rate_met": real >= FLOOR_GOAL_RATE if floor > FLOOR_GOAL_ABOVE else None,
+        "same_ticks_every_pair": all(bool(p["same_ticks"]) for p in runs),
+        "same_trace_every_pair": all(bool(p["same_trace"]) for p in runs),
+        "calibration_ms_before_after": [calibration, calibration_ms()],
+        "pairs": runs,
     }
 
 
@@ -117,7 +201,13 @@ def main() -> None:
     ap.add_argument("--sizes", default="8,16,32")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--cpu-only", action="store_true", help="only the lockstep CPU cost")
+    ap.add_argument(
+        "--floor-only", action="store_true", help="only the lockstep rate against its floor"
+    )
     args = ap.parse_args()
+    if args.floor_only:
+        print(json.dumps(against_floor(8, args.lockstep_s, args.repeat), indent=2))
+        return
     calibration_before = calibration_ms()
     cpu = [lockstep_cpu(8, 10.0, 40.0) for _ in range(args.repeat)]
     per_s = sorted(float(c["cpu_s_per_sim_s"]) for c in cpu)  # type: ignore[arg-type]
@@ -132,14 +222,15 @@ def main() -> None:
             )
         )
         return
-    runs = [lockstep(8, args.lockstep_s) for _ in range(args.repeat)]
-    factors = sorted(float(r["realtime_factor"]) for r in runs)  # type: ignore[arg-type]
+    floor = against_floor(8, args.lockstep_s, args.repeat)
     out: dict[str, object] = {
         "benchmark": "process_sim",
-        "lockstep_realtime_factor_median": factors[len(factors) // 2],
+        "lockstep_realtime_factor_median": floor["realtime_factor_median"],
+        "lockstep_floor_realtime_factor_median": floor["floor_realtime_factor_median"],
+        "lockstep_ratio_to_floor_median": floor["ratio_median"],
         "lockstep_cpu_s_per_sim_s_median": per_s[len(per_s) // 2],
         "cpu": cpu,
-        "lockstep": runs,
+        "lockstep_against_floor": floor,
         "calibration_ms_before_after_lockstep": [calibration_before, calibration_ms()],
         "realtime": [],
     }
