@@ -6,9 +6,10 @@
   estimation or control: they replay what the real agents sent), right after each real run:
   ``ratio`` = realtime_factor / floor_realtime_factor per pair, its median and spread over the
   pairs (goal: >= 0.75, and >= 10x real time whenever the floor is above 15x). The machine's
-  speed moves several-fold from hour to hour; the ratio of two runs a minute apart moves much
-  less. Each pair also says whether the floor completed the same ticks (``k_done``) with the
-  same trace as the real run;
+  speed moves several-fold from hour to hour; the ratio of two runs a minute apart moves less.
+  Each pair also says whether the floor completed the same ticks (``k_done``) with the same
+  trace as the real run, and what the agents cost in CPU (``agents_cpu_ratio``: real over
+  floor, start-up included, steadier than any wall-clock figure);
 - lockstep CPU: CPU seconds (the world and every agent, all threads) per simulated second, from
   two runs of the command line that differ only in duration, so start-up cancels out. It says
   whether a run was slow for want of CPU or for waiting; it too moves with the machine (this VM
@@ -24,7 +25,14 @@ On this shared 2-core machine the lockstep rate varies by up to 2x between runs 
 machine's own speed (9 processes and their Zenoh threads compete for 2 cores, and the VM's
 neighbours for the host): the lockstep case is repeated, the median reported with every run,
 and ``calibration_ms`` (a fixed pure-Python loop, before each run and at the end) says how fast
-the machine was meanwhile: 11-12 ms in its fast phases, up to 21 ms in its slow ones.
+the machine was meanwhile: 11-12 ms in its fast phases, up to 21 ms in its slow ones, 40-95 ms
+while other jobs load it.
+
+Measured so (three invocations, five 30 s pairs each, calibration 38-95 ms): the ratio's
+median 0.96, 0.74 and 0.84 (pairs 0.61-1.17), the floor at 4.5-6.2x real time; the real
+agents' CPU 1.07x the floor's. Per agent cycle (thread CPU) the real agent spent 145 us and the
+floor 108 us, the difference all in ``AgentCore.step`` (50 us against the floor's 16 us); the
+rest of a cycle, and the Zenoh threads, are the protocol both run.
 """
 
 from __future__ import annotations
