@@ -28,11 +28,12 @@ and ``calibration_ms`` (a fixed pure-Python loop, before each run and at the end
 the machine was meanwhile: 11-12 ms in its fast phases, up to 21 ms in its slow ones, 40-95 ms
 while other jobs load it.
 
-Measured so (three invocations, five 30 s pairs each, calibration 38-95 ms): the ratio's
-median 0.96, 0.74 and 0.84 (pairs 0.61-1.17), the floor at 4.5-6.2x real time; the real
-agents' CPU 1.07x the floor's. Per agent cycle (thread CPU) the real agent spent 145 us and the
-floor 108 us, the difference all in ``AgentCore.step`` (50 us against the floor's 16 us); the
-rest of a cycle, and the Zenoh threads, are the protocol both run.
+Measured so (four invocations, five 30 s pairs each, calibration 38-131 ms, load average 4-9):
+the ratio's median 0.96, 0.74, 0.84 and 0.97 (all 20 pairs: median 0.87, 0.61-1.36), the
+floor at 3.8-6.2x real time; the real agents' CPU 1.07x the floor's (median of 15 pairs).
+Per agent cycle (thread CPU) the real agent spent 145 us and the floor 108 us, the difference
+all in ``AgentCore.step`` (50 us against the floor's 16 us); the rest of a cycle, and the Zenoh
+threads, are the protocol both run.
 """
 
 from __future__ import annotations
