@@ -37,8 +37,10 @@ from platoon.agent.perception import (
     LANE_HALF_WIDTH_M,
     RadarTrack,
     TargetTracker,
+    TrackTable,
     select_in_lane_target,
 )
+from platoon.agent.plausibility import FAULT_CODES, InputChecks
 from platoon.config import V2VParams
 from platoon.v2v.messages import Bsm, ControlMode
 from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
@@ -88,6 +90,12 @@ class CycleOutput:
     mode: ControlMode | str
     a_des_mps2: float
     gap_m: float | None
+    fault: int = 0  # the latched sensor fault's code (plausibility.FAULT_CODES), 0 for none
+
+
+# A target missing from the radar's scans (a rejected frame, a scan lost) is coasted on the
+# tracker's prediction this long before it counts as gone.
+COAST_S = 0.2
 
 
 class AgentCore:
@@ -111,7 +119,10 @@ class AgentCore:
             sens.accel_noise_sigma_mps2,
             raw=raw,
         )
+        self.tracks = TrackTable(sens.radar_scan_period_s, formed=cfg.formed_start)
+        self.checks = InputChecks(self._dt, sens.radar_scan_period_s)
         self._scan: list[RadarTrack] | None = None
+        self._t_scan = 0.0
         self._checked_gen_s: float | None = None  # the newest BSM compared with the radar
         self.matched = False  # the predecessor's BSMs are the radar target's
         self._restarts = 0  # the tracker's restarts seen (a new object ends a match)
@@ -129,6 +140,7 @@ class AgentCore:
     def on_radar(self, t_s: float, tracks: list[RadarTrack]) -> None:
         """A radar scan arrived: the next ``step`` folds it in."""
         self._scan = tracks
+        self._t_scan = t_s
 
     def step(
         self,
@@ -145,9 +157,19 @@ class AgentCore:
         t = k * self._dt if t_s is None else t_s
         cfg = self.cfg
         ego = self.ego
+        checks = self.checks
+        a_mps2 = checks.accel(a_mps2)
+        v_mps = checks.speed(v_mps, ego.predicted_speed_mps(a_mps2))
         ego.step(v_mps, a_mps2)
+        checks.ego_bias(ego.bias_mps2)
         if self.leader:
             out = CycleOutput(0.0, 0.0, False, None, "leader", ego.a_smooth_mps2, None)
+        elif checks.fault is not None:
+            # A sensor that lies persistently: the car cannot drive on it; a controlled stop.
+            thr, brk = self.ctl.safe_stop(ego.v_mps, ego.a_mps2)
+            send = k % cfg.command_period_cycles == 0
+            out = CycleOutput(thr, brk, send, None, "safe-stop", -brk, None)
+            self.mode = "safe-stop"
         else:
             self.table.poll(t)
             pred = cfg.predecessor
@@ -171,6 +193,8 @@ class AgentCore:
             self.mode = up.mode
             send = k % cfg.command_period_cycles == 0
             out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
+        if checks.fault is not None:
+            out.fault = FAULT_CODES[checks.fault]
         if k % self._bsm_period == 0:
             bsm_mode: ControlMode = (
                 "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
@@ -187,10 +211,14 @@ class AgentCore:
         a_own = self.ego.a_mps2
         tracker.predict(a_own, self._dt)
         if self._scan is not None:
-            tgt = select_in_lane_target(self._scan, self.cfg.lane_half_width_m)
+            jumps = self.tracks.jumps
+            confirmed = self.tracks.scan(self._t_scan, self._scan)
+            self.checks.radar_scan(self.tracks.jumps - jumps)
+            tgt = select_in_lane_target(confirmed, self.cfg.lane_half_width_m)
             self._scan = None
             if tgt is None:
-                tracker.reset()
+                if tracker.since_update_s >= COAST_S:
+                    tracker.reset()
             else:
                 tracker.update(tgt.range_m, tgt.range_rate_mps, a_own)
             if tracker.restarts != self._restarts or not tracker.valid:

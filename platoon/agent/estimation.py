@@ -45,6 +45,7 @@ class SensingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     accel_bias_walk_mps2_per_sqrt_s: Pos = 0.03
     accel_bias_sigma_mps2: Pos = 0.1  # prior: what a car's bias may be at start
     accel_smoothing_s: NonNeg = 0.1
+    radar_scan_period_s: Pos = 0.05  # the ESR's scan
     radar_range_sigma_m: Pos = 0.125
     radar_range_rate_sigma_mps: Pos = 0.06
     # How hard the target may change its acceleration (the tracker's process noise, white jerk
@@ -99,6 +100,12 @@ class EgoMotion:
         self.v_mps = v_mps
         self.a_mps2 = self.a_smooth_mps2 = a_mps2
         self._p00 = max(self._r_min, self._r_rel * v_mps * v_mps)
+
+    def predicted_speed_mps(self, a_meas_mps2: float) -> float:
+        """The speed this cycle's prediction gives, before the wheel speed is folded in."""
+        if not math.isfinite(a_meas_mps2):
+            a_meas_mps2 = self.a_mps2 + self.bias_mps2
+        return self.v_mps + (a_meas_mps2 - self.bias_mps2) * self._dt
 
     def step(self, v_meas_mps: float, a_meas_mps2: float) -> None:
         """One cycle's readings. A non-finite one is skipped (the accelerometer's: the last

@@ -42,6 +42,7 @@ import zenoh
 from cryptography import x509
 
 from platoon.agent import can_io
+from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
 from platoon.agent.core import build_agent_core
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
@@ -79,10 +80,11 @@ class Sensors:
     scan: bool = False
 
 
-def decode_into(codec: Codec, msg: can.Message, s: Sensors) -> int | None:
-    """Fold one frame into the sensor state; returns the tick for a SimClock frame."""
+def decode_into(guard: FrameGuard, msg: can.Message, s: Sensors, t_s: float) -> int | None:
+    """Fold one frame, if it passes the guard, into the sensor state; returns the tick of a
+    SimClock frame. ``t_s``: the agent's clock (its last cycle's time)."""
     fid = msg.arbitration_id
-    d = codec.decode(fid, bytes(msg.data))
+    d = guard.decode(fid, bytes(msg.data), t_s)
     if d is None:
         return None
     if fid == can_io.STEERING_REPORT:
@@ -93,8 +95,9 @@ def decode_into(codec: Codec, msg: can.Message, s: Sensors) -> int | None:
         s.x_m = d["POS_X"]
     elif can_io.RADAR_FIRST <= fid < can_io.RADAR_FIRST + can_io.RADAR_TRACKS:
         s.tracks[fid] = RadarTrack(
-            d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"])
-        )
+            d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"]),
+            fid - can_io.RADAR_FIRST,
+        )  # fmt: skip
         s.scan = True
     elif fid == can_io.SIM_CLOCK:
         return int(d["TICK"])
@@ -157,6 +160,7 @@ class Agent:
         self.bus = bus
         self.lockstep = lockstep
         self.codec = Codec()
+        self.guard = FrameGuard(self.codec)
         self.core = build_agent_core(cfg, run.v2v, keys.identity, keys.ca, keys.trusted, run.seed)
         table = self.core.table
         self.clock_s = 0.0
@@ -182,6 +186,10 @@ class Agent:
         self.overruns = 0
         self.last_out: Any = None
 
+    def decode(self, msg: can.Message) -> int | None:
+        """A frame in (checked by the guard); the tick of a clock frame."""
+        return decode_into(self.guard, msg, self.sensors, self.clock_s)
+
     # -- frames out ---------------------------------------------------------------------------
     def send_commands(self, throttle: float, brake: float) -> None:
         self.count = (self.count + 1) & 0xFF
@@ -195,7 +203,7 @@ class Agent:
             c.frame(can_io.BRAKE_CMD, {"PCMD": brake, "CMD_TYPE": 6, "EN": 1, "COUNT": self.count})
         )
 
-    def heartbeat(self, tick: int, mode: str, a_des: float) -> None:
+    def heartbeat(self, tick: int, mode: str, a_des: float, fault: int = 0) -> None:
         self.hb = (self.hb + 1) & 0xFF
         self.bus.send(
             self.codec.frame(
@@ -205,6 +213,7 @@ class Agent:
                     "MODE": can_io.MODE_CODES.get(mode, 4),
                     "TICK": tick,
                     "A_DES": a_des,
+                    "FAULT": fault,
                 },
             )
         )
@@ -248,7 +257,7 @@ class Agent:
         out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
         if out.send_command and not self.core.leader:
             self.send_commands(out.throttle, out.brake_mps2)
-        self.heartbeat(k, str(out.mode), out.a_des_mps2)
+        self.heartbeat(k, str(out.mode), out.a_des_mps2, out.fault)
         if out.bsm is not None:  # commands first; then sign (in lockstep: the world goes on)
             self.link.publish(self.core.sign(out.bsm))
         if self.watched and k % TELEMETRY_PERIOD_CYCLES == 0:
@@ -300,7 +309,7 @@ class Agent:
                 self.heartbeat(READY_TICK, "leader" if self.core.leader else "cacc", 0.0)
                 next_ready = time.monotonic() + 0.2
             msg = self.bus.recv(timeout=0.05)
-            if msg is not None and (tick := decode_into(self.codec, msg, self.sensors)) is not None:
+            if msg is not None and (tick := self.decode(msg)) is not None:
                 if tick == READY_TICK:  # the stop frame before any tick: nothing to join
                     return Leave(EXIT_GAVE_UP, "the run had ended before this agent joined it")
                 return tick
@@ -320,7 +329,7 @@ class Agent:
                     return why
                 if msg is None:
                     continue
-            tick = decode_into(self.codec, msg, self.sensors)
+            tick = self.decode(msg)
             if tick == READY_TICK:
                 return END_OF_RUN
             if tick is not None:
@@ -340,7 +349,7 @@ class Agent:
                 msg = self.bus.recv(timeout=0.0)
                 if msg is None:
                     break
-                if decode_into(self.codec, msg, self.sensors) == READY_TICK:
+                if self.decode(msg) == READY_TICK:
                     return END_OF_RUN
             if (why := self._interrupted()) is not None:
                 return why
@@ -385,6 +394,7 @@ class Agent:
             deadline_misses=self.overruns,
             loop_jitter_ms_p99=float(np.percentile(j, 99)) if j.size else None,
             loop_jitter_ms=[round(x, 4) for x in self.jitter_ms],
+            inputs_rejected={**self.guard.rejected, **self.core.checks.rejected},
         )
 
 

@@ -20,6 +20,102 @@ class RadarTrack:
     angle_deg: float  # positive to the right (ESR convention)
     range_rate_mps: float
     status: int
+    slot: int = 0  # the radar's track slot (frame 0x500 + slot): its id for the object
+
+
+TRACK_NONE, TRACK_NEW = 0, 1  # ESR track status: no target, a new object in the slot
+
+
+@dataclass(slots=True)
+class _Slot:
+    t_s: float
+    range_m: float
+    range_rate_mps: float
+    hits: int  # consecutive scans that agreed with this slot's object
+    other: _Slot | None = None  # the last scan that did not: maybe another object
+
+    def agrees(self, t_s: float, range_m: float, range_rate_mps: float) -> bool:
+        dt = t_s - self.t_s
+        return (
+            abs(range_m - (self.range_m + self.range_rate_mps * dt)) <= TrackTable.RANGE_GATE_M
+            and abs(range_rate_mps - self.range_rate_mps) <= TrackTable.RATE_GATE_MPS
+        )  # (False for a NaN)
+
+
+class TrackTable:
+    """The radar's tracks over time, as a production ACC keeps them before it picks a target:
+    each slot's object must move as an object moves (range advanced by its range rate, the
+    range rate by no more than a car can change it within a scan), and a new object is
+    confirmed by a second scan that agrees with the first (M-of-N confirmation with M = N = 2)
+    before it can become the target.
+
+    A scan of a slot that disagrees with its object (a corrupted frame, or a bus that lies) is
+    rejected and counted (``jumps``); the object keeps its state. A second such scan that agrees
+    with the first is another object in the slot, confirmed by the two (a NEW status starts the
+    slot afresh only where its object was not yet confirmed; over a confirmed one, a NEW frame
+    must agree like any other).
+
+    ``formed``: the first scan's objects are taken as confirmed (the simulator's formed start,
+    where the car ahead is known to be there from the first instant).
+    """
+
+    __slots__ = ("_formed", "_period_s", "_slots", "jumps")
+
+    RANGE_GATE_M = 2.0  # 16 sigma of the ESR's range noise (0.125 m)
+    # A slot's object stays the same one across a missed (or rejected) scan: beyond this many
+    # scan periods unseen, what comes next in the slot is new.
+    FRESH_SCANS = 2.5
+    # 10 m/s^2 (more than a car can brake) over a 50 ms scan, plus 20 sigma of range-rate noise
+    RATE_GATE_MPS = 2.0
+
+    def __init__(self, scan_period_s: float, formed: bool = False) -> None:
+        self._period_s = scan_period_s
+        self._formed = formed
+        self._slots: dict[int, _Slot] = {}
+        self.jumps = 0
+
+    def scan(self, t_s: float, tracks: list[RadarTrack]) -> list[RadarTrack]:
+        """Fold in a scan; returns its confirmed tracks (rejected frames left out)."""
+        confirmed = []
+        slots = self._slots
+        fresh_s = self.FRESH_SCANS * self._period_s
+        first = self._formed and not slots
+        for tr in tracks:
+            old = slots.get(tr.slot)
+            if tr.status == TRACK_NONE:
+                slots.pop(tr.slot, None)
+                continue
+            r, rr = tr.range_m, tr.range_rate_mps
+            if old is not None and old.hits < 2 and tr.status == TRACK_NEW:
+                old = None  # a new object where an unconfirmed one was
+            if old is not None and t_s - old.t_s > fresh_s:
+                other = old.other  # not seen for long: the scan that disagreed may be it now
+                if other is not None and t_s - other.t_s <= fresh_s and other.agrees(t_s, r, rr):
+                    slots[tr.slot] = _Slot(t_s, r, rr, 2)
+                    confirmed.append(tr)
+                    continue
+                old = None
+            if old is None:
+                slots[tr.slot] = _Slot(t_s, r, rr, 2 if first else 1)
+                if first:
+                    confirmed.append(tr)
+                continue
+            if not old.agrees(t_s, r, rr):
+                self.jumps += 1
+                other = old.other
+                if other is not None and t_s - other.t_s <= fresh_s and other.agrees(t_s, r, rr):
+                    # Two scans of another object that agree with each other: it has the slot.
+                    slots[tr.slot] = _Slot(t_s, r, rr, 2)
+                    confirmed.append(tr)
+                else:
+                    old.other = _Slot(t_s, r, rr, 1)
+                continue
+            old.t_s, old.range_m, old.range_rate_mps = t_s, r, rr
+            old.hits += 1
+            old.other = None
+            if old.hits >= 2:
+                confirmed.append(tr)
+        return confirmed
 
 
 def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) -> RadarTrack | None:
@@ -202,6 +298,11 @@ class TargetTracker:
 
     def reset(self) -> None:
         self.valid = False
+
+    @property
+    def since_update_s(self) -> float:
+        """Time since the last scan folded in (the tracker coasts meanwhile); inf if none."""
+        return self._since_scan_s if self.valid else math.inf
 
     def _start(
         self, range_m: float, range_rate_mps: float, a_own_mps2: float, new: bool = True

@@ -48,6 +48,9 @@ class AgentReport(msgspec.Struct, frozen=True):
     deadline_misses: int
     loop_jitter_ms_p99: float | None
     loop_jitter_ms: list[float]
+    # Sensor input the agent did not believe, by reason (can_guard.REASONS: frames;
+    # plausibility: readings against time and each other).
+    inputs_rejected: dict[str, int] = {}
 
 
 REPORT_ENCODER = msgspec.json.Encoder()

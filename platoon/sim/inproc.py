@@ -117,7 +117,7 @@ def run_inproc(
                 continue
             if out.send_command:
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
-            world.report(i, k, ad_q(out.a_des_mps2), str(out.mode))
+            world.report(i, k, ad_q(out.a_des_mps2), str(out.mode), out.fault)
         if world.end_of_step(k):
             break
         # Every BSM sent at this step reaches the radio of the vehicle listening to its sender.
@@ -138,6 +138,7 @@ def run_inproc(
         v2v_summary(tables[1:]),
         wall,
         world.k_done,
+        inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
     )
 
 

@@ -53,6 +53,24 @@ def min_ttc_s(trace: Trace) -> float | None:
     return float(np.min(gap[mask] / closing[mask]))
 
 
+def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> dict[str, Any]:
+    """The summary's ``inputs``: the sensor input the followers' agents rejected, in total, by
+    reason, and by vehicle (only the reasons that happened)."""
+    reasons: dict[str, int] = {}
+    for counts in by_vehicle.values():
+        for k, n in counts.items():
+            reasons[k] = reasons.get(k, 0) + n
+    return {
+        "rejected": sum(reasons.values()),
+        "rejected_by_reason": {k: n for k, n in sorted(reasons.items()) if n},
+        "rejected_by_vehicle": {
+            str(i): {k: n for k, n in sorted(c.items()) if n}
+            for i, c in sorted(by_vehicle.items())
+            if any(c.values())
+        },
+    }
+
+
 def summarize(result: RunResult) -> dict[str, Any]:
     cfg = result.config
     up = cfg.control.upper
@@ -101,6 +119,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "amplification_peak_spacing_error": amp_peak,
         "followers": followers,
         "v2v": result.v2v,
+        "inputs": inputs_summary(result.inputs_rejected),
         "timing": {
             "wall_s": wall,
             "realtime_factor": sim_s / wall if wall > 0 else None,

@@ -100,6 +100,7 @@ class Heartbeat:
 
     mode: int
     a_des_mps2: float
+    fault: int = 0
 
 
 @dataclass(slots=True)
@@ -189,7 +190,9 @@ class _CarFrames:
         self.accel = codec.packer(can_io.ACCEL, "ACCEL_X")
         self.gnss = codec.packer(can_io.GNSS, "POS_X")
         self.clock = codec.packer(can_io.SIM_CLOCK, "TICK", "TIME_MS")
-        self.no_track = codec.packer(can_io.RADAR_FIRST, "TRACK_STATUS")(can_io.TRACK_NONE)
+        # One per value of the ESR's 1-bit rolling count, which toggles every scan.
+        none = codec.packer(can_io.RADAR_FIRST, "TRACK_STATUS", "TRACK_ROLLING_COUNT")
+        self.no_track = (none(can_io.TRACK_NONE, 0), none(can_io.TRACK_NONE, 1))
         self.track = codec.packer(
             can_io.RADAR_FIRST,
             "TRACK_STATUS",
@@ -197,6 +200,7 @@ class _CarFrames:
             "TRACK_ANGLE",
             "TRACK_RANGE_RATE",
             "TRACK_WIDTH",
+            "TRACK_ROLLING_COUNT",
         )
 
     def tick(self, world: World, k: int, per_car: list[list[tuple[int, bytes]]]) -> None:
@@ -210,13 +214,15 @@ class _CarFrames:
             frames.append((can_io.GNSS, self.gnss(world.meas_x[i])))
             if i > 0 and radar:
                 tr = world.radar(i, k)
+                count = (k // world.radar_period) & 1
                 data = (
-                    self.no_track
+                    self.no_track[count]
                     if tr is None
                     else self.track(
-                        can_io.TRACK_UPDATED, tr.range_m, tr.angle_deg, tr.range_rate_mps, 2.0
+                        can_io.TRACK_UPDATED, tr.range_m, tr.angle_deg, tr.range_rate_mps, 2.0,
+                        count,
                     )
-                )
+                )  # fmt: skip
                 frames.append((can_io.RADAR_FIRST, data))
             frames.append(clock)
 
@@ -228,7 +234,7 @@ class _AgentFrames:
     def __init__(self, codec: Codec) -> None:
         self.throttle = codec.unpacker(can_io.THROTTLE_CMD, "EN", "PCMD", "COUNT")
         self.brake = codec.unpacker(can_io.BRAKE_CMD, "EN", "PCMD", "COUNT")
-        self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES")
+        self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES", "FAULT")
 
     def parse(self, frames: deque[tuple[int, bytes]], out: Answer) -> int | None:
         """Fold an agent's frames into ``out``; returns the tick of the last heartbeat seen."""
@@ -244,7 +250,7 @@ class _AgentFrames:
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
                 t = v[0]
                 if t < READY_TICK - 1:
-                    out.last = Heartbeat(v[1], v[2])
+                    out.last = Heartbeat(v[1], v[2], v[3])
                     out.heartbeats[t] = out.last
                     tick = t
         return tick
@@ -490,7 +496,8 @@ class ProcessRun:
             for t in ticks:
                 hb = ans.last if self.realtime else ans.heartbeats.get(t)
                 if hb is not None:
-                    world.report(i, t, hb.a_des_mps2, can_io.MODE_NAMES.get(hb.mode, "safe-stop"))
+                    mode = can_io.MODE_NAMES.get(hb.mode, "safe-stop")
+                    world.report(i, t, hb.a_des_mps2, mode, hb.fault)
                 else:
                     mode = "safe-stop" if i in self.dead else world.modes[i] or "acc"
                     world.report(i, t, 0.0, mode)
@@ -592,9 +599,10 @@ class ProcessRun:
     def result(self) -> RunResult:
         v2v, timing = _summarize_reports(self.reports.received, self.n)
         w = self.world
+        rejected = {i: r.inputs_rejected for i, r in self.reports.received.items() if i > 0}
         return RunResult(
             self.config, self.scenario, w.trace(), w.collision, w.events, v2v, self.wall_s,
-            w.k_done, timing,
+            w.k_done, timing, rejected,
         )  # fmt: skip
 
 

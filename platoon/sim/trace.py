@@ -37,3 +37,5 @@ class RunResult:
     wall_s: float
     steps: int
     timing: dict[str, object] = field(default_factory=dict)
+    # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
+    inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)

@@ -13,6 +13,7 @@ import numpy as np
 from platoon.agent.can_io import MODE_CODES
 from platoon.agent.core import AgentConfig
 from platoon.agent.perception import RadarTrack
+from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig
@@ -92,6 +93,7 @@ class World:
         self._M = [0] * size
         self.events: list[dict[str, object]] = []
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
+        self.faults = [0] * n
         self.collision = False
         self.k_done = self.steps
 
@@ -137,8 +139,14 @@ class World:
         self.cmd_brk[i] = brake_mps2
         self.last_cmd[i] = k
 
-    def report(self, i: int, k: int, a_des_mps2: float, mode: str) -> None:
-        """What vehicle i's agent reported for step k (its heartbeat): record, mode events."""
+    def report(self, i: int, k: int, a_des_mps2: float, mode: str, fault: int = 0) -> None:
+        """What vehicle i's agent reported for step k (its heartbeat): record, mode events,
+        and a ``fault`` event when its agent latches a sensor fault (``fault``: its code)."""
+        if fault != self.faults[i]:
+            self.faults[i] = fault
+            if fault:
+                name = FAULT_NAMES.get(fault, f"fault {fault}")
+                self.event(k, i, "fault", f"{name}: persistently implausible, controlled stop")
         j = k * self.n + i
         self._AD[j] = a_des_mps2
         self._M[j] = MODE_CODES.get(mode, MODE_CODES["safe-stop"])

@@ -89,16 +89,18 @@ def test_a_bsm_that_is_not_the_radar_targets_never_engages_cacc() -> None:
     assert set(d.modes) <= {"acc", "hold"} and not d.follower.matched
 
 
-def test_cacc_leaves_at_the_radar_scan_that_shows_a_cut_in() -> None:
-    """The radar's target jumps 9 m closer (a car cut in): the match ends with that scan (the
-    tracker starts a new track), not with the next BSM; the new car is never matched."""
+def test_cacc_leaves_at_the_radar_scan_that_confirms_a_cut_in() -> None:
+    """The radar's target jumps 9 m closer (a car cut in): the match ends with the second scan
+    that shows it (one scan alone could be a corrupted frame: ``TrackTable``), not with the
+    next BSM; the new car is never matched."""
     d = Drive(core(1, formed_start=True))
     d.run(1.03)
     assert d.modes[-1] == "cacc"
     n = len(d.modes)
     d.run(1.0, radar_gap=d.gap - 9.0)
-    scan = next(i for i in range(n, len(d.modes)) if i % 5 == 0)
-    assert d.modes[scan] == "acc" and "cacc" not in d.modes[scan:]
+    first, second = [i for i in range(n, len(d.modes)) if i % 5 == 0][:2]
+    assert d.modes[first] == "cacc"  # coasting across the single scan
+    assert d.modes[second] == "acc" and "cacc" not in d.modes[second:]
 
 
 def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale() -> None:
