@@ -14,15 +14,12 @@ deterministic however the callbacks interleave.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable
 
-import msgspec
 import zenoh
 
-from platoon.v2v.messages import ENVELOPE_DECODER
 from platoon.v2v.neighbours import NeighbourTable
 
 
@@ -89,17 +86,17 @@ class V2VLink:
         raw = sample.payload.to_bytes()
         self.received_raw += 1
         arrival = self._clock()
-        t_send = arrival  # for garbage: the verifier will count it when it is delivered
-        with contextlib.suppress(msgspec.DecodeError, msgspec.ValidationError):
-            env = ENVELOPE_DECODER.decode(raw)
-            # The signature is checked here, on arrival, off the control loop's path.
-            self._table.verifier.precheck(raw, env)
-            gen_us = env.generation_time_us
-            t_send = gen_us * 1e-6
-            with self._changed:
-                self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)
-                self._changed.notify_all()
-        self._table.inbox.append((sender_id, raw, t_send, None if self._lockstep else arrival))
+        # Screened and its signature checked here, on arrival, off the control loop's path;
+        # what is thrown away never reaches the loop (nor its emulated radio).
+        env = self._table.screen(sender_id, raw, arrival)
+        if env is None:
+            return
+        gen_us = env.generation_time_us
+        with self._changed:
+            self._seen_gen_us.setdefault(sender_id, deque(maxlen=64)).append(gen_us)
+            self._changed.notify_all()
+        t_arrival = None if self._lockstep else arrival
+        self._table.inbox.append((sender_id, raw, gen_us * 1e-6, t_arrival))
 
     # -- the loop's side ------------------------------------------------------------------
     def listen_to(self, vehicle_ids: Iterable[int]) -> None:

@@ -4,10 +4,18 @@ The same objects serve the in-process simulator (bytes handed over in memory) an
 (bytes from a subscriber callback), so the in-process run pays the real codec and signature
 costs. On the receiving side the order is the radio's: emulated channel (latency, loss) first,
 then verification at delivery time, then the newest message per sender is kept.
+
+Before any of it, ``screen`` decides on arrival what may enter the radio at all, cheapest check
+first, so that what an outsider throws at a key costs the receiver a bounded amount of work
+and never reaches the emulated channel (whose loss draws and queues are the genuine traffic's):
+too long, not a signed BSM, not newer than the sender's newest verified message (a copy of a
+genuine one, however its signature was altered), then a per-sender budget of signature checks
+(``SCREEN_RATE_PER_BSM`` times the radio's rate, a token bucket), then the signature itself.
 """
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -17,8 +25,14 @@ import msgspec
 import numpy as np
 
 from platoon.v2v.channel import LinkChannel, link_key
-from platoon.v2v.messages import BSM_VERSION, Bsm, ControlMode
-from platoon.v2v.security import REJECT_REASONS, Signer, Verifier
+from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, Bsm, ControlMode, SignedBsm
+from platoon.v2v.security import MAX_AGE_US, MAX_FUTURE_US, REJECT_REASONS, Signer, Verifier
+
+# A signed BSM with its certificate is under 500 bytes; anything much longer is not one.
+MAX_BSM_BYTES = 2048
+# Signature checks allowed per sender: three times its radio's rate, and a second's worth in a
+# burst (a vehicle sends bsm_hz a second; a sender over it is not only that vehicle).
+SCREEN_RATE_PER_BSM = 3.0
 
 
 @dataclass(frozen=True)
@@ -124,6 +138,13 @@ class NeighbourTable:
         self.newest: dict[int, Heard] = {}
         # Bytes handed over by a transport thread: (sender, bytes, generation s, arrival s).
         self.inbox: deque[tuple[int, bytes, float, float | None]] = deque()
+        # ``screen``'s state, per sender: the newest verified generation time (us), and the
+        # signature-check budget (tokens, time of the last refill).
+        self._verified_us: dict[int, int] = {}
+        self._budget: dict[int, list[float]] = {}
+        self._screen_lock = threading.Lock()
+        self.screened_out = dict.fromkeys(("malformed", "oversize", "replay", "rate_limited",
+                                           "bad_signature", "impersonation"), 0)  # fmt: skip
 
     def channel(self, sender_id: int) -> LinkChannel[bytes]:
         ch = self._channels.get(sender_id)
@@ -137,11 +158,53 @@ class NeighbourTable:
             self._channels[sender_id] = ch
         return ch
 
+    def screen(self, sender_id: int, raw: bytes, now_s: float) -> SignedBsm | None:
+        """Whether bytes that arrived under ``sender_id``'s key at ``now_s`` may enter the radio
+        (module docstring): the decoded envelope if so, None (counted) if not. Safe to call
+        from a transport thread."""
+        with self._screen_lock:
+            if len(raw) > MAX_BSM_BYTES:
+                return self._out("oversize")
+            try:
+                env = ENVELOPE_DECODER.decode(raw)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                return self._out("malformed")
+            if env.generation_time_us <= self._verified_us.get(sender_id, -1):
+                return self._out("replay")
+            budget = self._budget.get(sender_id)
+            rate = SCREEN_RATE_PER_BSM * self._params.bsm_hz
+            if budget is None:
+                budget = self._budget[sender_id] = [self._params.bsm_hz, now_s]
+            budget[0] = min(self._params.bsm_hz, budget[0] + (now_s - budget[1]) * rate)
+            budget[1] = now_s
+            if budget[0] < 1.0:
+                return self._out("rate_limited")
+            budget[0] -= 1.0
+            checked = self.verifier.precheck(raw, env)
+            if checked is not None:
+                signer, ok = checked
+                if not ok:
+                    return self._out("bad_signature")
+                if signer != sender_id:  # a member's genuine message under another's key
+                    return self._out("impersonation")
+                # Newest only if ``accept`` will take it: one dated outside its window (a
+                # stolen key's) must not shadow the genuine messages after it.
+                gen, now_us = env.generation_time_us, now_s * 1e6
+                if now_us - MAX_AGE_US <= gen <= now_us + MAX_FUTURE_US:
+                    self._verified_us[sender_id] = gen
+            return env
+
+    def _out(self, reason: str) -> SignedBsm | None:
+        self.screened_out[reason] += 1
+        return None
+
     def offer(
         self, sender_id: int, raw: bytes, t_send_s: float, distance_m: float | None = None
     ) -> None:
-        """Hand over bytes that arrived under ``sender_id``'s key (only hands off: cheap)."""
-        self.channel(sender_id).send(t_send_s, raw, distance_m)
+        """Bytes that arrived under ``sender_id``'s key at ``t_send_s`` (the in-process radio:
+        sent and arrived at once): screened, then into the emulated channel."""
+        if self.screen(sender_id, raw, t_send_s) is not None:
+            self.channel(sender_id).send(t_send_s, raw, distance_m)
 
     def poll(self, now_s: float) -> None:
         """Deliver what the emulated radio has due, verify it, keep the newest per sender."""
@@ -186,7 +249,10 @@ class NeighbourTable:
             lost=sum(ch.lost for ch in self._channels.values()),
             latencies_s=[x for ch in self._channels.values() for x in ch.latencies_s],
             accepted=self.verifier.accepted,
-            rejected=dict(self.verifier.rejected),
+            rejected={
+                k: self.verifier.rejected.get(k, 0) + self.screened_out.get(k, 0)
+                for k in {*self.verifier.rejected, *self.screened_out}
+            },
         )
 
 

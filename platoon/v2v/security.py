@@ -58,6 +58,9 @@ REJECT_REASONS = (
     "header_mismatch",  # payload generation time differs from the signed header
     "impersonation",  # payload vehicle id is not the certificate's
     "wrong_platoon",
+    # screened out on arrival, before any signature is checked (NeighbourTable.screen)
+    "oversize",  # more bytes than any BSM has
+    "rate_limited",  # beyond what the sender's radio can send: its signature is not checked
 )
 
 
@@ -170,18 +173,20 @@ class Verifier:
         self._known[hashed_id8(der)] = known
         return known
 
-    def precheck(self, raw: bytes, env: SignedBsm) -> None:
+    def precheck(self, raw: bytes, env: SignedBsm) -> tuple[int, bool] | None:
         """Check the signature of a message that just arrived (``env`` decoded from ``raw``),
-        for ``accept`` to use: called from a transport thread, it counts nothing and learns no
-        certificate (a signer not yet known is checked by ``accept``)."""
+        for ``accept`` to use: (the signer's vehicle id, whether it holds), or None if it could
+        not be checked here (signatures off, another version, a signer not yet known: it
+        learns no certificate; ``accept`` does). It counts nothing."""
         if not self._check or env.version != BSM_VERSION:
-            return
+            return None
         known = self._known.get(env.signer)
         if known is None:
-            return
-        self._checked[raw] = _signature_holds(env, known.public_key)
+            return None
+        ok = self._checked[raw] = _signature_holds(env, known.public_key)
         while len(self._checked) > CHECKED_MAX:
             self._checked.popitem(last=False)
+        return known.vehicle_id, ok
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] += 1

@@ -44,7 +44,8 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
     trusted = [pki.vehicles[1].cert, pki.vehicles[2].cert]
     clock = time.time
     t1 = NeighbourTable(Verifier(pki.ca.cert, "p1", trusted), 1, ChannelParams())
-    t2 = NeighbourTable(Verifier(pki.ca.cert, "p1", trusted), 2, ChannelParams())
+    # (a 100 Hz radio: a slower one's receiver would not check that many signatures a second)
+    t2 = NeighbourTable(Verifier(pki.ca.cert, "p1", trusted), 2, ChannelParams(bsm_hz=100.0))
     with V2VLink(a, "p1", 1, t1, clock) as l1, V2VLink(b, "p1", 2, t2, clock) as l2:
         l2.listen_to([1])
         assert wait_for(lambda: l2.members() >= {1, 2} and l1.members() >= {1, 2})
@@ -59,7 +60,7 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
         # An outsider publishes garbage under vehicle 1's key.
         outsider.put(bsm_key("p1", 1), b"\x00garbage")
         assert wait_for(lambda: (l2.poll(time.time()), t2.verifier.accepted >= 20)[1])
-        assert wait_for(lambda: (l2.poll(time.time()), t2.verifier.rejected["malformed"] == 1)[1])
+        assert wait_for(lambda: t2.stats().rejected["malformed"] == 1)  # (on arrival)
         got = t2.newest[1].bsm
         assert got is not None and got.accel_mps2 == pytest.approx(0.95)
         ages = l2.neighbour_ages_s(time.time())

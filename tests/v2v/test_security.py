@@ -268,6 +268,7 @@ def test_attacks_on_a_running_platoon_change_nothing() -> None:
     forger._last_cert_us = 0  # type: ignore[attr-defined]
     insider = BsmSender(Signer(pki.vehicles[4]), 4, cfg.platoon, 4, 4.87, 1.85)
     rng = random.Random(7)
+    sent = [0]
 
     def inject(t: float) -> list[tuple[int, int, bytes]]:
         if t < 3.5:  # sim time starts at 0: a stale (> 2 s old) message needs t > 2 s
@@ -304,6 +305,7 @@ def test_attacks_on_a_running_platoon_change_nothing() -> None:
         tampered = bytearray(env.payload)
         tampered[-10] ^= 0xFF
         attacks.append(encode(msgspec.structs.replace(env, payload=bytes(tampered))))
+        sent[0] += len(attacks)
         return [(3, 2, raw) for raw in attacks]
 
     clean = run_inproc(cfg, pki=pki)
@@ -312,13 +314,19 @@ def test_attacks_on_a_running_platoon_change_nothing() -> None:
         assert np.array_equal(getattr(clean.trace, name), getattr(attacked.trace, name)), name
     reasons = attacked.v2v["rejected_by_reason"]
     assert clean.v2v["rejected"] == 0
+    # Each one counted once, or lost by the emulated radio like any message that passes the
+    # screening on arrival. A stale copy is older than the sender's newest verified message:
+    # screened out on arrival as a replay, before its signature is checked; beyond the
+    # sender's signature-check budget, the rest are not checked at all.
+    lost = attacked.v2v["lost"] - clean.v2v["lost"]
+    assert attacked.v2v["rejected"] + lost == sent[0] and lost < 0.2 * sent[0]
     for reason in (
         "malformed",
         "bad_signature",
         "bad_certificate",
         "replay",
-        "stale",
         "future",
         "impersonation",
+        "rate_limited",
     ):
         assert reasons.get(reason, 0) > 0, reasons

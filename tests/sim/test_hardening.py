@@ -1,0 +1,84 @@
+"""A bus that lies and a radio that floods, in a real-time run of 5 agent processes: an attacker
+on the run's Zenoh network (a client of the world's endpoint) for 15 s, against the same run
+without it.
+
+- garbage CAN frames (the DBC's ids but the clock, random lengths and contents, 100 a second)
+  into vehicle 3's bus: what the agent rejects is counted by reason; no follower's maximum
+  spacing error grows beyond twice the clean run's; the platoon stays string stable. (The
+  starting code: vehicle 3's rms spacing error 0.032 -> 0.095 m, L2 ratio into it 1.16.)
+- 2,000 forged BSMs a second under vehicle 1's key (its newest genuine BSM with a signature
+  byte flipped): all rejected and counted, no genuine BSM lost, the same spacing bound, deadline
+  misses no higher than the clean run's plus 0.1 %. (The starting code: vehicle 2's maximum
+  spacing error 0.10 -> 26 m, 110 genuine BSMs lost, deadline misses 0.16 % -> 3.0 %.)
+
+``sinusoid``: the clean run's L2 ratios sit well under 1 (0.8-0.9), so string stability is a
+margin the attack would have to eat, not a coin toss at 1.000.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from platoon.sim.metrics import summarize
+from platoon.sim.process import run_process
+from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
+from tests.conftest import sim_config
+from tests.sim.attackers import Attack, BsmFlood, CanGarbage
+
+VEHICLES = 5
+
+
+def realtime_run(folder: Path, attack: type[Attack] | None) -> tuple[dict[str, Any], int]:
+    cfg = sim_config(vehicles=VEHICLES, scenario="sinusoid", duration_s=21.0)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    att = None if attack is None else attack(endpoint, start_s=2.0, length_s=15.0).begin()
+    try:
+        r = run_process(cfg, ZenohOptions(listen=[endpoint]), realtime=True, workdir=folder)
+    finally:
+        if att is not None:
+            att.end()
+    return summarize(r), 0 if att is None else att.sent
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    s, _ = realtime_run(tmp_path_factory.mktemp("clean"), None)
+    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
+    assert s["inputs"]["rejected"] == 0 and s["v2v"]["rejected"] == 0
+    return s
+
+
+def max_errors(s: dict[str, Any]) -> list[float]:
+    return [f["max_abs_spacing_error_m"] for f in s["followers"]]
+
+
+def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
+    s, sent = realtime_run(tmp_path, CanGarbage)
+    assert sent > 1000
+    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
+    for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
+        assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
+    inputs = s["inputs"]
+    assert set(inputs["rejected_by_vehicle"]) == {"3"}  # only vehicle 3's bus lies
+    by_reason = inputs["rejected_by_reason"]
+    for reason in ("length", "range", "counter"):
+        assert by_reason.get(reason, 0) > 0, by_reason
+    # Frames of wrong length are most of the garbage (8 lengths of 9 are wrong).
+    assert by_reason["length"] > 0.5 * sent * 0.8
+    assert not [e for e in s["events"] if e["kind"] == "fault"]  # a lie now and then: no fault
+
+
+def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
+    s, sent = realtime_run(tmp_path, BsmFlood)
+    assert sent > 20_000
+    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
+    for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
+        assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
+    v2v = s["v2v"]
+    assert v2v["lost"] == 0 and v2v["received"] == v2v["sent"]  # no genuine BSM lost
+    assert v2v["rejected"] >= 0.99 * sent, (v2v["rejected_by_reason"], sent)
+    miss, clean_miss = s["timing"]["deadline_miss_ratio"], clean["timing"]["deadline_miss_ratio"]
+    assert miss <= clean_miss + 0.001, (miss, clean_miss)
