@@ -129,6 +129,9 @@ BAD_CSV = {
     "non-numeric": "time_s,speed_mps\n0,1\n1,fast\n",
     "time-reversed": "time_s,speed_mps\n0,1\n2,1\n1,1\n",
     "negative-speed": "time_s,speed_mps\n0,1\n1,-3\n",
+    # 10 Hz, 50 empty speed cells: 5.1 s between the valid samples around them (1 s is filled)
+    "five-second-hole": "time_s,speed_mps\n"
+    + "".join(f"{0.1 * k:.1f},{'' if 40 <= k < 90 else 5.0}\n" for k in range(120)),
 }
 
 
@@ -166,6 +169,29 @@ def test_bad_leader_profiles_exit_2_with_one_line(tmp_path: Path, kind: str) -> 
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0], p.stderr
+
+
+def test_a_trace_with_small_holes_runs_with_one_warning(tmp_path: Path) -> None:
+    """Empty cells, nan and a repeated time stamp, no gap over 1 s: the run goes on, stderr has
+    one line counting the repairs and stdout is still nothing but the JSON summary."""
+    rows = [f"{0.1 * k:.1f},{10 + np.sin(0.1 * k):.4f}" for k in range(200)]
+    rows[30] = "3.0,"
+    rows[31] = "3.1,nan"
+    rows[80:84] = ["8.0,", "8.1,", "8.2,NaN", "8.3,"]
+    rows.insert(120, rows[119])  # t = 11.9 s twice
+    path = tmp_path / "holes.csv"
+    path.write_text("time_s,speed_mps\n" + "\n".join(rows) + "\n")
+    p = run(
+        "platoon-sim", "--backend", "inproc", "--vehicles", "3", "--leader-profile", str(path),
+        "--json",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert p.stderr.splitlines() == [
+        f"platoon-sim: leader profile {path}: filled 6 missing or invalid samples by "
+        "interpolation (longest gap 0.5 s); dropped 1 repeated time stamps (the first kept)"
+    ]
+    s = json.loads(p.stdout)
+    assert s["sim_s"] == pytest.approx(19.9) and not s["collision"]
 
 
 def test_bad_config_file_exits_2(tmp_path: Path) -> None:

@@ -239,6 +239,8 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
                 certs=args.certs,
                 progress=progress.update,
             )
+    for warning in result.scenario.warnings:
+        sys.stderr.write(f"platoon-sim: {warning}\n")
     summary = summarize(result)
     if out is not None:
         from platoon.sim.artifacts import write_run_folder

@@ -179,13 +179,77 @@ class BrakingLeader(Leader):
 # trace reaches -0.022 m/s). Down to this much it is read as zero; below, it is an error.
 SPEED_NOISE_FLOOR_MPS = 0.05
 
+# A hole in a recording (missing or invalid samples) is bridged by the replay's interpolation
+# when the valid samples around it are at most this far apart; a longer one is an error. The
+# issue's bound: in a second a drive cycle's speed changes little (at most 1.48 m/s in
+# epa_udds.csv), so an interpolation across it cannot be far off; over longer holes a car may
+# have stopped and gone again.
+MAX_FILLED_GAP_S = 1.0
 
-def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a ``time_s,speed_mps`` CSV (more columns allowed) and check it.
+# What a cell of a missing value holds in the CSV writers recordings come from (spreadsheets,
+# pandas, R, MATLAB): read case-insensitively. Any other text that is not a number is an error.
+_MISSING_MARKERS = frozenset({"", "nan", "-nan", "na", "n/a", "nat", "null", "none"})
 
-    Raises InputError naming the problem: missing or unreadable file, no data rows, a value
-    that is not a finite number, time not strictly increasing, a negative speed (beyond the
-    sensor-noise floor SPEED_NOISE_FLOOR_MPS, which reads as zero).
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """A recorded speed trace as read: its valid samples (time strictly increasing, speed >= 0)
+    and what was repaired on the way (``warning``)."""
+
+    t_s: np.ndarray
+    v_mps: np.ndarray
+    source: str = ""
+    filled: int = 0  # missing or invalid samples inside holes the replay interpolates across
+    longest_gap_s: float = 0.0  # the longest such hole, between the valid samples around it
+    repeated: int = 0  # rows with a time stamp already seen, dropped
+
+    def warning(self) -> str | None:
+        """One line saying what was repaired, or None for a clean recording."""
+        parts = []
+        if self.filled:
+            parts.append(
+                f"filled {self.filled} missing or invalid samples by interpolation "
+                f"(longest gap {self.longest_gap_s:.3g} s)"
+            )
+        if self.repeated:
+            parts.append(f"dropped {self.repeated} repeated time stamps (the first kept)")
+        return f"leader profile {self.source}: " + "; ".join(parts) if parts else None
+
+
+def _cell(row: list[str], i: int) -> str:
+    return row[i].strip() if i < len(row) else ""
+
+
+def _number(text: str, where: str) -> float | None:
+    """A cell as a finite number, None for a missing value; InputError for anything else."""
+    if text.lower() in _MISSING_MARKERS:
+        return None
+    try:
+        x = float(text)
+    except ValueError:
+        raise InputError(f"{where}: not a number: {text!r}") from None
+    if math.isnan(x):
+        return None
+    if not math.isfinite(x):
+        raise InputError(f"{where}: not a finite number: {text!r}")
+    return x
+
+
+def read_speed_profile(path: str | Path) -> SpeedProfile:
+    """Read a ``time_s,speed_mps`` CSV (more columns allowed) as recordings come.
+
+    Repaired (counted in ``SpeedProfile.warning``, which the command line prints): a missing
+    or invalid sample (an empty cell, ``nan``, ``NA``...; a row without a time stamp) inside a
+    hole whose valid samples around it are at most MAX_FILLED_GAP_S apart is dropped, and the
+    replay's interpolation fills it; a repeated time stamp is dropped, the first row of a time
+    stamp kept (a logger writing a record twice repeats it; one whose first speed is invalid
+    gives way to the next valid one). A row with every cell empty is a blank line, skipped.
+
+    Raises InputError naming the problem: missing or unreadable file, wrong header, text that
+    is not a number, an infinite value, time going backwards, a negative speed (beyond the
+    sensor-noise floor SPEED_NOISE_FLOOR_MPS, which reads as zero), a hole longer than
+    MAX_FILLED_GAP_S or one at either end of the trace (nothing to interpolate from), fewer
+    than two valid samples.
     """
     p = Path(path)
     try:
@@ -200,34 +264,68 @@ def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     header = [h.strip() for h in rows[0]]
     if len(header) < 2 or header[0] != "time_s" or header[1] != "speed_mps":
         raise InputError(f"leader profile {p}: the header must start with time_s,speed_mps")
+    # (line, time or None, speed or None), a time stamp at most once.
+    samples: list[tuple[int, float | None, float | None]] = []
+    last_t: float | None = None  # the latest time stamp seen ...
+    last_i = -1  # ... and its sample's index
+    repeated = 0
+    for line_no, row in enumerate(rows[1:], start=2):
+        if all(not c.strip() for c in row):
+            continue
+        where = f"leader profile {p}, line {line_no}"
+        t = _number(_cell(row, 0), where)
+        v = _number(_cell(row, 1), where)
+        if v is not None:
+            if v < -SPEED_NOISE_FLOOR_MPS:
+                raise InputError(f"{where}: negative speed {v} m/s")
+            v = max(v, 0.0)
+        if t is not None and last_t is not None:
+            if t < last_t:
+                raise InputError(f"{where}: time {t} s goes backwards (previous {last_t} s)")
+            if t == last_t:
+                repeated += 1
+                line_prev, _, v_prev = samples[last_i]
+                if v_prev is None and v is not None:
+                    samples[last_i] = (line_prev, t, v)
+                continue
+        if t is not None:
+            last_t, last_i = t, len(samples)
+        samples.append((line_no, t, v))
     t_list: list[float] = []
     v_list: list[float] = []
-    for line_no, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
+    filled = 0
+    longest = 0.0
+    hole: list[int] = []  # lines of the invalid samples since the last valid one
+    for line_no, t, v in samples:
+        if t is None or v is None:
+            hole.append(line_no)
             continue
-        if len(row) < 2:
-            raise InputError(f"leader profile {p}, line {line_no}: expected time_s,speed_mps")
-        try:
-            t, v = float(row[0]), float(row[1])
-        except ValueError:
-            raise InputError(
-                f"leader profile {p}, line {line_no}: not a number: {row[0]!r},{row[1]!r}"
-            ) from None
-        if not (math.isfinite(t) and math.isfinite(v)):
-            raise InputError(f"leader profile {p}, line {line_no}: not a finite number")
-        if v < -SPEED_NOISE_FLOOR_MPS:
-            raise InputError(f"leader profile {p}, line {line_no}: negative speed {v} m/s")
-        v = max(v, 0.0)
-        if t_list and t <= t_list[-1]:
-            raise InputError(
-                f"leader profile {p}, line {line_no}: time {t} s does not increase "
-                f"(previous {t_list[-1]} s)"
-            )
+        if hole:
+            if not t_list:
+                raise InputError(
+                    f"leader profile {p}, line {hole[0]}: no valid sample before it to "
+                    "interpolate from"
+                )
+            gap = t - t_list[-1]
+            # (decimal time stamps: 2.2 - 1.2 is 1.0000000000000002 s, a gap of 1 s)
+            if gap > MAX_FILLED_GAP_S + 1e-9:
+                raise InputError(
+                    f"leader profile {p}, lines {hole[0]}-{hole[-1]}: no valid speed for "
+                    f"{gap:.3g} s (from {t_list[-1]} to {t} s); up to {MAX_FILLED_GAP_S:g} s "
+                    "is filled"
+                )
+            filled += len(hole)
+            longest = max(longest, gap)
+            hole = []
         t_list.append(t)
         v_list.append(v)
+    if hole:
+        raise InputError(
+            f"leader profile {p}, line {hole[0]}: no valid sample after it to interpolate from"
+        )
     if len(t_list) < 2:
-        raise InputError(f"leader profile {p}: needs at least two data rows")
-    return np.asarray(t_list), np.asarray(v_list)
+        raise InputError(f"leader profile {p}: needs at least two valid data rows")
+    return SpeedProfile(np.asarray(t_list), np.asarray(v_list), str(p), filled, longest, repeated)
 
 
 class CausalAccelEstimator:

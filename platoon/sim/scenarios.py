@@ -7,7 +7,8 @@
   30-60 km/h, changing at each light.
 - ``sinusoid``: Plexe's canonical test, 100 km/h +- 10 km/h at 0.2 Hz, from 5 s on.
 - ``braking``: cruise at 100 km/h, then the leader brakes at 8 m/s^2 to a stop at 10 s.
-- a replayed trace (``--leader-profile CSV``) replaces the scenario's leader.
+- a replayed trace (``--leader-profile CSV``) replaces the scenario's leader; small holes in it
+  are filled (``read_speed_profile``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ class Scenario:
     duration_s: float
     initial_speed_mps: float
     events: dict[str, float] = field(default_factory=dict)
+    # What the scenario's input needed repaired (one line each, for the command line to print:
+    # a library does not write to stderr).
+    warnings: list[str] = field(default_factory=list)
 
 
 def paper_idm(seed: int, dt_s: float) -> Scenario:
@@ -96,9 +100,13 @@ def make_scenario(
     name: str, seed: int, dt_s: float, leader_profile: str | Path | None = None
 ) -> Scenario:
     if leader_profile is not None:
-        t, v = read_speed_profile(leader_profile)
-        leader = TraceLeader(t, v, dt_s)
-        return Scenario("leader-profile", leader, leader.duration_s, float(v[0]))
+        profile = read_speed_profile(leader_profile)
+        leader = TraceLeader(profile.t_s, profile.v_mps, dt_s)
+        warning = profile.warning()
+        return Scenario(
+            "leader-profile", leader, leader.duration_s, float(profile.v_mps[0]),
+            warnings=[] if warning is None else [warning],
+        )  # fmt: skip
     try:
         factory = SCENARIOS[name]
     except KeyError:

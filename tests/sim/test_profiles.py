@@ -1,4 +1,4 @@
-"""Leader profiles: CSV checks, replay kinematics, causal acceleration, scenarios."""
+"""Leader profiles: CSV checks and repairs, replay kinematics, causal acceleration, scenarios."""
 
 from pathlib import Path
 
@@ -18,6 +18,17 @@ from platoon.sim.scenarios import make_scenario
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
+def ten_hz(n: int, holes: dict[int, str] | None = None) -> str:
+    """A 10 Hz time_s,speed_mps CSV of n rows, v = 10 + sin(t); ``holes`` replaces the speed
+    cell of some rows (row index -> cell text)."""
+    holes = holes or {}
+    lines = ["time_s,speed_mps"]
+    for k in range(n):
+        cell = holes.get(k, f"{10 + np.sin(0.1 * k):.4f}")
+        lines.append(f"{0.1 * k:.1f},{cell}")
+    return "\n".join(lines) + "\n"
+
+
 @pytest.mark.parametrize(
     ("text", "problem"),
     [
@@ -25,10 +36,15 @@ DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
         ("time_s,speed_mps\n", "at least two"),
         ("t,v\n0,1\n1,2\n", "header"),
         ("time_s,speed_mps\n0,1\n1,abc\n", "not a number"),
-        ("time_s,speed_mps\n0,1\n1,nan\n", "finite"),
-        ("time_s,speed_mps\n0,1\n2,1\n1,1\n", "does not increase"),
-        ("time_s,speed_mps\n0,1\n1,1\n1,1\n", "does not increase"),
+        ("time_s,speed_mps\n0,1\n1,inf\n", "finite"),
+        ("time_s,speed_mps\n0,1\n2,1\n1,1\n", "goes backwards"),
         ("time_s,speed_mps\n0,1\n1,-2\n", "negative speed"),
+        # Holes: nothing to interpolate from at either end; longer than 1 s.
+        ("time_s,speed_mps\n0,1\n0.5,1\n1,nan\n", "no valid sample after"),
+        ("time_s,speed_mps\n0,\n0.5,1\n1,1\n", "no valid sample before"),
+        (ten_hz(100, {k: "" for k in range(40, 90)}), r"lines 42-91: no valid speed for 5.1 s"),
+        (ten_hz(30, {k: "nan" for k in range(10, 20)}), "no valid speed for 1.1 s"),
+        ("time_s,speed_mps\n0,1\n1,\n2,1\n", "no valid speed for 2 s"),  # 1 Hz: one is 2 s
     ],
 )
 def test_bad_profiles_are_rejected_with_a_reason(tmp_path: Path, text: str, problem: str) -> None:
@@ -46,8 +62,53 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_gnss_noise_at_standstill_reads_as_zero(tmp_path: Path) -> None:
     p = tmp_path / "lead.csv"
     p.write_text("time_s,speed_mps,extra\n0,0.0,1\n0.1,-0.02,1\n0.2,0.5,1\n")
-    _, v = read_speed_profile(p)
-    assert v.tolist() == [0.0, 0.0, 0.5]
+    prof = read_speed_profile(p)
+    assert prof.v_mps.tolist() == [0.0, 0.0, 0.5] and prof.warning() is None
+
+
+def test_holes_up_to_a_second_and_repeated_stamps_are_repaired_and_counted(
+    tmp_path: Path,
+) -> None:
+    """Empty cells, nan, NA, a row without a time stamp and a repeated time stamp: the valid
+    samples stay as recorded, the invalid ones are left to the replay's interpolation, the
+    repeat is dropped (the first row of a time stamp kept), and one line says so."""
+    text = ten_hz(40, {5: "", 6: "nan", 20: "NA", 21: "", 22: "", 23: ""})
+    lines = text.splitlines()
+    lines.insert(12, lines[11].split(",")[0] + ",99.0")  # t = 1.0 again, another speed
+    lines.insert(30, ",10.0")  # a row without a time stamp, after t = 2.7 s
+    lines.append(",,")  # a spreadsheet's blank row: nothing
+    p = tmp_path / "holes.csv"
+    p.write_text("\n".join(lines) + "\n")
+    prof = read_speed_profile(p)
+    k = [i for i in range(40) if i not in (5, 6, 20, 21, 22, 23)]
+    assert prof.t_s.tolist() == pytest.approx([0.1 * i for i in k])
+    assert prof.v_mps.tolist() == [round(10 + np.sin(0.1 * i), 4) for i in k]  # 99 dropped
+    assert (prof.filled, prof.repeated) == (7, 1)
+    assert prof.longest_gap_s == pytest.approx(0.5)  # 1.9 s to 2.4 s
+    assert prof.warning() == (
+        f"leader profile {p}: filled 7 missing or invalid samples by interpolation (longest "
+        "gap 0.5 s); dropped 1 repeated time stamps (the first kept)"
+    )
+
+
+def test_a_repeated_stamp_gives_way_to_a_valid_speed(tmp_path: Path) -> None:
+    p = tmp_path / "lead.csv"
+    p.write_text("time_s,speed_mps\n0,1\n0.5,\n0.5,2\n1,3\n")
+    prof = read_speed_profile(p)
+    assert prof.v_mps.tolist() == [1.0, 2.0, 3.0]
+    assert (prof.filled, prof.repeated) == (0, 1)
+    # ... also when a row without a time stamp comes between the two
+    p.write_text("time_s,speed_mps\n0,1\n0.5,\n,7\n0.5,2\n1,3\n")
+    prof = read_speed_profile(p)
+    assert prof.t_s.tolist() == [0.0, 0.5, 1.0] and prof.v_mps.tolist() == [1.0, 2.0, 3.0]
+    assert (prof.filled, prof.repeated) == (1, 1)
+
+
+def test_a_gap_of_exactly_one_second_is_filled(tmp_path: Path) -> None:
+    p = tmp_path / "lead.csv"
+    p.write_text(ten_hz(30, {k: "" for k in range(12, 21)}))  # 1.1 s to 2.1 s
+    prof = read_speed_profile(p)
+    assert prof.filled == 9 and prof.longest_gap_s == pytest.approx(1.0)
 
 
 def test_trace_replay_is_exact_integral_of_linear_speed() -> None:
@@ -142,5 +203,5 @@ def test_urban_is_seeded_and_stop_and_go() -> None:
 @pytest.mark.skipif(not DATA.exists(), reason="shared/data is not beside this checkout")
 def test_shipped_profiles_load() -> None:
     for name in ("epa_udds.csv", "openacc_zalazone_handling16_leader.csv"):
-        t, v = read_speed_profile(DATA / name)
-        assert t.size > 300 and v.min() >= 0.0
+        prof = read_speed_profile(DATA / name)
+        assert prof.t_s.size > 300 and prof.v_mps.min() >= 0.0 and prof.warning() is None
