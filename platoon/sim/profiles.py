@@ -2,12 +2,14 @@
 
 Every leader is a kinematic target (the paper's virtual target vehicle): the simulator moves it
 exactly as its profile says. After ``step`` it holds the state at the end of the step and
-``accel_mps2``, the acceleration the car itself would report (its accelerometer, or for a
-replayed trace a causal estimate from its own speed) and broadcast in its BSM.
+``accel_mps2``, its true acceleration: the world passes it through the leader car's
+accelerometer model (``platoon.sim.sensors.CarSensors.accel_mps2``) as it does for every car,
+and the leader's agent puts what that sensor reads into its BSM.
 """
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from collections.abc import Sequence
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+from scipy.interpolate import PchipInterpolator
 
 from platoon.errors import InputError
 from platoon.sim.drivers import IdmParams, idm_accel
@@ -328,66 +330,56 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
     return SpeedProfile(np.asarray(t_list), np.asarray(v_list), str(p), filled, longest, repeated)
 
 
-class CausalAccelEstimator:
-    """Acceleration from sampled speed as a car estimates it: backward difference through a
-    2nd-order Butterworth low-pass (1.5 Hz), no look-ahead. Its group delay is about 0.15 s."""
-
-    __slots__ = ("_a", "_b", "_dt", "_v_prev", "_z1", "_z2")
-
-    def __init__(self, dt_s: float, cutoff_hz: float = 1.5) -> None:
-        b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt_s)
-        self._b = [float(x) for x in b]
-        self._a = [float(x) for x in a]
-        self._dt = dt_s
-        self._v_prev: float | None = None
-        self._z1 = 0.0
-        self._z2 = 0.0
-
-    def step(self, v_mps: float) -> float:
-        if self._v_prev is None:
-            self._v_prev = v_mps
-        d = (v_mps - self._v_prev) / self._dt
-        self._v_prev = v_mps
-        b0, b1, b2 = self._b
-        _, a1, a2 = self._a
-        # Direct form II transposed.
-        y = b0 * d + self._z1
-        self._z1 = b1 * d - a1 * y + self._z2
-        self._z2 = b2 * d - a2 * y
-        return y
-
-
 class TraceLeader(Leader):
-    """Replays a recorded speed trace (linear interpolation between samples, position its exact
-    integral); after the last sample the last speed is held. The reported acceleration is a
-    causal estimate from the leader's own speed (``CausalAccelEstimator``)."""
+    """Replays a recorded speed trace as a smooth motion through its samples.
 
-    def __init__(self, t_s: np.ndarray, v_mps: np.ndarray, dt_s: float) -> None:
+    The speed is the trace's shape-preserving piecewise-cubic Hermite interpolant (PCHIP:
+    scipy's ``PchipInterpolator``, slopes after Fritsch and Butland, SIAM J. Sci. Stat. Comput.
+    5 (1984) 300), the position its exact integral and the acceleration its exact derivative,
+    which the world passes through the leader's accelerometer model as for any car. Why PCHIP:
+    it passes through every sample (a 10 Hz recording replays exactly at its samples), it stays
+    within the two samples of each interval (never below zero, no overshoot at a stop), and its
+    derivative is continuous, so a 1 Hz drive cycle no longer jumps in acceleration every
+    second as the piecewise-linear replay did (its jerk still jumps at the samples: at most
+    5.9 m/s^3 on the EPA UDDS, rms 0.48). An interpolating cubic spline (continuous jerk)
+    overshoots at starts from standstill: on the UDDS it is below zero for 118 s in all, Akima's
+    for 4 s, PCHIP's never; a smoothing spline would not keep the samples.
+
+    On sample interval k (tau = t - t_k): v = c0 tau^3 + c1 tau^2 + c2 tau + c3,
+    a = dv/dtau, x = x_k + integral of v. After the last sample the last speed is held.
+    """
+
+    def __init__(self, t_s: np.ndarray, v_mps: np.ndarray) -> None:
         t = np.asarray(t_s, dtype=float) - float(t_s[0])
         v = np.asarray(v_mps, dtype=float)
+        c = PchipInterpolator(t, v).c  # (4, intervals): local coefficients, highest first
+        h = np.diff(t)
+        # Position at each sample: the exact integral of the cubic over the intervals before.
+        x_int = c[0] * h**4 / 4.0 + c[1] * h**3 / 3.0 + c[2] * h**2 / 2.0 + c[3] * h
         self._t = t.tolist()
-        self._v = v.tolist()
-        self._slope = [*(np.diff(v) / np.diff(t)).tolist(), 0.0]
-        self._x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))]).tolist()
-        self._k = 0
-        self._est = CausalAccelEstimator(dt_s)
+        self._x = np.concatenate([[0.0], np.cumsum(x_int)]).tolist()
+        # The held last speed is one more "interval": v = v_end, a = 0.
+        self._c = [
+            [*c[0].tolist(), 0.0],
+            [*c[1].tolist(), 0.0],
+            [*c[2].tolist(), 0.0],
+            [*c[3].tolist(), float(v[-1])],
+        ]
         self.duration_s = float(t[-1])
         self.x_m = 0.0
         self.v_mps = float(v[0])
-        self.true_accel_mps2 = 0.0
-        self._est.step(self.v_mps)
-        self.accel_mps2 = 0.0
+        self.accel_mps2 = float(c[2][0])
 
-    def _state(self, t: float) -> tuple[float, float, float]:
-        ts = self._t
-        k = self._k
-        while k + 1 < len(ts) and ts[k + 1] <= t:
-            k += 1
-        self._k = k
-        tau = t - ts[k]
-        s = self._slope[k]
-        return self._x[k] + self._v[k] * tau + 0.5 * s * tau * tau, self._v[k] + s * tau, s
+    def state(self, t_s: float) -> tuple[float, float, float]:
+        """(position, speed, acceleration) at t_s from the first sample (t_s >= 0)."""
+        k = bisect.bisect_right(self._t, t_s) - 1
+        k = min(max(k, 0), len(self._t) - 1)
+        tau = t_s - self._t[k]
+        c0, c1, c2, c3 = (col[k] for col in self._c)
+        x = self._x[k] + tau * (c3 + tau * (c2 / 2.0 + tau * (c1 / 3.0 + tau * c0 / 4.0)))
+        v = c3 + tau * (c2 + tau * (c1 + tau * c0))
+        a = c2 + tau * (2.0 * c1 + tau * 3.0 * c0)
+        return x, v, a
 
     def step(self, t_s: float, dt_s: float) -> None:
-        self.x_m, self.v_mps, self.true_accel_mps2 = self._state(t_s + dt_s)
-        self.accel_mps2 = self._est.step(self.v_mps)
+        self.x_m, self.v_mps, self.accel_mps2 = self.state(t_s + dt_s)

@@ -7,8 +7,8 @@
   30-60 km/h, changing at each light.
 - ``sinusoid``: Plexe's canonical test, 100 km/h +- 10 km/h at 0.2 Hz, from 5 s on.
 - ``braking``: cruise at 100 km/h, then the leader brakes at 8 m/s^2 to a stop at 10 s.
-- a replayed trace (``--leader-profile CSV``) replaces the scenario's leader; small holes in it
-  are filled (``read_speed_profile``).
+- a replayed trace (``--leader-profile CSV``) replaces the scenario's leader: replayed as a
+  smooth motion through its samples (``TraceLeader``), small holes filled (``read_speed_profile``).
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ def make_scenario(
 ) -> Scenario:
     if leader_profile is not None:
         profile = read_speed_profile(leader_profile)
-        leader = TraceLeader(profile.t_s, profile.v_mps, dt_s)
+        leader = TraceLeader(profile.t_s, profile.v_mps)
         warning = profile.warning()
         return Scenario(
             "leader-profile", leader, leader.duration_s, float(profile.v_mps[0]),

@@ -1,19 +1,25 @@
-"""Leader profiles: CSV checks and repairs, replay kinematics, causal acceleration, scenarios."""
+"""Leader profiles: CSV checks and repairs, the smooth replay of a trace, scenarios."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from platoon.errors import InputError
+from platoon.sim.config import SimConfig
+from platoon.sim.inproc import run_inproc
+from platoon.sim.metrics import summarize
 from platoon.sim.profiles import (
     BrakingLeader,
-    CausalAccelEstimator,
     SinusoidLeader,
     TraceLeader,
     read_speed_profile,
 )
-from platoon.sim.scenarios import make_scenario
+from platoon.sim.scenarios import Scenario, make_scenario
+from platoon.sim.world import World
+from tests.conftest import sim_config
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 
@@ -111,51 +117,112 @@ def test_a_gap_of_exactly_one_second_is_filled(tmp_path: Path) -> None:
     assert prof.filled == 9 and prof.longest_gap_s == pytest.approx(1.0)
 
 
-def test_trace_replay_is_exact_integral_of_linear_speed() -> None:
-    t = np.array([0.0, 1.0, 3.0])
-    v = np.array([0.0, 2.0, 2.0])
-    lead = TraceLeader(t, v, 0.01)
-    for k in range(400):
-        lead.step(k * 0.01, 0.01)
-    # 0..1 s: 1 m (ramp), 1..3 s: 4 m, 3..4 s: last speed held, 2 m
-    assert lead.x_m == pytest.approx(7.0, abs=1e-9)
-    assert lead.v_mps == pytest.approx(2.0)
-
-
-def test_causal_estimate_has_no_look_ahead() -> None:
-    """Changing the trace after time T leaves every estimate up to T unchanged."""
-    t = np.arange(0, 20.0, 0.1)
-    v1 = 10 + np.sin(t)
-    v2 = v1.copy()
-    v2[t > 10.0] += 3.0
+def replay(lead: TraceLeader, dt: float, steps: int) -> tuple[np.ndarray, ...]:
+    """(t, x, v, a) after each of ``steps`` steps of dt, as the world steps a leader."""
     out = []
-    for v in (v1, v2):
-        lead = TraceLeader(t, v, 0.01)
-        est = []
-        for k in range(1500):
-            lead.step(k * 0.01, 0.01)
-            est.append(lead.accel_mps2)
-        out.append(np.asarray(est))
-    k_T = round(10.0 / 0.01) - 1  # the step that ends at t = 10 s
-    assert np.array_equal(out[0][:k_T], out[1][:k_T])
-    assert not np.array_equal(out[0], out[1])
+    for k in range(steps):
+        lead.step(k * dt, dt)
+        out.append(((k + 1) * dt, lead.x_m, lead.v_mps, lead.accel_mps2))
+    return tuple(np.asarray(c) for c in zip(*out, strict=True))
 
 
-def test_causal_estimate_tracks_a_smooth_acceleration() -> None:
-    """v = 10 + sin(0.5 t): the estimate is 0.5 cos(0.5 t) delayed by the filter's group delay
-    (scipy's group_delay of the Butterworth, plus half a sample for the backward difference)."""
-    from scipy import signal
+def udds(duration_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    prof = read_speed_profile(DATA / "epa_udds.csv")
+    sel = slice(None) if duration_s is None else prof.t_s <= duration_s
+    return prof.t_s[sel], prof.v_mps[sel]
 
-    dt, w = 0.01, 0.5
-    est = CausalAccelEstimator(dt)
-    ts = np.arange(0, 30, dt)
-    a = np.asarray([est.step(10 + np.sin(w * x)) for x in ts])
-    b, den = signal.butter(2, 1.5, fs=1 / dt)
-    _, gd = signal.group_delay((b, den), w=[w * dt])
-    delay = (gd[0] + 0.5) * dt
-    assert 0.1 < delay < 0.2
-    expected = w * np.cos(w * (ts - delay))
-    assert np.max(np.abs(a[500:] - expected[500:])) < 2e-3
+
+def test_replay_integral_is_the_hermite_cubics() -> None:
+    """PCHIP through (0, 0), (1, 2), (3, 2): its end slopes are scipy's three-point formula
+    (d0 = 8/3 m/s^2 here; d1 = 0: the speed levels off). A Hermite cubic's integral over an
+    interval h is h (v0 + v1) / 2 + h^2 (d0 - d1) / 12: 1 + 2/9 m; then 4 m at 2 m/s and, past
+    the last sample, the speed held for 1 s: 2 m."""
+    lead = TraceLeader(np.array([0.0, 1.0, 3.0]), np.array([0.0, 2.0, 2.0]))
+    assert lead.accel_mps2 == pytest.approx(8.0 / 3.0)
+    _, x, v, a = replay(lead, 0.01, 400)
+    assert x[-1] == pytest.approx(1.0 + 2.0 / 9.0 + 4.0 + 2.0, abs=1e-9)
+    assert v[-1] == 2.0 and a[-1] == 0.0
+    assert v[99] == pytest.approx(2.0, abs=1e-12) and a[99] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.skipif(not DATA.exists(), reason="shared/data is not beside this checkout")
+@pytest.mark.parametrize("name", ["epa_udds.csv", "openacc_zalazone_handling16_leader.csv"])
+def test_replay_passes_through_every_sample(name: str) -> None:
+    prof = read_speed_profile(DATA / name)
+    lead = TraceLeader(prof.t_s, prof.v_mps)
+    t0 = prof.t_s[0]
+    got = np.asarray([lead.state(t - t0)[1] for t in prof.t_s])
+    assert np.max(np.abs(got - prof.v_mps)) < 1e-9
+
+
+@pytest.mark.skipif(not DATA.exists(), reason="shared/data is not beside this checkout")
+def test_replay_of_a_drive_cycle_is_a_smooth_motion() -> None:
+    """The EPA UDDS (1 Hz, a stop every minute or two), replayed at 100 Hz: speed never below
+    zero; position the integral of speed (trapezoids of 1 ms: their error, h^2/12 times the
+    jerk, integrated over 300 s, is under 1e-4 m); acceleration the derivative of speed (a
+    centred difference of +-10 us: off by at most the jump in jerk at a sample, under 12 m/s^3,
+    times h / 4) and continuous: from one 10 ms step to the next it changes by a tenth of what
+    the piecewise-linear replay jumped at the samples (the secants' differences, 1.5 m/s^2)."""
+    t, v = udds(300.0)
+    lead = TraceLeader(t, v)
+    dt = 0.01
+    ts, x, vs, a = replay(lead, dt, round(300.0 / dt))
+    assert vs.min() >= 0.0
+    assert np.isclose(vs.min(), 0.0) and vs.max() > 15.0  # stops and a fast stretch
+    fine = np.linspace(0.0, 300.0, 300_001)
+    v_fine = np.asarray([lead.state(s)[1] for s in fine])
+    assert v_fine.min() >= 0.0
+    x_trapz = np.concatenate([[0.0], np.cumsum(0.5 * (v_fine[1:] + v_fine[:-1]) * 1e-3)])
+    assert np.max(np.abs(x - x_trapz[10::10])) < 1e-4
+    # (up to the last step: at t = 300 s the cut trace ends and its last speed is held)
+    ts, a = ts[:-1], a[:-1]
+    h = 1e-5
+    a_fd = np.asarray([(lead.state(s + h)[1] - lead.state(s - h)[1]) / (2 * h) for s in ts])
+    assert np.max(np.abs(a_fd - a)) < 1e-4
+    linear_jump = np.max(np.abs(np.diff(np.diff(v) / np.diff(t))))
+    assert linear_jump > 1.0
+    assert np.max(np.abs(np.diff(a))) < 0.1 * linear_jump
+    assert np.max(np.abs(a)) > 1.0  # a real drive, not a flat line
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.05, 2.0), st.floats(0.0, 30.0)), min_size=2, max_size=30))
+def test_replay_stays_between_the_samples(points: list[tuple[float, float]]) -> None:
+    """Any non-negative trace: on every interval the replayed speed stays within its two
+    samples (PCHIP's shape preservation), so never below zero and no overshoot at a stop."""
+    t = np.cumsum([p[0] for p in points])
+    v = np.asarray([p[1] for p in points])
+    lead = TraceLeader(t, v)
+    for k in range(len(t) - 1):
+        lo, hi = min(v[k], v[k + 1]), max(v[k], v[k + 1])
+        for s in np.linspace(t[k], t[k + 1], 21) - t[0]:
+            assert lo - 1e-9 <= lead.state(float(s))[1] <= hi + 1e-9
+
+
+@pytest.mark.skipif(not DATA.exists(), reason="shared/data is not beside this checkout")
+def test_the_leaders_accelerometer_reads_the_replayed_motion() -> None:
+    """What the world hands the leader's agent is the replay's true acceleration through the
+    leader car's accelerometer model, nothing else: with CAN sensors (no noise) it is the
+    derivative itself; with noisy ones it differs by the sensor's bias and white noise only
+    (0.03 m/s^2, sensors.py), no lag (a filtered estimate on a drive cycle errs by tenths)."""
+    t, v = udds(120.0)
+    dt = 0.01
+    for mode in ("can", "noisy"):
+        cfg = SimConfig(vehicles=2, sensors=mode)
+        lead = TraceLeader(t, v)
+        world = World(cfg, Scenario("udds", lead, 120.0, float(v[0])))
+        resid = []
+        for k in range(round(120.0 / dt)):
+            world.sense(k)
+            resid.append(world.meas_a[0] - lead.state(k * dt)[2])
+            world.advance(k)
+        r = np.asarray(resid)
+        if mode == "can":
+            assert np.max(np.abs(r)) < 1e-12
+        else:
+            bias = world.car_sensors[0].accel_bias_mps2
+            assert np.mean(r) == pytest.approx(bias, abs=0.002)
+            assert np.std(r) == pytest.approx(0.03, rel=0.05)
 
 
 def test_analytic_leaders() -> None:
@@ -205,3 +272,24 @@ def test_shipped_profiles_load() -> None:
     for name in ("epa_udds.csv", "openacc_zalazone_handling16_leader.csv"):
         prof = read_speed_profile(DATA / name)
         assert prof.t_s.size > 300 and prof.v_mps.min() >= 0.0 and prof.warning() is None
+
+
+@pytest.mark.skipif(not DATA.exists(), reason="shared/data is not beside this checkout")
+def test_behind_a_1hz_cycle_follower_1_gains_from_cacc() -> None:
+    """The first follower behind the EPA UDDS's first 300 s: CACC's rms spacing error over
+    ACC's. With the piecewise-linear replay (and the leader's causal acceleration estimate in
+    its BSM) it was 0.602; replayed smoothly, with the leader's accelerometer reading its
+    motion, 0.506. CAN-quantised noise-free sensors make the run deterministic (the seed only
+    draws noise): with the default noisy ones 300 s is too short to tell, the ratio spreads
+    0.62-0.71 before and 0.56-0.71 after over five seeds (the whole 1369 s cycle, 8 cars, three
+    seeds: 0.645-0.652 before, 0.528-0.554 after; minutes to run)."""
+    rms = {}
+    for controller in ("acc", "cacc"):
+        cfg = sim_config(
+            vehicles=2, controller=controller, duration_s=300.0, sensors="can", sign=False,
+            leader_profile=str(DATA / "epa_udds.csv"),
+        )  # fmt: skip
+        s = summarize(run_inproc(cfg))
+        assert not s["collision"]
+        rms[controller] = s["followers"][0]["rms_spacing_error_m"]
+    assert rms["cacc"] / rms["acc"] < 0.55
