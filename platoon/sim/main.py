@@ -224,6 +224,14 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
         from platoon.sim.artifacts import prepare_run_folder
 
         prepare_run_folder(out)  # before the run: a folder that cannot be written loses nothing
+    if config.leader_profile is not None:
+        # Read here first: a trace that cannot be used ends before the run, and what was
+        # repaired in one that can is said before it starts.
+        from platoon.sim.profiles import read_speed_profile
+
+        warning = read_speed_profile(config.leader_profile).warning()
+        if warning is not None:
+            sys.stderr.write(f"platoon-sim: {warning}\n")
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
         if config.backend == "inproc":
             from platoon.sim.inproc import run_inproc

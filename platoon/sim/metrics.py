@@ -132,4 +132,6 @@ def summarize(result: RunResult) -> dict[str, Any]:
     }
     if cfg.leader_profile is not None:
         summary["leader_profile"] = cfg.leader_profile
+    if result.scenario.warnings:  # what was repaired in a recorded trace, kept with the run
+        summary["warnings"] = list(result.scenario.warnings)
     return summary

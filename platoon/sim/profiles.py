@@ -2,12 +2,14 @@
 
 Every leader is a kinematic target (the paper's virtual target vehicle): the simulator moves it
 exactly as its profile says. After ``step`` it holds the state at the end of the step and
-``accel_mps2``, the acceleration the car itself would report (its accelerometer, or for a
-replayed trace a causal estimate from its own speed) and broadcast in its BSM.
+``accel_mps2``, its true acceleration: the world passes it through the leader car's
+accelerometer model (``platoon.sim.sensors.CarSensors.accel_mps2``) as it does for every car,
+and the leader's agent puts what that sensor reads into its BSM.
 """
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from collections.abc import Sequence
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+from scipy.interpolate import PchipInterpolator
 
 from platoon.errors import InputError
 from platoon.sim.drivers import IdmParams, idm_accel
@@ -179,13 +181,78 @@ class BrakingLeader(Leader):
 # trace reaches -0.022 m/s). Down to this much it is read as zero; below, it is an error.
 SPEED_NOISE_FLOOR_MPS = 0.05
 
+# A hole in a recording (missing or invalid samples) is bridged by the replay's interpolation
+# when the valid samples around it are at most this far apart; a longer one is an error. The
+# issue's bound: in a second a drive cycle's speed changes little (at most 1.48 m/s in
+# epa_udds.csv), so an interpolation across it cannot be far off; over longer holes a car may
+# have stopped and gone again.
+MAX_FILLED_GAP_S = 1.0
 
-def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a ``time_s,speed_mps`` CSV (more columns allowed) and check it.
+# What a cell of a missing value holds in the CSV writers recordings come from (spreadsheets,
+# pandas, R, MATLAB): read case-insensitively. Any other text that is not a number is an error.
+_MISSING_MARKERS = frozenset({"", "nan", "-nan", "na", "n/a", "nat", "null", "none"})
 
-    Raises InputError naming the problem: missing or unreadable file, no data rows, a value
-    that is not a finite number, time not strictly increasing, a negative speed (beyond the
-    sensor-noise floor SPEED_NOISE_FLOOR_MPS, which reads as zero).
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """A recorded speed trace as read: its valid samples (time strictly increasing, speed >= 0)
+    and what was repaired on the way (``warning``)."""
+
+    t_s: np.ndarray
+    v_mps: np.ndarray
+    source: str = ""
+    filled: int = 0  # missing or invalid samples inside holes the replay interpolates across
+    longest_gap_s: float = 0.0  # the longest such hole: time without a valid speed
+    repeated: int = 0  # rows with a time stamp already seen, dropped
+
+    def warning(self) -> str | None:
+        """One line saying what was repaired, or None for a clean recording."""
+        parts = []
+        if self.filled:
+            parts.append(
+                f"filled {self.filled} missing or invalid samples by interpolation "
+                f"(longest gap {self.longest_gap_s:.3g} s)"
+            )
+        if self.repeated:
+            parts.append(f"dropped {self.repeated} repeated time stamps (the first kept)")
+        return f"leader profile {self.source}: " + "; ".join(parts) if parts else None
+
+
+def _cell(row: list[str], i: int) -> str:
+    return row[i].strip() if i < len(row) else ""
+
+
+def _number(text: str, where: str) -> float | None:
+    """A cell as a finite number, None for a missing value; InputError for anything else."""
+    if text.lower() in _MISSING_MARKERS:
+        return None
+    try:
+        x = float(text)
+    except ValueError:
+        raise InputError(f"{where}: not a number: {text!r}") from None
+    if math.isnan(x):
+        return None
+    if not math.isfinite(x):
+        raise InputError(f"{where}: not a finite number: {text!r}")
+    return x
+
+
+def read_speed_profile(path: str | Path) -> SpeedProfile:
+    """Read a ``time_s,speed_mps`` CSV (more columns allowed) as recordings come.
+
+    Repaired (counted in ``SpeedProfile.warning``, which the command line prints): a missing
+    or invalid sample (an empty cell, ``nan``, ``NA``...; a row without a time stamp) inside a
+    hole of at most MAX_FILLED_GAP_S without a valid speed (the time between the valid samples
+    around it, less the recording's sampling step: its shortest) is dropped, and the replay's
+    interpolation fills it; a repeated time stamp is dropped, the first row of a time
+    stamp kept (a logger writing a record twice repeats it; one whose first speed is invalid
+    gives way to the next valid one). A row with every cell empty is a blank line, skipped.
+
+    Raises InputError naming the problem: missing or unreadable file, wrong header, text that
+    is not a number, an infinite value, time going backwards, a negative speed (beyond the
+    sensor-noise floor SPEED_NOISE_FLOOR_MPS, which reads as zero), a hole longer than
+    MAX_FILLED_GAP_S or one at either end of the trace (nothing to interpolate from), fewer
+    than two valid samples.
     """
     p = Path(path)
     try:
@@ -200,96 +267,125 @@ def read_speed_profile(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     header = [h.strip() for h in rows[0]]
     if len(header) < 2 or header[0] != "time_s" or header[1] != "speed_mps":
         raise InputError(f"leader profile {p}: the header must start with time_s,speed_mps")
+    # (line, time or None, speed or None), a time stamp at most once.
+    samples: list[tuple[int, float | None, float | None]] = []
+    last_t: float | None = None  # the latest time stamp seen ...
+    last_i = -1  # ... and its sample's index
+    repeated = 0
+    for line_no, row in enumerate(rows[1:], start=2):
+        if all(not c.strip() for c in row):
+            continue
+        where = f"leader profile {p}, line {line_no}"
+        t = _number(_cell(row, 0), where)
+        v = _number(_cell(row, 1), where)
+        if v is not None:
+            if v < -SPEED_NOISE_FLOOR_MPS:
+                raise InputError(f"{where}: negative speed {v} m/s")
+            v = max(v, 0.0)
+        if t is not None and last_t is not None:
+            if t < last_t:
+                raise InputError(f"{where}: time {t} s goes backwards (previous {last_t} s)")
+            if t == last_t:
+                repeated += 1
+                line_prev, _, v_prev = samples[last_i]
+                if v_prev is None and v is not None:
+                    samples[last_i] = (line_prev, t, v)
+                continue
+        if t is not None:
+            last_t, last_i = t, len(samples)
+        samples.append((line_no, t, v))
     t_list: list[float] = []
     v_list: list[float] = []
-    for line_no, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
+    filled = 0
+    holes: list[tuple[list[int], float, float]] = []  # (lines, valid time before, after)
+    hole: list[int] = []  # lines of the invalid samples since the last valid one
+    for line_no, t, v in samples:
+        if t is None or v is None:
+            hole.append(line_no)
             continue
-        if len(row) < 2:
-            raise InputError(f"leader profile {p}, line {line_no}: expected time_s,speed_mps")
-        try:
-            t, v = float(row[0]), float(row[1])
-        except ValueError:
-            raise InputError(
-                f"leader profile {p}, line {line_no}: not a number: {row[0]!r},{row[1]!r}"
-            ) from None
-        if not (math.isfinite(t) and math.isfinite(v)):
-            raise InputError(f"leader profile {p}, line {line_no}: not a finite number")
-        if v < -SPEED_NOISE_FLOOR_MPS:
-            raise InputError(f"leader profile {p}, line {line_no}: negative speed {v} m/s")
-        v = max(v, 0.0)
-        if t_list and t <= t_list[-1]:
-            raise InputError(
-                f"leader profile {p}, line {line_no}: time {t} s does not increase "
-                f"(previous {t_list[-1]} s)"
-            )
+        if hole:
+            if not t_list:
+                raise InputError(
+                    f"leader profile {p}, line {hole[0]}: no valid sample before it to "
+                    "interpolate from"
+                )
+            holes.append((hole, t_list[-1], t))
+            filled += len(hole)
+            hole = []
         t_list.append(t)
         v_list.append(v)
+    if hole:
+        raise InputError(
+            f"leader profile {p}, line {hole[0]}: no valid sample after it to interpolate from"
+        )
     if len(t_list) < 2:
-        raise InputError(f"leader profile {p}: needs at least two data rows")
-    return np.asarray(t_list), np.asarray(v_list)
-
-
-class CausalAccelEstimator:
-    """Acceleration from sampled speed as a car estimates it: backward difference through a
-    2nd-order Butterworth low-pass (1.5 Hz), no look-ahead. Its group delay is about 0.15 s."""
-
-    __slots__ = ("_a", "_b", "_dt", "_v_prev", "_z1", "_z2")
-
-    def __init__(self, dt_s: float, cutoff_hz: float = 1.5) -> None:
-        b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt_s)
-        self._b = [float(x) for x in b]
-        self._a = [float(x) for x in a]
-        self._dt = dt_s
-        self._v_prev: float | None = None
-        self._z1 = 0.0
-        self._z2 = 0.0
-
-    def step(self, v_mps: float) -> float:
-        if self._v_prev is None:
-            self._v_prev = v_mps
-        d = (v_mps - self._v_prev) / self._dt
-        self._v_prev = v_mps
-        b0, b1, b2 = self._b
-        _, a1, a2 = self._a
-        # Direct form II transposed.
-        y = b0 * d + self._z1
-        self._z1 = b1 * d - a1 * y + self._z2
-        self._z2 = b2 * d - a2 * y
-        return y
+        raise InputError(f"leader profile {p}: needs at least two valid data rows")
+    # A hole's length is the time without a valid speed beyond the recording's own sampling
+    # (its shortest step): one missing sample of a 1 Hz drive cycle is 1 s missing, not 2.
+    step = float(np.min(np.diff(t_list)))
+    longest = 0.0
+    for lines, t0, t1 in holes:
+        missing = t1 - t0 - step
+        # (decimal time stamps: 2.2 - 1.2 is 1.0000000000000002 s, a gap of 1 s)
+        if missing > MAX_FILLED_GAP_S + 1e-9:
+            raise InputError(
+                f"leader profile {p}, lines {lines[0]}-{lines[-1]}: no valid speed for "
+                f"{missing:.3g} s (from {t0} to {t1} s); up to {MAX_FILLED_GAP_S:g} s is filled"
+            )
+        longest = max(longest, missing)
+    return SpeedProfile(np.asarray(t_list), np.asarray(v_list), str(p), filled, longest, repeated)
 
 
 class TraceLeader(Leader):
-    """Replays a recorded speed trace (linear interpolation between samples, position its exact
-    integral); after the last sample the last speed is held. The reported acceleration is a
-    causal estimate from the leader's own speed (``CausalAccelEstimator``)."""
+    """Replays a recorded speed trace as a smooth motion through its samples.
 
-    def __init__(self, t_s: np.ndarray, v_mps: np.ndarray, dt_s: float) -> None:
+    The speed is the trace's shape-preserving piecewise-cubic Hermite interpolant (PCHIP:
+    scipy's ``PchipInterpolator``, slopes after Fritsch and Butland, SIAM J. Sci. Stat. Comput.
+    5 (1984) 300), the position its exact integral and the acceleration its exact derivative,
+    which the world passes through the leader's accelerometer model as for any car. Why PCHIP:
+    it passes through every sample (a 10 Hz recording replays exactly at its samples), it stays
+    within the two samples of each interval (never below zero, no overshoot at a stop), and its
+    derivative is continuous, so a 1 Hz drive cycle no longer jumps in acceleration every
+    second as the piecewise-linear replay did (its jerk still jumps at the samples: at most
+    5.9 m/s^3 on the EPA UDDS, rms 0.48). An interpolating cubic spline (continuous jerk)
+    overshoots at starts from standstill: on the UDDS it is below zero for 118 s in all, Akima's
+    for 4 s, PCHIP's never; a smoothing spline would not keep the samples.
+
+    On sample interval k (tau = t - t_k): v = c0 tau^3 + c1 tau^2 + c2 tau + c3,
+    a = dv/dtau, x = x_k + integral of v. After the last sample the last speed is held.
+    """
+
+    def __init__(self, t_s: np.ndarray, v_mps: np.ndarray) -> None:
         t = np.asarray(t_s, dtype=float) - float(t_s[0])
         v = np.asarray(v_mps, dtype=float)
+        c = PchipInterpolator(t, v).c  # (4, intervals): local coefficients, highest first
+        h = np.diff(t)
+        # Position at each sample: the exact integral of the cubic over the intervals before.
+        x_int = c[0] * h**4 / 4.0 + c[1] * h**3 / 3.0 + c[2] * h**2 / 2.0 + c[3] * h
         self._t = t.tolist()
-        self._v = v.tolist()
-        self._slope = [*(np.diff(v) / np.diff(t)).tolist(), 0.0]
-        self._x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))]).tolist()
-        self._k = 0
-        self._est = CausalAccelEstimator(dt_s)
+        self._x = np.concatenate([[0.0], np.cumsum(x_int)]).tolist()
+        # The held last speed is one more "interval": v = v_end, a = 0.
+        self._c = [
+            [*c[0].tolist(), 0.0],
+            [*c[1].tolist(), 0.0],
+            [*c[2].tolist(), 0.0],
+            [*c[3].tolist(), float(v[-1])],
+        ]
         self.duration_s = float(t[-1])
         self.x_m = 0.0
         self.v_mps = float(v[0])
-        self.true_accel_mps2 = 0.0
-        self._est.step(self.v_mps)
-        self.accel_mps2 = 0.0
+        self.accel_mps2 = float(c[2][0])
 
-    def _state(self, t: float) -> tuple[float, float, float]:
-        ts = self._t
-        k = self._k
-        while k + 1 < len(ts) and ts[k + 1] <= t:
-            k += 1
-        self._k = k
-        tau = t - ts[k]
-        s = self._slope[k]
-        return self._x[k] + self._v[k] * tau + 0.5 * s * tau * tau, self._v[k] + s * tau, s
+    def state(self, t_s: float) -> tuple[float, float, float]:
+        """(position, speed, acceleration) at t_s from the first sample (t_s >= 0)."""
+        k = bisect.bisect_right(self._t, t_s) - 1
+        k = min(max(k, 0), len(self._t) - 1)
+        tau = t_s - self._t[k]
+        c0, c1, c2, c3 = (col[k] for col in self._c)
+        x = self._x[k] + tau * (c3 + tau * (c2 / 2.0 + tau * (c1 / 3.0 + tau * c0 / 4.0)))
+        v = c3 + tau * (c2 + tau * (c1 + tau * c0))
+        a = c2 + tau * (2.0 * c1 + tau * 3.0 * c0)
+        return x, v, a
 
     def step(self, t_s: float, dt_s: float) -> None:
-        self.x_m, self.v_mps, self.true_accel_mps2 = self._state(t_s + dt_s)
-        self.accel_mps2 = self._est.step(self.v_mps)
+        self.x_m, self.v_mps, self.accel_mps2 = self.state(t_s + dt_s)
