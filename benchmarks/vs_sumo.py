@@ -1,0 +1,279 @@
+"""The in-process simulator against SUMO 1.28 + TraCI, side by side on one trace (prints JSON).
+
+The peer is ``shared/peers/sumo_platoon.py`` (beside the repository; see its README): SUMO with
+Plexe's Ploeg CACC (``--model PLOEG``) on its ``steps`` trace (an IDM-like leader, 20 -> 25 km/h
+-> stop), 8 cars, h = 0.6 s, step 0.01 s, Plexe's beaconing at 10 Hz with no delay or loss. Ours
+replays the leader speed the peer wrote (``leader_profile.csv``) with ``--leader-profile``, the
+same 8 cars and headway, BSMs at the peer's 10 Hz, noisy sensors and signed BSMs (the defaults).
+
+Runs are interleaved (SUMO, ours, SUMO, ours, ...), each in a fresh process, so that the
+machine's drift (several-fold from hour to hour on this VM) hits both alike; five pairs by
+default. Ours uses seed = run index, so the spread includes the sensor noise.
+
+Speed, timed the same way for both: vehicle-steps per second of the simulation loop alone,
+(steps + 1) * vehicles / loop wall time, 12,001 steps of 8 vehicles here.
+- SUMO: the peer's ``timing.vehicle_steps_per_s``, wall time of its TraCI loop (subscription
+  reads, beacons, ``setSpeed``, ``simulationStep``), after SUMO started and the vehicles were
+  inserted; without the network build, SUMO's start-up and the metrics.
+- ours: ``platoon-sim --json``'s ``timing.vehicle_steps_per_s``, wall time of
+  ``run_inproc``'s step loop (sensing, every agent's core, signing and verifying every BSM,
+  plants, recording), after the keys and agents were made; without imports and the summary.
+The speed ratio is ours / SUMO per pair; its median and spread (min, max) over the pairs.
+
+L2 ratio, computed the same way for both from per-vehicle acceleration: with
+||a_i||_2 = sqrt(sum_k a_i(k)^2 dt) over every recorded step of the run (k = 0..12,000), the
+follower-to-follower ratio is max over followers i = 2..N-1 of ||a_i||_2 / ||a_(i-1)||_2 (the
+first follower against the leader is left out: the leader's acceleration is not measured alike
+in the two simulators). Below 1: string stable in this sense; lower is better. SUMO's comes from
+its time-series CSV (acceleration to 1e-5 m/s^2, SUMO's own ``VAR_ACCELERATION``), ours from
+the run summary's per-follower RMS acceleration (equal sample counts, so RMS ratios are the L2
+ratios). Each is checked against the simulator's own figures (the peer's per-follower
+``rms_accel_mps2``, rounded to 1e-4; our ``amplification_l2_accel``).
+
+    python benchmarks/vs_sumo.py [--runs 5] [--sensors noisy|can|ideal] [--peer PATH]
+
+SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
+``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parents[1]
+DEFAULT_PEER = HERE.parent / "shared" / "peers" / "sumo_platoon.py"
+VEHICLES = 8
+HEADWAY_S = 0.6
+STEP_S = 0.01
+BSM_HZ = 10.0  # the peer's --beacon-interval 0.1 s
+
+
+class BenchError(Exception):
+    """Something the benchmark needs is missing: one line, exit status 2."""
+
+
+def follower_l2_ratio(rms_accel_mps2: Sequence[float]) -> float:
+    """max over i = 2..N-1 of ||a_i|| / ||a_(i-1)||, from per-vehicle RMS accelerations indexed
+    by vehicle (0 = leader); equal sample counts make RMS ratios equal to L2-norm ratios."""
+    return max(rms_accel_mps2[i] / rms_accel_mps2[i - 1] for i in range(2, len(rms_accel_mps2)))
+
+
+def peer_rms_accel(timeseries_csv: Path, vehicles: int) -> list[float]:
+    """Per-vehicle RMS acceleration from the peer's time-series CSV (t,id,idx,...,accel,...)."""
+    sums = [0.0] * vehicles
+    counts = [0] * vehicles
+    with timeseries_csv.open(newline="") as f:
+        for row in csv.DictReader(f):
+            i = int(row["idx"])
+            a = float(row["accel"])
+            sums[i] += a * a
+            counts[i] += 1
+    if min(counts) == 0 or len(set(counts)) != 1:
+        raise BenchError(f"{timeseries_csv}: uneven samples per vehicle {counts}")
+    return [math.sqrt(s / c) for s, c in zip(sums, counts, strict=True)]
+
+
+def run_peer(peer: Path, out_dir: Path, env: dict[str, str]) -> dict[str, Any]:
+    cmd = [
+        sys.executable,
+        str(peer),
+        "--vehicles",
+        str(VEHICLES),
+        "--model",
+        "PLOEG",
+        "--headway",
+        str(HEADWAY_S),
+        "--profile",
+        "steps",
+        "--step-length",
+        str(STEP_S),
+        "--out-dir",
+        str(out_dir),
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if p.returncode != 0:
+        last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise BenchError(f"the SUMO peer failed (exit {p.returncode}): {last}")
+    s = json.loads(p.stdout)
+    rms = peer_rms_accel(out_dir / "timeseries.csv", VEHICLES)
+    ratio = follower_l2_ratio(rms)
+    # The same statistic from the peer's own per-follower RMS (rounded to 1e-4 m/s^2).
+    own = follower_l2_ratio([math.nan] + [f["rms_accel_mps2"] for f in s["followers"]])
+    if abs(ratio - own) > 1e-3:
+        raise BenchError(f"peer L2 ratio {ratio:.4f} from its CSV, {own:.4f} from its JSON")
+    return {
+        "vehicle_steps_per_s": s["timing"]["vehicle_steps_per_s"],
+        "loop_wall_s": s["timing"]["wall_s_sim_loop"],
+        "steps": s["timing"]["steps"],
+        "l2_ratio": ratio,
+        "max_abs_spacing_error_m": s["worst"]["max_abs_spacing_error_m"],
+        "collision": s["collision"],
+    }
+
+
+def leader_profile(peer_csv: Path, ours: Path) -> None:
+    """The peer's ``time,speed`` CSV (CRLF) as ours reads it: ``time_s,speed_mps``."""
+    rows = list(csv.reader(peer_csv.read_text().splitlines()))
+    if rows[0][:2] != ["time", "speed"]:
+        raise BenchError(f"{peer_csv}: expected a time,speed header, got {rows[0]}")
+    ours.write_text("time_s,speed_mps\n" + "".join(f"{r[0]},{r[1]}\n" for r in rows[1:] if r))
+
+
+def run_ours(
+    profile: Path, seed: int, sensors: str, work: Path, env: dict[str, str]
+) -> dict[str, Any]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "platoon.sim.main",
+        "--backend",
+        "inproc",
+        "--leader-profile",
+        str(profile),
+        "--vehicles",
+        str(VEHICLES),
+        "--headway",
+        str(HEADWAY_S),
+        "--bsm-hz",
+        str(BSM_HZ),
+        "--seed",
+        str(seed),
+        "--json",
+    ]
+    if sensors != "noisy":
+        toml = work / f"sensors-{sensors}.toml"
+        toml.write_text(f'sensors = "{sensors}"\n')
+        cmd += ["--config", str(toml)]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=HERE)
+    if p.returncode != 0:
+        last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise BenchError(f"platoon-sim failed (exit {p.returncode}): {last}")
+    s = json.loads(p.stdout)
+    rms = [math.nan] + [f["rms_accel_mps2"] for f in s["followers"]]
+    ratio = follower_l2_ratio(rms)
+    own = max(s["amplification_l2_accel"][1:])
+    if not math.isclose(ratio, own, rel_tol=1e-9):
+        raise BenchError(f"our L2 ratio {ratio} differs from the summary's {own}")
+    if s["v2v"]["rejected"] or s["v2v"]["received"] != s["v2v"]["sent"]:
+        raise BenchError(f"BSMs lost or rejected in a clean run: {s['v2v']}")
+    return {
+        "seed": seed,
+        "vehicle_steps_per_s": s["timing"]["vehicle_steps_per_s"],
+        "loop_wall_s": s["timing"]["wall_s"],
+        "steps": round(s["sim_s"] / STEP_S) + 1,
+        "l2_ratio": ratio,
+        "max_abs_spacing_error_m": max(f["max_abs_spacing_error_m"] for f in s["followers"]),
+        "collision": s["collision"],
+        "bsms_signed_and_verified": s["v2v"]["received"],
+    }
+
+
+def spread(xs: Sequence[float]) -> dict[str, float]:
+    return {
+        "median": statistics.median(xs),
+        "min": min(xs),
+        "max": max(xs),
+        "spread": max(xs) - min(xs),
+    }
+
+
+def compare(runs: int, sensors: str, peer: Path) -> dict[str, Any]:
+    if not peer.is_file():
+        raise BenchError(f"no SUMO peer at {peer} (give --peer PATH)")
+    env = dict(os.environ, PYTHONPATH=str(HERE))
+    # eclipse-sumo puts sumo and netconvert beside this interpreter; the peer looks on PATH.
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    if shutil.which("sumo", path=env["PATH"]) is None:
+        raise BenchError("no sumo binary: pip install -e '.[bench]' (eclipse-sumo, traci)")
+    pairs = []
+    with tempfile.TemporaryDirectory(prefix="vs_sumo-") as d:
+        work = Path(d)
+        profile = work / "leader_profile.csv"
+        for i in range(runs):
+            # Strictly alternating, SUMO, ours, SUMO, ours, ...: the first SUMO run writes the
+            # trace that ours replays (the same every run: the peer is deterministic).
+            peer_dir = work / f"sumo-{i}"
+            sumo = run_peer(peer, peer_dir, env)
+            if i == 0:
+                leader_profile(peer_dir / "leader_profile.csv", profile)
+                trace = (peer_dir / "leader_profile.csv").read_bytes()
+            elif (peer_dir / "leader_profile.csv").read_bytes() != trace:
+                raise BenchError("the SUMO peer wrote a different leader trace this run")
+            ours = run_ours(profile, i, sensors, work, env)
+            if ours["steps"] != sumo["steps"]:
+                raise BenchError(f"step counts differ: ours {ours['steps']}, SUMO {sumo['steps']}")
+            pairs.append(
+                {
+                    "ours": ours,
+                    "sumo": sumo,
+                    "speed_ratio": ours["vehicle_steps_per_s"] / sumo["vehicle_steps_per_s"],
+                }
+            )
+    ours_l2 = [p["ours"]["l2_ratio"] for p in pairs]
+    sumo_l2 = [p["sumo"]["l2_ratio"] for p in pairs]
+    l2_spread = max(ours_l2) - min(ours_l2)
+    return {
+        "benchmark": "vs_sumo",
+        "scenario": {
+            "peer": "SUMO 1.28 + TraCI, Plexe Ploeg CACC (PLOEG)",
+            "trace": "steps",
+            "vehicles": VEHICLES,
+            "headway_s": HEADWAY_S,
+            "step_s": STEP_S,
+            "bsm_hz": BSM_HZ,
+            "sensors": sensors,
+            "signed_bsms": True,
+            "runs": runs,
+        },
+        "speed_ratio": spread([p["speed_ratio"] for p in pairs]),
+        "speed_goal_met": statistics.median(p["speed_ratio"] for p in pairs) >= 2.0,
+        "vehicle_steps_per_s": {
+            "ours": spread([p["ours"]["vehicle_steps_per_s"] for p in pairs]),
+            "sumo": spread([p["sumo"]["vehicle_steps_per_s"] for p in pairs]),
+        },
+        "l2_ratio": {
+            "ours": spread(ours_l2),
+            "sumo_plexe_ploeg": spread(sumo_l2),
+            "ours_over_sumo": statistics.median(ours_l2) / statistics.median(sumo_l2),
+        },
+        # The goal: below the peer by more than our run-to-run spread (every run below it).
+        "l2_goal_met": statistics.median(sumo_l2) - max(ours_l2) > l2_spread,
+        "max_abs_spacing_error_m": {
+            "ours": spread([p["ours"]["max_abs_spacing_error_m"] for p in pairs]),
+            "sumo_plexe_ploeg": spread([p["sumo"]["max_abs_spacing_error_m"] for p in pairs]),
+        },
+        "pairs": pairs,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=5, help="interleaved pairs (default 5)")
+    ap.add_argument("--sensors", choices=["noisy", "can", "ideal"], default="noisy")
+    ap.add_argument("--peer", type=Path, default=DEFAULT_PEER, help="sumo_platoon.py")
+    args = ap.parse_args(argv)
+    if args.runs < 1:
+        ap.error("--runs must be at least 1")
+    try:
+        result = compare(args.runs, args.sensors, args.peer)
+    except BenchError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
