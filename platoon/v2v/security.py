@@ -44,6 +44,9 @@ MAX_FUTURE_US = 220_000  # ... more than 220 ms in the future is rejected
 CERT_PERIOD_US = 450_000  # full certificate every 450 ms
 CHECKED_MAX = 256  # signature outcomes kept between arrival and delivery (precheck)
 _HEADER = struct.Struct(">BQ8s")
+# ECDSA with SHA-256 (1609.2's for P-256): one immutable algorithm object for every signature
+# and check (building one costs about a tenth of a verification).
+_ECDSA_SHA256 = ec.ECDSA(hashes.SHA256())
 
 REJECT_REASONS = (
     "malformed",  # not a SignedBsm
@@ -66,7 +69,7 @@ def _signature_holds(env: SignedBsm, key: ec.EllipticCurvePublicKey) -> bool:
     sig = env.signature
     r, s = int.from_bytes(sig[:32], "big"), int.from_bytes(sig[32:], "big")
     try:
-        key.verify(encode_dss_signature(r, s), header + env.payload, ec.ECDSA(hashes.SHA256()))
+        key.verify(encode_dss_signature(r, s), header + env.payload, _ECDSA_SHA256)
     except (InvalidSignature, ValueError):
         return False
     return True
@@ -98,7 +101,7 @@ class Signer:
         t = bsm.generation_time_us
         if self.signing:
             header = _HEADER.pack(BSM_VERSION, t, self._digest)
-            der = self._key.sign(header + payload, ec.ECDSA(hashes.SHA256()))
+            der = self._key.sign(header + payload, _ECDSA_SHA256)
             r, s = decode_dss_signature(der)
         else:
             r = s = 0
