@@ -72,22 +72,25 @@ class _Model:
     def propagate(self, n: int, dt: float) -> None:
         """P <- F^n P F^n' + sum of the n steps' noise (the state moves every step; the
         covariance only when it is needed)."""
-        t, c, q = dt, 0.5 * dt * dt, self.q
+        t, c = dt, 0.5 * dt * dt
+        q0, q1, q2, q3, q4, q5 = self.q
+        p00, p01, p02, p11, p12, p22 = self.p00, self.p01, self.p02, self.p11, self.p12, self.p22
         for _ in range(n):  # n is the steps since a scan: a handful
             # A = F P
-            a00 = self.p00 + t * self.p01 + c * self.p02
-            a01 = self.p01 + t * self.p11 + c * self.p12
-            a02 = self.p02 + t * self.p12 + c * self.p22
-            a11 = self.p11 + t * self.p12
-            a12 = self.p12 + t * self.p22
-            a22 = self.p22
+            a00 = p00 + t * p01 + c * p02
+            a01 = p01 + t * p11 + c * p12
+            a02 = p02 + t * p12 + c * p22
+            a11 = p11 + t * p12
+            a12 = p12 + t * p22
+            a22 = p22
             # P = A F' + Q
-            self.p00 = a00 + t * a01 + c * a02 + q[0]
-            self.p01 = a01 + t * a02 + q[1]
-            self.p02 = a02 + q[2]
-            self.p11 = a11 + t * a12 + q[3]
-            self.p12 = a12 + q[4]
-            self.p22 = a22 + q[5]
+            p00 = a00 + t * a01 + c * a02 + q0
+            p01 = a01 + t * a02 + q1
+            p02 = a02 + q2
+            p11 = a11 + t * a12 + q3
+            p12 = a12 + q4
+            p22 = a22 + q5
+        self.p00, self.p01, self.p02, self.p11, self.p12, self.p22 = p00, p01, p02, p11, p12, p22
 
     def update(self, z0: float, z1: float, r0: float, r1: float) -> float:
         """Range and range-rate measurement; returns its log-likelihood."""
@@ -225,10 +228,13 @@ class TargetTracker:
         if self._raw:
             return
         half = 0.5 * dt_s * dt_s
-        for m in self._m:
-            rel = m.at - a_own_mps2
-            m.r += m.rd * dt_s + rel * half
-            m.rd += rel * dt_s
+        a, b = self._m
+        rel = a.at - a_own_mps2
+        a.r += a.rd * dt_s + rel * half
+        a.rd += rel * dt_s
+        rel = b.at - a_own_mps2
+        b.r += b.rd * dt_s + rel * half
+        b.rd += rel * dt_s
         self._n += 1
 
     def _propagate(self) -> None:
@@ -266,27 +272,32 @@ class TargetTracker:
 
     def _mix(self) -> None:
         """IMM interaction: each model restarts from the mixture the switching predicts."""
-        mu = (self._mu0, 1.0 - self._mu0)
-        sw = self.SWITCH
-        c = (sw[0][0] * mu[0] + sw[1][0] * mu[1], sw[0][1] * mu[0] + sw[1][1] * mu[1])
-        old = [(m.r, m.rd, m.at, m.p00, m.p01, m.p02, m.p11, m.p12, m.p22) for m in self._m]
-        for j, m in enumerate(self._m):
-            w0 = sw[0][j] * mu[0] / c[j] if c[j] > 0.0 else 0.5
-            w = (w0, 1.0 - w0)
-            x = [w[0] * old[0][i] + w[1] * old[1][i] for i in range(3)]
-            p = [0.0] * 6
-            for i in (0, 1):
-                o = old[i]
-                d0, d1, d2 = o[0] - x[0], o[1] - x[1], o[2] - x[2]
-                p[0] += w[i] * (o[3] + d0 * d0)
-                p[1] += w[i] * (o[4] + d0 * d1)
-                p[2] += w[i] * (o[5] + d0 * d2)
-                p[3] += w[i] * (o[6] + d1 * d1)
-                p[4] += w[i] * (o[7] + d1 * d2)
-                p[5] += w[i] * (o[8] + d2 * d2)
-            m.r, m.rd, m.at = x
-            m.p00, m.p01, m.p02, m.p11, m.p12, m.p22 = p
-        self._mu0 = c[0]
+        mu0 = self._mu0
+        mu1 = 1.0 - mu0
+        (s00, s01), (s10, s11) = self.SWITCH
+        c0 = s00 * mu0 + s10 * mu1
+        c1 = s01 * mu0 + s11 * mu1
+        a, b = self._m
+        ar, ard, aat = a.r, a.rd, a.at
+        a00, a01, a02, a11, a12, a22 = a.p00, a.p01, a.p02, a.p11, a.p12, a.p22
+        br, brd, bat = b.r, b.rd, b.at
+        b00, b01, b02, b11, b12, b22 = b.p00, b.p01, b.p02, b.p11, b.p12, b.p22
+        for m, sw, cj in ((a, s00, c0), (b, s01, c1)):
+            w0 = sw * mu0 / cj if cj > 0.0 else 0.5  # weight of the cruise model's estimate
+            w1 = 1.0 - w0
+            x0 = w0 * ar + w1 * br
+            x1 = w0 * ard + w1 * brd
+            x2 = w0 * aat + w1 * bat
+            d0, d1, d2 = ar - x0, ard - x1, aat - x2  # each model's spread about the mixture
+            e0, e1, e2 = br - x0, brd - x1, bat - x2
+            m.r, m.rd, m.at = x0, x1, x2
+            m.p00 = w0 * (a00 + d0 * d0) + w1 * (b00 + e0 * e0)
+            m.p01 = w0 * (a01 + d0 * d1) + w1 * (b01 + e0 * e1)
+            m.p02 = w0 * (a02 + d0 * d2) + w1 * (b02 + e0 * e2)
+            m.p11 = w0 * (a11 + d1 * d1) + w1 * (b11 + e1 * e1)
+            m.p12 = w0 * (a12 + d1 * d2) + w1 * (b12 + e1 * e2)
+            m.p22 = w0 * (a22 + d2 * d2) + w1 * (b22 + e2 * e2)
+        self._mu0 = c0
 
     def update_range_rate(self, range_rate_mps: float, sigma_mps: float) -> None:
         """Fold an independent measurement of the range rate (the V2V relative speed) into the
