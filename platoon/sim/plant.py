@@ -158,17 +158,27 @@ class Plant:
                 self.phi, self.beta_mps2, self.accel_mps2 = phi1, beta1, 0.0
                 return
         m_eff, c, f_trac, p_max = self._m_eff, self._c_drag, self._f_trac, self._p_max
-
-        def accel(v: float, phi: float, beta: float) -> float:
-            speed = v if v >= 0.0 else -v
-            f_max = f_trac if speed * f_trac <= p_max else p_max / speed
-            return (phi * f_max - grade_force - d * (roll + m_eff * beta) - c * v * speed) / m_eff
-
         # RK4 with the friction direction fixed over the step (no sign flips inside the stages).
-        k1 = accel(v0, phi0, beta0)
-        k2 = accel(v0 + 0.5 * dt_s * k1, phi_h, beta_h)
-        k3 = accel(v0 + 0.5 * dt_s * k2, phi_h, beta_h)
-        k4 = accel(v0 + dt_s * k3, phi1, beta1)
+        # Each stage is the force balance (phi F_max(v) - grade - d (roll + m_eff beta)
+        # - c v|v|) / m_eff written out: a call per stage cost more than the sums.
+        res0 = d * (roll + m_eff * beta0)
+        res_h = d * (roll + m_eff * beta_h)
+        res1 = d * (roll + m_eff * beta1)
+        v, speed = v0, (v0 if v0 >= 0.0 else -v0)
+        f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+        k1 = (phi0 * f_max - grade_force - res0 - c * v * speed) / m_eff
+        v = v0 + 0.5 * dt_s * k1
+        speed = v if v >= 0.0 else -v
+        f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+        k2 = (phi_h * f_max - grade_force - res_h - c * v * speed) / m_eff
+        v = v0 + 0.5 * dt_s * k2
+        speed = v if v >= 0.0 else -v
+        f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+        k3 = (phi_h * f_max - grade_force - res_h - c * v * speed) / m_eff
+        v = v0 + dt_s * k3
+        speed = v if v >= 0.0 else -v
+        f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+        k4 = (phi1 * f_max - grade_force - res1 - c * v * speed) / m_eff
         v1 = v0 + dt_s * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
         if d * v1 < 0.0 or (v0 == 0.0 and d * v1 <= 0.0):
             # The speed reached zero inside the step: the car stops there, at the time found by
@@ -182,4 +192,6 @@ class Plant:
         self.v_mps = v1
         self.phi = phi1
         self.beta_mps2 = beta1
-        self.accel_mps2 = accel(v1, phi1, beta1)
+        speed = v1 if v1 >= 0.0 else -v1
+        f_max = f_trac if speed * f_trac <= p_max else p_max / speed
+        self.accel_mps2 = (phi1 * f_max - grade_force - res1 - c * v1 * speed) / m_eff
