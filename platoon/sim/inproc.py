@@ -117,7 +117,7 @@ def run_inproc(
                 continue
             if out.send_command:
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
-            world.report(i, k, ad_q(out.a_des_mps2), str(out.mode))
+            world.report(i, k, ad_q(out.a_des_mps2), out.mode)
         if world.end_of_step(k):
             break
         # Every BSM sent at this step reaches the radio of the vehicle listening to its sender.

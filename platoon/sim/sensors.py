@@ -85,7 +85,9 @@ class SensorParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     gnss_noise_sigma_m: NonNeg = 0.1
 
 
-_BLOCK = 1024  # steps of normals drawn at once
+_BLOCK_BITS = 10
+_BLOCK = 1 << _BLOCK_BITS  # steps of normals drawn at once (1024)
+_IN_BLOCK = _BLOCK - 1
 # Stream ids (the third element of a generator's key).
 _SPEED, _ACCEL, _GNSS, _RANGE, _RATE, _ANGLE, _BIAS = range(7)
 _COMMON = 0xFFFF_FFFF  # the "vehicle" of errors every car shares
@@ -102,12 +104,12 @@ class NoiseStream:
         self._values: list[float] = []
 
     def __call__(self, k: int) -> float:
-        block, i = divmod(k, _BLOCK)
+        block = k >> _BLOCK_BITS  # divmod(k, 1024) for any int, without a call per reading
         if block != self._block:
             rng = np.random.default_rng([*self._key, block])
             self._values = rng.standard_normal(_BLOCK).tolist()
             self._block = block
-        return self._values[i]
+        return self._values[k & _IN_BLOCK]
 
 
 class CarSensors:

@@ -92,6 +92,8 @@ class World:
         self._M = [0] * size
         self.events: list[dict[str, object]] = []
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
+        self._reported: list[str | None] = [None] * n  # each agent's last reported mode
+        self._reported_code = [0] * n  # ... and its code
         self.collision = False
         self.k_done = self.steps
 
@@ -141,7 +143,12 @@ class World:
         """What vehicle i's agent reported for step k (its heartbeat): record, mode events."""
         j = k * self.n + i
         self._AD[j] = a_des_mps2
-        self._M[j] = MODE_CODES.get(mode, MODE_CODES["safe-stop"])
+        if mode == self._reported[i]:  # the same as its last report: the same code, no event
+            self._M[j] = self._reported_code[i]
+            return
+        code = MODE_CODES.get(mode, MODE_CODES["safe-stop"])
+        self._M[j] = code
+        self._reported[i], self._reported_code[i] = mode, code
         base_mode = "acc" if mode == "hold" else mode
         if base_mode != self.modes[i] and mode != "hold":
             if self.modes[i]:

@@ -169,6 +169,8 @@ class LinkChannel(Generic[T]):
         was generated (a control step cannot use its own step's broadcast): with zero latency it
         arrives at the next step, in every backend alike."""
         q = self._queue
+        if not q:
+            return []
         eps = 1e-9  # due times are float sums: "now" is now
         n = 0
         while n < len(q) and q[n][0] <= t_s + eps and q[n][2] < t_s - eps:

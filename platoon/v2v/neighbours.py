@@ -156,7 +156,8 @@ class NeighbourTable:
                 continue
             sender_id, raw, t_send, t_arrival = item
             self.channel(sender_id).send(t_send, raw, None, t_arrival)
-        inbox.extendleft(reversed(later))
+        if later:
+            inbox.extendleft(reversed(later))
         now_us = round(now_s * 1e6)
         accept = self.verifier.accept
         for sender_id, ch in self._channels.items():
