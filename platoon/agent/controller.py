@@ -244,7 +244,10 @@ class UpperController:
             # at the standstill distance behind the target if it kept its speed.
             v_t = v_mps + range_rate_mps
             room = gap_m - self._s0
-            v_safe = math.sqrt(max(v_t, 0.0) ** 2 + 2.0 * p.approach_decel_mps2 * max(room, 0.0))
+            v_t0 = v_t if v_t > 0.0 else 0.0
+            v_safe = math.sqrt(
+                v_t0 * v_t0 + 2.0 * p.approach_decel_mps2 * (room if room > 0.0 else 0.0)
+            )
             approach = p.approach_gain_per_s * (v_safe - v_mps)
             if raw > approach:
                 raw = approach
