@@ -31,6 +31,10 @@ ratios). Each is checked against the simulator's own figures (the peer's per-fol
 ``rms_accel_mps2``, rounded to 1e-4; our ``amplification_l2_accel``).
 
     python benchmarks/vs_sumo.py [--runs 5] [--sensors noisy|can|ideal] [--peer PATH]
+                                 [--baseline DIR]
+
+``--baseline DIR`` runs another checkout's simulator too, in every pair (after SUMO, before or
+after ours in turn), so that old and new are read against the same SUMO runs.
 
 SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
 ``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
@@ -38,7 +42,6 @@ SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -51,6 +54,8 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from platoon.cmdline import Parser
 
 HERE = Path(__file__).resolve().parents[1]
 DEFAULT_PEER = HERE.parent / "shared" / "peers" / "sumo_platoon.py"
@@ -132,8 +137,10 @@ def leader_profile(peer_csv: Path, ours: Path) -> None:
 
 
 def run_ours(
-    profile: Path, seed: int, sensors: str, work: Path, env: dict[str, str]
+    profile: Path, seed: int, sensors: str, work: Path, env: dict[str, str], tree: Path = HERE
 ) -> dict[str, Any]:
+    """One run of ``tree``'s in-process simulator (this checkout's, or a baseline's)."""
+    env = dict(env, PYTHONPATH=str(tree))
     cmd = [
         sys.executable,
         "-m",
@@ -156,7 +163,7 @@ def run_ours(
         toml = work / f"sensors-{sensors}.toml"
         toml.write_text(f'sensors = "{sensors}"\n')
         cmd += ["--config", str(toml)]
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=HERE)
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree)
     if p.returncode != 0:
         last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise BenchError(f"platoon-sim failed (exit {p.returncode}): {last}")
@@ -189,10 +196,12 @@ def spread(xs: Sequence[float]) -> dict[str, float]:
     }
 
 
-def compare(runs: int, sensors: str, peer: Path) -> dict[str, Any]:
+def compare(runs: int, sensors: str, peer: Path, baseline: Path | None = None) -> dict[str, Any]:
     if not peer.is_file():
         raise BenchError(f"no SUMO peer at {peer} (give --peer PATH)")
-    env = dict(os.environ, PYTHONPATH=str(HERE))
+    if baseline is not None and not (baseline / "platoon" / "sim" / "inproc.py").is_file():
+        raise BenchError(f"--baseline {baseline}: not a checkout of this project")
+    env = dict(os.environ)
     # eclipse-sumo puts sumo and netconvert beside this interpreter; the peer looks on PATH.
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     if shutil.which("sumo", path=env["PATH"]) is None:
@@ -211,20 +220,32 @@ def compare(runs: int, sensors: str, peer: Path) -> dict[str, Any]:
                 trace = (peer_dir / "leader_profile.csv").read_bytes()
             elif (peer_dir / "leader_profile.csv").read_bytes() != trace:
                 raise BenchError("the SUMO peer wrote a different leader trace this run")
+            base = None
+            if baseline is not None and i % 2 == 1:  # the baseline goes first every other run
+                base = run_ours(profile, i, sensors, work, env, baseline)
             ours = run_ours(profile, i, sensors, work, env)
+            if baseline is not None and base is None:
+                base = run_ours(profile, i, sensors, work, env, baseline)
             if ours["steps"] != sumo["steps"]:
                 raise BenchError(f"step counts differ: ours {ours['steps']}, SUMO {sumo['steps']}")
-            pairs.append(
-                {
-                    "ours": ours,
-                    "sumo": sumo,
-                    "speed_ratio": ours["vehicle_steps_per_s"] / sumo["vehicle_steps_per_s"],
-                }
-            )
+            pair = {
+                "ours": ours,
+                "sumo": sumo,
+                "speed_ratio": ours["vehicle_steps_per_s"] / sumo["vehicle_steps_per_s"],
+            }
+            if base is not None:
+                pair["baseline"] = base
+                pair["baseline_speed_ratio"] = (
+                    base["vehicle_steps_per_s"] / sumo["vehicle_steps_per_s"]
+                )
+                pair["ours_over_baseline"] = (
+                    ours["vehicle_steps_per_s"] / base["vehicle_steps_per_s"]
+                )
+            pairs.append(pair)
     ours_l2 = [p["ours"]["l2_ratio"] for p in pairs]
     sumo_l2 = [p["sumo"]["l2_ratio"] for p in pairs]
     l2_spread = max(ours_l2) - min(ours_l2)
-    return {
+    result = {
         "benchmark": "vs_sumo",
         "scenario": {
             "peer": "SUMO 1.28 + TraCI, Plexe Ploeg CACC (PLOEG)",
@@ -256,18 +277,32 @@ def compare(runs: int, sensors: str, peer: Path) -> dict[str, Any]:
         },
         "pairs": pairs,
     }
+    if baseline is not None:
+        result["baseline"] = {
+            "tree": str(baseline),
+            "speed_ratio": spread([p["baseline_speed_ratio"] for p in pairs]),
+            "ours_over_baseline": spread([p["ours_over_baseline"] for p in pairs]),
+            "l2_ratio": spread([p["baseline"]["l2_ratio"] for p in pairs]),
+        }
+    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = Parser(prog="vs_sumo.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=5, help="interleaved pairs (default 5)")
     ap.add_argument("--sensors", choices=["noisy", "can", "ideal"], default="noisy")
     ap.add_argument("--peer", type=Path, default=DEFAULT_PEER, help="sumo_platoon.py")
+    ap.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="DIR",
+        help="also run another checkout's simulator in every pair (old against new, same runs)",
+    )
     args = ap.parse_args(argv)
     if args.runs < 1:
         ap.error("--runs must be at least 1")
     try:
-        result = compare(args.runs, args.sensors, args.peer)
+        result = compare(args.runs, args.sensors, args.peer, args.baseline)
     except BenchError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
