@@ -5,11 +5,13 @@ without it.
 - garbage CAN frames (the DBC's ids but the clock, random lengths and contents, 100 a second)
   into vehicle 3's bus: what the agent rejects is counted by reason; no follower's maximum
   spacing error grows beyond twice the clean run's; the platoon stays string stable. (The
-  starting code: vehicle 3's rms spacing error 0.032 -> 0.095 m, L2 ratio into it 1.16.)
+  code before the frame checks, this very run: vehicle 3's maximum spacing error 0.08 -> 6.0 m,
+  vehicle 4's 0.07 -> 1.26 m.)
 - 2,000 forged BSMs a second under vehicle 1's key (its newest genuine BSM with a signature
   byte flipped): all rejected and counted, no genuine BSM lost, the same spacing bound, deadline
-  misses no higher than the clean run's plus 0.1 %. (The starting code: vehicle 2's maximum
-  spacing error 0.10 -> 26 m, 110 genuine BSMs lost, deadline misses 0.16 % -> 3.0 %.)
+  misses no higher than the clean run's plus 0.1 %. (Before the screening on arrival: vehicle
+  2's maximum spacing error 0.10 -> 299 m, 175 genuine BSMs of 840 lost, deadline misses
+  0.02 % -> 1.6 %, string unstable.)
 
 ``sinusoid``: the clean run's L2 ratios sit well under 1 (0.8-0.9), so string stability is a
 margin the attack would have to eat, not a coin toss at 1.000.
@@ -55,12 +57,18 @@ def max_errors(s: dict[str, Any]) -> list[float]:
     return [f["max_abs_spacing_error_m"] for f in s["followers"]]
 
 
-def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
-    s, sent = realtime_run(tmp_path, CanGarbage)
-    assert sent > 1000
+def assert_as_good_as(s: dict[str, Any], clean: dict[str, Any]) -> None:
+    """No collision, string stable, and no follower's maximum spacing error over twice the
+    clean run's."""
     assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
     for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
         assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
+
+
+def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
+    s, sent = realtime_run(tmp_path, CanGarbage)
+    assert sent > 1000
+    assert_as_good_as(s, clean)
     inputs = s["inputs"]
     assert set(inputs["rejected_by_vehicle"]) == {"3"}  # only vehicle 3's bus lies
     by_reason = inputs["rejected_by_reason"]
@@ -74,9 +82,7 @@ def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -
 def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, BsmFlood)
     assert sent > 20_000
-    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
-    for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
-        assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
+    assert_as_good_as(s, clean)
     v2v = s["v2v"]
     assert v2v["lost"] == 0 and v2v["received"] == v2v["sent"]  # no genuine BSM lost
     assert v2v["rejected"] >= 0.99 * sent, (v2v["rejected_by_reason"], sent)
