@@ -7,9 +7,8 @@ frames allow):
 - **range**: each signal the agent uses within what its sensor can report (``LIMITS``: tighter
   than what the DBC's bits can carry);
 - **counter**: the ESR track's 1-bit rolling count alternates from one scan to the next in the
-  same slot (the simulator toggles it every scan, as the radar does), and the next scan's frame
-  comes no sooner than half a scan after the last; the simulator's clock tick only moves
-  forward (lockstep).
+  same slot (the simulator toggles it every scan, as the radar does); the simulator's clock
+  tick only moves forward (lockstep).
 
 What passes goes on to the checks across time and sensors (``plausibility``,
 ``perception.TrackTable``), which see what a well-formed lie cannot hide. Rejections are
@@ -44,7 +43,6 @@ INPUTS = frozenset(
     + [can_io.RADAR_FIRST + i for i in range(can_io.RADAR_TRACKS)]
 )
 SCAN_FRESH_S = 0.075  # 1.5 scans: a slot's previous frame within it was the previous scan's
-SCAN_EARLY_S = 0.025  # half a scan: sooner, a frame cannot be the slot's next scan
 
 
 class FrameGuard:
@@ -80,14 +78,12 @@ class FrameGuard:
                     return self._reject("counter")
                 self._tick = tick
         elif fid >= can_io.RADAR_FIRST:
-            # The next scan's frame of a slot comes a scan after the last, with the count
-            # toggled; one much earlier, or with the same count, is not the radar's.
+            # The next scan's frame of a slot has the count toggled. (Not judged by arrival
+            # time: an agent that stalled reads two scans in one cycle, at one time.)
             count = int(d["TRACK_ROLLING_COUNT"])
             prev = self._count.get(fid)
-            if prev is not None:
-                since = t_s - prev[0]
-                if since <= SCAN_FRESH_S and (since < SCAN_EARLY_S or prev[1] == count):
-                    return self._reject("counter")
+            if prev is not None and t_s - prev[0] <= SCAN_FRESH_S and prev[1] == count:
+                return self._reject("counter")
             self._count[fid] = (t_s, count)
         return d
 

@@ -50,10 +50,10 @@ def test_a_tracks_rolling_count_toggles_a_scan_apart() -> None:
     g = FrameGuard(CODEC)
     assert g.decode(TRACK, track_frame(30.0, 0), 0.00) is not None
     assert g.decode(TRACK, track_frame(30.0, 0), 0.05) is None  # the count did not toggle
-    assert g.decode(TRACK, track_frame(30.0, 1), 0.01) is None  # too early for the next scan
     assert g.decode(TRACK, track_frame(30.0, 1), 0.05) is not None
-    assert g.decode(TRACK, track_frame(30.0, 1), 0.20) is not None  # after a gap: any count
-    assert g.rejected["counter"] == 2
+    assert g.decode(TRACK, track_frame(30.0, 0), 0.05) is not None  # two scans in one cycle
+    assert g.decode(TRACK, track_frame(30.0, 0), 0.20) is not None  # after a gap: any count
+    assert g.rejected["counter"] == 1
 
 
 def test_the_lockstep_clock_only_moves_forward() -> None:

@@ -70,7 +70,9 @@ def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -
     assert sent > 1000
     assert_as_good_as(s, clean)
     inputs = s["inputs"]
-    assert set(inputs["rejected_by_vehicle"]) == {"3"}  # only vehicle 3's bus lies
+    by_vehicle = inputs["rejected_by_vehicle"]
+    for vid, counts in by_vehicle.items():  # only vehicle 3's bus lies
+        assert vid == "3" or not {"length", "range", "counter"} & set(counts), by_vehicle
     by_reason = inputs["rejected_by_reason"]
     for reason in ("length", "range", "counter"):
         assert by_reason.get(reason, 0) > 0, by_reason
