@@ -162,6 +162,7 @@ class AgentCore:
         v_mps = checks.speed(v_mps, ego.predicted_speed_mps(a_mps2))
         ego.step(v_mps, a_mps2)
         checks.ego_bias(ego.bias_mps2)
+        x_m = checks.position(x_m, ego.v_mps)
         if self.leader:
             out = CycleOutput(0.0, 0.0, False, None, "leader", ego.a_smooth_mps2, None)
         elif checks.fault is not None:

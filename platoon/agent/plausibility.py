@@ -11,6 +11,9 @@ wrong: a bus that lies sends well-formed frames. What no well-formed frame can h
   jerk: ten times the plant's brake actuator at its fastest), or of the previous reading (a
   real step is accepted one cycle late), or the car has just stopped (its deceleration ends
   at once when the wheels stop);
+- **GNSS position**: within ``POSITION_GATE_M`` of the last accepted one moved on by the
+  filtered speed, or of the previous reading (a receiver that re-acquires may jump by metres,
+  once); a rejected one is replaced by that prediction (the BSM needs a position);
 - **the two together**: the ego filter's accelerometer bias (what it must assume to reconcile
   the accelerometer with the wheel speed) beyond ``BIAS_LIMIT_MPS2`` (a 10 % grade reads as
   0.98 m/s^2; the sensor's own bias is 0.05): one of them lies, steadily (a stuck wheel speed,
@@ -31,6 +34,7 @@ import math
 SPEED_GATE_MPS = 1.0
 ACCEL_GATE_MPS2 = 3.0
 BIAS_LIMIT_MPS2 = 1.0
+POSITION_GATE_M = 5.0  # 50 sigma of the receiver's sample-to-sample noise (0.1 m)
 STOPPED_MPS = 0.5  # the last wheel speed below this: the car is (nearly) at a standstill
 FAULT_WINDOW_S = 0.5
 FAULT_SHARE = 0.5
@@ -57,16 +61,22 @@ class _Share:
 class InputChecks:
     """The own speed and acceleration readings of one cycle, checked (module docstring)."""
 
-    __slots__ = ("_a_ok", "_a_prev", "_accel", "_radar", "_speed", "_v_prev", "fault", "rejected")
+    __slots__ = (
+        "_a_ok", "_a_prev", "_accel", "_dt", "_radar", "_speed", "_v_prev", "_x_ok", "_x_prev",
+        "fault", "rejected",
+    )  # fmt: skip
 
     def __init__(self, dt_s: float, scan_period_s: float) -> None:
+        self._dt = dt_s
         self._v_prev = math.nan
         self._a_prev = math.nan
         self._a_ok = math.nan
+        self._x_prev = math.nan
+        self._x_ok = math.nan
         self._speed = _Share(dt_s, FAULT_WINDOW_S)
         self._accel = _Share(dt_s, FAULT_WINDOW_S)
         self._radar = _Share(scan_period_s, FAULT_WINDOW_S)
-        self.rejected = {"speed_jump": 0, "accel_jump": 0, "track_jump": 0}
+        self.rejected = {"speed_jump": 0, "accel_jump": 0, "position_jump": 0, "track_jump": 0}
         self.fault: str | None = None  # latched: the first persistent fault
 
     def _latch(self, share: float, name: str) -> None:
@@ -102,6 +112,21 @@ class InputChecks:
             self._a_ok = a_mps2
         self._latch(self._accel.add(not ok), "accelerometer")
         return a_mps2 if ok else math.nan
+
+    def position(self, x_m: float, v_mps: float) -> float:
+        """The GNSS position to use this cycle (``v_mps``: the filtered speed)."""
+        predicted = self._x_ok + v_mps * self._dt
+        prev, self._x_prev = self._x_prev, x_m
+        if not math.isfinite(predicted) or not math.isfinite(x_m):
+            if math.isfinite(x_m):
+                self._x_ok = x_m
+            return x_m if math.isfinite(x_m) else predicted
+        if abs(x_m - predicted) <= POSITION_GATE_M or abs(x_m - prev) <= POSITION_GATE_M:
+            self._x_ok = x_m
+            return x_m
+        self.rejected["position_jump"] += 1
+        self._x_ok = predicted
+        return predicted
 
     def ego_bias(self, bias_mps2: float) -> None:
         """The ego filter's accelerometer bias after this cycle."""

@@ -107,7 +107,12 @@ def test_readings_that_leap_are_rejected_and_a_real_step_passes_a_cycle_late() -
     assert c.accel(-0.4) == -0.4
     assert math.isnan(c.accel(4.0))  # a real step ...
     assert c.accel(4.05) == 4.05  # ... agrees with itself the next cycle
-    assert c.rejected == {"speed_jump": 1, "accel_jump": 2, "track_jump": 0}
+    assert c.position(100.0, 20.0) == 100.0
+    assert c.position(3000.0, 20.0) == pytest.approx(100.2)  # a GNSS fix 2.9 km away: predicted
+    assert c.position(100.4, 20.0) == 100.4
+    assert c.position(109.0, 20.0) == pytest.approx(100.6)  # a re-acquired fix 8.6 m off ...
+    assert c.position(109.2, 20.0) == 109.2  # ... that stays: taken
+    assert c.rejected == {"speed_jump": 1, "accel_jump": 2, "position_jump": 2, "track_jump": 0}
     assert c.fault is None
 
 
