@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from platoon.errors import InputError
 from platoon.sim.drivers import IdmParams, idm_accel
@@ -358,6 +357,9 @@ class TraceLeader(Leader):
     def __init__(self, t_s: np.ndarray, v_mps: np.ndarray) -> None:
         t = np.asarray(t_s, dtype=float) - float(t_s[0])
         v = np.asarray(v_mps, dtype=float)
+        # (imported here: scipy.interpolate costs every other run 0.5-1 s of start-up)
+        from scipy.interpolate import PchipInterpolator
+
         c = PchipInterpolator(t, v).c  # (4, intervals): local coefficients, highest first
         h = np.diff(t)
         # Position at each sample: the exact integral of the cubic over the intervals before.
