@@ -90,3 +90,22 @@ def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
     assert v2v["rejected"] >= 0.99 * sent, (v2v["rejected_by_reason"], sent)
     miss, clean_miss = s["timing"]["deadline_miss_ratio"], clean["timing"]["deadline_miss_ratio"]
     assert miss <= clean_miss + 0.001, (miss, clean_miss)
+
+
+def test_an_agents_latched_fault_is_an_event_in_the_run() -> None:
+    """The heartbeat's FAULT nibble (either backend's report): one ``fault`` event naming the
+    sensor when it latches, none while it stays."""
+    from platoon.agent.plausibility import FAULT_CODES
+    from platoon.sim.scenarios import make_scenario
+    from platoon.sim.world import World
+
+    cfg = sim_config(vehicles=3)
+    world = World(cfg, make_scenario(cfg.scenario, cfg.seed, cfg.control.dt_s))
+    code = FAULT_CODES["wheel-speed"]
+    for k, fault in enumerate([0, 0, code, code, code]):
+        world.report(2, k, -3.0 if fault else 0.0, "safe-stop" if fault else "cacc", fault)
+    faults = [e for e in world.events if e["kind"] == "fault"]
+    assert faults == [
+        {"t_s": 0.02, "vehicle": 2, "kind": "fault",
+         "detail": "wheel-speed: persistently implausible, controlled stop"}
+    ]  # fmt: skip
