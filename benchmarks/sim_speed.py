@@ -2,8 +2,8 @@
 
 A vehicle-step is one vehicle advanced by one 10 ms control step: perception, V2V delivery,
 upper and low-level control, plant integration and recording. The reference point (core
-issue): SUMO 1.28 with TraCI runs the same 8-vehicle scenario at about 25,000 vehicle-steps/s
-on this 2-core machine.
+issue): SUMO 1.28 with TraCI runs the same 8-vehicle scenario at 6,700-13,000 vehicle-steps/s on
+this 2-core machine (measured 2026-12-16; ``vs_sumo.py`` runs both in one invocation).
 
     python benchmarks/sim_speed.py [--repeat 3]
     python benchmarks/sim_speed.py --baseline /path/to/other/checkout [--repeat 5]

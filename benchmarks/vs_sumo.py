@@ -36,6 +36,12 @@ ratios). Each is checked against the simulator's own figures (the peer's per-fol
 ``--baseline DIR`` runs another checkout's simulator too, in every pair (after SUMO, before or
 after ours in turn), so that old and new are read against the same SUMO runs.
 
+Measured here (2026-12-16, five pairs, noisy and signed): ours / SUMO 1.44 (0.97-2.04) before
+the frame checks and the radio's screening landed, 1.14 (1.07-1.51) after, SUMO at 6,700-12,600
+vehicle-steps/s; ECDSA signing and verifying are 29 % of our loop. L2: Plexe Ploeg 0.98935 in
+every run; ours 0.9954 (0.9937-0.9980) noisy, 0.98857 noise-free (``--sensors ideal``).
+Neither goal (2x; below the peer by more than the spread, with noise) is met.
+
 SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
 ``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
 """
