@@ -151,6 +151,9 @@ BAD_CSV = {
         ["--controller", "pid"],
         ["--bsm-hz", "0"],
         ["--config", "/nonexistent/run.toml"],
+        # a record that cannot fit in memory (it used to end in a MemoryError traceback)
+        ["--duration", "1e12"],
+        ["--backend", "inproc", "--duration", "1e12"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args: list[str]) -> None:

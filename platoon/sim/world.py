@@ -15,6 +15,7 @@ from platoon.agent.core import AgentConfig
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m
+from platoon.errors import InputError
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
@@ -44,6 +45,40 @@ def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
         estimation="raw" if config.sensors == "ideal" else "filtered",
         formed_start=True,
     )
+
+
+# What the record costs per vehicle and step: eight Python lists of floats (a pointer and a
+# float object each), and the trace's numpy arrays made from them at the end.
+RECORD_BYTES_PER_SAMPLE = 8 * (8 + 24) + 8 * 8
+
+
+def available_memory_bytes() -> int | None:
+    """The kernel's estimate of memory available without swapping (MemAvailable: free memory
+    and what the page cache can give back), None where there is no /proc/meminfo."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_record_fits(samples: int, duration_s: float) -> None:
+    """The world keeps every step of every vehicle in memory until the run ends: a run whose
+    record cannot fit in this machine's available memory is refused before it starts (an
+    InputError, one line), instead of ending in a MemoryError after the work."""
+    need = samples * RECORD_BYTES_PER_SAMPLE
+    avail = available_memory_bytes()
+    if avail is None:
+        return
+    if need > avail:
+        raise InputError(
+            f"--duration {duration_s:g} s: its record ({samples:,} vehicle-steps) needs about "
+            f"{need / 1e9:.3g} GB of memory, more than the {avail / 1e9:.3g} GB available; "
+            "run it shorter or with fewer vehicles"
+        )
 
 
 class World:
@@ -83,6 +118,7 @@ class World:
             self.cmd_thr[i] = self.plants[i - 1].phi
         rows = self.steps + 1
         size = rows * n
+        check_record_fits(size, duration)
         self._X = [0.0] * size
         self._V = [0.0] * size
         self._A = [0.0] * size
