@@ -88,32 +88,28 @@ class TrackTable:
             r, rr = tr.range_m, tr.range_rate_mps
             if old is not None and old.hits < 2 and tr.status == TRACK_NEW:
                 old = None  # a new object where an unconfirmed one was
-            if old is not None and t_s - old.t_s > fresh_s:
-                other = old.other  # not seen for long: the scan that disagreed may be it now
-                if other is not None and t_s - other.t_s <= fresh_s and other.agrees(t_s, r, rr):
-                    slots[tr.slot] = _Slot(t_s, r, rr, 2)
-                    confirmed.append(tr)
+            if old is not None:
+                fresh = t_s - old.t_s <= fresh_s
+                if fresh and old.agrees(t_s, r, rr):
+                    old.t_s, old.range_m, old.range_rate_mps = t_s, r, rr
+                    old.hits += 1
+                    old.other = None
+                    if old.hits >= 2:
+                        confirmed.append(tr)
                     continue
-                old = None
-            if old is None:
-                slots[tr.slot] = _Slot(t_s, r, rr, 2 if first else 1)
-                if first:
-                    confirmed.append(tr)
-                continue
-            if not old.agrees(t_s, r, rr):
-                self.jumps += 1
-                other = old.other
+                if fresh:  # a scan of the slot that does not move as its object
+                    self.jumps += 1
+                other = old.other  # the last one that did not: maybe another object
                 if other is not None and t_s - other.t_s <= fresh_s and other.agrees(t_s, r, rr):
                     # Two scans of another object that agree with each other: it has the slot.
                     slots[tr.slot] = _Slot(t_s, r, rr, 2)
                     confirmed.append(tr)
-                else:
+                    continue
+                if fresh:
                     old.other = _Slot(t_s, r, rr, 1)
-                continue
-            old.t_s, old.range_m, old.range_rate_mps = t_s, r, rr
-            old.hits += 1
-            old.other = None
-            if old.hits >= 2:
+                    continue
+            slots[tr.slot] = _Slot(t_s, r, rr, 2 if first else 1)  # new, or not seen for long
+            if first:
                 confirmed.append(tr)
         return confirmed
 
