@@ -101,17 +101,18 @@ class EgoMotion:
         self.a_mps2 = self.a_smooth_mps2 = a_mps2
         self._p00 = max(self._r_min, self._r_rel * v_mps * v_mps)
 
+    def _reading(self, a_meas_mps2: float) -> float:
+        """The accelerometer's reading, or for a missing one the last acceleration's."""
+        return a_meas_mps2 if math.isfinite(a_meas_mps2) else self.a_mps2 + self.bias_mps2
+
     def predicted_speed_mps(self, a_meas_mps2: float) -> float:
         """The speed this cycle's prediction gives, before the wheel speed is folded in."""
-        if not math.isfinite(a_meas_mps2):
-            a_meas_mps2 = self.a_mps2 + self.bias_mps2
-        return self.v_mps + (a_meas_mps2 - self.bias_mps2) * self._dt
+        return self.v_mps + (self._reading(a_meas_mps2) - self.bias_mps2) * self._dt
 
     def step(self, v_meas_mps: float, a_meas_mps2: float) -> None:
         """One cycle's readings. A non-finite one is skipped (the accelerometer's: the last
         acceleration is used; the wheel speed's: no update), never taken into the state."""
-        if not math.isfinite(a_meas_mps2):
-            a_meas_mps2 = self.a_mps2 + self.bias_mps2
+        a_meas_mps2 = self._reading(a_meas_mps2)
         if self._raw:
             if math.isfinite(v_meas_mps):
                 self.v_mps = v_meas_mps
@@ -119,7 +120,7 @@ class EgoMotion:
             return
         dt = self._dt
         # Predict: v += (a_m - b) dt; P = F P F' + Q with F = [[1, -dt], [0, 1]].
-        v = self.v_mps + (a_meas_mps2 - self.bias_mps2) * dt
+        v = self.predicted_speed_mps(a_meas_mps2)
         p00 = self._p00 - 2.0 * dt * self._p01 + dt * dt * self._p11 + self._q0
         p01 = self._p01 - dt * self._p11
         p11 = self._p11 + self._q1
