@@ -49,7 +49,7 @@ def run_inproc(
     pki: Pki | None = None,
     progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
-    """Run ``config``; ``scenario`` overrides the named one (for analysis and tests).
+    """Run ``config``; ``scenario``: one already made from it, or another (analysis, tests).
     ``progress(sim_s, total_s)`` is called every simulated half second.
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t

@@ -224,19 +224,20 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
         from platoon.sim.artifacts import prepare_run_folder
 
         prepare_run_folder(out)  # before the run: a folder that cannot be written loses nothing
-    if config.leader_profile is not None:
-        # Read here first: a trace that cannot be used ends before the run, and what was
-        # repaired in one that can is said before it starts.
-        from platoon.sim.profiles import read_speed_profile
+    # The scenario first, once: a leader trace that cannot be used ends before the run, and
+    # what was repaired in one that can is said before it starts.
+    from platoon.sim.scenarios import make_scenario
 
-        warning = read_speed_profile(config.leader_profile).warning()
-        if warning is not None:
-            sys.stderr.write(f"platoon-sim: {warning}\n")
+    scenario = make_scenario(
+        config.scenario, config.seed, config.control.dt_s, config.leader_profile
+    )
+    for warning in scenario.warnings:
+        sys.stderr.write(f"platoon-sim: {warning}\n")
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
         if config.backend == "inproc":
             from platoon.sim.inproc import run_inproc
 
-            result = run_inproc(config, progress=progress.update)
+            result = run_inproc(config, scenario=scenario, progress=progress.update)
         else:
             from platoon.sim.process import run_process
             from platoon.v2v.zenoh_io import options_from_args
@@ -249,6 +250,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
                 workdir=None if out is None else out / "agents",
                 certs=args.certs,
                 progress=progress.update,
+                scenario=scenario,
             )
     with signals_deferred() as signals:  # the run is over: what it made is kept whole
         summary = summarize(result)

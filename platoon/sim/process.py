@@ -61,7 +61,7 @@ from platoon.sim.can_transport import (
     world_key,
 )
 from platoon.sim.config import SimConfig, faults, radio
-from platoon.sim.scenarios import make_scenario
+from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import summarize_v2v
@@ -280,12 +280,14 @@ class ProcessRun:
         certs: Path | None = None,
         progress: Callable[[float, float], None] | None = None,
         agent_command: list[str] | None = None,
+        scenario: Scenario | None = None,
     ) -> None:
         """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
         across hosts requires; by default the run makes its own in ``<workdir>/certs``.
         ``progress(sim_s, total_s)`` is called about every simulated half second.
         ``agent_command``: what starts a spawned agent, before its options (``agent_argv``);
-        a benchmark's stand-in agent (``benchmarks/floor_agent.py``)."""
+        a benchmark's stand-in agent (``benchmarks/floor_agent.py``). ``scenario``: one
+        already made from the configuration (default: made here)."""
         self.progress = progress
         self.agent_command = agent_command
         if config.sensors == "ideal":
@@ -296,7 +298,9 @@ class ProcessRun:
         self.realtime = realtime
         self.external = external_agents
         self.dt = dt = config.control.dt_s
-        self.scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
+        self.scenario = scenario or make_scenario(
+            config.scenario, config.seed, dt, config.leader_profile
+        )
         self.world = World(config, self.scenario)
         self.n = n = self.world.n
         # The configuration's kill-agent faults, read as the in-process backend reads them.
@@ -615,10 +619,12 @@ def run_process(
     certs: Path | None = None,
     progress: Callable[[float, float], None] | None = None,
     agent_command: list[str] | None = None,
+    scenario: Scenario | None = None,
 ) -> RunResult:
     run = ProcessRun(
-        config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command
-    )
+        config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command,
+        scenario,
+    )  # fmt: skip
     try:
         run.start()
         run.rounds()
