@@ -16,7 +16,7 @@ genuine one, however its signature was altered), then a per-sender budget of sig
 from __future__ import annotations
 
 import threading
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -143,8 +143,8 @@ class NeighbourTable:
         self._verified_us: dict[int, int] = {}
         self._budget: dict[int, list[float]] = {}
         self._screen_lock = threading.Lock()
-        self.screened_out = dict.fromkeys(("malformed", "oversize", "replay", "rate_limited",
-                                           "bad_signature", "impersonation"), 0)  # fmt: skip
+        # (apart from the verifier's counts: this one is written by the transport thread)
+        self.screened_out: Counter[str] = Counter()
 
     def channel(self, sender_id: int) -> LinkChannel[bytes]:
         ch = self._channels.get(sender_id)
@@ -250,10 +250,7 @@ class NeighbourTable:
             lost=sum(ch.lost for ch in self._channels.values()),
             latencies_s=[x for ch in self._channels.values() for x in ch.latencies_s],
             accepted=self.verifier.accepted,
-            rejected={
-                k: self.verifier.rejected.get(k, 0) + self.screened_out.get(k, 0)
-                for k in {*self.verifier.rejected, *self.screened_out}
-            },
+            rejected=dict(self.verifier.rejected + self.screened_out),
         )
 
 

@@ -80,9 +80,11 @@ class CanGarbage(Attack):
     hz: float = 100.0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+
     def step(self, session: zenoh.Session, newest: list[bytes]) -> None:
-        rng = getattr(self, "_rng", None) or random.Random(self.seed)
-        self._rng = rng
+        rng = self._rng
         fid = rng.choice(GARBAGE_IDS)
         data = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 8)))
         session.put(can_key(self.platoon, self.vehicle, "rx"), BATCH_ENCODER.encode([(fid, data)]))

@@ -60,7 +60,7 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
         # An outsider publishes garbage under vehicle 1's key.
         outsider.put(bsm_key("p1", 1), b"\x00garbage")
         assert wait_for(lambda: (l2.poll(time.time()), t2.verifier.accepted >= 20)[1])
-        assert wait_for(lambda: t2.stats().rejected["malformed"] == 1)  # (on arrival)
+        assert wait_for(lambda: t2.stats().rejected.get("malformed", 0) == 1)  # (on arrival)
         got = t2.newest[1].bsm
         assert got is not None and got.accel_mps2 == pytest.approx(0.95)
         ages = l2.neighbour_ages_s(time.time())
