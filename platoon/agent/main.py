@@ -80,30 +80,6 @@ class Sensors:
     scan: bool = False
 
 
-def decode_into(guard: FrameGuard, msg: can.Message, s: Sensors, t_s: float) -> int | None:
-    """Fold one frame, if it passes the guard, into the sensor state; returns the tick of a
-    SimClock frame. ``t_s``: the agent's clock (its last cycle's time)."""
-    fid = msg.arbitration_id
-    d = guard.decode(fid, bytes(msg.data), t_s)
-    if d is None:
-        return None
-    if fid == can_io.STEERING_REPORT:
-        s.v_mps = d["SPEED"] / can_io.KMH_PER_MPS
-    elif fid == can_io.ACCEL:
-        s.a_mps2 = d["ACCEL_X"]
-    elif fid == can_io.GNSS:
-        s.x_m = d["POS_X"]
-    elif can_io.RADAR_FIRST <= fid < can_io.RADAR_FIRST + can_io.RADAR_TRACKS:
-        s.tracks[fid] = RadarTrack(
-            d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"]),
-            fid - can_io.RADAR_FIRST,
-        )  # fmt: skip
-        s.scan = True
-    elif fid == can_io.SIM_CLOCK:
-        return int(d["TICK"])
-    return None
-
-
 @dataclass(frozen=True)
 class Leave:
     """Why a loop ended: the exit status and the line that says why (None at the end of a
@@ -187,8 +163,28 @@ class Agent:
         self.last_out: Any = None
 
     def decode(self, msg: can.Message) -> int | None:
-        """A frame in (checked by the guard); the tick of a clock frame."""
-        return decode_into(self.guard, msg, self.sensors, self.clock_s)
+        """Fold one frame, if it passes the guard, into the sensor state; returns the tick of a
+        SimClock frame. The guard judges it at the agent's clock (its last cycle's time)."""
+        fid = msg.arbitration_id
+        d = self.guard.decode(fid, bytes(msg.data), self.clock_s)
+        if d is None:
+            return None
+        s = self.sensors
+        if fid == can_io.STEERING_REPORT:
+            s.v_mps = d["SPEED"] / can_io.KMH_PER_MPS
+        elif fid == can_io.ACCEL:
+            s.a_mps2 = d["ACCEL_X"]
+        elif fid == can_io.GNSS:
+            s.x_m = d["POS_X"]
+        elif can_io.RADAR_FIRST <= fid < can_io.RADAR_FIRST + can_io.RADAR_TRACKS:
+            s.tracks[fid] = RadarTrack(
+                d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"]),
+                fid - can_io.RADAR_FIRST,
+            )  # fmt: skip
+            s.scan = True
+        elif fid == can_io.SIM_CLOCK:
+            return int(d["TICK"])
+        return None
 
     # -- frames out ---------------------------------------------------------------------------
     def send_commands(self, throttle: float, brake: float) -> None:
