@@ -38,10 +38,13 @@ LIMITS: dict[int, dict[str, tuple[float, float]]] = {
     can_io.ACCEL: {"ACCEL_X": (-15.0, 15.0)},
     **{can_io.RADAR_FIRST + i: _RADAR for i in range(can_io.RADAR_TRACKS)},
 }
+LANE_FRAMES = (can_io.LANE_LEFT_A, can_io.LANE_LEFT_B, can_io.LANE_RIGHT_A, can_io.LANE_RIGHT_B)
 INPUTS = frozenset(
-    [can_io.STEERING_REPORT, can_io.ACCEL, can_io.GNSS, can_io.SIM_CLOCK]
+    [can_io.STEERING_REPORT, can_io.ACCEL, can_io.GNSS, can_io.GYRO, can_io.SIM_CLOCK]
     + [can_io.RADAR_FIRST + i for i in range(can_io.RADAR_TRACKS)]
+    + list(LANE_FRAMES)
 )
+_RADAR_END = can_io.RADAR_FIRST + can_io.RADAR_TRACKS
 SCAN_FRESH_S = 0.075  # 1.5 scans: a slot's previous frame within it was the previous scan's
 
 
@@ -77,7 +80,7 @@ class FrameGuard:
                 if self._tick is not None and tick <= self._tick:
                     return self._reject("counter")
                 self._tick = tick
-        elif fid >= can_io.RADAR_FIRST:
+        elif can_io.RADAR_FIRST <= fid < _RADAR_END:
             # The next scan's frame of a slot has the count toggled. (Not judged by arrival
             # time: an agent that stalled reads two scans in one cycle, at one time.)
             count = int(d["TRACK_ROLLING_COUNT"])

@@ -44,6 +44,12 @@ Around the control law sit the safety layers:
   the filter restarts in its steady state for that input and its weight fades in over
   ``ff_fade_s`` (bumpless); in a platoon that starts formed (the simulator says so) the first
   input is taken at full weight;
+- a new target nearer than the policy's gap (a car that cut in): the gap it has is taken as
+  the reference and opened at ``gap_open_rate_mps`` (the spacing error starts from zero, not
+  from minus the cut-in's shortfall, which would brake at the tyre limit behind a car that
+  is not closing); the derivative term still sees the true relative speed, and the approach
+  envelope bounds it as always. Under ``relief_min_m`` of shortfall (a target lost and found
+  again at its place) nothing changes;
 - a non-finite input (a sensor fault upstream) gives the safe output, never NaN: a braking
   command is held, a pushing one released.
 """
@@ -95,6 +101,9 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # Approach envelope (module docstring): ISO 15622's ACC deceleration is up to 3.5 m/s^2.
     approach_decel_mps2: Pos = 3.0
     approach_gain_per_s: Pos = 2.0
+    # A cut-in's gap opened at this rate (module docstring): 11 m of shortfall in about 7 s.
+    gap_open_rate_mps: Pos = 1.5
+    relief_min_m: NonNeg = 1.0
 
 
 def accel_limit_mps2(v_mps: float, params: UpperParams) -> float:
@@ -127,6 +136,7 @@ class UpperController:
         "_jdn",
         "_jup",
         "_p",
+        "_relief",
         "_s0",
         "_tail",
         "_wk",
@@ -152,6 +162,7 @@ class UpperController:
         self._jup = params.jerk_up_mps3 * dt_s
         self._jdn = params.jerk_down_mps3 * dt_s
         self._formed = False
+        self._relief = 0.0  # metres of a cut-in's shortfall still excused (module docstring)
         self.a_des_mps2 = 0.0
         self.ff_weight = 0.0
         self.ff_mps2 = 0.0  # the feedforward's contribution to this step's a_des
@@ -169,6 +180,12 @@ class UpperController:
         self.a_des_mps2 = a_mps2
         self.holding = v_mps < self._p.stop_speed_mps
         self._formed = formed and self._cacc
+
+    def new_target(self, gap_m: float, v_mps: float) -> None:
+        """Another object became the target at gap_m: a shortfall against the policy's gap is
+        taken as the reference and opened from there (module docstring)."""
+        short = -spacing_error_m(gap_m, v_mps, self._h, self._s0)
+        self._relief = short if short > self._p.relief_min_m else 0.0
 
     def _feedforward(self, a_pred_mps2: float | None) -> float:
         """This step's feedforward contribution (module docstring)."""
@@ -234,6 +251,9 @@ class UpperController:
             raw = cruise
         else:
             e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
+            if self._relief > 0.0:
+                e += self._relief
+                self._relief = max(0.0, self._relief - p.gap_open_rate_mps * self._dt)
             e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
             raw = pd_accel_mps2(e, e_rate, self._wk) + ff
             if cruise < raw:

@@ -35,10 +35,14 @@ from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
 from platoon.agent.perception import (
     LANE_HALF_WIDTH_M,
+    LaneLine,
+    LaneModel,
     RadarTrack,
     TargetTracker,
     TrackTable,
     select_in_lane_target,
+    select_on_predicted_path,
+    select_target,
 )
 from platoon.agent.plausibility import FAULT_CODES, InputChecks
 from platoon.config import V2VParams
@@ -57,6 +61,9 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     stale_after_s: float = 0.5
     command_period_cycles: int = 2  # 50 Hz at 100 Hz control
     lane_half_width_m: float = LANE_HALF_WIDTH_M
+    # The camera at the top of the windshield, this far behind the radar at the front bumper
+    # (paper eq. 12's dx; a Ford Fusion's windshield top is about 1.9 m behind its bumper).
+    camera_dx_m: float = 1.9
     length_m: float = 4.87
     width_m: float = 1.85
     # "filtered": the own motion from wheel speed and accelerometer together and the target
@@ -91,6 +98,9 @@ class CycleOutput:
     a_des_mps2: float
     gap_m: float | None
     fault: int = 0  # the latched sensor fault's code (plausibility.FAULT_CODES), 0 for none
+    # After a radar scan: the slots (-1: none) of the target chosen, and of the two baselines'
+    # (the naive window's, the yaw-rate path's), as the agent reports them on CAN.
+    targets: tuple[int, int, int] | None = None
 
 
 # A target missing from the radar's scans (a rejected frame, a scan lost) is coasted on the
@@ -123,6 +133,10 @@ class AgentCore:
         self.checks = InputChecks(self._dt, sens.radar_scan_period_s)
         self._scan: list[RadarTrack] | None = None
         self._t_scan = 0.0
+        self.lanes = LaneModel(2.0 * cfg.lane_half_width_m)
+        self.yaw_rate_radps = 0.0
+        self.target_slot: int | None = None
+        self._targets: tuple[int, int, int] | None = None
         self._checked_gen_s: float | None = None  # the newest BSM compared with the radar
         self.matched = False  # the predecessor's BSMs are the radar target's
         self._restarts = 0  # the tracker's restarts seen (a new object ends a match)
@@ -141,6 +155,13 @@ class AgentCore:
         """A radar scan arrived: the next ``step`` folds it in."""
         self._scan = tracks
         self._t_scan = t_s
+
+    def on_camera(self, left: LaneLine, right: LaneLine) -> None:
+        """A camera frame's two lane lines arrived."""
+        self.lanes.update(left, right)
+
+    def on_yaw_rate(self, yaw_rate_radps: float) -> None:
+        self.yaw_rate_radps = yaw_rate_radps
 
     def step(
         self,
@@ -163,6 +184,7 @@ class AgentCore:
         ego.step(v_mps, a_mps2)
         checks.ego_bias(ego.bias_mps2)
         x_m = checks.position(x_m, ego.v_mps)
+        self.lanes.motion(self._dt, ego.v_mps, self.yaw_rate_radps)
         if self.leader:
             out = CycleOutput(0.0, 0.0, False, None, "leader", ego.a_smooth_mps2, None)
         elif checks.fault is not None:
@@ -194,6 +216,7 @@ class AgentCore:
             self.mode = up.mode
             send = k % cfg.command_period_cycles == 0
             out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
+            out.targets, self._targets = self._targets, None
         if checks.fault is not None:
             out.fault = FAULT_CODES[checks.fault]
         if k % self._bsm_period == 0:
@@ -215,7 +238,7 @@ class AgentCore:
             jumps = self.tracks.jumps
             confirmed = self.tracks.scan(self._t_scan, self._scan)
             self.checks.radar_scan(self.tracks.jumps - jumps)
-            tgt = select_in_lane_target(confirmed, self.cfg.lane_half_width_m)
+            tgt = self._select(confirmed)
             self._scan = None
             if tgt is None:
                 if tracker.since_update_s >= COAST_S:
@@ -224,12 +247,30 @@ class AgentCore:
                 tracker.update(tgt.range_m, tgt.range_rate_mps, a_own)
             if tracker.restarts != self._restarts or not tracker.valid:
                 # Another object (or none): whatever matched the old one is checked again.
+                if tracker.valid:
+                    self.ctl.upper.new_target(tracker.extrapolated()[0], self.ego.v_mps)
                 self._restarts = tracker.restarts
                 self.matched = False
                 self._checked_gen_s = None
         if not tracker.valid:
             return None, 0.0
         return tracker.extrapolated()
+
+    def _select(self, confirmed: list[RadarTrack]) -> RadarTrack | None:
+        """The in-lane target of a scan (``perception.select_target``), and the baselines'."""
+        cfg = self.cfg
+        v, yaw = self.ego.v_mps, self.yaw_rate_radps
+        left, right, travel, turn = self.lanes.boundaries(yaw, v)
+        tgt = select_target(confirmed, left, right, cfg.camera_dx_m, self.target_slot, travel, turn)
+        naive = select_in_lane_target(confirmed, cfg.lane_half_width_m)
+        path = select_on_predicted_path(confirmed, yaw, v, cfg.lane_half_width_m)
+        self.target_slot = None if tgt is None else tgt.slot
+        self._targets = (
+            -1 if tgt is None else tgt.slot,
+            -1 if naive is None else naive.slot,
+            -1 if path is None else path.slot,
+        )
+        return tgt
 
     @staticmethod
     def _sender_now(bsm: Bsm, t_s: float) -> tuple[float, float, float]:

@@ -46,7 +46,7 @@ from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
 from platoon.agent.core import build_agent_core
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
-from platoon.agent.perception import RadarTrack
+from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.agent.protocol import (
     READY_TICK,
     REPORT_ENCODER,
@@ -78,6 +78,10 @@ class Sensors:
     x_m: float = 0.0
     tracks: dict[int, RadarTrack] = field(default_factory=dict)
     scan: bool = False
+    yaw_rate_radps: float | None = None  # the newest gyro reading (None: none yet)
+    lane_a: dict[int, dict[str, Any]] = field(default_factory=dict)  # part A by side (0 left)
+    lanes: tuple[LaneLine, LaneLine] | None = None  # a camera frame's pair, until folded in
+    _left: LaneLine | None = None
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,20 @@ class Agent:
                 fid - can_io.RADAR_FIRST,
             )  # fmt: skip
             s.scan = True
+        elif fid == can_io.GYRO:
+            s.yaw_rate_radps = d["GYRO_YAW"]
+        elif fid in (can_io.LANE_LEFT_A, can_io.LANE_RIGHT_A):
+            s.lane_a[fid] = d
+        elif fid in (can_io.LANE_LEFT_B, can_io.LANE_RIGHT_B):
+            a = s.lane_a.pop(fid - 1, None)
+            if a is not None:  # a line is its A and B parts (the camera sends A first)
+                line = LaneLine(
+                    a["C0"], d["C1"], a["C2"], a["C3"], int(a["QUALITY"]), d["VIEW_RANGE"]
+                )
+                if fid == can_io.LANE_LEFT_B:
+                    s._left = line
+                elif s._left is not None:
+                    s.lanes, s._left = (s._left, line), None
         elif fid == can_io.SIM_CLOCK:
             return int(d["TICK"])
         return None
@@ -214,6 +232,19 @@ class Agent:
             )
         )
 
+    def report_targets(self, tick: int, targets: tuple[int, int, int]) -> None:
+        """The scan's target slots (chosen, naive window, yaw-rate path), as an ACC module
+        reports its target on the bus."""
+        none = can_io.NO_SLOT
+        c, n, p = (none if v < 0 else v for v in targets)
+        self.bus.send(
+            self.codec.frame(
+                can_io.AGENT_TARGET,
+                {"TICK": tick, "TARGET": c, "NAIVE": n, "PATH": p,
+                 "LANES": self.core.lanes.source},
+            )
+        )  # fmt: skip
+
     def telemetry(self, t: float, out: Any) -> None:
         gap = out.gap_m
         self.state_pub.put(
@@ -241,6 +272,11 @@ class Agent:
     def cycle(self, k: int, t: float) -> None:
         s = self.sensors
         self.clock_s = t
+        if s.yaw_rate_radps is not None:
+            self.core.on_yaw_rate(s.yaw_rate_radps)
+        if s.lanes is not None:
+            self.core.on_camera(*s.lanes)
+            s.lanes = None
         if s.scan:
             self.core.on_radar(t, list(s.tracks.values()))
             s.tracks.clear()
@@ -253,6 +289,8 @@ class Agent:
         out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
         if out.send_command and not self.core.leader:
             self.send_commands(out.throttle, out.brake_mps2)
+        if out.targets is not None:
+            self.report_targets(k, out.targets)
         self.heartbeat(k, str(out.mode), out.a_des_mps2, out.fault)
         if out.bsm is not None:  # commands first; then sign (in lockstep: the world goes on)
             self.link.publish(self.core.sign(out.bsm))

@@ -1,9 +1,35 @@
-"""Perception: from the radar's tracks to the in-lane target the controller follows.
+"""Perception: from the radar's tracks and the camera's lane lines to the in-lane target the
+controller follows (paper section "Perception", Figures 8-10, eqs. 8-16).
 
-Today the in-lane test is the paper's fallback for a road whose lane lines are not visible: the
-nearest track (longitudinally) whose lateral offset is inside half a lane width straight ahead
-(eqs. 8-9: x = r cos(theta), y = r sin(theta), the radar at the front bumper). The perception
-issue adds the camera's lane boundaries (eqs. 10-16) here.
+Axes are the car's, ISO 8855: x forward, y to the left (the ESR's angle is positive to the
+right, so y = -r sin(angle)); the paper writes eq. 16 with y to the right.
+
+Per radar scan:
+
+1. polar to Cartesian from the bumper-mounted radar, eqs. (8-9): x = r cos(a), y = -r sin(a);
+2. into the camera's axes, eqs. (12-13): x' = x + dx (the camera sits dx behind the radar),
+   y' = y;
+3. the lane's boundaries at each object's distance, eqs. (14-15): LB = y_l(x'), RB = y_r(x')
+   with the camera's cubics y(x) = C0 + C1 x + C2 x^2 + C3 x^3 (eqs. 10-11);
+4. the in-lane test, eq. (16) in these axes: RB < y' < LB; the nearest in-lane object
+   (longitudinally) is the target.
+
+What a real system needs beyond the paper (``LaneModel``, ``select_target``):
+
+- one line missing (quality below 2): a synthetic one a lane width from the other;
+- both missing: the last pair seen, moved by the car's own travel and yaw since, for up to
+  ``HOLD_S``; after that the path the yaw rate predicts (curvature = yaw rate / speed), a
+  lane wide, which is a straight window when there is no yaw rate (a car without a gyro frame);
+- hysteresis against flapping at a lane edge: the current target stays in the lane until it is
+  ``HYSTERESIS_M`` beyond a boundary; any other object must be inside it (eq. 16 as it is);
+- the tracks' association over time is the radar's slot (its track id) confirmed by
+  ``TrackTable``; a cut-in or a cut-out changes the target's slot, and the range tracker and
+  the BSM match start again for the new object (``platoon.agent.core``).
+
+The two baselines of Zhang et al., on the same tracks: the naive window
+(``select_in_lane_target``: the nearest object within half a lane width straight ahead) and the
+path predicted from the yaw rate (``select_on_predicted_path``), which is how a production
+radar picks its own ACC target.
 """
 
 from __future__ import annotations
@@ -21,6 +47,7 @@ class RadarTrack:
     range_rate_mps: float
     status: int
     slot: int = 0  # the radar's track slot (frame 0x500 + slot): its id for the object
+    range_accel_mps2: float = 0.0
 
 
 TRACK_NONE, TRACK_NEW = 0, 1  # ESR track status: no target, a new object in the slot
@@ -125,6 +152,141 @@ def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) ->
         x = tr.range_m * math.cos(a)
         y = tr.range_m * math.sin(a)
         if abs(y) < lane_half_width_m and x < best_x:
+            best, best_x = tr, x
+    return best
+
+
+def select_on_predicted_path(
+    tracks: list[RadarTrack], yaw_rate_radps: float, v_mps: float, lane_half_width_m: float
+) -> RadarTrack | None:
+    """Nearest track within half a lane width of the path the yaw rate predicts: a circle of
+    curvature k = yaw rate / speed, y_path(x) = k x^2 / 2 (the radar's own ACC target)."""
+    k = yaw_rate_radps / v_mps if v_mps > 1.0 else 0.0
+    best: RadarTrack | None = None
+    best_x = math.inf
+    for tr in tracks:
+        if tr.status == 0:
+            continue
+        a = math.radians(tr.angle_deg)
+        x = tr.range_m * math.cos(a)
+        y = -tr.range_m * math.sin(a)
+        if abs(y - 0.5 * k * x * x) < lane_half_width_m and x < best_x:
+            best, best_x = tr, x
+    return best
+
+
+@dataclass(slots=True)
+class LaneLine:
+    """One lane boundary as the camera reports it (paper eqs. 10-11, camera axes, y left)."""
+
+    c0: float
+    c1: float
+    c2: float
+    c3: float
+    quality: int  # 0-3; 2-3 good (facts.md)
+    view_range_m: float
+
+    def y(self, x_m: float) -> float:
+        return self.c0 + x_m * (self.c1 + x_m * (self.c2 + x_m * self.c3))
+
+
+QUALITY_MIN = 2
+HOLD_S = 1.0  # both lines gone: the last pair seen is used this long (moved by the car's motion)
+HYSTERESIS_M = 0.15  # the current target leaves the lane this far beyond a boundary
+
+# Where the lane came from at a scan (``LaneModel.source``).
+LANES_SEEN, LANES_SYNTHETIC, LANES_HELD, LANES_PATH = 0, 1, 2, 3
+
+
+class LaneModel:
+    """The own lane's boundaries in the camera's axes, from the camera's newest lines, with the
+    fallbacks of the module docstring. ``update`` with each camera frame, ``motion`` every
+    control cycle with the own speed and yaw rate."""
+
+    __slots__ = (
+        "_half", "_held", "_left", "_right", "_since_s", "_travel_m", "_turn_rad", "_width",
+        "source",
+    )  # fmt: skip
+
+    def __init__(self, lane_width_m: float) -> None:
+        self._width = lane_width_m
+        self._half = 0.5 * lane_width_m
+        self._left: LaneLine | None = None
+        self._right: LaneLine | None = None
+        self._held: tuple[LaneLine, LaneLine] | None = None
+        self._since_s = math.inf  # since the held pair was seen
+        self._travel_m = 0.0  # ... and how far the car went and turned since
+        self._turn_rad = 0.0
+        self.source = LANES_PATH
+
+    def update(self, left: LaneLine, right: LaneLine) -> None:
+        ok_l = left.quality >= QUALITY_MIN
+        ok_r = right.quality >= QUALITY_MIN
+        self._left = left if ok_l else None
+        self._right = right if ok_r else None
+        if ok_l and ok_r:
+            self._held = (left, right)
+            self._since_s = 0.0
+            self._travel_m = self._turn_rad = 0.0
+
+    def motion(self, dt_s: float, v_mps: float, yaw_rate_radps: float) -> None:
+        self._since_s += dt_s
+        self._travel_m += v_mps * dt_s
+        self._turn_rad += yaw_rate_radps * dt_s
+
+    def boundaries(
+        self, yaw_rate_radps: float, v_mps: float
+    ) -> tuple[LaneLine, LaneLine, float, float]:
+        """(left, right, travel, turn): the lines to evaluate, and the car's travel (m) and
+        turn (rad) since they were seen, for ``bounds``."""
+        left, right = self._left, self._right
+        w = self._width
+        if left is not None and right is not None:
+            self.source = LANES_SEEN
+            return left, right, 0.0, 0.0
+        if left is not None:
+            self.source = LANES_SYNTHETIC
+            return left, LaneLine(left.c0 - w, left.c1, left.c2, left.c3, 3, 0.0), 0.0, 0.0
+        if right is not None:
+            self.source = LANES_SYNTHETIC
+            return LaneLine(right.c0 + w, right.c1, right.c2, right.c3, 3, 0.0), right, 0.0, 0.0
+        if self._held is not None and self._since_s <= HOLD_S:
+            self.source = LANES_HELD
+            return self._held[0], self._held[1], self._travel_m, self._turn_rad
+        self.source = LANES_PATH
+        k = 0.5 * yaw_rate_radps / v_mps if v_mps > 1.0 else 0.0
+        half = self._half
+        return LaneLine(half, 0.0, k, 0.0, 3, 0.0), LaneLine(-half, 0.0, k, 0.0, 3, 0.0), 0.0, 0.0
+
+
+def select_target(
+    tracks: list[RadarTrack],
+    left: LaneLine,
+    right: LaneLine,
+    camera_dx_m: float,
+    current_slot: int | None,
+    travel_m: float = 0.0,
+    turn_rad: float = 0.0,
+) -> RadarTrack | None:
+    """The nearest in-lane track (eqs. 8-16; module docstring): with the lines seen
+    ``travel_m`` and ``turn_rad`` ago, a point now at (x, y) lay at (x + travel, y + turn x)
+    in their axes (small angles). ``current_slot``: the target's, which keeps it
+    ``HYSTERESIS_M`` beyond the boundaries."""
+    best: RadarTrack | None = None
+    best_x = math.inf
+    for tr in tracks:
+        if tr.status == 0:
+            continue
+        a = math.radians(tr.angle_deg)
+        x = tr.range_m * math.cos(a)  # (8)
+        y = -tr.range_m * math.sin(a)  # (9), y to the left
+        xc = x + camera_dx_m  # (12); y unchanged (13)
+        xl = xc + travel_m
+        yl = y + turn_rad * xc
+        lb = left.y(xl)  # (14)
+        rb = right.y(xl)  # (15)
+        m = HYSTERESIS_M if tr.slot == current_slot else 0.0
+        if rb - m < yl < lb + m and x < best_x:  # (16)
             best, best_x = tr, x
     return best
 

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from platoon.agent.core import AgentCore, build_agent_core
-from platoon.agent.perception import RadarTrack
+from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
 from platoon.sim.scenarios import Scenario, make_scenario
@@ -62,8 +62,6 @@ def run_inproc(
     n = world.n
     pki = pki or make_platoon_pki(config.platoon, list(range(n)))
     agents = [make_agent_core(config, i, pki) for i in range(n)]
-    for core in agents:
-        core.start_moving(world.v_init, 0.0)
     tables = [core.table for core in agents]
     ideal = config.sensors == "ideal"
     speed_q: Callable[[float], float] = sensors.speed_mps
@@ -73,11 +71,15 @@ def run_inproc(
     brk_q: Callable[[float], float] = sensors.brake_cmd
     ad_q: Callable[[float], float] = sensors.a_des_report
     radar_q: Callable[[RadarTrack | None], RadarTrack | None] = sensors.radar_track
+    lane_q: Callable[[LaneLine], LaneLine] = sensors.lane_line
+    yaw_q: Callable[[float], float] = sensors.yaw_rate
+    sur = world.surround
     radar_period = world.radar_period
     if ideal:
         speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
-        radar_q = _exact
-        radar_period = 1
+        radar_q = lane_q = yaw_q = _exact
+        if sur is None:
+            radar_period = 1
     meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
     kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
     dead: set[int] = set()
@@ -89,6 +91,9 @@ def run_inproc(
             progress(k * dt, total_s)
         t = k * dt
         world.sense(k)
+        if k == 0:  # each agent starts from its first reading, as an agent process does
+            for i, core in enumerate(agents):
+                core.start_moving(speed_q(meas_v[i]), 0.0)
         if k in kill_at:
             # The agent stops dead: no more commands or BSMs; its liveliness token is gone.
             dead.add(kill_at[k])
@@ -102,8 +107,15 @@ def run_inproc(
                 continue
             core = agents[i]
             if i > 0 and scan:
-                track = radar_q(world.radar(i, k))
-                core.on_radar(t, [] if track is None else [track])
+                if sur is None:
+                    track = radar_q(world.radar(i, k))
+                    core.on_radar(t, [] if track is None else [track])
+                else:  # in the order a car's bus brings them: gyro, camera, radar
+                    core.on_yaw_rate(yaw_q(sur.yaw_rate[i]))
+                    lanes = sur.lanes[i]
+                    if lanes is not None:
+                        core.on_camera(lane_q(lanes[0]), lane_q(lanes[1]))
+                    core.on_radar(t, [radar_q(tr) for tr in sur.tracks[i]])  # type: ignore[misc]
             out = core.step(
                 k,
                 speed_q(meas_v[i]),
@@ -117,6 +129,8 @@ def run_inproc(
                 continue
             if out.send_command:
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
+            if out.targets is not None:
+                world.perceived(i, k, *out.targets)
             world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
         if world.end_of_step(k):
             break
@@ -139,6 +153,8 @@ def run_inproc(
         wall,
         world.k_done,
         inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
+        perception=[] if sur is None else sur.summary(),
+        birdseye=[] if sur is None else sur.figure,
     )
 
 

@@ -53,6 +53,15 @@ def min_ttc_s(trace: Trace) -> float | None:
     return float(np.min(gap[mask] / closing[mask]))
 
 
+def min_gap_m(trace: Trace, perception: list[dict[str, Any]]) -> float:
+    """The smallest gap of any follower to its predecessor, or (on a road with lanes, where
+    cars change lanes) to whatever was the vehicle ahead in its lane, at the radar's scans."""
+    if not perception:
+        return float(np.min(trace.gap_m[:, 1:]))
+    ahead = [p["min_gap_ahead_m"] for p in perception if p.get("min_gap_ahead_m") is not None]
+    return float(min(ahead)) if ahead else math.inf
+
+
 def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> dict[str, Any]:
     """The summary's ``inputs``: the sensor input the followers' agents rejected, in total, by
     reason, and by vehicle (only the reasons that happened)."""
@@ -112,7 +121,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "seed": cfg.seed,
         "sim_s": sim_s,
         "collision": result.collision,
-        "min_gap_m": float(np.min(tr.gap_m[:, 1:])),
+        "min_gap_m": min_gap_m(tr, result.perception),
         "min_ttc_s": min_ttc_s(tr),
         "string_stable": all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
         "amplification_l2_accel": amp_l2,
@@ -120,6 +129,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "followers": followers,
         "v2v": result.v2v,
         "inputs": inputs_summary(result.inputs_rejected),
+        "perception": result.perception,
         "timing": {
             "wall_s": wall,
             "realtime_factor": sim_s / wall if wall > 0 else None,

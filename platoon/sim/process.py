@@ -112,6 +112,7 @@ class Answer:
     brake: tuple[float, int] | None = None
     heartbeats: dict[int, Heartbeat] = field(default_factory=dict)
     last: Heartbeat | None = None
+    targets: list[tuple[int, int, int, int]] = field(default_factory=list)  # (tick, slots...)
 
     def command(self) -> Command | None:
         """The command pair, if both halves of one counter value arrived."""
@@ -202,6 +203,20 @@ class _CarFrames:
             "TRACK_WIDTH",
             "TRACK_ROLLING_COUNT",
         )
+        self.track_full = codec.packer(
+            can_io.RADAR_FIRST,
+            "TRACK_STATUS",
+            "TRACK_RANGE",
+            "TRACK_ANGLE",
+            "TRACK_RANGE_RATE",
+            "TRACK_RANGE_ACCEL",
+            "TRACK_WIDTH",
+            "TRACK_ROLLING_COUNT",
+        )
+        self.gyro = codec.packer(can_io.GYRO, "GYRO_YAW")
+        # The left and right lines share a layout (0x766/0x768, 0x767/0x769).
+        self.lane_a = codec.packer(can_io.LANE_LEFT_A, "LANE_TYPE", "QUALITY", "C0", "C2", "C3")
+        self.lane_b = codec.packer(can_io.LANE_LEFT_B, "C1", "VIEW_RANGE")
 
     def tick(self, world: World, k: int, per_car: list[list[tuple[int, bytes]]]) -> None:
         clock = (can_io.SIM_CLOCK, self.clock(k, round(k * world.dt * 1000)))
@@ -212,7 +227,9 @@ class _CarFrames:
             )
             frames.append((can_io.ACCEL, self.accel(world.meas_a[i])))
             frames.append((can_io.GNSS, self.gnss(world.meas_x[i])))
-            if i > 0 and radar:
+            if i > 0 and radar and world.surround is not None:
+                self.surroundings(world, i, k, frames)
+            elif i > 0 and radar:
                 tr = world.radar(i, k)
                 count = (k // world.radar_period) & 1
                 data = (
@@ -226,6 +243,35 @@ class _CarFrames:
                 frames.append((can_io.RADAR_FIRST, data))
             frames.append(clock)
 
+    def surroundings(self, world: World, i: int, k: int, frames: list[tuple[int, bytes]]) -> None:
+        """A scan of a road with lanes: the gyro, the camera's four lane frames, and all 64
+        track slots (a free one as NONE), as the ESR sends them."""
+        sur = world.surround
+        assert sur is not None
+        count = (k // world.radar_period) & 1
+        frames.append((can_io.GYRO, self.gyro(sur.yaw_rate[i])))
+        lanes = sur.lanes[i]
+        if lanes is not None:
+            for line, (fa, fb) in zip(
+                lanes, ((can_io.LANE_LEFT_A, can_io.LANE_LEFT_B),
+                        (can_io.LANE_RIGHT_A, can_io.LANE_RIGHT_B)), strict=True,
+            ):  # fmt: skip
+                seen = 1 if line.quality else 0
+                frames.append((fa, self.lane_a(seen, line.quality, line.c0, line.c2, line.c3)))
+                frames.append((fb, self.lane_b(line.c1, line.view_range_m)))
+        by_slot = {tr.slot: tr for tr in sur.tracks[i]}
+        for slot in range(can_io.RADAR_TRACKS):
+            tr = by_slot.get(slot)
+            data = (
+                self.no_track[count]
+                if tr is None or tr.status == can_io.TRACK_NONE
+                else self.track_full(
+                    tr.status, tr.range_m, tr.angle_deg, tr.range_rate_mps, tr.range_accel_mps2,
+                    2.0, count,
+                )
+            )  # fmt: skip
+            frames.append((can_io.RADAR_FIRST + slot, data))
+
 
 class _AgentFrames:
     """Reads an agent's frames: commands (throttle, brake, count) and heartbeats (mode, a_des)
@@ -235,6 +281,7 @@ class _AgentFrames:
         self.throttle = codec.unpacker(can_io.THROTTLE_CMD, "EN", "PCMD", "COUNT")
         self.brake = codec.unpacker(can_io.BRAKE_CMD, "EN", "PCMD", "COUNT")
         self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES", "FAULT")
+        self.target = codec.unpacker(can_io.AGENT_TARGET, "TICK", "TARGET", "NAIVE", "PATH")
 
     def parse(self, frames: deque[tuple[int, bytes]], out: Answer) -> int | None:
         """Fold an agent's frames into ``out``; returns the tick of the last heartbeat seen."""
@@ -247,6 +294,8 @@ class _AgentFrames:
             elif fid == can_io.BRAKE_CMD:
                 if (v := self.brake(data)) is not None and v[0]:
                     out.brake = (v[1], v[2])
+            elif fid == can_io.AGENT_TARGET and (v := self.target(data)) is not None:
+                out.targets.append(v)
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
                 t = v[0]
                 if t < READY_TICK - 1:
@@ -493,11 +542,20 @@ class ProcessRun:
         world = self.world
         for i in range(1, self.n):
             ans = answers[i]
+            # Lockstep: each scan's report beside its tick's heartbeat, as the in-process
+            # backend records them; real time: as they came.
+            targets = {v[0]: v for v in ans.targets}
+            if self.realtime:
+                for tick, chosen, naive, path in ans.targets:
+                    world.perceived(i, tick, chosen, naive, path)
+                targets.clear()
             cmd = ans.command()
             if cmd is not None and cmd.count != counts[i]:
                 counts[i] = cmd.count
                 world.command(i, t_end, cmd.throttle, cmd.brake_mps2)
             for t in ticks:
+                if (tg := targets.get(t)) is not None:
+                    world.perceived(i, *tg)
                 hb = ans.last if self.realtime else ans.heartbeats.get(t)
                 if hb is not None:
                     mode = can_io.MODE_NAMES.get(hb.mode, "safe-stop")
@@ -604,9 +662,12 @@ class ProcessRun:
         v2v, timing = _summarize_reports(self.reports.received, self.n)
         w = self.world
         rejected = {i: r.inputs_rejected for i, r in self.reports.received.items() if i > 0}
+        sur = w.surround
         return RunResult(
             self.config, self.scenario, w.trace(), w.collision, w.events, v2v, self.wall_s,
             w.k_done, timing, rejected,
+            perception=[] if sur is None else sur.summary(),
+            birdseye=[] if sur is None else sur.figure,
         )  # fmt: skip
 
 

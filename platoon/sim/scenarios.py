@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from platoon.errors import ConfigError
+from platoon.sim.drivers import IdmParams
 from platoon.sim.profiles import (
     BrakingLeader,
     IdmLeader,
@@ -30,6 +31,9 @@ from platoon.sim.profiles import (
     TraceLeader,
     read_speed_profile,
 )
+from platoon.sim.road import BUILTIN as BUILTIN_ROADS
+from platoon.sim.road import s_curves
+from platoon.sim.traffic import LaneChange, LaneLoss, SceneSpec, TrafficSpec
 from platoon.units import kmh_to_mps
 
 
@@ -43,6 +47,9 @@ class Scenario:
     # What the scenario's input needed repaired (one line each, for the command line to print:
     # a library does not write to stderr).
     warnings: list[str] = field(default_factory=list)
+    # A road with lanes, traffic and lane lines (platoon.sim.traffic); None: the single-lane
+    # straight road where the radar's only object is the predecessor.
+    scene: SceneSpec | None = None
 
 
 def paper_idm(seed: int, dt_s: float) -> Scenario:
@@ -88,11 +95,107 @@ def braking(seed: int, dt_s: float) -> Scenario:
     return Scenario("braking", BrakingLeader(vc, 8.0, t_b), 20.0, vc, {"braking_start_s": t_b})
 
 
+# -- roads with lanes and traffic (the perception scenarios) -----------------------------------
+CRUISE_MPS = 25.0  # 90 km/h: 2.5 m/s^2 of lateral acceleration on a 250 m radius
+
+
+def _traffic_both_sides(v_mps: float) -> list[TrafficSpec]:
+    """Slower and faster cars in both lanes beside the platoon's (lane 1 of 0-2): the slower
+    ahead (the platoon overtakes them), the faster behind (they overtake the platoon)."""
+    slow, fast = v_mps - 5.0, v_mps + 5.0
+    cars = []
+    for s in (60.0, 320.0, 650.0, 1000.0, 1400.0, 1850.0):  # slower, right lane
+        cars.append(TrafficSpec(s, 0, slow))
+    for s in (180.0, 800.0, 1600.0):  # slower, left lane
+        cars.append(TrafficSpec(s, 2, slow + 2.0))
+    for s in (-260.0, -420.0, -640.0):  # faster, left lane, from behind
+        cars.append(TrafficSpec(s, 2, fast))
+    for s in (-330.0, -560.0):  # faster, right lane, from behind
+        cars.append(TrafficSpec(s, 0, fast - 2.0))
+    return cars
+
+
+def _curving_leader(v_mps: float) -> IdmLeader:
+    """Slows from 90 to 75 km/h into the first curves and back up (IDM towards the set
+    speeds): a leader with something for the string to carry."""
+    leader = IdmLeader(set_speeds=[(0.0, v_mps), (15.0, v_mps - 4.0), (45.0, v_mps)])
+    leader.v_mps = v_mps
+    return leader
+
+
+def curve(seed: int, dt_s: float) -> Scenario:
+    """S-curves of 250 m radius with 80-160 m clothoids (``road.s_curves``), traffic slower
+    and faster in both neighbouring lanes."""
+    scene = SceneSpec(s_curves(), _traffic_both_sides(CRUISE_MPS))
+    return Scenario("curve", _curving_leader(CRUISE_MPS), 90.0, CRUISE_MPS, scene=scene)
+
+
+def lane_loss(seed: int, dt_s: float) -> Scenario:
+    """``curve`` with the lane lines missing on long stretches, curves included: both lines on
+    about 45 % of the way, one of them on another 15 %."""
+    loss = [
+        LaneLoss(250.0, 400.0, "left"),
+        LaneLoss(450.0, 720.0),  # the left arc
+        LaneLoss(900.0, 1150.0),  # the right arc
+        LaneLoss(1250.0, 1400.0, "right"),
+        LaneLoss(1550.0, 1830.0),  # the next lap's left curve
+        LaneLoss(2050.0, 2300.0),
+    ]
+    scene = SceneSpec(s_curves(), _traffic_both_sides(CRUISE_MPS), lane_loss=loss)
+    return Scenario("lane-loss", _curving_leader(CRUISE_MPS), 90.0, CRUISE_MPS, scene=scene)
+
+
+def _formed_positions(n: int, v_mps: float) -> list[float]:
+    """Front bumpers of a platoon formed at h = 0.6 s, 2 m standstill, 4.87 m cars (the
+    defaults: where the scenario's traffic is placed relative to it)."""
+    return [-(2.0 + 0.6 * v_mps + 4.87) * i for i in range(n)]
+
+
+def cut_in(seed: int, dt_s: float) -> Scenario:
+    """A car in the left lane merges between vehicles 2 and 3 at 10 s (a 4 s lane change: its
+    centre enters the lane at 12 s), 6 m ahead of vehicle 3 at the platoon's speed, stays 15 s
+    close behind vehicle 2 (IDM with a 0.2 s time gap: an aggressive driver), and leaves to the
+    right lane at 27 s. On a straight three-lane road."""
+    v = CRUISE_MPS
+    x3 = _formed_positions(4, v)[3]
+    t_c = 10.0
+    # Its rear 6 m ahead of vehicle 3's front at t_c (both at v): front = x3 + 6 + 4.5.
+    s0 = x3 + 6.0 + 4.5 - (v + 0.5) * t_c + v * t_c
+    car = TrafficSpec(
+        s0, 2, v + 0.5, v0_mps=v + 2.0,
+        lane_changes=(LaneChange(t_c, 1), LaneChange(27.0, 0)),
+        idm=IdmParams(time_gap_s=0.2, decel_mps2=2.0),
+    )  # fmt: skip
+    scene = SceneSpec(BUILTIN_ROADS["straight"], [car])
+    return Scenario(
+        "cut-in", SinusoidLeader(v, 0.0, 0.2, 0.0), 45.0, v,
+        {"cut_in_s": t_c, "cut_out_s": 27.0}, scene=scene,
+    )  # fmt: skip
+
+
+def cut_out(seed: int, dt_s: float) -> Scenario:
+    """The leader (vehicle 0, follower 1's predecessor) leaves for the left lane at 12 s (its
+    centre leaves the lane at 14 s) and reveals a car at 72 km/h about 100 m ahead of it, which
+    follower 1 approaches and follows. On a straight three-lane road."""
+    v = CRUISE_MPS
+    slow = TrafficSpec(150.0, 1, v - 5.0)
+    scene = SceneSpec(
+        BUILTIN_ROADS["straight"], [slow], platoon_lane_changes={0: (LaneChange(12.0, 2),)}
+    )
+    return Scenario(
+        "cut-out", SinusoidLeader(v, 0.0, 0.2, 0.0), 45.0, v, {"cut_out_s": 12.0}, scene=scene
+    )
+
+
 SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {
     "paper-idm": paper_idm,
     "urban": urban,
     "sinusoid": sinusoid,
     "braking": braking,
+    "curve": curve,
+    "lane-loss": lane_loss,
+    "cut-in": cut_in,
+    "cut-out": cut_out,
 }
 
 

@@ -33,15 +33,18 @@ from platoon.agent.can_io import (
     ACCEL,
     BRAKE_CMD,
     GNSS,
+    GYRO,
     HEARTBEAT,
     KMH_PER_MPS,
+    LANE_LEFT_A,
+    LANE_LEFT_B,
     RADAR_FIRST,
     STEERING_REPORT,
     THROTTLE_CMD,
     TRACK_UPDATED,
     quantizer,
 )
-from platoon.agent.perception import RadarTrack
+from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.units import G_MPS2
 
 RADAR_PERIOD_S = 0.05  # ESR scan period (facts.md)
@@ -204,11 +207,27 @@ a_des_report = quantizer(HEARTBEAT, "A_DES")
 _range = quantizer(RADAR_FIRST, "TRACK_RANGE")
 _angle = quantizer(RADAR_FIRST, "TRACK_ANGLE")
 _rate = quantizer(RADAR_FIRST, "TRACK_RANGE_RATE")
+_racc = quantizer(RADAR_FIRST, "TRACK_RANGE_ACCEL")
+yaw_rate = quantizer(GYRO, "GYRO_YAW")
+_c0 = quantizer(LANE_LEFT_A, "C0")
+_c1 = quantizer(LANE_LEFT_B, "C1")
+_c2 = quantizer(LANE_LEFT_A, "C2")
+_c3 = quantizer(LANE_LEFT_A, "C3")
+_view = quantizer(LANE_LEFT_B, "VIEW_RANGE")
 
 
 def radar_track(track: RadarTrack | None) -> RadarTrack | None:
     if track is None:
         return None
     return RadarTrack(
-        _range(track.range_m), _angle(track.angle_deg), _rate(track.range_rate_mps), track.status
-    )
+        _range(track.range_m), _angle(track.angle_deg), _rate(track.range_rate_mps), track.status,
+        track.slot, _racc(track.range_accel_mps2),
+    )  # fmt: skip
+
+
+def lane_line(line: LaneLine) -> LaneLine:
+    """A lane line after a trip through the camera's frames (left and right share a layout)."""
+    return LaneLine(
+        _c0(line.c0), _c1(line.c1), _c2(line.c2), _c3(line.c3), line.quality,
+        _view(line.view_range_m),
+    )  # fmt: skip

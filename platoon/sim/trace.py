@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,3 +40,7 @@ class RunResult:
     timing: dict[str, object] = field(default_factory=dict)
     # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
+    # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).
+    perception: list[dict[str, Any]] = field(default_factory=list)
+    # The bird's-eye record of a road with lanes (every 0.5 s), for the figure.
+    birdseye: list[dict[str, Any]] = field(default_factory=list)

@@ -20,6 +20,7 @@ from platoon.sim import sensors
 from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
 from platoon.sim.scenarios import Scenario
+from platoon.sim.surround import Surroundings
 from platoon.sim.trace import Trace
 
 DBW_WATCHDOG_S = 0.1  # the kit disables after 100 ms without a command (facts.md)
@@ -133,7 +134,15 @@ class World:
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
         self._reported_code = [0] * n  # ... and its code
         self.collision = False
+        self.collision_detail = "gap <= 0"
         self.k_done = self.steps
+        # A road with lanes and traffic: the followers' radar, camera and gyro come from it.
+        self.surround: Surroundings | None = None
+        if scenario.scene is not None:
+            self.surround = Surroundings(
+                scenario.scene, n, self.length, veh.width_m, duration, config.seed, noisy,
+                config.sensor_model, self.dt,
+            )  # fmt: skip
 
     # -- sensing and recording ---------------------------------------------------------------
     def sense(self, k: int) -> None:
@@ -157,9 +166,16 @@ class World:
             if i > 0:
                 gap = gap_m(self.x[i - 1], self.x[i], self.length)
                 self._G[j] = gap
-                if gap <= 0.0:
+                # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
+                if gap <= 0.0 and self.surround is None:
                     self.collision = True
         self._M[base] = MODE_CODES["leader"]
+        sur = self.surround
+        if sur is not None and k % self.radar_period == 0:
+            sur.scan(k, self.x, self.v, self.a)
+            if sur.collision and not self.collision:
+                self.collision = True
+                self.collision_detail = sur.collision_detail
 
     def gap(self, i: int) -> float:
         return gap_m(self.x[i - 1], self.x[i], self.length)
@@ -170,6 +186,22 @@ class World:
     def radar(self, i: int, k: int) -> RadarTrack | None:
         """Vehicle i's radar scan at step k (physical units, before the DBC's quantisation)."""
         return self.car_sensors[i].radar(k, self.gap(i), self.v[i - 1] - self.v[i])
+
+    def perceived(self, i: int, k: int, chosen: int, naive: int, path: int) -> None:
+        """Vehicle i's agent reported the target slots it chose for its scan at tick k (and
+        its baselines'): scored against the truth; a change of target is a ``target`` event."""
+        if self.surround is None:
+            return
+        switch = self.surround.report(i, k, chosen, naive, path)
+        if switch is not None:
+            detail, latency = switch
+            event: dict[str, object] = {
+                "t_s": round(k * self.dt, 4), "vehicle": i, "kind": "target",
+                "detail": detail, "latency_s": latency,
+            }  # fmt: skip
+            self.events.append(event)
+            if latency is None:  # before the truth changed: the latency comes when it does
+                self.surround.early_switch(i, event)
 
     def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
         """A drive-by-wire command arrived (already as the DBC carries it)."""
@@ -207,7 +239,7 @@ class World:
     def end_of_step(self, k: int) -> bool:
         """True when the run ends at step k: a collision (recorded as an event) or the end."""
         if self.collision:
-            self.event(k, -1, "collision", "gap <= 0")
+            self.event(k, -1, "collision", self.collision_detail)
             self.k_done = k
             self._record_commands(k)
             return True
