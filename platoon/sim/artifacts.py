@@ -94,7 +94,7 @@ def prepare_run_folder(out: Path) -> None:
 
 
 def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> None:
-    from platoon.sim.plots import plot_runs  # matplotlib only when figures are wanted
+    from platoon.sim.plots import plot_birdseye, plot_runs  # matplotlib only for figures
 
     out.mkdir(parents=True, exist_ok=True)
     up = result.config.control.upper
@@ -108,4 +108,9 @@ def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> N
         out / "platoon.png",
         title=f"{summary['scenario']}, {summary['vehicles']} vehicles",
     )
+    if result.birdseye:  # a road with lanes: the bird's-eye figure (paper Figure 10)
+        plot_birdseye(
+            result.birdseye, out / "birdseye.png",
+            title=f"{summary['scenario']}: the road, the traffic and the targets chosen",
+        )  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

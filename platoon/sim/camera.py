@@ -44,7 +44,7 @@ class CameraParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class LaneCamera:
     """One car's camera."""
 
-    __slots__ = ("_fit", "_noisy", "_p", "_seed", "_u", "_vehicle")
+    __slots__ = ("_ahead", "_ahead2", "_fit", "_noisy", "_p", "_seed", "_sigma", "_u", "_vehicle")
 
     def __init__(self, params: CameraParams, seed: int, vehicle: int, noisy: bool) -> None:
         self._p = params
@@ -55,6 +55,12 @@ class LaneCamera:
         # The fit at fixed distances ahead in the camera's axes: y there (interpolated along
         # the boundary), times the least-squares pseudo-inverse of their Vandermonde matrix.
         self._fit = np.linalg.pinv(np.vander(self._u, 4, increasing=True))
+        # Where along the road to sample, a little beyond the grid at both ends.
+        self._ahead = np.concatenate([[self._u[0] - 2.0], self._u, [self._u[-1] + 3.0]])
+        self._ahead2 = np.concatenate([self._ahead, self._ahead])
+        self._sigma = np.asarray(
+            [params.c0_sigma_m, params.c1_sigma_rad, params.c2_sigma_per_m, params.c3_sigma_per_m2]
+        )[:, None]
 
     def frame(
         self,
@@ -72,28 +78,26 @@ class LaneCamera:
         s_cam = s_front_m - p.offset_m
         cx, cy, _ = road.pose(s_cam, d_m)
         c, s = math.cos(heading_rad), math.sin(heading_rad)
-        s_pts = s_cam + np.concatenate([[self._u[0] - 2.0], self._u, [self._u[-1] + 3.0]])
-        noise = None
+        k = len(self._ahead)
+        # Both boundaries in one go: k points along the road at each one's offset.
+        X, Y, _ = road.points(s_cam + self._ahead2, np.repeat(np.asarray(lane_d), k))
+        dx, dy = X - cx, Y - cy
+        x = c * dx + s * dy
+        y = -s * dx + c * dy
+        # Sampled along the road, the points lie at distances x a little off the grid (the
+        # road turns): y at the grid by interpolation, then the fit, both sides at once.
+        grid = np.empty((len(self._u), 2))
+        grid[:, 0] = np.interp(self._u, x[:k], y[:k])
+        grid[:, 1] = np.interp(self._u, x[k:], y[k:])
+        coef = self._fit @ grid  # (C0..C3, side)
         if self._noisy:  # (4 coefficients, 2 sides) standard normals
             u = uniforms((self._seed, self._vehicle, frame_no, 0x4341), np.arange(2), 8)
-            noise = normals(u[0::2], u[1::2])
+            coef = coef + self._sigma * normals(u[0::2], u[1::2])
         lines = []
         for side in (0, 1):
             if missing[side]:
                 lines.append(NONE_LINE)
                 continue
-            X, Y, _ = road.points(s_pts, lane_d[side])
-            dx, dy = X - cx, Y - cy
-            x = c * dx + s * dy
-            y = -s * dx + c * dy
-            # Sampled along the road, the points lie at distances x a little off the grid (the
-            # road turns): y at the grid by interpolation, then the fit.
-            coef = self._fit @ np.interp(self._u, x, y)
-            c0, c1, c2, c3 = (float(v) for v in coef)
-            if noise is not None:
-                c0 += p.c0_sigma_m * float(noise[0, side])
-                c1 += p.c1_sigma_rad * float(noise[1, side])
-                c2 += p.c2_sigma_per_m * float(noise[2, side])
-                c3 += p.c3_sigma_per_m2 * float(noise[3, side])
+            c0, c1, c2, c3 = coef[:, side].tolist()
             lines.append(LaneLine(c0, c1, c2, c3, 3, p.view_range_m))
         return lines[0], lines[1]

@@ -20,6 +20,9 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vehicles: Annotated[int, msgspec.Meta(ge=2, le=1024)] = 8
     scenario: str = "paper-idm"
     leader_profile: str | None = None
+    # A road with lanes (a built-in name or a TOML file, platoon.sim.road): the scenario's
+    # platoon on it (with the scenario's traffic, if it has a road of its own).
+    road: str | None = None
     duration_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     seed: int = 0
     backend: Literal["process", "inproc"] = "process"

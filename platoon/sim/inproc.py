@@ -57,7 +57,9 @@ def run_inproc(
     the platoon's keys (default: a fresh in-memory CA and a key pair per vehicle)."""
     dt = config.control.dt_s
     if scenario is None:
-        scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
+        scenario = make_scenario(
+            config.scenario, config.seed, dt, config.leader_profile, config.road
+        )
     world = World(config, scenario)
     n = world.n
     pki = pki or make_platoon_pki(config.platoon, list(range(n)))
@@ -154,7 +156,7 @@ def run_inproc(
         world.k_done,
         inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
         perception=[] if sur is None else sur.summary(),
-        birdseye=[] if sur is None else sur.figure,
+        birdseye={} if sur is None else sur.birdseye(),
     )
 
 

@@ -74,6 +74,8 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
             top[key] = getattr(args, attr)
     if args.leader_profile is not None:
         top["leader_profile"] = str(args.leader_profile)
+    if args.road is not None:
+        top["road"] = str(args.road)
     upper: dict[str, Any] = {}
     if args.controller is not None:
         upper["controller"] = args.controller
@@ -104,12 +106,22 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
 def sim_parser() -> argparse.ArgumentParser:
     p = Parser(prog="platoon-sim", description="Run a CACC platoon scenario.")
     p.add_argument("--vehicles", type=int, help="platoon size including the leader (default 8)")
-    p.add_argument("--scenario", help="paper-idm (default), urban, sinusoid, braking")
+    p.add_argument(
+        "--scenario",
+        help="paper-idm (default), urban, sinusoid, braking; on roads with lanes and "
+        "traffic: curve, lane-loss, cut-in, cut-out",
+    )
     p.add_argument(
         "--leader-profile",
         type=Path,
         metavar="CSV",
         help="replay a time_s,speed_mps trace as the leader (replaces the scenario)",
+    )
+    p.add_argument(
+        "--road",
+        metavar="NAME|TOML",
+        help="a road with lanes: s-curves, straight (three lanes) or a road file "
+        "(platoon/sim/road.py says its format); default: the scenario's",
     )
     p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
     p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
@@ -229,7 +241,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     from platoon.sim.scenarios import make_scenario
 
     scenario = make_scenario(
-        config.scenario, config.seed, config.control.dt_s, config.leader_profile
+        config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
     )
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")

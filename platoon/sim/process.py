@@ -348,7 +348,7 @@ class ProcessRun:
         self.external = external_agents
         self.dt = dt = config.control.dt_s
         self.scenario = scenario or make_scenario(
-            config.scenario, config.seed, dt, config.leader_profile
+            config.scenario, config.seed, dt, config.leader_profile, config.road
         )
         self.world = World(config, self.scenario)
         self.n = n = self.world.n
@@ -667,7 +667,7 @@ class ProcessRun:
             self.config, self.scenario, w.trace(), w.collision, w.events, v2v, self.wall_s,
             w.k_done, timing, rejected,
             perception=[] if sur is None else sur.summary(),
-            birdseye=[] if sur is None else sur.figure,
+            birdseye={} if sur is None else sur.birdseye(),
         )  # fmt: skip
 
 

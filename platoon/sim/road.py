@@ -234,8 +234,12 @@ class Road:
         """(X, Y, heading) of many road points at once."""
         x, y, psi = self._c
         u = (np.asarray(s_m) - self._s) / STEP_M
-        idx = np.clip(u.astype(int), 0, self._n - 1)
-        f = np.clip(u - idx, 0.0, 1.0)
+        idx = u.astype(int)
+        if idx.min() < 0 or idx.max() >= self._n:  # (beyond the table: its ends)
+            idx = np.clip(idx, 0, self._n - 1)
+            f = np.clip(u - idx, 0.0, 1.0)
+        else:
+            f = u - idx
         p = psi[idx] + (psi[idx + 1] - psi[idx]) * f
         X = x[idx] + (x[idx + 1] - x[idx]) * f - d_m * np.sin(p)
         Y = y[idx] + (y[idx + 1] - y[idx]) * f + d_m * np.cos(p)

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ from platoon.sim.profiles import (
     read_speed_profile,
 )
 from platoon.sim.road import BUILTIN as BUILTIN_ROADS
-from platoon.sim.road import s_curves
+from platoon.sim.road import road_spec, s_curves
 from platoon.sim.traffic import LaneChange, LaneLoss, SceneSpec, TrafficSpec
 from platoon.units import kmh_to_mps
 
@@ -116,9 +117,9 @@ def _traffic_both_sides(v_mps: float) -> list[TrafficSpec]:
 
 
 def _curving_leader(v_mps: float) -> IdmLeader:
-    """Slows from 90 to 75 km/h into the first curves and back up (IDM towards the set
+    """Slows from 90 to 68 km/h into the first curves and back up (IDM towards the set
     speeds): a leader with something for the string to carry."""
-    leader = IdmLeader(set_speeds=[(0.0, v_mps), (15.0, v_mps - 4.0), (45.0, v_mps)])
+    leader = IdmLeader(set_speeds=[(0.0, v_mps), (15.0, v_mps - 6.0), (45.0, v_mps)])
     leader.v_mps = v_mps
     return leader
 
@@ -200,7 +201,26 @@ SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {
 
 
 def make_scenario(
-    name: str, seed: int, dt_s: float, leader_profile: str | Path | None = None
+    name: str,
+    seed: int,
+    dt_s: float,
+    leader_profile: str | Path | None = None,
+    road: str | Path | None = None,
+) -> Scenario:
+    """The scenario ``name`` (or a replayed ``leader_profile``); ``road``: on that road (a
+    built-in name or a road file) instead of its own, or the single-lane straight one."""
+    scenario = _make_scenario(name, seed, dt_s, leader_profile)
+    if road is not None:
+        spec = road_spec(road)
+        if scenario.scene is None:
+            scenario.scene = SceneSpec(spec)
+        else:
+            scenario.scene = dataclasses.replace(scenario.scene, road=spec)
+    return scenario
+
+
+def _make_scenario(
+    name: str, seed: int, dt_s: float, leader_profile: str | Path | None
 ) -> Scenario:
     if leader_profile is not None:
         profile = read_speed_profile(leader_profile)

@@ -40,7 +40,8 @@ from platoon.sim.traffic import Scene, SceneSpec
 GYRO_SIGMA_RADPS = 0.003
 _GYRO_STREAM = 0x4759  # "GY"
 TRUTH_RANGE_M = 174.0
-FIGURE_EVERY_SCANS = 10  # the bird's-eye record: every 0.5 s
+FIGURE_EVERY_SCANS = 10
+TRUTH_RECENT_S = 2.0  # a switch this soon after the truth changed is its answer  # the bird's-eye record: every 0.5 s
 
 
 @dataclass
@@ -124,6 +125,7 @@ class Surroundings:
         self.figure: list[dict[str, Any]] = []
         self._scan_no = 0
         self._switch_t = 0.0
+        self._lateral: list[list[tuple[float, float]]] = [[] for _ in range(n)]
 
     # -- one scan ----------------------------------------------------------------------------
     def scan(self, k: int, x: list[float], v: list[float], a: list[float]) -> None:
@@ -239,8 +241,40 @@ class Surroundings:
         if scan_no % FIGURE_EVERY_SCANS == 0:
             self.figure.append({
                 "t_s": t, "x": X[:m].tolist(), "y": Y[:m].tolist(), "ids": ids,
+                "s": [s_pt[j] + (L if j < n else 0.0) for j in range(m)], "d": list(d_pt),
                 "chosen": [f.last_chosen for f in self.followers],
             })  # fmt: skip
+        # Figure 10's record: each follower's chosen target, laterally, against its lane.
+        for i in range(1, n):
+            lane = sc.lane_of(sc.platoon_d[i])
+            chosen = self.followers[i].last_chosen
+            j = ids.index(chosen) if isinstance(chosen, int) and chosen in ids else None
+            if lane is not None and j is not None:
+                centre = road.spec.lane_center_m(lane)
+                self._lateral[i].append((t, d_pt[j] - centre))
+
+    def birdseye(self) -> dict[str, Any]:
+        """What the bird's-eye figure draws: the lane lines over the stretch the platoon
+        drove, the vehicles every 0.5 s, follower 1's targets against its lane."""
+        if not self.figure:
+            return {}
+        spec = self.road.spec
+        xs = [x for f in self.figure for x in f["x"]]
+        s0 = min(-200.0, min(xs) - 50.0)
+        s1 = self.scene.t_s * 40.0 + 300.0
+        s = np.arange(s0, s1, 5.0)
+        lines = []
+        for j in range(spec.lanes + 1):
+            X, Y, _ = self.road.points(s, -j * spec.lane_width_m)
+            lines.append([X.round(2).tolist(), Y.round(2).tolist()])
+        return {
+            "lanes": lines,
+            "lane_width_m": spec.lane_width_m,
+            "frames": self.figure,
+            "platoon": self.n,
+            "lateral": [[list(r) for r in rows] for rows in self._lateral],
+            "lanes_d": [-j * spec.lane_width_m for j in range(spec.lanes + 1)],
+        }
 
     # -- the agents' answers -----------------------------------------------------------------
     def report(
@@ -271,7 +305,9 @@ class Surroundings:
             fol.last_chosen = c
             if first:
                 return None
-            latency = round(key * self.dt - fol.truth_since_s, 4) if c == truth else None
+            since = key * self.dt - fol.truth_since_s
+            # (A switch back to a truth that did not change, after a wrong scan: no latency.)
+            latency = round(since, 4) if c == truth and since <= TRUTH_RECENT_S else None
             self._switch_t = key * self.dt
             return f"{describe(prev)} -> {describe(c)}", latency
         return None

@@ -43,4 +43,4 @@ class RunResult:
     # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).
     perception: list[dict[str, Any]] = field(default_factory=list)
     # The bird's-eye record of a road with lanes (every 0.5 s), for the figure.
-    birdseye: list[dict[str, Any]] = field(default_factory=list)
+    birdseye: dict[str, Any] = field(default_factory=dict)

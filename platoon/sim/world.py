@@ -200,7 +200,7 @@ class World:
                 "detail": detail, "latency_s": latency,
             }  # fmt: skip
             self.events.append(event)
-            if latency is None:  # before the truth changed: the latency comes when it does
+            if latency is None:  # maybe before the truth changed: the latency comes when it does
                 self.surround.early_switch(i, event)
 
     def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
