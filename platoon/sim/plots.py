@@ -12,6 +12,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no screen
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.patches import Rectangle
 
 from platoon.units import KMH_PER_MPS
 
@@ -95,7 +96,7 @@ def plot_birdseye(data: dict[str, Any], path: Path, title: str = "") -> None:
         mid.axhline(d, color="0.6", lw=0.8)
     for j, (s, d, obj) in enumerate(zip(f["s"], f["d"], f["ids"], strict=True)):
         colour = "tab:blue" if j < n else "0.4"
-        mid.add_patch(plt.Rectangle((s - s_ref - 4.8, d - 0.9), 4.8, 1.8, color=colour,
+        mid.add_patch(Rectangle((s - s_ref - 4.8, d - 0.9), 4.8, 1.8, color=colour,
                                     alpha=0.8))  # fmt: skip
         mid.annotate(str(obj if j < n else obj % 1000), (s - s_ref - 2.4, d), fontsize=6,
                      ha="center", va="center", color="white")  # fmt: skip

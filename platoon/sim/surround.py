@@ -40,8 +40,8 @@ from platoon.sim.traffic import Scene, SceneSpec
 GYRO_SIGMA_RADPS = 0.003
 _GYRO_STREAM = 0x4759  # "GY"
 TRUTH_RANGE_M = 174.0
-FIGURE_EVERY_SCANS = 10
-TRUTH_RECENT_S = 2.0  # a switch this soon after the truth changed is its answer  # the bird's-eye record: every 0.5 s
+FIGURE_EVERY_SCANS = 10  # the bird's-eye record: every 0.5 s
+TRUTH_RECENT_S = 2.0  # a switch this soon after the truth changed is its answer
 
 
 @dataclass
@@ -246,12 +246,11 @@ class Surroundings:
             })  # fmt: skip
         # Figure 10's record: each follower's chosen target, laterally, against its lane.
         for i in range(1, n):
-            lane = sc.lane_of(sc.platoon_d[i])
+            ego_lane = sc.lane_of(sc.platoon_d[i])
             chosen = self.followers[i].last_chosen
-            j = ids.index(chosen) if isinstance(chosen, int) and chosen in ids else None
-            if lane is not None and j is not None:
-                centre = road.spec.lane_center_m(lane)
-                self._lateral[i].append((t, d_pt[j] - centre))
+            if ego_lane is not None and chosen is not None and chosen in ids:
+                centre = road.spec.lane_center_m(ego_lane)
+                self._lateral[i].append((t, d_pt[ids.index(chosen)] - centre))
 
     def birdseye(self) -> dict[str, Any]:
         """What the bird's-eye figure draws: the lane lines over the stretch the platoon
