@@ -8,6 +8,8 @@ world steps the same physics with the same held commands, so the traces are the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from platoon.agent.can_io import MODE_CODES
@@ -157,7 +159,7 @@ class World:
                     self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
         for i, cs in enumerate(self.car_sensors):
             self.meas_v[i] = cs.speed_mps(k, self.v[i])
-            self.meas_a[i] = cs.accel_mps2(k, self.a[i])
+            self.meas_a[i] = cs.accel_mps2(k, self.a[i], self._grade(i))
             self.meas_x[i] = cs.position_m(k, self.x[i])
             j = base + i
             self._X[j] = self.x[i]
@@ -176,6 +178,10 @@ class World:
             if sur.collision and not self.collision:
                 self.collision = True
                 self.collision_detail = sur.collision_detail
+
+    def _grade(self, i: int) -> float:
+        """The road's grade under vehicle i (rad; the accelerometer reads g sin of it)."""
+        return 0.0 if self.surround is None else math.atan(self.surround.road.grade(self.x[i]))
 
     def gap(self, i: int) -> float:
         return gap_m(self.x[i - 1], self.x[i], self.length)
@@ -263,9 +269,12 @@ class World:
         lead = self.leader
         lead.step(t, dt)
         self.x[0], self.v[0], self.a[0] = lead.x_m, lead.v_mps, lead.accel_mps2
+        road = None if self.surround is None else self.surround.road
         for i in range(1, self.n):
             plant = self.plants[i - 1]
-            plant.step(self.cmd_thr[i], self.cmd_brk[i], dt)
+            # A road's grade, rise over run, as the plant's angle (on the flat: none).
+            grade = 0.0 if road is None else math.atan(road.grade(self.x[i]))
+            plant.step(self.cmd_thr[i], self.cmd_brk[i], dt, grade)
             self.x[i], self.v[i], self.a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
 
     def trace(self) -> Trace:
