@@ -55,18 +55,18 @@ class EsrParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 @dataclass
 class Snapshot:
-    """Every object the radar could see at one scan, as arrays (one row per object)."""
+    """Every object the radar could see at one scan, a list each (one entry per object)."""
 
-    ids: np.ndarray  # int64
-    s: np.ndarray  # arc length of the reflection point (for a quick cull)
-    x: np.ndarray  # world X, Y of the reflection point
-    y: np.ndarray
-    vx: np.ndarray
-    vy: np.ndarray
-    ax: np.ndarray
-    ay: np.ndarray
-    half_width: np.ndarray
-    kind: np.ndarray  # KIND_*
+    ids: list[int]
+    s: list[float]  # arc length of the reflection point (for a quick cull)
+    x: list[float]  # world X, Y of the reflection point
+    y: list[float]
+    vx: list[float]
+    vy: list[float]
+    ax: list[float]
+    ay: list[float]
+    half_width: list[float]
+    kind: list[int]  # KIND_*
 
 
 _K1, _K2, _K3 = 0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
@@ -99,6 +99,23 @@ def uniforms(key: tuple[int, ...], ids: np.ndarray, draws: int) -> np.ndarray:
     z = z[None, :] + (np.arange(1, draws + 1, dtype=np.uint64) * np.uint64(_K2))[:, None]
     z = _mix(_mix(z))
     return ((z >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+def _uniforms(key: int, obj: int) -> list[float]:
+    """Ten U(0, 1) for one object at one scan: five hashes of (key, object, draw), two 32-bit
+    halves each."""
+    out = []
+    z = (obj * 0x100000001B3) ^ key
+    for j in range(1, 6):
+        h = _mix_int(z + j * _K2)
+        out.append(((h >> 32) + 0.5) * (1.0 / 4294967296.0))
+        out.append(((h & 0xFFFF_FFFF) + 0.5) * (1.0 / 4294967296.0))
+    return out
+
+
+def _normal(u1: float, u2: float) -> float:
+    """Box-Muller: a standard normal from two uniforms."""
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
 def normals(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
@@ -145,75 +162,69 @@ class EsrRadar:
         s_ego_m: float,
     ) -> list[RadarTrack]:
         """The scan's tracks, by slot: every occupied slot, and a NONE for each slot freed now.
-        ``pose``: (X, Y, heading) of the radar; ``vel``, ``acc``: the car's, in world axes."""
+        ``pose``: (X, Y, heading) of the radar; ``vel``, ``acc``: the car's, in world axes.
+        (Plain Python: a scan sees a few tens of objects, where numpy's per-call cost is more
+        than the arithmetic.)"""
         p, sp = self._p, self._s
         ex, ey, psi = pose
-        near = np.nonzero(
-            (snap.s > s_ego_m - 2.0) & (snap.s < s_ego_m + p.long_range_m + 5.0)
-            & (snap.ids != ego_id)
-        )[0]  # fmt: skip
-        seen: dict[int, tuple[float, float, float, float]] = {}
-        if len(near):
-            dx = snap.x[near] - ex
-            dy = snap.y[near] - ey
-            c, s = math.cos(psi), math.sin(psi)
+        c, s = math.cos(psi), math.sin(psi)
+        lo_s, hi_s = s_ego_m - 2.0, s_ego_m + p.long_range_m + 5.0
+        long_r, mid_r = p.long_range_m, p.mid_range_m
+        long_b, mid_b = self._cos_long, self._cos_mid
+        cands: list[tuple[float, float, int]] = []  # (range, bearing, row)
+        xs, ys = snap.x, snap.y
+        for j, sj in enumerate(snap.s):
+            if not lo_s < sj < hi_s or snap.ids[j] == ego_id:
+                continue
+            dx, dy = xs[j] - ex, ys[j] - ey
             fx = c * dx + s * dy
+            if fx <= 0.5:
+                continue
             fy = -s * dx + c * dy
-            r = np.hypot(fx, fy)
-            bearing = np.arctan2(fy, fx)
-            ab = np.abs(bearing)
-            fov = (fx > 0.5) & (
-                ((r <= p.long_range_m) & (ab <= self._cos_long))
-                | ((r <= p.mid_range_m) & (ab <= self._cos_mid))
-            )
-            idx = np.nonzero(fov)[0]
-            if len(idx):
-                rr_all = r[idx]
-                ux, uy = dx[idx] / rr_all, dy[idx] / rr_all
-                sel = near[idx]
-                rate = (snap.vx[sel] - vel[0]) * ux + (snap.vy[sel] - vel[1]) * uy
-                racc = (snap.ax[sel] - acc[0]) * ux + (snap.ay[sel] - acc[1]) * uy
-                ids = snap.ids[sel]
-                kind = snap.kind[sel]
-                b = bearing[idx]
-                hw = snap.half_width[sel]
-                u = uniforms((self._seed, self._vehicle, scan_no), ids, 9)
-                pd = np.where(
-                    kind == KIND_CAR, p.p_detect_car,
-                    np.where(kind == KIND_SIGN, p.p_detect_sign, p.p_detect_post),
-                )  # fmt: skip
-                detected = u[0] < pd
-                # Occlusion: nearer cars hide what lies within the angle they span.
-                order = np.argsort(rr_all, kind="stable")
-                shadows: list[tuple[float, float]] = []
-                for j in order.tolist():
-                    bj = float(b[j])
-                    if any(lo <= bj <= hi for lo, hi in shadows):
-                        detected[j] = False
-                    if kind[j] == KIND_CAR:
-                        half = math.atan2(float(hw[j]), float(rr_all[j]))
-                        shadows.append((bj - half, bj + half))
-                if self._noisy:
-                    mid = rr_all <= sp.radar_mid_range_m
-                    n_r = normals(u[1], u[2])
-                    n_a = normals(u[3], u[4])
-                    n_v = normals(u[5], u[6])
-                    n_c = normals(u[7], u[8])
-                    rng = rr_all + np.where(
-                        mid, sp.radar_range_sigma_mid_m, sp.radar_range_sigma_long_m
-                    ) * n_r
-                    ang = np.degrees(b) + np.where(
-                        mid, sp.radar_angle_sigma_mid_deg, sp.radar_angle_sigma_long_deg
-                    ) * n_a
-                    rate = rate + sp.radar_range_rate_sigma_mps * n_v
-                    racc = racc + p.range_accel_sigma_mps2 * n_c
-                else:
-                    rng, ang = rr_all, np.degrees(b)
-                for j in np.nonzero(detected)[0].tolist():
-                    # The ESR's angle is positive to the right: the negative of the bearing.
-                    seen[int(ids[j])] = (
-                        max(float(rng[j]), 0.0), -float(ang[j]), float(rate[j]), float(racc[j])
-                    )  # fmt: skip
+            r = math.hypot(fx, fy)
+            b = math.atan2(fy, fx)
+            ab = -b if b < 0.0 else b
+            if (r <= long_r and ab <= long_b) or (r <= mid_r and ab <= mid_b):
+                cands.append((r, b, j))
+        cands.sort()
+        key = _mix_int(_mix_int(_mix_int(self._seed & _MASK) ^ self._vehicle) ^ scan_no)
+        shadows: list[tuple[float, float]] = []
+        seen: dict[int, tuple[float, float, float, float]] = {}
+        noisy = self._noisy
+        for r, b, j in cands:
+            obj = snap.ids[j]
+            kind = snap.kind[j]
+            occluded = False
+            for lo, hi in shadows:
+                if lo <= b <= hi:
+                    occluded = True
+                    break
+            if kind == KIND_CAR:
+                half = math.atan2(snap.half_width[j], r)
+                shadows.append((b - half, b + half))
+            u = _uniforms(key, obj)
+            pd = (
+                p.p_detect_car if kind == KIND_CAR
+                else (p.p_detect_sign if kind == KIND_SIGN else p.p_detect_post)
+            )  # fmt: skip
+            if occluded or u[0] >= pd:
+                continue
+            ux, uy = (xs[j] - ex) / r, (ys[j] - ey) / r
+            rate = (snap.vx[j] - vel[0]) * ux + (snap.vy[j] - vel[1]) * uy
+            racc = (snap.ax[j] - acc[0]) * ux + (snap.ay[j] - acc[1]) * uy
+            ang = math.degrees(b)
+            if noisy:
+                mid = r <= sp.radar_mid_range_m
+                r += (sp.radar_range_sigma_mid_m if mid else sp.radar_range_sigma_long_m) * _normal(
+                    u[1], u[2]
+                )
+                ang += (
+                    sp.radar_angle_sigma_mid_deg if mid else sp.radar_angle_sigma_long_deg
+                ) * _normal(u[3], u[4])
+                rate += sp.radar_range_rate_sigma_mps * _normal(u[5], u[6])
+                racc += p.range_accel_sigma_mps2 * _normal(u[7], u[8])
+            # The ESR's angle is positive to the right: the negative of the bearing.
+            seen[obj] = (r if r > 0.0 else 0.0, -ang, rate, racc)
         return self._assign(seen)
 
     def _assign(self, seen: dict[int, tuple[float, float, float, float]]) -> list[RadarTrack]:

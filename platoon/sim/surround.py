@@ -78,6 +78,7 @@ class _Follower:
     # A switch made before the truth changed: (its object, its time, its event).
     early: tuple[int | None, float, dict[str, object]] | None = None
     min_gap_ahead_m: float = math.inf
+    lines_gone: int = 0  # scans without either lane line
 
 
 def describe(obj: int | None) -> str:
@@ -121,7 +122,9 @@ class Surroundings:
         self.collision_detail = ""
         sc = self.scene
         sx, sy, _ = self.road.points(sc.static_s, sc.static_d)
-        self._static = (sc.static_s, sx, sy, sc.static_kind)
+        self._static_ids = [Scene.STATIC_ID0 + j for j in range(len(sc.static_s))]
+        self._static_lists = (sc.static_s.tolist(), sx.tolist(), sy.tolist())
+        self._static_kinds = [KIND_SIGN if k == 1 else KIND_POST for k in sc.static_kind]
         self.figure: list[dict[str, Any]] = []
         self._scan_no = 0
         self._switch_t = 0.0
@@ -173,22 +176,22 @@ class Surroundings:
         hd = np.asarray(head)
         hd = np.where(np.isnan(hd), road_psi, hd)
         va, aa = np.asarray(vel), np.asarray(acc)
-        st_s, st_x, st_y, st_k = self._static
+        st_s = self._static_lists[0]
         m = len(ids)
+        zeros = [0.0] * len(st_s)
+        cos_h, sin_h = np.cos(hd), np.sin(hd)
         snap = Snapshot(
-            ids=np.concatenate([np.asarray(ids, dtype=np.int64),
-                                Scene.STATIC_ID0 + np.arange(len(st_s))]),
-            s=np.concatenate([s_arr, st_s]),
-            x=np.concatenate([X, st_x]),
-            y=np.concatenate([Y, st_y]),
-            vx=np.concatenate([va * np.cos(hd), np.zeros(len(st_s))]),
-            vy=np.concatenate([va * np.sin(hd), np.zeros(len(st_s))]),
-            ax=np.concatenate([aa * np.cos(hd), np.zeros(len(st_s))]),
-            ay=np.concatenate([aa * np.sin(hd), np.zeros(len(st_s))]),
-            half_width=np.concatenate([np.asarray(hw), np.full(len(st_s), 0.1)]),
-            kind=np.concatenate([np.full(m, KIND_CAR),
-                                 np.where(st_k == 1, KIND_SIGN, KIND_POST)]),
-        )  # fmt: skip
+            ids=ids + self._static_ids,
+            s=s_pt + self._static_lists[0],
+            x=X.tolist() + self._static_lists[1],
+            y=Y.tolist() + self._static_lists[2],
+            vx=(va * cos_h).tolist() + zeros,
+            vy=(va * sin_h).tolist() + zeros,
+            ax=(aa * cos_h).tolist() + zeros,
+            ay=(aa * sin_h).tolist() + zeros,
+            half_width=hw + [0.1] * len(st_s),
+            kind=[KIND_CAR] * m + self._static_kinds,
+        )
         scan_no = self._scan_no
         self._scan_no += 1
         lane_w = sc.lane_width_m
@@ -205,10 +208,12 @@ class Surroundings:
                 self.lanes[i] = None
             else:
                 left_d = road.spec.lane_center_m(lane) + 0.5 * lane_w
+                missing = sc.lines_missing(x[i])
                 self.lanes[i] = self.cameras[i].frame(
-                    scan_no, road, x[i], d_i, h, (left_d, left_d - lane_w),
-                    sc.lines_missing(x[i]),
-                )  # fmt: skip
+                    scan_no, road, x[i], d_i, h, (left_d, left_d - lane_w), missing
+                )
+                if missing[0] and missing[1]:
+                    self.followers[i].lines_gone += 1
             yaw = v[i] * road.curvature(x[i])
             if self._noisy:
                 yaw += GYRO_SIGMA_RADPS * self._gyro[i](scan_no)
@@ -333,5 +338,6 @@ class Surroundings:
                 "yaw_rate_wrong": f.path.wrong,
                 "yaw_rate_missed": f.path.missed,
                 "min_gap_ahead_m": None if math.isinf(f.min_gap_ahead_m) else f.min_gap_ahead_m,
+                "both_lines_missing_ratio": f.lines_gone / max(1, self._scan_no),
             })  # fmt: skip
         return out

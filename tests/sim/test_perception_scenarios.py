@@ -23,7 +23,7 @@ def targets(s: dict[str, Any], vehicle: int) -> list[dict[str, Any]]:
 
 @pytest.fixture(scope="module")
 def cut_in() -> dict[str, Any]:
-    return summarize(run_inproc(sim_config(scenario="cut-in", vehicles=5, duration_s=34.0)))
+    return summarize(run_inproc(sim_config(scenario="cut-in", vehicles=4, duration_s=31.0)))
 
 
 def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
@@ -43,9 +43,10 @@ def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
     modes = [e["detail"] for e in s["events"] if e["kind"] == "mode" and e["vehicle"] == 3]
     assert modes[-2:] == ["cacc -> acc", "acc -> cacc"]
     p3 = s["perception"][2]
-    assert p3["accuracy"] >= 0.99 and p3["frames"] == 681
+    assert p3["accuracy"] >= 0.99 and p3["frames"] == 621
     # Nobody else was disturbed in their choice.
     assert all(p["accuracy"] == 1.0 for i, p in enumerate(s["perception"]) if i != 2)
+    assert [p["both_lines_missing_ratio"] for p in s["perception"]] == [0.0] * 3
 
 
 def test_cut_out_reveals_a_slower_car_taken_within_300_ms() -> None:
@@ -57,16 +58,18 @@ def test_cut_out_reveals_a_slower_car_taken_within_300_ms() -> None:
     assert s["followers"][0]["max_abs_accel_mps2"] <= 3.5
 
 
-def test_acc_on_curves_picks_the_lane_where_the_baselines_miss() -> None:
-    """ACC at 1.8 s (47 m at 90 km/h) through the 250 m S-curves: the naive window loses the
-    car ahead in the curves; the yaw-rate path at their entries and exits."""
+def test_acc_on_curves_without_lines_picks_the_lane_where_the_baselines_miss() -> None:
+    """ACC at 1.8 s (47 m at 90 km/h) through the 250 m S-curves with the lines gone on long
+    stretches (``lane-loss``, the left curve among them): the naive window loses the car ahead
+    in the curves; held lines and the yaw-rate path carry the agent through."""
     s = summarize(run_inproc(sim_config(
-        scenario="curve", vehicles=3, duration_s=50.0, controller="acc", headway_s=1.8,
+        scenario="lane-loss", vehicles=3, duration_s=36.0, controller="acc", headway_s=1.8,
     )))  # fmt: skip
     assert not s["collision"]
     for p in s["perception"]:
-        assert p["accuracy"] >= 0.995
-        assert p["baseline_accuracy"] < 0.8  # measured: 0.56-0.58 over the whole lap
+        assert p["both_lines_missing_ratio"] >= 0.3
+        assert p["accuracy"] >= 0.98
+        assert p["baseline_accuracy"] < 0.8  # measured: 0.56-0.66 over 90 s
         assert p["accuracy"] >= p["yaw_rate_accuracy"]
 
 

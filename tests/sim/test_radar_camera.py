@@ -16,12 +16,11 @@ from platoon.sim.sensors import SensorParams
 
 def snapshot(objs: list[tuple[int, float, float, float, int]]) -> Snapshot:
     """Objects (id, X, Y, vx, kind) on a straight road along X (s = X)."""
-    a = np.asarray(objs, dtype=float)
     n = len(objs)
     return Snapshot(
-        ids=a[:, 0].astype(np.int64), s=a[:, 1], x=a[:, 1], y=a[:, 2], vx=a[:, 3],
-        vy=np.zeros(n), ax=np.zeros(n), ay=np.zeros(n), half_width=np.full(n, 0.9),
-        kind=a[:, 4].astype(int),
+        ids=[o[0] for o in objs], s=[o[1] for o in objs], x=[o[1] for o in objs],
+        y=[o[2] for o in objs], vx=[o[3] for o in objs], vy=[0.0] * n, ax=[0.0] * n,
+        ay=[0.0] * n, half_width=[0.9] * n, kind=[o[4] for o in objs],
     )  # fmt: skip
 
 
