@@ -132,3 +132,34 @@ def test_the_camera_fits_the_lane_of_an_arc() -> None:
     assert right.c2 == pytest.approx(1.0 / (2 * (Rc + 1.75)), rel=0.03)
     worn = cam.frame(1, road, s_front, d_lane, psi, (d_lane + 1.75, d_lane - 1.75), (True, False))
     assert worn[0].quality == 0 and worn[0].view_range_m == 0.0 and worn[1].quality == 3
+
+
+def test_an_oncoming_car_closes_at_both_speeds_and_posts_stand_still() -> None:
+    from platoon.sim.surround import Surroundings
+    from platoon.sim.traffic import SceneSpec, TrafficSpec
+
+    road = RoadSpec(lanes=1, platoon_lane=0, oncoming_lanes=1, post_spacing_m=50.0,
+                    sign_spacing_m=0.0, segment=[Segment("straight", 2000.0)])  # fmt: skip
+    onc = TrafficSpec(120.0, 0, 20.0, oncoming=True)
+    sur = Surroundings(SceneSpec(road, [onc]), 2, 4.87, 1.85, 10.0, 0, False, SensorParams(), 0.01)
+    v = 25.0
+    by_obj = {}
+    for k in (0, 5, 10):  # three scans (a post is seen at 60 % of them), the leader far ahead
+        t = k * 0.01
+        sur.scan(k, [300.0 + v * t, -30.0 + v * t], [v, v], [0.0, 0.0])
+        objs = sur.radars[1].slot_objects()
+        by_obj.update({objs[tr.slot]: tr for tr in sur.tracks[1]})
+    car = by_obj[1000]
+    # 3.5 m to the left, 150 m ahead of the follower's bumper at the first scan (the last one
+    # seen: 0.1 s later, 4.5 m nearer): beyond the mid beam's 60 m and in the long beam;
+    # closing at 45 m/s along the line of sight.
+    ahead = 150.0 - 45.0 * 0.1
+    assert car.range_m == pytest.approx(math.hypot(ahead, 3.5), abs=0.05)
+    assert car.range_rate_mps == pytest.approx(-45.0 * ahead / math.hypot(ahead, 3.5), abs=0.05)
+    posts = [tr for o, tr in by_obj.items() if o is not None and o >= 100_000]
+    assert posts and all(
+        tr.range_rate_mps == pytest.approx(-v * math.cos(math.radians(tr.angle_deg)), abs=1e-6)
+        for tr in posts
+    )
+    # The leader (330 m ahead: beyond the radar) is nobody's truth; the oncoming car never is.
+    assert sur.followers[1].truth is None
