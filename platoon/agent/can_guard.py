@@ -31,12 +31,19 @@ _RADAR = {
     "TRACK_ANGLE": (-45.0, 45.0),
     "TRACK_RANGE_RATE": (-70.0, 70.0),
 }
+_LANE_A = {"C0": (-5.0, 5.0), "C2": (-0.01, 0.01)}
+_LANE_B = {"C1": (-0.5, 0.5)}
 LIMITS: dict[int, dict[str, tuple[float, float]]] = {
     # No car of the platoon reaches 300 km/h (the DBC carries up to 655 km/h).
     can_io.STEERING_REPORT: {"SPEED": (0.0, 300.0)},
     # 1.5 g: beyond what tyres can transmit on a road (mu about 1.0-1.2); the DBC carries +-327.
     can_io.ACCEL: {"ACCEL_X": (-15.0, 15.0)},
     **{can_io.RADAR_FIRST + i: _RADAR for i in range(can_io.RADAR_TRACKS)},
+    # The own lane's boundary lies within a lane's width of the camera (a 5 m lane, a car at
+    # its edge), turns no tighter than a 50 m radius (C2 = 1/(2R)), and heads within 0.5 rad of
+    # the car (more would be no lane it drives along).
+    **{f: _LANE_A for f in (can_io.LANE_LEFT_A, can_io.LANE_RIGHT_A)},
+    **{f: _LANE_B for f in (can_io.LANE_LEFT_B, can_io.LANE_RIGHT_B)},
 }
 LANE_FRAMES = (can_io.LANE_LEFT_A, can_io.LANE_LEFT_B, can_io.LANE_RIGHT_A, can_io.LANE_RIGHT_B)
 INPUTS = frozenset(

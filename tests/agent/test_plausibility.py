@@ -46,6 +46,18 @@ def test_frames_of_the_wrong_length_or_out_of_the_sensors_range_are_rejected() -
     assert sum(g.rejected.values()) == 5
 
 
+def test_lane_lines_no_lane_could_have_are_rejected() -> None:
+    g = FrameGuard(CODEC)
+    a = {"LANE_TYPE": 1, "QUALITY": 3, "C0": 1.7, "C2": 0.002, "C3": 0.0}
+    assert g.decode(can_io.LANE_LEFT_A, CODEC.encode(can_io.LANE_LEFT_A, a), 0.0) is not None
+    far = CODEC.encode(can_io.LANE_RIGHT_A, {**a, "C0": -20.0})  # 20 m from the camera
+    tight = CODEC.encode(can_io.LANE_LEFT_A, {**a, "C2": 0.02})  # a 25 m radius
+    across = CODEC.encode(can_io.LANE_LEFT_B, {"C1": 1.0, "VIEW_RANGE": 60.0})  # 57 deg off
+    assert [g.decode(f, d, 0.0) for f, d in ((can_io.LANE_RIGHT_A, far),
+            (can_io.LANE_LEFT_A, tight), (can_io.LANE_LEFT_B, across))] == [None] * 3  # fmt: skip
+    assert g.rejected["range"] == 3
+
+
 def test_a_tracks_rolling_count_toggles_a_scan_apart() -> None:
     g = FrameGuard(CODEC)
     assert g.decode(TRACK, track_frame(30.0, 0), 0.00) is not None
