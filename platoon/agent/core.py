@@ -35,6 +35,8 @@ from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
 from platoon.agent.perception import (
     LANE_HALF_WIDTH_M,
+    LANES_HELD,
+    LANES_PATH,
     LaneLine,
     LaneModel,
     RadarTrack,
@@ -260,8 +262,12 @@ class AgentCore:
         """The in-lane target of a scan (``perception.select_target``), and the baselines'."""
         cfg = self.cfg
         v, yaw = self.ego.v_mps, self.yaw_rate_radps
-        left, right, travel, turn = self.lanes.boundaries(yaw, v)
-        tgt = select_target(confirmed, left, right, cfg.camera_dx_m, self.target_slot, travel, turn)
+        lanes = self.lanes
+        left, right, travel, turn = lanes.boundaries(yaw, v)
+        tgt = select_target(
+            confirmed, left, right, cfg.camera_dx_m, self.target_slot, travel, turn,
+            unsure=lanes.source in (LANES_HELD, LANES_PATH),
+        )  # fmt: skip
         naive = select_in_lane_target(confirmed, cfg.lane_half_width_m)
         path = select_on_predicted_path(confirmed, yaw, v, cfg.lane_half_width_m)
         self.target_slot = None if tgt is None else tgt.slot

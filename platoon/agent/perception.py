@@ -21,7 +21,8 @@ What a real system needs beyond the paper (``LaneModel``, ``select_target``):
   ``HOLD_S``; after that the path the yaw rate predicts (curvature = yaw rate / speed), a
   lane wide, which is a straight window when there is no yaw rate (a car without a gyro frame);
 - hysteresis against flapping at a lane edge: the current target stays in the lane until it is
-  ``HYSTERESIS_M`` beyond a boundary; any other object must be inside it (eq. 16 as it is);
+  ``HYSTERESIS_M`` beyond a boundary (``HYSTERESIS_UNSURE_M`` on a held or predicted lane);
+  any other object must be ``ENTER_M`` inside it;
 - the tracks' association over time is the radar's slot (its track id) confirmed by
   ``TrackTable``; a cut-in or a cut-out changes the target's slot, and the range tracker and
   the BSM match start again for the new object (``platoon.agent.core``).
@@ -192,7 +193,12 @@ class LaneLine:
 
 QUALITY_MIN = 2
 HOLD_S = 1.0  # both lines gone: the last pair seen is used this long (moved by the car's motion)
-HYSTERESIS_M = 0.15  # the current target leaves the lane this far beyond a boundary
+# Hysteresis at the lane's edge: another object enters the lane ENTER_M inside a boundary, the
+# current target leaves it HYSTERESIS_M beyond one, or HYSTERESIS_UNSURE_M where the lane is
+# only held or predicted (no line seen: a lane less sure than the radar's sight of the car).
+ENTER_M = 0.1
+HYSTERESIS_M = 0.15
+HYSTERESIS_UNSURE_M = 0.6
 
 # Where the lane came from at a scan (``LaneModel.source``).
 LANES_SEEN, LANES_SYNTHETIC, LANES_HELD, LANES_PATH = 0, 1, 2, 3
@@ -267,11 +273,14 @@ def select_target(
     current_slot: int | None,
     travel_m: float = 0.0,
     turn_rad: float = 0.0,
+    unsure: bool = False,
 ) -> RadarTrack | None:
     """The nearest in-lane track (eqs. 8-16; module docstring): with the lines seen
     ``travel_m`` and ``turn_rad`` ago, a point now at (x, y) lay at (x + travel, y + turn x)
     in their axes (small angles). ``current_slot``: the target's, which keeps it
-    ``HYSTERESIS_M`` beyond the boundaries."""
+    ``HYSTERESIS_M`` beyond the boundaries (``HYSTERESIS_UNSURE_M`` if ``unsure``: the lane is
+    held or predicted); another track must be ``ENTER_M`` inside."""
+    keep = HYSTERESIS_UNSURE_M if unsure else HYSTERESIS_M
     best: RadarTrack | None = None
     best_x = math.inf
     for tr in tracks:
@@ -285,7 +294,7 @@ def select_target(
         yl = y + turn_rad * xc
         lb = left.y(xl)  # (14)
         rb = right.y(xl)  # (15)
-        m = HYSTERESIS_M if tr.slot == current_slot else 0.0
+        m = keep if tr.slot == current_slot else -ENTER_M
         if rb - m < yl < lb + m and x < best_x:  # (16)
             best, best_x = tr, x
     return best

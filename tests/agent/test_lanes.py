@@ -47,6 +47,13 @@ def test_hysteresis_keeps_the_target_at_the_edge_but_not_beyond() -> None:
     assert P.select_target([edge], left, right, 1.9, 5) is edge  # the target: still in
     gone = track(20.0, 1.75 + P.HYSTERESIS_M + 0.01, 5)
     assert P.select_target([gone], left, right, 1.9, 5) is None
+    # Where the lane is only held or predicted, the target stays longer.
+    assert P.select_target([gone], left, right, 1.9, 5, unsure=True) is gone
+    # A newcomer must be ENTER_M inside the boundary: just inside is not yet in.
+    just = track(20.0, 1.75 - P.ENTER_M + 0.01, 6)
+    assert P.select_target([just], left, right, 1.9, None) is None
+    inside = track(20.0, 1.75 - P.ENTER_M - 0.01, 6)
+    assert P.select_target([inside], left, right, 1.9, None) is inside
 
 
 def test_fallbacks_one_line_both_lines_then_the_yaw_path() -> None:
@@ -78,6 +85,6 @@ def test_fallbacks_one_line_both_lines_then_the_yaw_path() -> None:
 def test_without_lines_or_yaw_rate_the_window_is_straight() -> None:
     lanes = LaneModel(3.5)
     left, right, _, _ = lanes.boundaries(0.0, 25.0)
-    t = [track(40.0, 1.7, 0), track(30.0, 1.8, 1)]
+    t = [track(40.0, 1.6, 0), track(30.0, 1.8, 1)]
     assert P.select_target(t, left, right, 1.9, None) is t[0]
     assert P.select_in_lane_target(t, 1.75) is t[0]
