@@ -39,6 +39,7 @@ from platoon.agent.perception import (
     LANES_PATH,
     LaneLine,
     LaneModel,
+    LateralFilter,
     RadarTrack,
     TargetTracker,
     TrackTable,
@@ -136,6 +137,7 @@ class AgentCore:
         self._scan: list[RadarTrack] | None = None
         self._t_scan = 0.0
         self.lanes = LaneModel(2.0 * cfg.lane_half_width_m)
+        self.lateral = LateralFilter(sens.radar_scan_period_s)
         self.yaw_rate_radps = 0.0
         self.target_slot: int | None = None
         self._targets: tuple[int, int, int] | None = None
@@ -267,6 +269,7 @@ class AgentCore:
         tgt = select_target(
             confirmed, left, right, cfg.camera_dx_m, self.target_slot, travel, turn,
             unsure=lanes.source in (LANES_HELD, LANES_PATH),
+            lateral=self.lateral.scan(confirmed),
         )  # fmt: skip
         naive = select_in_lane_target(confirmed, cfg.lane_half_width_m)
         path = select_on_predicted_path(confirmed, yaw, v, cfg.lane_half_width_m)

@@ -265,6 +265,48 @@ class LaneModel:
         return LaneLine(half, 0.0, k, 0.0, 3, 0.0), LaneLine(-half, 0.0, k, 0.0, 3, 0.0), 0.0, 0.0
 
 
+class LateralFilter:
+    """Each track's lateral position (y, to the left), smoothed over the scans by an alpha-beta
+    filter (position and lateral rate: no lag on a steady lane change). The radar's angle noise
+    (0.5 deg in the mid beam) is 0.15 m of lateral noise at 17 m, as much as the hysteresis: the
+    raw angle flaps a car that crosses a line in and out for several scans.
+
+        predict  y' = y + v T;  update  y = y' + alpha (z - y'),  v = v + beta (z - y') / T
+
+    A slot's first scan, a NEW status or a jump beyond ``GATE_M`` starts it afresh."""
+
+    __slots__ = ("_period", "_state")
+
+    ALPHA, BETA = 0.5, 0.2  # noise to about 0.6 sigma; a 1.6 m/s lane change followed
+    GATE_M = 1.5
+
+    def __init__(self, scan_period_s: float) -> None:
+        self._period = scan_period_s
+        self._state: dict[int, tuple[float, float]] = {}
+
+    def scan(self, tracks: list[RadarTrack]) -> dict[int, float]:
+        """The smoothed y of each track of this scan, by slot (slots not in it are dropped)."""
+        old, T = self._state, self._period
+        new: dict[int, tuple[float, float]] = {}
+        for tr in tracks:
+            if tr.status == 0:
+                continue
+            z = -tr.range_m * math.sin(math.radians(tr.angle_deg))
+            prev = old.get(tr.slot)
+            if prev is None or tr.status == 1:
+                new[tr.slot] = (z, 0.0)
+                continue
+            y, v = prev
+            pred = y + v * T
+            r = z - pred
+            if abs(r) > self.GATE_M:
+                new[tr.slot] = (z, 0.0)
+                continue
+            new[tr.slot] = (pred + self.ALPHA * r, v + self.BETA * r / T)
+        self._state = new
+        return {slot: y for slot, (y, _) in new.items()}
+
+
 def select_target(
     tracks: list[RadarTrack],
     left: LaneLine,
@@ -274,12 +316,14 @@ def select_target(
     travel_m: float = 0.0,
     turn_rad: float = 0.0,
     unsure: bool = False,
+    lateral: dict[int, float] | None = None,
 ) -> RadarTrack | None:
     """The nearest in-lane track (eqs. 8-16; module docstring): with the lines seen
     ``travel_m`` and ``turn_rad`` ago, a point now at (x, y) lay at (x + travel, y + turn x)
     in their axes (small angles). ``current_slot``: the target's, which keeps it
     ``HYSTERESIS_M`` beyond the boundaries (``HYSTERESIS_UNSURE_M`` if ``unsure``: the lane is
-    held or predicted); another track must be ``ENTER_M`` inside."""
+    held or predicted); another track must be ``ENTER_M`` inside. ``lateral``: the tracks'
+    smoothed y by slot (``LateralFilter``) in place of each scan's own."""
     keep = HYSTERESIS_UNSURE_M if unsure else HYSTERESIS_M
     best: RadarTrack | None = None
     best_x = math.inf
@@ -289,6 +333,8 @@ def select_target(
         a = math.radians(tr.angle_deg)
         x = tr.range_m * math.cos(a)  # (8)
         y = -tr.range_m * math.sin(a)  # (9), y to the left
+        if lateral is not None:
+            y = lateral.get(tr.slot, y)
         xc = x + camera_dx_m  # (12); y unchanged (13)
         xl = xc + travel_m
         yl = y + turn_rad * xc

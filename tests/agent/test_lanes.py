@@ -88,3 +88,23 @@ def test_without_lines_or_yaw_rate_the_window_is_straight() -> None:
     t = [track(40.0, 1.6, 0), track(30.0, 1.8, 1)]
     assert P.select_target(t, left, right, 1.9, None) is t[0]
     assert P.select_in_lane_target(t, 1.75) is t[0]
+
+
+def test_the_lateral_filter_follows_a_lane_change_and_halves_the_noise() -> None:
+    import numpy as np
+
+    f = P.LateralFilter(0.05)
+    rng = np.random.default_rng(1)
+    errs = []
+    for k in range(200):
+        y_true = 0.08 * k if k < 100 else 8.0  # 1.6 m/s across, then still
+        tr = track(20.0, y_true + 0.15 * float(rng.standard_normal()), 2)
+        tr.status = 1 if k == 0 else 3
+        y = f.scan([tr])[2]
+        if 20 <= k < 100 or k >= 140:
+            errs.append(y - y_true)
+    e = np.asarray(errs)
+    assert abs(e.mean()) < 0.03  # no lag on the ramp
+    assert e.std() < 0.6 * 0.15
+    # A NEW status starts afresh where the scan says.
+    assert f.scan([RadarTrack(20.0, 0.0, 0.0, 1, 2)])[2] == 0.0
