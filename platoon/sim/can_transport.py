@@ -9,15 +9,28 @@ and cannot tell it from a car's. Frames from the simulated car to the agent trav
 ``platoon/<p>/sim/veh/<id>/can/rx`` (or, for every car at once, ``platoon/<p>/sim/can/rx``: a
 list indexed by vehicle id, one Zenoh message per tick for the whole platoon), the agent's
 frames under ``.../can/tx``. Each direction batches one control cycle's frames into one
-message (msgpack list of ``[arbitration_id, data]``): the simulator sends a tick's frames at
-once, and the bus flushes
-what the agent sent when the agent's per-cycle heartbeat frame (0x0F0) goes out, or when 64
-frames are waiting. The subscriber callback only hands frames to a queue.
+message: the simulator sends a tick's frames at once, and the bus flushes what the agent sent
+when the agent's per-cycle heartbeat frame (0x0F0) goes out, or when 64 frames are waiting.
+The subscriber callback only hands frames to a queue.
+
+A batch is a msgpack list of runs ``[time_s, [[arbitration_id, data], ...]]``: frames with the
+time they were sent on the car's bus, which python-can's ``Message.timestamp`` carries on the
+receiving side (what ``can.logger`` records). In lockstep that is the simulated time (tick *
+dt): the world stamps each tick's frames with it, an agent's bus stamps what the agent sends
+with the time of the frames it last read (the tick it answers); in real time it is the wall
+clock (``time.time()``) of the sender. Received frames carry the bus's channel
+(``<platoon>/<id>``) as ``Message.channel``, as python-can's interfaces do.
+
+Every bus on a car's channel also receives what that car's agent sends (``agent_frames``), as
+every node on a real CAN bus sees every frame: a logger opened on the channel records both
+directions. The agent's own bus leaves them out (it never sees its own frames; another node's
+in its lockstep round could delay its heartbeat).
 """
 
 from __future__ import annotations
 
 import queue
+import time
 from collections import deque
 from typing import Any
 
@@ -28,8 +41,10 @@ import zenoh
 from platoon.agent.can_io import HEARTBEAT
 from platoon.v2v.zenoh_io import ZenohOptions, open_session
 
+Frame = tuple[int, bytes]  # (arbitration id, data)
+Run = tuple[float, list[Frame]]  # frames sent at one time (s)
 BATCH_ENCODER = msgspec.msgpack.Encoder()
-BATCH_DECODER = msgspec.msgpack.Decoder(list[tuple[int, bytes]])
+BATCH_DECODER = msgspec.msgpack.Decoder(list[Run])
 # The broadcast's outer list only: each car decodes its own element, not the platoon's.
 BROADCAST_DECODER = msgspec.msgpack.Decoder(list[msgspec.Raw])
 MAX_BATCH = 64
@@ -41,6 +56,11 @@ def can_key(platoon: str, vehicle_id: int | str, direction: str) -> str:
 
 def broadcast_key(platoon: str) -> str:
     return f"platoon/{platoon}/sim/can/rx"
+
+
+def encode_batch(t_s: float, frames: list[Frame]) -> bytes:
+    """One batch of frames sent at time t_s."""
+    return BATCH_ENCODER.encode([(t_s, frames)])
 
 
 def world_key(platoon: str) -> str:
@@ -67,14 +87,19 @@ class SimCanBus(can.BusABC):
         listen: str | list[str] | None = None,
         session: zenoh.Session | None = None,
         lockstep: bool = False,
+        agent_frames: bool = True,
         **kwargs: Any,
     ) -> None:
         """``connect``/``listen``: Zenoh endpoints for a session of the bus's own; or ``session``,
         an open session to share (a process that already talks Zenoh saves a second runtime).
         ``lockstep``: the simulator may send several ticks at once; the batch is then flushed
-        on the heartbeat of the last tick received (nothing left to read)."""
+        on the heartbeat of the last tick received (nothing left to read); what this bus sends
+        is stamped with the simulated time of the frames last read. ``agent_frames``: also
+        receive what the car's agent sends (False for the agent's own bus)."""
         self._lockstep = lockstep
         self.platoon, self.vehicle_id = parse_channel(channel)
+        self._channel = str(channel)
+        self._now_s = 0.0  # lockstep: the time of the frames last read (none yet: the start)
         connects = [connect] if isinstance(connect, str) else list(connect or [])
         listens = [listen] if isinstance(listen, str) else list(listen or [])
         self._own_session = session is None
@@ -83,7 +108,8 @@ class SimCanBus(can.BusABC):
         # frame); the reader takes frames from ``_pending``.
         self._rx: queue.SimpleQueue[list[can.Message]] = queue.SimpleQueue()
         self._pending: deque[can.Message] = deque()
-        self._tx: list[tuple[int, bytes]] = []
+        self._tx: list[Run] = []
+        self._tx_frames = 0
         self._pub = self._session.declare_publisher(
             can_key(self.platoon, self.vehicle_id, "tx"),
             congestion_control=zenoh.CongestionControl.BLOCK,  # a CAN frame is never dropped
@@ -95,6 +121,16 @@ class SimCanBus(can.BusABC):
         # The simulator may also send one tick's frames for every car in one message.
         self._sub_all = self._session.declare_subscriber(
             broadcast_key(self.platoon), self._on_broadcast
+        )
+        # The car's agent's frames (never this bus's own: those are local to its session).
+        self._sub_agent = (
+            self._session.declare_subscriber(
+                can_key(self.platoon, self.vehicle_id, "tx"),
+                self._on_batch,
+                allowed_origin=zenoh.Locality.REMOTE,
+            )
+            if agent_frames
+            else None
         )
         # The world's liveliness: ``world_gone`` once it has been seen and then vanished (a
         # simulator killed without its stop frame), so that agents do not wait for it forever.
@@ -129,27 +165,42 @@ class SimCanBus(can.BusABC):
             return
         self._hand_over(frames)
 
-    def _hand_over(self, frames: list[tuple[int, bytes]]) -> None:
-        if frames:
-            self._rx.put(
-                [
-                    can.Message(arbitration_id=arb_id, data=data, is_extended_id=False)
-                    for arb_id, data in frames
-                ]
+    def _hand_over(self, runs: list[Run]) -> None:
+        channel = self._channel
+        batch = [
+            can.Message(
+                timestamp=t_s, arbitration_id=arb_id, data=data, is_extended_id=False,
+                channel=channel,
             )
+            for t_s, frames in runs
+            for arb_id, data in frames
+        ]  # fmt: skip
+        if batch:
+            self._rx.put(batch)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._tx.append((msg.arbitration_id, bytes(msg.data)))
+        """Queue a frame for the next flush, stamped with the time it goes out (module
+        docstring): lockstep, the frames last read; real time, the wall clock when the batch
+        began (a control cycle's frames leave together)."""
+        tx = self._tx
+        if self._lockstep:
+            if not tx or tx[-1][0] != self._now_s:
+                tx.append((self._now_s, []))
+        elif not tx:
+            tx.append((time.time(), []))
+        tx[-1][1].append((msg.arbitration_id, bytes(msg.data)))
+        self._tx_frames += 1
         if msg.arbitration_id == HEARTBEAT:
             if not (self._lockstep and (self._pending or not self._rx.empty())):
                 self.flush_tx_buffer()
-        elif len(self._tx) >= MAX_BATCH:
+        elif self._tx_frames >= MAX_BATCH:
             self.flush_tx_buffer()
 
     def flush_tx_buffer(self) -> None:
         if self._tx:
             self._pub.put(BATCH_ENCODER.encode(self._tx))
             self._tx = []
+            self._tx_frames = 0
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self._pending:
@@ -163,7 +214,9 @@ class SimCanBus(can.BusABC):
             except queue.Empty:
                 return None, False
             self._pending.extend(batch)
-        return self._pending.popleft(), False
+        msg = self._pending.popleft()
+        self._now_s = msg.timestamp
+        return msg, False
 
     def shutdown(self) -> None:
         if self._is_shutdown:
@@ -172,6 +225,8 @@ class SimCanBus(can.BusABC):
             self.flush_tx_buffer()
             self._sub.undeclare()  # type: ignore[no-untyped-call]
             self._sub_all.undeclare()  # type: ignore[no-untyped-call]
+            if self._sub_agent is not None:
+                self._sub_agent.undeclare()  # type: ignore[no-untyped-call]
             self._world_sub.undeclare()  # type: ignore[no-untyped-call]
             self._pub.undeclare()  # type: ignore[no-untyped-call]
         finally:

@@ -56,6 +56,8 @@ from platoon.errors import ConfigError, PlatoonError
 from platoon.sim.can_transport import (
     BATCH_DECODER,
     BATCH_ENCODER,
+    Frame,
+    Run,
     broadcast_key,
     can_key,
     world_key,
@@ -138,12 +140,13 @@ class _Inbox:
         key = str(sample.key_expr).split("/")
         try:
             vid = int(key[4])
-            frames = BATCH_DECODER.decode(sample.payload.to_bytes())
+            runs = BATCH_DECODER.decode(sample.payload.to_bytes())
         except (ValueError, IndexError, msgspec.DecodeError, msgspec.ValidationError):
             return
         if 0 <= vid < len(self.frames):
             with self._cond:
-                self.frames[vid].extend(frames)
+                for _, frames in runs:
+                    self.frames[vid].extend(frames)
                 self._fresh.add(vid)
                 if self._wanted and self._wanted <= self._fresh:
                     self._cond.notify()
@@ -218,10 +221,14 @@ class _CarFrames:
         self.lane_a = codec.packer(can_io.LANE_LEFT_A, "LANE_TYPE", "QUALITY", "C0", "C2", "C3")
         self.lane_b = codec.packer(can_io.LANE_LEFT_B, "C1", "VIEW_RANGE")
 
-    def tick(self, world: World, k: int, per_car: list[list[tuple[int, bytes]]]) -> None:
+    def tick(self, world: World, k: int, per_car: list[list[Run]], t_s: float) -> None:
+        """Tick k's frames of every car, sent at t_s (simulated or wall time), as one run of
+        each car's batch."""
         clock = (can_io.SIM_CLOCK, self.clock(k, round(k * world.dt * 1000)))
         radar = world.radar_due(k)
-        for i, frames in enumerate(per_car):
+        for i, runs in enumerate(per_car):
+            frames: list[Frame] = []
+            runs.append((t_s, frames))
             frames.append(
                 (can_io.STEERING_REPORT, self.speed(world.meas_v[i] * can_io.KMH_PER_MPS))
             )
@@ -243,7 +250,7 @@ class _CarFrames:
                 frames.append((can_io.RADAR_FIRST, data))
             frames.append(clock)
 
-    def surroundings(self, world: World, i: int, k: int, frames: list[tuple[int, bytes]]) -> None:
+    def surroundings(self, world: World, i: int, k: int, frames: list[Frame]) -> None:
         """A scan of a road with lanes: the gyro, the camera's four lane frames, and all 64
         track slots (a free one as NONE), as the ESR sends them."""
         sur = world.surround
@@ -411,6 +418,7 @@ class ProcessRun:
         self.dead: set[int] = set()
         self.started = False
         self.wall_s = 0.0
+        self.t_sent_s = 0.0  # the time stamp of the newest frames sent to the cars
 
     def _agent_runs(self) -> list[AgentRunConfig]:
         """Each vehicle's run configuration; also written to the work folder (``--config`` for
@@ -517,7 +525,7 @@ class ProcessRun:
         """Sense and frame ticks k..last (fewer at a collision), apply kills, send one message."""
         world = self.world
         ticks: list[int] = []
-        per_car: list[list[tuple[int, bytes]]] = [[] for _ in range(self.n)]
+        per_car: list[list[Run]] = [[] for _ in range(self.n)]
         for t in range(k, last + 1):
             world.sense(t)
             if t in self.kill_at:
@@ -527,7 +535,9 @@ class ProcessRun:
                     proc.send_signal(signal.SIGKILL)
                 self.dead.add(vid)
                 world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-            self.car_frames.tick(world, t, per_car)
+            # The frames' time on the cars' buses: simulated in lockstep, the wall clock's else.
+            self.t_sent_s = time.time() if self.realtime else t * self.dt
+            self.car_frames.tick(world, t, per_car, self.t_sent_s)
             ticks.append(t)
             if world.collision or t == last:
                 break
@@ -624,7 +634,8 @@ class ProcessRun:
         READY tick means "stop" (they leave their safe state and exit); then their reports,
         and the Zenoh session closes."""
         stop = self.car_frames.clock(READY_TICK, 0)
-        self.broadcast.put(BATCH_ENCODER.encode([[(can_io.SIM_CLOCK, stop)]] * self.n))
+        t_stop = time.time() if self.realtime else self.t_sent_s
+        self.broadcast.put(BATCH_ENCODER.encode([[(t_stop, [(can_io.SIM_CLOCK, stop)])]] * self.n))
         # The stop frame ends a run that began (exit 0); SIGTERM only those still running after
         # a grace period (which then say they were stopped by it), or that never started.
         grace = time.monotonic() + (STOP_GRACE_S if self.started else 0.0)

@@ -18,7 +18,7 @@ from platoon.agent.core import AgentConfig
 from platoon.agent.main import EXIT_GAVE_UP, EXIT_WORLD_GONE
 from platoon.agent.protocol import READY_TICK, AgentRunConfig
 from platoon.config import to_toml
-from platoon.sim.can_transport import BATCH_ENCODER, can_key, world_key
+from platoon.sim.can_transport import can_key, encode_batch, world_key
 from platoon.v2v.link import member_key
 from platoon.v2v.pki import make_platoon_pki, write_pki
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
@@ -69,7 +69,7 @@ def wait_member(s: zenoh.Session, vid: int, timeout_s: float = 20.0) -> None:
 
 def clock(session: zenoh.Session, vid: int, tick: int) -> None:
     frame = can_io.Codec().encode(can_io.SIM_CLOCK, {"TICK": tick, "TIME_MS": 0})
-    session.put(can_key("p1", vid, "rx"), BATCH_ENCODER.encode([(can_io.SIM_CLOCK, frame)]))
+    session.put(can_key("p1", vid, "rx"), encode_batch(0.0, [(can_io.SIM_CLOCK, frame)]))
 
 
 def test_no_predecessor_gives_up_saying_so(net, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

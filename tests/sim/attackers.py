@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from platoon.agent import can_io
-from platoon.sim.can_transport import BATCH_ENCODER, can_key
+from platoon.sim.can_transport import can_key, encode_batch
 from platoon.v2v.link import bsm_key
 from platoon.v2v.zenoh_io import ZenohOptions, open_session
 
@@ -87,7 +87,7 @@ class CanGarbage(Attack):
         rng = self._rng
         fid = rng.choice(GARBAGE_IDS)
         data = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 8)))
-        session.put(can_key(self.platoon, self.vehicle, "rx"), BATCH_ENCODER.encode([(fid, data)]))
+        session.put(can_key(self.platoon, self.vehicle, "rx"), encode_batch(0.0, [(fid, data)]))
         self.sent += 1
         time.sleep(1.0 / self.hz)
 
