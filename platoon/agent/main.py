@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +45,8 @@ from platoon.agent import can_io
 from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
 from platoon.agent.core import build_agent_core
+from platoon.agent.inputs import Sensors, decode_frame
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
-from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.agent.protocol import (
     READY_TICK,
     REPORT_ENCODER,
@@ -69,19 +69,6 @@ EXIT_GAVE_UP = 3
 EXIT_WORLD_GONE = 4
 LOCKSTEP_BSM_WAIT_S = 1.0
 TELEMETRY_ENCODER = msgspec.json.Encoder()
-
-
-@dataclass
-class Sensors:
-    v_mps: float = 0.0
-    a_mps2: float = 0.0
-    x_m: float = 0.0
-    tracks: dict[int, RadarTrack] = field(default_factory=dict)
-    scan: bool = False
-    yaw_rate_radps: float | None = None  # the newest gyro reading (None: none yet)
-    lane_a: dict[int, dict[str, Any]] = field(default_factory=dict)  # part A by side (0 left)
-    lanes: tuple[LaneLine, LaneLine] | None = None  # a camera frame's pair, until folded in
-    _left: LaneLine | None = None
 
 
 @dataclass(frozen=True)
@@ -169,40 +156,8 @@ class Agent:
     def decode(self, msg: can.Message) -> int | None:
         """Fold one frame, if it passes the guard, into the sensor state; returns the tick of a
         SimClock frame. The guard judges it at the agent's clock (its last cycle's time)."""
-        fid = msg.arbitration_id
-        d = self.guard.decode(fid, bytes(msg.data), self.clock_s)
-        if d is None:
-            return None
-        s = self.sensors
-        if fid == can_io.STEERING_REPORT:
-            s.v_mps = d["SPEED"] / can_io.KMH_PER_MPS
-        elif fid == can_io.ACCEL:
-            s.a_mps2 = d["ACCEL_X"]
-        elif fid == can_io.GNSS:
-            s.x_m = d["POS_X"]
-        elif can_io.RADAR_FIRST <= fid < can_io.RADAR_FIRST + can_io.RADAR_TRACKS:
-            s.tracks[fid] = RadarTrack(
-                d["TRACK_RANGE"], d["TRACK_ANGLE"], d["TRACK_RANGE_RATE"], int(d["TRACK_STATUS"]),
-                fid - can_io.RADAR_FIRST,
-            )  # fmt: skip
-            s.scan = True
-        elif fid == can_io.GYRO:
-            s.yaw_rate_radps = d["GYRO_YAW"]
-        elif fid in (can_io.LANE_LEFT_A, can_io.LANE_RIGHT_A):
-            s.lane_a[fid] = d
-        elif fid in (can_io.LANE_LEFT_B, can_io.LANE_RIGHT_B):
-            a = s.lane_a.pop(fid - 1, None)
-            if a is not None:  # a line is its A and B parts (the camera sends A first)
-                line = LaneLine(
-                    a["C0"], d["C1"], a["C2"], a["C3"], int(a["QUALITY"]), d["VIEW_RANGE"]
-                )
-                if fid == can_io.LANE_LEFT_B:
-                    s._left = line
-                elif s._left is not None:
-                    s.lanes, s._left = (s._left, line), None
-        elif fid == can_io.SIM_CLOCK:
-            return int(d["TICK"])
-        return None
+        return decode_frame(self.guard, self.sensors, msg.arbitration_id, bytes(msg.data),
+                            self.clock_s)  # fmt: skip
 
     # -- frames out ---------------------------------------------------------------------------
     def send_commands(self, throttle: float, brake: float) -> None:
@@ -272,15 +227,7 @@ class Agent:
     def cycle(self, k: int, t: float) -> None:
         s = self.sensors
         self.clock_s = t
-        if s.yaw_rate_radps is not None:
-            self.core.on_yaw_rate(s.yaw_rate_radps)
-        if s.lanes is not None:
-            self.core.on_camera(*s.lanes)
-            s.lanes = None
-        if s.scan:
-            self.core.on_radar(t, list(s.tracks.values()))
-            s.tracks.clear()
-            s.scan = False
+        s.hand_to(self.core, t)
         pred = self.cfg.predecessor
         present = pred is None or pred in self.link.members()
         if self.lockstep and pred is not None and present:
@@ -539,6 +486,7 @@ def run_agent(args: argparse.Namespace) -> int:
     if iface == "platoon-sim":
         bus_kwargs["session"] = session  # the simulator's transport rides on the V2V session
         bus_kwargs["lockstep"] = lockstep
+        bus_kwargs["agent_frames"] = False  # (its own: a bus never echoes them anyway)
     try:
         bus = can_io.open_bus(spec, **bus_kwargs)
     except Exception:
