@@ -12,7 +12,10 @@ window's and the yaw-rate path's slots, and where the lane came from.
 Cycles: a log with the simulator's clock frames (0x7F0) runs one cycle per clock frame, at
 tick * dt, as the agent does in lockstep: the choices are the live agent's own, scan by scan
 (its AgentTarget frames, 0x0F1, are in the same log). A log without them (a car's) runs a
-cycle every dt of the log's time stamps, as an agent's fixed-rate loop would.
+cycle every dt of the log's time stamps, as an agent's fixed-rate loop would. (A simulator run
+in real time also sends clock frames, but its agents ran their own loops: there the replay's
+cycles are the world's ticks, and its choices agree with the live ones only as far as the two
+clocks do.)
 
 Nothing here talks to a radio: the core composes BSMs it never sends (it is built with a
 throwaway key of its own) and hears none, so it runs as ACC; the target's choice does not
