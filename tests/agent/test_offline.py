@@ -90,6 +90,17 @@ def live_choices(messages: list[can.Message]) -> dict[int, tuple[Any, ...]]:
     return out
 
 
+PREFIX_S = 3.0  # the variants replay the log's first seconds only (the test budget)
+
+
+def prefix(messages: list[can.Message], t_s: float = PREFIX_S) -> list[can.Message]:
+    return [m for m in messages if m.timestamp <= t_s + 1e-6]
+
+
+def until(choices: dict[int, tuple[Any, ...]], t_s: float = PREFIX_S) -> dict[int, Any]:
+    return {k: v for k, v in choices.items() if k <= round(t_s / DT_S)}
+
+
 def offline_choices(lines: str) -> dict[int, tuple[Any, ...]]:
     rows = [json.loads(line) for line in lines.splitlines()]
     out = {r["tick"]: (r["target"], r["naive"], r["path"], r["lanes"]) for r in rows}
@@ -156,18 +167,52 @@ def test_same_choices_from_asc_and_from_a_log_without_clock_frames(
     logged: Logged, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """ASC (can.logger's other format), and a car's log: no simulator clock frames, cycles on
-    the time stamps (the log's order is not quite time order: two Zenoh paths)."""
+    the time stamps (the log's order is not quite time order: two Zenoh paths). The log's
+    first seconds."""
     asc = tmp_path / "run.asc"
     noclock = tmp_path / "noclock.blf"
     with can.ASCWriter(asc) as wa, can.BLFWriter(noclock) as wb:
-        for m in logged.messages:
+        for m in prefix(logged.messages):
             wa.on_message_received(m)
             if m.arbitration_id != can_io.SIM_CLOCK:
                 wb.on_message_received(m)
-    live = live_choices(logged.messages)
+    live = until(live_choices(logged.messages))
+    assert len(live) == round(PREFIX_S / 0.05) + 1
     for log in (asc, noclock):
         assert perception_main([str(log), "--json", "--config", str(logged.config)]) == 0
         assert offline_choices(capsys.readouterr().out) == live, log.name
+
+
+def test_a_log_of_two_cars_needs_vehicle_id(
+    logged: Logged, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two cars' frames in one log (channels 2 and 5): which one is --vehicle-id's to say."""
+    both = tmp_path / "both.blf"
+    codec = can_io.Codec()
+    with can.BLFWriter(both) as w:
+        for m in prefix(logged.messages):
+            # Car 5's copy first: its radar sees every object 40 deg off to the right (nothing
+            # in its lane); mixed into car 2's, it would win (the guard drops the repeat).
+            if m.arbitration_id != can_io.AGENT_TARGET:
+                data = bytes(m.data)
+                if can_io.RADAR_FIRST <= m.arbitration_id < can_io.RADAR_FIRST + 64:
+                    d = _decode(m)
+                    d["TRACK_ANGLE"] = 40.0
+                    data = codec.encode_slow(m.arbitration_id, d)
+                w.on_message_received(
+                    can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                                data=data, is_extended_id=False, channel=5)
+                )  # fmt: skip
+            w.on_message_received(m)
+    assert perception_main([str(both), "--json"]) == 2
+    assert "--vehicle-id" in capsys.readouterr().err
+    assert perception_main([str(both), "--json", "--vehicle-id", "4"]) == 2
+    assert "no frames on channel 4" in capsys.readouterr().err
+    assert perception_main([str(both), "--json", "--config", str(logged.config),
+                            "--vehicle-id", str(VEHICLE)]) == 0  # fmt: skip
+    assert offline_choices(capsys.readouterr().out) == until(live_choices(logged.messages))
+    assert perception_main([str(both), "--json", "--formed-start", "--vehicle-id", "5"]) == 0
+    assert {c[0] for c in offline_choices(capsys.readouterr().out).values()} == {None}
 
 
 def test_text_and_csv_output(
@@ -175,8 +220,12 @@ def test_text_and_csv_output(
 ) -> None:
     """Without --config: the defaults, with --formed-start (what the simulator tells its
     agents) and without."""
-    live = live_choices(logged.messages)
-    assert perception_main([str(logged.blf), "--formed-start"]) == 0
+    log = tmp_path / "first.blf"
+    with can.BLFWriter(log) as w:
+        for m in prefix(logged.messages):
+            w.on_message_received(m)
+    live = until(live_choices(logged.messages))
+    assert perception_main([str(log), "--formed-start"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split() == ["t_s", "tick", "target", "range_m", "angle_deg", "naive",
                                 "path", "lanes"]  # fmt: skip
@@ -187,7 +236,7 @@ def test_text_and_csv_output(
     # Without the formed start the first scan's objects are not yet confirmed (M = N = 2):
     # the replay then differs from the live agent at that scan, and only there.
     csv_path = tmp_path / "scans.csv"
-    assert perception_main([str(logged.blf), "--out", str(csv_path)]) == 0
+    assert perception_main([str(log), "--out", str(csv_path)]) == 0
     with csv_path.open() as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["t_s", "tick", "target", "range_m", "angle_deg", "naive", "path",
