@@ -71,8 +71,8 @@ class ScanChoice:
 
 
 class Replay:
-    """One agent's perception fed from recorded frames (``frames``); ``choices`` yields a
-    ``ScanChoice`` per radar scan."""
+    """One agent's perception fed from recorded frames: ``clocked`` (a simulator's log) or
+    ``timed`` (a car's) yields a ``ScanChoice`` per radar scan."""
 
     def __init__(self, cfg: AgentConfig, seed: int = 0) -> None:
         self.cfg = cfg
