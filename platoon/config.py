@@ -72,3 +72,47 @@ def replace(config: S, **changes: object) -> S:
         return msgspec.convert(msgspec.to_builtins(new), type=type(new))
     except msgspec.ValidationError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def field_paths(type: type[msgspec.Struct]) -> dict[str, msgspec.inspect.Type]:
+    """Every leaf field of a Struct type and of the Structs nested in it, by dotted path
+    (``"v2v.loss"``, ``"control.upper.headway_s"``), with its type as msgspec sees it."""
+    out: dict[str, msgspec.inspect.Type] = {}
+
+    def walk(info: msgspec.inspect.StructType, prefix: str) -> None:
+        for f in info.fields:
+            if isinstance(f.type, msgspec.inspect.StructType):
+                walk(f.type, f"{prefix}{f.name}.")
+            else:
+                out[prefix + f.name] = f.type
+
+    info = msgspec.inspect.type_info(type)
+    assert isinstance(info, msgspec.inspect.StructType)
+    walk(info, "")
+    return out
+
+
+def get_field(config: msgspec.Struct, path: str) -> object:
+    """The value at a dotted path of ``field_paths``."""
+    value: object = config
+    for name in path.split("."):
+        value = getattr(value, name)
+    return value
+
+
+def set_fields(config: S, changes: dict[str, object]) -> S:
+    """``config`` with the fields at dotted paths (``field_paths``) changed, and validated as a
+    TOML file is (constraints included); a value may be text (``"0.1"``, ``"true"``), which
+    is converted to its field's type (msgspec's ``strict=False``). ConfigError naming the
+    field (``$.v2v.loss``) if a value does not fit."""
+    data = msgspec.to_builtins(config)
+    for path, value in changes.items():
+        *parents, leaf = path.split(".")
+        node = data
+        for name in parents:
+            node = node[name]
+        node[leaf] = value
+    try:
+        return msgspec.convert(data, type=type(config), strict=False)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(str(exc)) from None
