@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from platoon.sim.metrics import spacing_errors_m
 from platoon.sim.trace import RunResult, Trace
 
 TIMESERIES = "timeseries.csv.gz"
+SUMMARY = "summary.json"  # written last, whole or not at all: the folder is complete
 COLUMNS = [
     "t_s",
     "vehicle",
@@ -93,19 +95,39 @@ def prepare_run_folder(out: Path) -> None:
         raise InputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
 
 
-def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> None:
-    from platoon.sim.plots import plot_runs  # matplotlib only when figures are wanted
-
+def write_run_folder(
+    out: Path, result: RunResult, summary: dict[str, Any], figure: bool = True
+) -> None:
+    """``figure``: draw platoon.png too (about 2 s; ``platoon-compare`` can draw it later
+    from the time series)."""
     out.mkdir(parents=True, exist_ok=True)
     up = result.config.control.upper
     (out / "config.toml").write_bytes(to_toml(result.config))
     # The time series and figures go first: a summary.json says the folder is complete.
     series = trace_series(result.trace, up.headway_s, up.standstill_m)
     write_timeseries(out / TIMESERIES, series)
-    label = f"{summary['controller'].upper()} h={up.headway_s:g} s"
-    plot_runs(
-        [(label, series, up.headway_s)],
-        out / "platoon.png",
-        title=f"{summary['scenario']}, {summary['vehicles']} vehicles",
-    )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figure:
+        from platoon.sim.plots import plot_runs  # matplotlib only when figures are wanted
+
+        label = f"{summary['controller'].upper()} h={up.headway_s:g} s"
+        plot_runs(
+            [(label, series, up.headway_s)],
+            out / "platoon.png",
+            title=f"{summary['scenario']}, {summary['vehicles']} vehicles",
+        )
+    write_atomically(out / SUMMARY, (json.dumps(summary, indent=2) + "\n").encode())
+
+
+def write_atomically(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all: a temporary file beside it, flushed to
+    disk, then renamed over it (a run killed meanwhile leaves no half file; a sweep takes a
+    run folder with a summary.json for a finished run)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -12,9 +12,9 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -22,7 +22,12 @@ from platoon.cmdline import Parser, StopOnce, finite, guarded, signals_deferred
 from platoon.config import replace
 from platoon.errors import ConfigError, InputError
 from platoon.sim.config import SimConfig, load_config, parse_fault
-from platoon.v2v.zenoh_io import add_zenoh_arguments
+from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
+
+if TYPE_CHECKING:
+    from platoon.sim.scenarios import Scenario
+    from platoon.sim.trace import RunResult
+    from platoon.v2v.zenoh_io import ZenohOptions
 
 
 def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
@@ -217,6 +222,37 @@ class Progress:
         self._bar.set_postfix_str(f"{sim_s / wall:.1f}x real time" if wall > 0 else "")
 
 
+def simulate(
+    config: SimConfig,
+    scenario: Scenario,
+    progress: Callable[[float, float], None] | None = None,
+    workdir: Path | None = None,
+    zenoh_opts: ZenohOptions | None = None,
+    realtime: bool = False,
+    external_agents: bool = False,
+    certs: Path | None = None,
+) -> RunResult:
+    """One run of ``config`` on its backend (platoon-sim's, and each run of a sweep's);
+    ``scenario``: the one made from it. The rest is the process backend's (``workdir``: where
+    the agents' keys and logs go, None: a temporary folder)."""
+    if config.backend == "inproc":
+        from platoon.sim.inproc import run_inproc
+
+        return run_inproc(config, scenario=scenario, progress=progress)
+    from platoon.sim.process import run_process
+
+    return run_process(
+        config,
+        zenoh_opts,
+        realtime=realtime,
+        external_agents=external_agents,
+        workdir=workdir,
+        certs=certs,
+        progress=progress,
+        scenario=scenario,
+    )
+
+
 def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
     from platoon.sim.metrics import summarize
 
@@ -234,24 +270,16 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
-        if config.backend == "inproc":
-            from platoon.sim.inproc import run_inproc
-
-            result = run_inproc(config, scenario=scenario, progress=progress.update)
-        else:
-            from platoon.sim.process import run_process
-            from platoon.v2v.zenoh_io import options_from_args
-
-            result = run_process(
-                config,
-                options_from_args(args),
-                realtime=args.realtime,
-                external_agents=args.external_agents,
-                workdir=None if out is None else out / "agents",
-                certs=args.certs,
-                progress=progress.update,
-                scenario=scenario,
-            )
+        result = simulate(
+            config,
+            scenario,
+            progress=progress.update,
+            workdir=None if out is None else out / "agents",
+            zenoh_opts=options_from_args(args),
+            realtime=args.realtime,
+            external_agents=args.external_agents,
+            certs=args.certs,
+        )
     with signals_deferred() as signals:  # the run is over: what it made is kept whole
         summary = summarize(result)
         if out is not None:
