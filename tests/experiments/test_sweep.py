@@ -1,0 +1,344 @@
+"""platoon-experiment sweep, run as a user runs it: real Dask clusters (a local one, and a
+scheduler with two workers started as their own processes on 127.0.0.1), real run folders,
+a real SIGKILL."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+
+from platoon.config import field_paths, set_fields
+from platoon.experiments import main as experiment
+from platoon.experiments.sweep import (
+    ALIASES,
+    RUNS,
+    Axis,
+    heatmap_grid,
+    parse_axis,
+    resolve_name,
+)
+from platoon.sim.config import SimConfig, load_config
+from platoon.sim.inproc import run_inproc
+from platoon.sim.main import build_sim_config, sim_parser
+from platoon.sim.metrics import summarize
+from platoon.v2v.zenoh_io import free_tcp_port
+
+# 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
+BASE = ["--scenario", "sinusoid", "--vehicles", "3", "--duration", "6"]
+SETS = ["--set", "headway=0.4,0.8", "--set", "loss=0,0.3"]
+HEADWAYS, LOSSES = (0.4, 0.8), (0.0, 0.3)
+RUN_NAMES = {f"control.upper.headway_s={h}__v2v.loss={p}" for h in HEADWAYS for p in LOSSES}
+
+
+def sweep(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "platoon.experiments.main", "sweep", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO((out / "sweep.csv").read_text())))
+
+
+def ran(stderr: str) -> set[str]:
+    """The runs a sweep says it ran (one line each off a terminal)."""
+    return {line.split()[2] for line in stderr.splitlines() if line.startswith("sweep: ran ")}
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The 2 x 2 sweep on a local cluster of two worker processes."""
+    out = tmp_path_factory.mktemp("local")
+    p = sweep(*BASE, *SETS, "--workers", "2", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert ran(p.stderr) == RUN_NAMES
+    return out
+
+
+def test_a_sweep_on_a_local_cluster(local: Path) -> None:
+    table = rows(local)
+    # One row per combination, sorted by the swept values; the parameters as given.
+    assert [(float(r["headway"]), float(r["loss"])) for r in table] == [
+        (h, p) for h in HEADWAYS for p in LOSSES
+    ]
+    assert {r["run"] for r in table} == RUN_NAMES
+    for r in table:
+        folder = local / RUNS / r["run"]
+        # Each run ran its own combination: the configuration it held and what it did.
+        config = load_config(folder / "config.toml")
+        assert config.control.upper.headway_s == float(r["headway"])
+        assert config.v2v.loss == float(r["loss"])
+        assert (config.scenario, config.vehicles, config.duration_s) == ("sinusoid", 3, 6.0)
+        assert config.backend == "inproc"
+        summary = json.loads((folder / "summary.json").read_text())
+        assert (folder / "timeseries.csv.gz").stat().st_size > 0
+        assert not (folder / "platoon.png").exists()  # figures only with --figures
+        # The summary's figures flattened as documented.
+        assert float(r["min_gap_m"]) == summary["min_gap_m"]
+        assert float(r["amplification_l2_accel_max"]) == max(summary["amplification_l2_accel"])
+        assert float(r["followers.max_abs_spacing_error_m_max"]) == max(
+            f["max_abs_spacing_error_m"] for f in summary["followers"]
+        )
+        assert float(r["v2v.loss_ratio"]) == summary["v2v"]["loss_ratio"]
+        assert int(r["events"]) == len(summary["events"])
+        assert "timing.wall_s" not in r  # the wall clock is not a result
+        # The radio lost what it was set to lose (0.3 over 100 BSMs a follower).
+        assert (float(r["v2v.loss_ratio"]) > 0.1) == (float(r["loss"]) > 0.0)
+    # A wider headway keeps a wider gap at the same speeds (0.4 s x 27.8 m/s ~ 11 m less).
+    gap = {(float(r["headway"]), float(r["loss"])): float(r["min_gap_m"]) for r in table}
+    assert all(gap[0.8, p] - gap[0.4, p] > 8.0 for p in LOSSES)
+    png = (local / "heatmap.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_a_sweep_run_is_the_simulator_run_of_its_combination(local: Path) -> None:
+    """The worker's run and platoon-sim's in-process run of the same configuration agree."""
+    ns = sim_parser().parse_args(
+        [*BASE, "--backend", "inproc", "--headway", "0.8", "--loss", "0.3"]
+    )
+    mine = summarize(run_inproc(build_sim_config(ns)))
+    theirs = json.loads(
+        (local / RUNS / "control.upper.headway_s=0.8__v2v.loss=0.3" / "summary.json").read_text()
+    )
+    mine.pop("timing")
+    theirs.pop("timing")
+    assert json.loads(json.dumps(mine)) == theirs
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (a free port), as a
+    user starts them; stopped at the end (their logs in a temporary folder)."""
+    logs = tmp_path_factory.mktemp("dask")
+    port = free_tcp_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    scheduler = [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
+    worker = [*dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+              "--host", "127.0.0.1"]  # fmt: skip
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for i, argv in enumerate([scheduler, worker, worker]):
+            with open(logs / f"dask-{i}.log", "wb") as log:
+                procs.append(subprocess.Popen(argv, stdout=log, stderr=log))
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):  # the workers first: then none waits for a lost scheduler
+            p.terminate()
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_the_same_sweep_on_a_scheduler_and_two_workers_gives_the_same_csv(
+    local: Path, dask_cluster: str, tmp_path: Path
+) -> None:
+    # The values in another order: the rows are still sorted, the bytes the same.
+    p = sweep(
+        *BASE, "--set", "headway=0.8,0.4", "--set", "loss=0.3,0", "--scheduler", dask_cluster,
+        "--out", str(tmp_path),
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert f"on the Dask cluster at {dask_cluster}" in p.stderr
+    assert ran(p.stderr) == RUN_NAMES
+    assert (tmp_path / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+
+
+def _summaries(out: Path) -> dict[str, tuple[int, int]]:
+    """The finished runs: run name -> (inode, mtime) of its summary.json."""
+    found = {}
+    for f in (out / RUNS).glob("*/summary.json"):
+        st = f.stat()
+        found[f.parent.name] = (st.st_ino, st.st_mtime_ns)
+    return found
+
+
+def test_a_killed_sweep_runs_only_what_is_missing(
+    local: Path, dask_cluster: str, tmp_path: Path
+) -> None:
+    cmd = [sys.executable, "-m", "platoon.experiments.main", "sweep", *BASE, *SETS]
+    # One worker, so that the runs finish one by one and the kill comes between two.
+    p = subprocess.Popen(
+        [*cmd, "--workers", "1", "--out", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while not _summaries(tmp_path) and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.02)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+        # Its workers go with it (the local cluster's processes watch their parent).
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(p.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the killed sweep's worker processes are still running")
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # whatever is left of it
+            os.killpg(p.pid, signal.SIGKILL)
+    before = _summaries(tmp_path)
+    assert 1 <= len(before) < len(RUN_NAMES)
+    # Run again (on the scheduler's workers, already started: the test's time).
+    again = sweep(*BASE, *SETS, "--scheduler", dask_cluster, "--out", str(tmp_path))
+    assert again.returncode == 0, again.stderr
+    # Only the missing runs ran; the finished ones were kept as they were.
+    assert ran(again.stderr) == RUN_NAMES - set(before)
+    assert f"({len(RUN_NAMES) - len(before)} ran, {len(before)} kept)" in again.stdout
+    after = _summaries(tmp_path)
+    assert set(after) == RUN_NAMES
+    assert all(after[name] == before[name] for name in before)
+    assert (tmp_path / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+    # A third time there is nothing left to run.
+    third = sweep(*BASE, *SETS, "--out", str(tmp_path))
+    assert third.returncode == 0, third.stderr
+    assert ran(third.stderr) == set() and "(0 ran, 4 kept)" in third.stdout
+
+
+@pytest.fixture
+def restore_signals() -> Iterator[None]:
+    """main() installs its SIGINT/SIGTERM handler; pytest's comes back afterwards."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, h in saved.items():
+        signal.signal(s, h)
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--set", "wheelbase_m=1,2"], "wheelbase_m"),  # no such field
+        (["--set", "loss=0.1,2"], "loss=2"),  # out of range (V2VParams: loss <= 1)
+        (["--set", "headway=abc"], "headway=abc"),
+        (["--set", "headway=0"], "headway=0"),  # UpperParams: headway_s > 0
+        (["--set", "controller=pid"], "controller=pid"),
+        (["--set", "mass_kg=1500"], "ambiguous"),  # the plant's and the controller's model
+        (["--set", "loss"], "NAME=V1,V2"),
+        (["--set", "loss=0.1,,0.2"], "empty value"),
+        (["--set", "loss=0.1,0.10"], "twice"),
+        (["--set", "headway=0.5", "--set", "control.upper.headway_s=0.6"], "same field"),
+        (["--set", "fault=kill-agent:9@1"], "kill-agent"),  # vehicle 9 of 3
+        (["--set", "scenario=nowhere"], "nowhere"),
+        (["--set", "loss=0.1", "--scenario", "nowhere"], "nowhere"),
+        (["--set", "loss=0.1", "--vehicles", "1"], "--vehicles"),
+        (["--set", "loss=0.1,0.2", "--axes", "loss,headway"], "--axes"),
+        (["--set", "loss=0.1", "--workers", "0"], "--workers"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_before_anything_runs(
+    args: list[str],
+    named: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    restore_signals: None,
+) -> None:
+    out = tmp_path / "out"
+    base = ["--vehicles", "3"] if "--vehicles" not in args else []
+    assert experiment.main(["sweep", *base, *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and named in err, err
+    assert not out.exists()  # found before the sweep's folder is made
+
+
+def test_a_folder_with_runs_of_another_configuration_is_refused(
+    local: Path, capsys: pytest.CaptureFixture[str], restore_signals: None
+) -> None:
+    before = (local / "sweep.csv").read_bytes()
+    # --duration 7, where the folder's runs are of 6 s
+    assert experiment.main(["sweep", *BASE[:-1], "7", *SETS, "--out", str(local)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "another configuration" in err, err
+    assert (local / "sweep.csv").read_bytes() == before
+
+
+def test_bad_set_from_the_command_line_exits_2(tmp_path: Path) -> None:
+    p = sweep("--set", "wheelbase_m=1", "--out", str(tmp_path / "out"))
+    assert p.returncode == 2
+    assert len(p.stderr.splitlines()) == 1 and "wheelbase_m" in p.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("headway", "0.8"),
+        ("duration", "7"),
+        ("controller", "acc"),
+        ("latency_ms", "50"),
+        ("jitter_ms", "5"),
+        ("loss", "0.2"),
+        ("burst_len", "3"),
+        ("bsm_hz", "20"),
+        ("seed", "3"),
+        ("vehicles", "4"),
+        ("scenario", "urban"),
+        ("fault", "v2v-blackout:1-2"),
+    ],
+)
+def test_platoon_sim_option_names_set_what_the_option_sets(option: str, value: str) -> None:
+    """``--set OPTION=V`` runs the configuration ``platoon-sim --OPTION V`` runs."""
+    expected = build_sim_config(sim_parser().parse_args(["--" + option.replace("_", "-"), value]))
+    axis = parse_axis(SimConfig(), f"{option}={value}")
+    assert len(axis.values) == 1
+    assert set_fields(SimConfig(), {axis.path: msgspec.to_builtins(axis.values[0])}) == expected
+
+
+def test_names_resolve_to_fields() -> None:
+    paths = list(field_paths(SimConfig))
+    assert resolve_name("v2v.loss", paths) == "v2v.loss"
+    assert resolve_name("upper.wk_radps", paths) == "control.upper.wk_radps"
+    assert resolve_name("vehicle.mass_kg", paths) == "vehicle.mass_kg"  # exact beats an end
+    assert resolve_name("lowlevel.vehicle.mass_kg", paths) == "control.lowlevel.vehicle.mass_kg"
+    assert set(ALIASES.values()) <= set(paths)
+    axis = parse_axis(SimConfig(), "v2v.blackouts=[[5, 15]],[]")
+    assert axis.values == ([(5.0, 15.0)], [])  # in the order of their JSON text
+    assert parse_axis(SimConfig(), "fault=v2v-blackout:1-2").values == (["v2v-blackout:1-2"],)
+    assert set_fields(SimConfig(), {"v2v.sign": "false"}).v2v.sign is False
+
+
+def test_the_heat_map_takes_the_worst_case_over_the_other_parameters() -> None:
+    x = Axis("headway", "control.upper.headway_s", (0.4, 0.8))
+    y = Axis("loss", "v2v.loss", (0.0, 0.3))
+    rows: list[dict[str, Any]] = [
+        {"run": f"r{i}", "headway": h, "loss": p, "latency_ms": lat, "min_gap_m": g}
+        for i, (h, p, lat, g) in enumerate(
+            [
+                (0.4, 0.0, 0.0, 5.0), (0.4, 0.0, 100.0, 3.0),
+                (0.4, 0.3, 0.0, 2.0), (0.4, 0.3, 100.0, 4.0),
+                (0.8, 0.0, 0.0, 9.0), (0.8, 0.0, 100.0, None),
+                (0.8, 0.3, 0.0, -1.0), (0.8, 0.3, 100.0, math.inf),
+            ]
+        )
+    ]  # fmt: skip
+    low = heatmap_grid(rows, x, y, "min_gap_m", worst_low=True)
+    assert low.tolist() == [[3.0, 9.0], [2.0, -1.0]]  # rows: loss; columns: headway
+    high = heatmap_grid(rows, x, y, "min_gap_m", worst_low=False)
+    assert high.tolist() == [[5.0, 9.0], [4.0, math.inf]]
