@@ -413,8 +413,8 @@ def run_one(config: SimConfig, folder: str, figure: bool) -> dict[str, Any]:
 
     out = Path(folder)
     prepare_run_folder(out)
-    scenario = make_scenario(config.scenario, config.seed, config.control.dt_s,
-                             config.leader_profile)  # fmt: skip
+    c = config
+    scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile)
     result = simulate(config, scenario, workdir=out / "agents")
     summary = summarize(result)
     write_run_folder(out, result, summary, figure=figure)
