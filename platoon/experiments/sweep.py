@@ -450,7 +450,7 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[tuple[Cl
                 )
             )
             client = Client(cluster)
-            where = f"{n} local worker processes"
+            where = f"{n} local worker process" + ("es" if n > 1 else "")
         stack.enter_context(client)
         try:
             yield client, where
@@ -509,9 +509,15 @@ def run_on_dask(
 def _bar(total: int, kept: int) -> Any:
     if not sys.stderr.isatty():
         return None
+    import shutil
+
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=kept, file=sys.stderr, desc="sweep", unit="run")
+    size = shutil.get_terminal_size()  # a terminal that does not tell (a bare pty: 0 x 0): 80
+    return tqdm(
+        total=total, initial=kept, file=sys.stderr, desc="sweep", unit="run",
+        ncols=size.columns, nrows=size.lines,
+    )  # fmt: skip
 
 
 # --- the table and the heat map ----------------------------------------------------------

@@ -62,25 +62,61 @@ def ran(stderr: str) -> set[str]:
     return {line.split()[2] for line in stderr.splitlines() if line.startswith("sweep: ran ")}
 
 
+def on_a_terminal(*args: str) -> tuple[int, str, str]:
+    """A sweep with its stderr on a pseudo-terminal (stdout a pipe)."""
+    import pty
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "platoon.experiments.main", "sweep", *args],
+        stdout=subprocess.PIPE,
+        stderr=slave,
+    )
+    os.close(slave)
+    err = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed its end
+            break
+        if not chunk:
+            break
+        err += chunk
+    out, _ = p.communicate(timeout=120)
+    os.close(master)
+    return p.returncode, out.decode(), err.decode(errors="replace")
+
+
 @pytest.fixture(scope="module")
-def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The 2 x 2 sweep on a local cluster of two worker processes."""
+def local(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """The 2 x 2 sweep on a local cluster of two worker processes, its stderr a terminal."""
     out = tmp_path_factory.mktemp("local")
-    p = sweep(*BASE, *SETS, "--workers", "2", "--out", str(out))
-    assert p.returncode == 0, p.stderr
-    assert ran(p.stderr) == RUN_NAMES
-    return out
+    code, _, err = on_a_terminal(*BASE, *SETS, "--workers", "2", "--out", str(out))
+    assert code == 0, err
+    return out, err
 
 
-def test_a_sweep_on_a_local_cluster(local: Path) -> None:
-    table = rows(local)
+@pytest.fixture(scope="module")
+def local_out(local: tuple[Path, str]) -> Path:
+    return local[0]
+
+
+def test_a_sweep_shows_its_progress_on_a_terminal(local: tuple[Path, str]) -> None:
+    _, err = local
+    assert "on 2 local worker processes" in err
+    assert "sweep: 100%" in err and "4/4" in err  # the bar, at its end
+    assert ran(err) == set()  # the bar, not a line per run
+
+
+def test_a_sweep_on_a_local_cluster(local_out: Path) -> None:
+    table = rows(local_out)
     # One row per combination, sorted by the swept values; the parameters as given.
     assert [(float(r["headway"]), float(r["loss"])) for r in table] == [
         (h, p) for h in HEADWAYS for p in LOSSES
     ]
     assert {r["run"] for r in table} == RUN_NAMES
     for r in table:
-        folder = local / RUNS / r["run"]
+        folder = local_out / RUNS / r["run"]
         # Each run ran its own combination: the configuration it held and what it did.
         config = load_config(folder / "config.toml")
         assert config.control.upper.headway_s == float(r["headway"])
@@ -104,18 +140,20 @@ def test_a_sweep_on_a_local_cluster(local: Path) -> None:
     # A wider headway keeps a wider gap at the same speeds (0.4 s x 27.8 m/s ~ 11 m less).
     gap = {(float(r["headway"]), float(r["loss"])): float(r["min_gap_m"]) for r in table}
     assert all(gap[0.8, p] - gap[0.4, p] > 8.0 for p in LOSSES)
-    png = (local / "heatmap.png").read_bytes()
+    png = (local_out / "heatmap.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
-def test_a_sweep_run_is_the_simulator_run_of_its_combination(local: Path) -> None:
+def test_a_sweep_run_is_the_simulator_run_of_its_combination(local_out: Path) -> None:
     """The worker's run and platoon-sim's in-process run of the same configuration agree."""
     ns = sim_parser().parse_args(
         [*BASE, "--backend", "inproc", "--headway", "0.8", "--loss", "0.3"]
     )
     mine = summarize(run_inproc(build_sim_config(ns)))
     theirs = json.loads(
-        (local / RUNS / "control.upper.headway_s=0.8__v2v.loss=0.3" / "summary.json").read_text()
+        (
+            local_out / RUNS / "control.upper.headway_s=0.8__v2v.loss=0.3" / "summary.json"
+        ).read_text()
     )
     mine.pop("timing")
     theirs.pop("timing")
@@ -144,17 +182,20 @@ def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             client.wait_for_workers(2, timeout=60)
         yield address
     finally:
-        for p in reversed(procs):  # the workers first: then none waits for a lost scheduler
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        # The workers first (together), then the scheduler: none waits for a lost scheduler.
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
 
 
 def test_the_same_sweep_on_a_scheduler_and_two_workers_gives_the_same_csv(
-    local: Path, dask_cluster: str, tmp_path: Path
+    local_out: Path, dask_cluster: str, tmp_path: Path
 ) -> None:
     # The values in another order: the rows are still sorted, the bytes the same.
     p = sweep(
@@ -164,7 +205,7 @@ def test_the_same_sweep_on_a_scheduler_and_two_workers_gives_the_same_csv(
     assert p.returncode == 0, p.stderr
     assert f"on the Dask cluster at {dask_cluster}" in p.stderr
     assert ran(p.stderr) == RUN_NAMES
-    assert (tmp_path / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+    assert (tmp_path / "sweep.csv").read_bytes() == (local_out / "sweep.csv").read_bytes()
 
 
 def _summaries(out: Path) -> dict[str, tuple[int, int]]:
@@ -177,7 +218,7 @@ def _summaries(out: Path) -> dict[str, tuple[int, int]]:
 
 
 def test_a_killed_sweep_runs_only_what_is_missing(
-    local: Path, dask_cluster: str, tmp_path: Path
+    local_out: Path, dask_cluster: str, tmp_path: Path
 ) -> None:
     cmd = [sys.executable, "-m", "platoon.experiments.main", "sweep", *BASE, *SETS]
     # One worker, so that the runs finish one by one and the kill comes between two.
@@ -217,7 +258,7 @@ def test_a_killed_sweep_runs_only_what_is_missing(
     after = _summaries(tmp_path)
     assert set(after) == RUN_NAMES
     assert all(after[name] == before[name] for name in before)
-    assert (tmp_path / "sweep.csv").read_bytes() == (local / "sweep.csv").read_bytes()
+    assert (tmp_path / "sweep.csv").read_bytes() == (local_out / "sweep.csv").read_bytes()
     # A third time there is nothing left to run.
     third = sweep(*BASE, *SETS, "--out", str(tmp_path))
     assert third.returncode == 0, third.stderr
@@ -270,14 +311,14 @@ def test_bad_input_exits_2_with_one_line_before_anything_runs(
 
 
 def test_a_folder_with_runs_of_another_configuration_is_refused(
-    local: Path, capsys: pytest.CaptureFixture[str], restore_signals: None
+    local_out: Path, capsys: pytest.CaptureFixture[str], restore_signals: None
 ) -> None:
-    before = (local / "sweep.csv").read_bytes()
+    before = (local_out / "sweep.csv").read_bytes()
     # --duration 7, where the folder's runs are of 6 s
-    assert experiment.main(["sweep", *BASE[:-1], "7", *SETS, "--out", str(local)]) == 2
+    assert experiment.main(["sweep", *BASE[:-1], "7", *SETS, "--out", str(local_out)]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "another configuration" in err, err
-    assert (local / "sweep.csv").read_bytes() == before
+    assert (local_out / "sweep.csv").read_bytes() == before
 
 
 def test_bad_set_from_the_command_line_exits_2(tmp_path: Path) -> None:
