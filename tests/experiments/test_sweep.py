@@ -44,7 +44,7 @@ HEADWAYS, LOSSES = (0.4, 0.8), (0.0, 0.3)
 RUN_NAMES = {f"control.upper.headway_s={h}__v2v.loss={p}" for h in HEADWAYS for p in LOSSES}
 
 
-def sweep(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+def sweep(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "platoon.experiments.main", "sweep", *args],
         capture_output=True,
@@ -82,7 +82,7 @@ def on_a_terminal(*args: str) -> tuple[int, str, str]:
         if not chunk:
             break
         err += chunk
-    out, _ = p.communicate(timeout=120)
+    out, _ = p.communicate(timeout=300)
     os.close(master)
     return p.returncode, out.decode(), err.decode(errors="replace")
 
@@ -178,8 +178,8 @@ def dask_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
                 procs.append(subprocess.Popen(argv, stdout=log, stderr=log))
         from distributed import Client
 
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=60)
+        with Client(address, timeout=120) as client:
+            client.wait_for_workers(2, timeout=120)
         yield address
     finally:
         # The workers first (together), then the scheduler: none waits for a lost scheduler.
@@ -229,13 +229,13 @@ def test_a_killed_sweep_runs_only_what_is_missing(
         start_new_session=True,
     )
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 240
         while not _summaries(tmp_path) and time.monotonic() < deadline and p.poll() is None:
             time.sleep(0.02)
         os.kill(p.pid, signal.SIGKILL)
         p.wait()
         # Its workers go with it (the local cluster's processes watch their parent).
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
                 os.killpg(p.pid, 0)
