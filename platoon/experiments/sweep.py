@@ -367,12 +367,14 @@ def combinations(base: SimConfig, axes: Sequence[Axis]) -> list[Combination]:
     from platoon.sim.scenarios import make_scenario
 
     combos = []
-    made: set[tuple[str, int, float, str | None]] = set()
+    made: set[tuple[str, int, float, str | None, str | None]] = set()
     for params in itertools.product(*(a.values for a in axes)):
         changes = {a.path: msgspec.to_builtins(v) for a, v in zip(axes, params, strict=True)}
         config = set_fields(base, changes)
         faults(config)
-        key = (config.scenario, config.seed, config.control.dt_s, config.leader_profile)
+        key = (
+            config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
+        )
         if key not in made:
             scenario = make_scenario(*key)
             for warning in scenario.warnings:
@@ -414,7 +416,7 @@ def run_one(config: SimConfig, folder: str, figure: bool) -> dict[str, Any]:
     out = Path(folder)
     prepare_run_folder(out)
     c = config
-    scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile)
+    scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile, c.road)
     result = simulate(config, scenario, workdir=out / "agents")
     summary = summarize(result)
     write_run_folder(out, result, summary, figure=figure)
