@@ -142,19 +142,11 @@ class TrackTable:
         return confirmed
 
 
-def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) -> RadarTrack | None:
-    """Nearest track (longitudinally) with |lateral offset| < half a lane width (eqs. 8-9)."""
-    best: RadarTrack | None = None
-    best_x = math.inf
-    for tr in tracks:
-        if tr.status == 0:
-            continue
-        a = math.radians(tr.angle_deg)
-        x = tr.range_m * math.cos(a)
-        y = tr.range_m * math.sin(a)
-        if abs(y) < lane_half_width_m and x < best_x:
-            best, best_x = tr, x
-    return best
+def cartesian(tr: RadarTrack) -> tuple[float, float]:
+    """Eqs. (8-9): the track in the radar's axes, x forward, y to the left (the ESR's angle is
+    positive to the right)."""
+    a = math.radians(tr.angle_deg)
+    return tr.range_m * math.cos(a), -tr.range_m * math.sin(a)
 
 
 def select_on_predicted_path(
@@ -168,12 +160,16 @@ def select_on_predicted_path(
     for tr in tracks:
         if tr.status == 0:
             continue
-        a = math.radians(tr.angle_deg)
-        x = tr.range_m * math.cos(a)
-        y = -tr.range_m * math.sin(a)
+        x, y = cartesian(tr)
         if abs(y - 0.5 * k * x * x) < lane_half_width_m and x < best_x:
             best, best_x = tr, x
     return best
+
+
+def select_in_lane_target(tracks: list[RadarTrack], lane_half_width_m: float) -> RadarTrack | None:
+    """The naive window: the nearest track (longitudinally) with |y| < half a lane width
+    (eqs. 8-9), the predicted path of a car driving straight."""
+    return select_on_predicted_path(tracks, 0.0, 0.0, lane_half_width_m)
 
 
 @dataclass(slots=True)
@@ -291,7 +287,7 @@ class LateralFilter:
         for tr in tracks:
             if tr.status == 0:
                 continue
-            z = -tr.range_m * math.sin(math.radians(tr.angle_deg))
+            z = cartesian(tr)[1]
             prev = old.get(tr.slot)
             if prev is None or tr.status == 1:
                 new[tr.slot] = (z, 0.0)
@@ -330,9 +326,7 @@ def select_target(
     for tr in tracks:
         if tr.status == 0:
             continue
-        a = math.radians(tr.angle_deg)
-        x = tr.range_m * math.cos(a)  # (8)
-        y = -tr.range_m * math.sin(a)  # (9), y to the left
+        x, y = cartesian(tr)  # (8-9), y to the left
         if lateral is not None:
             y = lateral.get(tr.slot, y)
         xc = x + camera_dx_m  # (12); y unchanged (13)
