@@ -41,7 +41,7 @@ import msgspec
 import zenoh
 from cryptography import x509
 
-from platoon.agent import can_io
+from platoon.agent import can_io, spacing
 from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
 from platoon.agent.core import build_agent_core
@@ -51,8 +51,10 @@ from platoon.agent.protocol import (
     READY_TICK,
     REPORT_ENCODER,
     SAFE_STOP_TICK,
+    TELEMETRY_ENCODER,
     AgentReport,
     AgentRunConfig,
+    Telemetry,
     report_key,
     state_key,
 )
@@ -68,7 +70,6 @@ TELEMETRY_PERIOD_CYCLES = 5  # 20 Hz
 EXIT_GAVE_UP = 3
 EXIT_WORLD_GONE = 4
 LOCKSTEP_BSM_WAIT_S = 1.0
-TELEMETRY_ENCODER = msgspec.json.Encoder()
 
 
 @dataclass
@@ -215,24 +216,38 @@ class Agent:
         )
 
     def telemetry(self, t: float, out: Any) -> None:
+        cfg = self.cfg
+        up = cfg.control.upper
+        v = self.sensors.v_mps
         gap = out.gap_m
+        if gap is not None and not math.isfinite(gap):
+            gap = None
+        pred = cfg.predecessor
+        desired = error = headway = age_ms = None
+        if pred is not None:
+            desired = spacing.desired_gap_m(v, up.headway_s, up.standstill_m)
+            if gap is not None:
+                error = spacing.spacing_error_m(gap, v, up.headway_s, up.standstill_m)
+                headway = spacing.time_headway_s(gap, v, up.standstill_m)
+            heard = self.core.table.newest.get(pred)
+            if heard is not None:
+                age_ms = (t - heard.t_gen_s) * 1000.0
+        table = self.core.table
+        sent, lost = table.loss_counts()
         self.state_pub.put(
             TELEMETRY_ENCODER.encode(
-                {
-                    "t_s": t,
-                    "vehicle": self.cfg.vehicle_id,
-                    "v_mps": self.sensors.v_mps,
-                    "a_mps2": self.sensors.a_mps2,
-                    "x_m": self.sensors.x_m,
-                    "a_des_mps2": out.a_des_mps2,
-                    "gap_m": None if gap is None or not math.isfinite(gap) else gap,
-                    "mode": out.mode,
-                    "throttle": out.throttle,
-                    "brake_mps2": out.brake_mps2,
-                    "members": sorted(self.link.members()),
-                }
+                Telemetry(
+                    t_s=t, vehicle=cfg.vehicle_id, v_mps=v, a_mps2=self.sensors.a_mps2,
+                    x_m=self.sensors.x_m, a_des_mps2=out.a_des_mps2, gap_m=gap,
+                    mode=str(out.mode), throttle=out.throttle, brake_mps2=out.brake_mps2,
+                    members=sorted(self.link.members()), stamp_ns=time.time_ns(),
+                    index=cfg.vehicle_id, headway_s=None if pred is None else up.headway_s,
+                    desired_gap_m=desired, spacing_error_m=error, time_headway_s=headway,
+                    bsm_age_ms=age_ms, v2v_loss_ratio=lost / sent if sent else None,
+                    v2v_rejected=table.rejected_counts(),
+                )
             )
-        )
+        )  # fmt: skip
 
     def _on_watchers(self, status: zenoh.MatchingStatus) -> None:
         self.watched = status.matching

@@ -53,6 +53,37 @@ class AgentReport(msgspec.Struct, frozen=True):
     inputs_rejected: dict[str, int] = {}
 
 
+class Telemetry(msgspec.Struct, frozen=True, omit_defaults=False):
+    """An agent's telemetry (JSON under ``state_key``, 20 Hz while somebody subscribes): what
+    a dashboard shows of a car that only its agent knows. SI units; ``t_s`` is the agent's
+    clock (simulated time in lockstep), ``stamp_ns`` the wall clock (Unix ns) when it was
+    sent, for latency measurements. The first eleven fields are the original message's."""
+
+    t_s: float
+    vehicle: int
+    v_mps: float
+    a_mps2: float
+    x_m: float
+    a_des_mps2: float
+    gap_m: float | None
+    mode: str
+    throttle: float
+    brake_mps2: float
+    members: list[int]
+    stamp_ns: int = 0
+    index: int | None = None  # place in the platoon (0 leads)
+    headway_s: float | None = None  # the time headway the controller uses (None: the leader)
+    desired_gap_m: float | None = None  # spacing.desired_gap_m at the own speed
+    spacing_error_m: float | None = None  # spacing.spacing_error_m of the perceived gap
+    time_headway_s: float | None = None  # (gap - standstill) / v, None below 2 m/s
+    bsm_age_ms: float | None = None  # age of the predecessor's newest verified BSM
+    v2v_loss_ratio: float | None = None  # the radio's lost / sent so far
+    v2v_rejected: dict[str, int] = {}  # V2V thrown away, by reason (screen and verifier)
+
+
+TELEMETRY_ENCODER = msgspec.json.Encoder()
+TELEMETRY_DECODER = msgspec.json.Decoder(Telemetry)
+
 REPORT_ENCODER = msgspec.json.Encoder()
 REPORT_DECODER = msgspec.json.Decoder(AgentReport)
 

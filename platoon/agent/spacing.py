@@ -52,6 +52,22 @@ def time_gap_s(gap: float, v_own_mps: float) -> float | None:
     return gap / v_own_mps
 
 
+def time_headway_s(gap: float, v_own_mps: float, standstill_m: float) -> float | None:
+    """The paper's plotted time headway (gap - standstill) / v (``time_headways_s`` for one
+    sample), or None below TIME_GAP_MIN_SPEED_MPS."""
+    if v_own_mps < TIME_GAP_MIN_SPEED_MPS:
+        return None
+    return (gap - standstill_m) / v_own_mps
+
+
+def time_to_collision_s(gap: float, v_own_mps: float, v_pred_mps: float) -> float | None:
+    """gap / (v_own - v_pred) while closing in on the predecessor, None while not closing."""
+    closing = v_own_mps - v_pred_mps
+    if closing <= 0.0:
+        return None
+    return gap / closing
+
+
 def _moving(v: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.where(v >= TIME_GAP_MIN_SPEED_MPS, values, np.nan)
 

@@ -25,6 +25,7 @@ from platoon.agent.core import AgentCore, build_agent_core
 from platoon.agent.perception import RadarTrack
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.pacing import Pacer
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
@@ -48,9 +49,11 @@ def run_inproc(
     inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
     pki: Pki | None = None,
     progress: Callable[[float, float], None] | None = None,
+    pace: float | None = None,
 ) -> RunResult:
     """Run ``config``; ``scenario``: one already made from it, or another (analysis, tests).
-    ``progress(sim_s, total_s)`` is called every simulated half second.
+    ``progress(sim_s, total_s)`` is called every simulated half second; ``pace``: simulated
+    time kept at most pace x wall time (``platoon.sim.pacing``; None: as fast as it goes).
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
@@ -84,7 +87,9 @@ def run_inproc(
     wall0 = time.perf_counter()
     every = max(1, round(PROGRESS_PERIOD_S / dt))
     total_s = world.steps * dt
+    pacer = Pacer(pace)
     for k in range(world.steps + 1):
+        pacer.wait(k * dt)
         if progress is not None and k % every == 0:
             progress(k * dt, total_s)
         t = k * dt

@@ -93,6 +93,12 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
     backend = top.get("backend", cfg.backend)
     if backend == "inproc" and (args.realtime or args.external_agents or args.certs):
         raise ConfigError("--realtime, --external-agents and --certs need --backend process")
+    if backend == "inproc" and args.dashboard:
+        raise ConfigError("--dashboard needs --backend process (the agents' telemetry is Zenoh)")
+    if args.pace is not None and args.pace <= 0.0:
+        raise ConfigError(f"--pace must be > 0 (got {args.pace})")
+    if args.pace is not None and args.realtime:
+        raise ConfigError("--pace paces a lockstep run; --realtime runs on the wall clock")
     control = cfg.control
     if upper:
         control = msgspec.structs.replace(
@@ -155,7 +161,88 @@ def sim_parser() -> argparse.ArgumentParser:
         help="write summary.json, config.toml, timeseries.csv.gz and platoon.png",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON, nothing else")
+    g = p.add_argument_group("dashboard")
+    g.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="serve the live dashboard while the run goes (process backend; paced to real "
+        "time unless --pace or --realtime)",
+    )
+    g.add_argument(
+        "--dashboard-port", type=int, default=8765, metavar="P", help="its port (default 8765)"
+    )
+    g.add_argument(
+        "--pace",
+        type=finite,
+        metavar="X",
+        help="lockstep at most X times real time (default: as fast as it goes; 1 with "
+        "--dashboard)",
+    )
     return p
+
+
+class DashboardChild:
+    """``--dashboard``: ``platoon-dashboard`` as a child process (the simulator never imports
+    the dashboard: it is the layer above), joined to the world's Zenoh network with the same
+    options, and stopped when the run ends, however it ends (SIGTERM, then SIGKILL)."""
+
+    STOP_S = 5.0
+
+    def __init__(self, args: argparse.Namespace, platoon: str) -> None:
+        self.args = args
+        self.platoon = platoon
+        self.proc: Any = None
+
+    def argv(self, endpoint: str) -> list[str]:
+        a = self.args
+        argv = [sys.executable, "-m", "platoon.dashboard.main", "--port", str(a.dashboard_port)]
+        argv += ["--platoon", self.platoon]
+        if a.zenoh_mode == "client":
+            argv += ["--zenoh-mode", "client"]
+            for e in a.zenoh_connect:
+                argv += ["--zenoh-connect", e]
+        else:
+            argv += ["--zenoh-connect", endpoint]
+        if a.zenoh_config is not None:
+            argv += ["--zenoh-config", str(a.zenoh_config)]
+        if a.certs is not None:
+            argv += ["--certs", str(a.certs)]
+        return argv
+
+    def start(self, endpoint: str) -> None:
+        import subprocess
+
+        # Its lines go to stderr: with --json, stdout carries the summary and nothing else.
+        self.proc = subprocess.Popen(self.argv(endpoint), stdout=sys.stderr)
+
+    def stop(self) -> None:
+        import subprocess
+
+        proc = self.proc
+        if proc is None or proc.poll() is not None:
+            return
+        proc.terminate()
+        try:
+            proc.wait(timeout=self.STOP_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def check_port_free(port: int) -> None:
+    """--dashboard-port must be free before the run starts (an InputError, one line)."""
+    import socket
+
+    if not 0 < port <= 65535:
+        raise InputError(f"--dashboard-port {port}: not a TCP port")
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise InputError(
+                f"--dashboard-port {port}: cannot listen there ({exc.strerror or exc})"
+            ) from None
 
 
 def _human_summary(s: dict[str, Any]) -> str:
@@ -233,25 +320,39 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     )
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
+    pace = args.pace
+    dashboard = None
+    if args.dashboard:
+        check_port_free(args.dashboard_port)
+        dashboard = DashboardChild(args, config.platoon)
+        if pace is None and not args.realtime:
+            pace = 1.0  # a person watches it
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
         if config.backend == "inproc":
             from platoon.sim.inproc import run_inproc
 
-            result = run_inproc(config, scenario=scenario, progress=progress.update)
+            result = run_inproc(config, scenario=scenario, progress=progress.update, pace=pace)
         else:
             from platoon.sim.process import run_process
             from platoon.v2v.zenoh_io import options_from_args
 
-            result = run_process(
-                config,
-                options_from_args(args),
-                realtime=args.realtime,
-                external_agents=args.external_agents,
-                workdir=None if out is None else out / "agents",
-                certs=args.certs,
-                progress=progress.update,
-                scenario=scenario,
-            )
+            try:
+                result = run_process(
+                    config,
+                    options_from_args(args),
+                    realtime=args.realtime,
+                    external_agents=args.external_agents,
+                    workdir=None if out is None else out / "agents",
+                    certs=args.certs,
+                    progress=progress.update,
+                    scenario=scenario,
+                    pace=pace,
+                    on_open=None if dashboard is None else dashboard.start,
+                )
+            finally:
+                if dashboard is not None:
+                    with signals_deferred():
+                        dashboard.stop()
     with signals_deferred() as signals:  # the run is over: what it made is kept whole
         summary = summarize(result)
         if out is not None:

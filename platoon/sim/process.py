@@ -61,6 +61,8 @@ from platoon.sim.can_transport import (
     world_key,
 )
 from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.pacing import Pacer
+from platoon.sim.runinfo import EVENT_ENCODER, RUN_REPUBLISH_S, events_key, run_key, run_settings
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
@@ -281,13 +283,16 @@ class ProcessRun:
         progress: Callable[[float, float], None] | None = None,
         agent_command: list[str] | None = None,
         scenario: Scenario | None = None,
+        pace: float | None = None,
     ) -> None:
         """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
         across hosts requires; by default the run makes its own in ``<workdir>/certs``.
         ``progress(sim_s, total_s)`` is called about every simulated half second.
         ``agent_command``: what starts a spawned agent, before its options (``agent_argv``);
         a benchmark's stand-in agent (``benchmarks/floor_agent.py``). ``scenario``: one
-        already made from the configuration (default: made here)."""
+        already made from the configuration (default: made here). ``pace``: a lockstep run
+        keeps simulated time at most pace x wall time (``platoon.sim.pacing``; None: as fast
+        as it goes)."""
         self.progress = progress
         self.agent_command = agent_command
         if config.sensors == "ideal":
@@ -354,6 +359,17 @@ class ProcessRun:
             express=True,
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
+        # For a watcher (a dashboard): the world's events as they happen, the run's settings.
+        self.events_pub = self.session.declare_publisher(events_key(platoon))
+        self.run_pub = self.session.declare_publisher(run_key(platoon))
+        self.settings = EVENT_ENCODER.encode(
+            run_settings(
+                config, "process", self.world.steps * dt, realtime=realtime, pace=pace,
+                run_id=self.run_id,
+            )
+        )  # fmt: skip
+        self.world.on_event = lambda ev: self.events_pub.put(EVENT_ENCODER.encode(ev))
+        self.pacer = Pacer(None if realtime else pace)
         codec = Codec()
         self.car_frames = _CarFrames(codec)
         self.agent_frames = _AgentFrames(codec)
@@ -413,6 +429,7 @@ class ProcessRun:
                 self._logs.append(log)
                 argv = [*self.argv(i), "--report", str(self.work / f"agent-{i}.json")]
                 self.procs[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        self.run_pub.put(self.settings)
         self._wait_ready()
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
         self.started = True
@@ -434,8 +451,13 @@ class ProcessRun:
         shown = 0
         k = 0
         done = -1  # the last tick recorded whole (state, reports, commands)
+        next_settings = time.monotonic()
         try:
             while True:
+                if time.monotonic() >= next_settings:  # a watcher that joined late learns them
+                    self.run_pub.put(self.settings)
+                    next_settings = time.monotonic() + RUN_REPUBLISH_S
+                self.pacer.wait(k * self.dt)
                 last = k if k % period == 0 else min(world.steps, k + period - k % period)
                 # A kill ends the round before its tick: the agent must have run every tick
                 # before it, and none after.
@@ -595,6 +617,8 @@ class ProcessRun:
             for decl in self._declared:
                 decl.undeclare()
             self.broadcast.undeclare()  # type: ignore[no-untyped-call]
+            self.events_pub.undeclare()  # type: ignore[no-untyped-call]
+            self.run_pub.undeclare()  # type: ignore[no-untyped-call]
             self.session.close()  # type: ignore[no-untyped-call]
         except zenoh.ZError as exc:
             # The run is over and recorded; a session that will not close must not lose it.
@@ -620,12 +644,18 @@ def run_process(
     progress: Callable[[float, float], None] | None = None,
     agent_command: list[str] | None = None,
     scenario: Scenario | None = None,
+    pace: float | None = None,
+    on_open: Callable[[str], None] | None = None,
 ) -> RunResult:
+    """``on_open(endpoint)``: called once the world's Zenoh session is open, before any agent
+    starts, with the endpoint the agents connect to (``--dashboard`` starts its watcher)."""
     run = ProcessRun(
         config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command,
-        scenario,
+        scenario, pace,
     )  # fmt: skip
     try:
+        if on_open is not None:
+            on_open(run.endpoint)
         run.start()
         run.rounds()
     finally:

@@ -8,6 +8,8 @@ world steps the same physics with the same held commands, so the traces are the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from platoon.agent.can_io import MODE_CODES
@@ -128,6 +130,8 @@ class World:
         self._G = [float("nan")] * size
         self._M = [0] * size
         self.events: list[dict[str, object]] = []
+        # Told of each event as it happens (the process backend publishes it on Zenoh).
+        self.on_event: Callable[[dict[str, object]], None] | None = None
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
         self.faults = [0] * n
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
@@ -200,9 +204,12 @@ class World:
             self.modes[i] = base_mode
 
     def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
-        self.events.append(
-            {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
-        )
+        ev: dict[str, object] = {
+            "t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail,
+        }  # fmt: skip
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
 
     def end_of_step(self, k: int) -> bool:
         """True when the run ends at step k: a collision (recorded as an event) or the end."""

@@ -244,13 +244,22 @@ class NeighbourTable:
             return None
         return got
 
+    def loss_counts(self) -> tuple[int, int]:
+        """(sent, lost) by the emulated radio over every sender so far (cheap: for telemetry)."""
+        chs = self._channels.values()
+        return sum(ch.sent for ch in chs), sum(ch.lost for ch in chs)
+
+    def rejected_counts(self) -> dict[str, int]:
+        """What was thrown away, by reason: the verifier's and the screen's together."""
+        return dict(self.verifier.rejected + self.screened_out)
+
     def stats(self) -> LinkStats:
         return LinkStats(
             sent=sum(ch.sent for ch in self._channels.values()),
             lost=sum(ch.lost for ch in self._channels.values()),
             latencies_s=[x for ch in self._channels.values() for x in ch.latencies_s],
             accepted=self.verifier.accepted,
-            rejected=dict(self.verifier.rejected + self.screened_out),
+            rejected=self.rejected_counts(),
         )
 
 
