@@ -1,0 +1,158 @@
+"""``platoon-dashboard --replay RUN_DIR``: a real run's recording on the same page, with play,
+pause, speed and the time slider; ``GET /api/runs``; bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from platoon.dashboard.replay import read_recording
+from platoon.sim.artifacts import TIMESERIES, read_timeseries
+from tests.dashboard.conftest import dashboard_cmd, env, free_port, keep_artifact, stop, wait_http
+from tests.dashboard.pagecheck import (
+    PageRun,
+    get_json,
+    headways_agree,
+    open_page,
+    screenshot,
+    wait_frames,
+)
+
+
+def post(url: str) -> Any:
+    req = urllib.request.Request(url, method="POST")
+    with urllib.request.urlopen(req, timeout=5.0) as r:
+        import json
+
+        return json.loads(r.read())
+
+
+@pytest.fixture(scope="module")
+def replay(recorded_run: Path, browser: Any, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[dict[str, Any]]:  # fmt: skip
+    port = free_port()
+    proc = subprocess.Popen(
+        dashboard_cmd("--replay", str(recorded_run), "--port", str(port), "--speed", "2"),
+        env=env(), stderr=subprocess.PIPE,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}/"
+    try:
+        wait_http(base + "api/state", 30.0, proc)
+        run = open_page(browser, base)
+        wait_frames(run, 8, 20.0)
+        yield {"run": run, "base": base, "dir": recorded_run,
+               "tmp": tmp_path_factory.mktemp("replay")}  # fmt: skip
+    finally:
+        stop(proc)
+
+
+def test_the_replayed_page_shows_the_recording(replay: dict[str, Any]) -> None:
+    run: PageRun = replay["run"]
+    assert run.page.locator("#vehicles tbody tr").count() == 8
+    assert run.page.locator("#replay").is_visible()  # the controls: only in a replay
+    headways_agree(run)
+    # What the page shows is the recorded time series at the replay's time.
+    post(replay["base"] + "api/replay/pause")
+    state = get_json(replay["base"] + "api/state")
+    series = read_timeseries(replay["dir"] / TIMESERIES)
+    k = int(np.searchsorted(series["t_s"], state["t_s"] + 1e-9)) - 1
+    for v in state["vehicles"][1:]:
+        want = series["time_headway_s"][k, v["id"]]
+        assert v["time_headway_s"] == pytest.approx(want, abs=1e-4)  # the CSV's 4 decimals
+    points = run.page.evaluate("window.dashboard.chartPoints()")
+    assert min(points.values()) >= 5
+    shot = screenshot(run, replay["tmp"] / "dashboard-replay.png")
+    keep_artifact(shot)
+    assert [m for m in run.console if m[0] in ("error", "pageerror")] == []
+    assert run.foreign == []
+
+
+def test_pause_speed_and_seek_drive_the_playback(replay: dict[str, Any]) -> None:
+    base = replay["base"]
+    paused = post(base + "api/replay/pause")
+    assert paused["playing"] is False
+    import time
+
+    time.sleep(0.3)
+    assert get_json(base + "api/replay")["t_s"] == paused["t_s"]
+    sought = post(base + "api/replay/seek?t_s=3.0")
+    assert sought["t_s"] == 3.0
+    post(base + "api/replay/speed?x=10")
+    t0 = time.monotonic()
+    post(base + "api/replay/play")
+    time.sleep(0.5)
+    st = post(base + "api/replay/pause")
+    wall = time.monotonic() - t0
+    assert st["speed"] == 10.0
+    assert 3.0 + 10 * 0.4 <= st["t_s"] <= 3.0 + 10 * wall + 0.1, (st, wall)
+    # The page follows a seek: its slider and its time.
+    post(base + "api/replay/seek?t_s=1.0")
+    run: PageRun = replay["run"]
+    run.page.wait_for_function("Number(document.getElementById('slider').value) === 1")
+    bad = urllib.request.Request(base + "api/replay/speed?x=-1", method="POST")
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(bad, timeout=5.0)
+    assert err.value.code == 400
+
+
+def test_api_runs_lists_the_folder_with_summaries_and_figures(replay: dict[str, Any]) -> None:
+    runs = get_json(replay["base"] + "api/runs")["runs"]
+    assert [r["name"] for r in runs] == [replay["dir"].name]
+    (r,) = runs
+    assert r["summary"]["vehicles"] == 8 and r["recording"] is True
+    assert r["figures"] == [f"/api/runs/{replay['dir'].name}/platoon.png"]
+    with urllib.request.urlopen(replay["base"] + r["figures"][0].lstrip("/"), timeout=5) as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(urllib.error.HTTPError):
+        urllib.request.urlopen(replay["base"] + "api/runs/..%2F..%2Fetc/passwd.png", timeout=5)
+
+
+def test_a_recording_cut_short_reads_up_to_its_last_chunk(recorded_run: Path,
+                                                          tmp_path: Path) -> None:  # fmt: skip
+    whole = read_recording(recorded_run / "run.mcap")
+    assert not whole.truncated
+    assert {v: tr.t_s.size for v, tr in whole.tracks.items()} == dict.fromkeys(range(8), 1201)
+    cut = tmp_path / "run.mcap"
+    data = (recorded_run / "run.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) // 2])  # as SIGKILL leaves a file: no footer, a torn chunk
+    part = read_recording(cut)
+    assert part.truncated and 0.0 < part.t1_s < whole.t1_s
+
+
+@pytest.mark.parametrize(
+    ("make", "expected"),
+    [
+        (lambda d: d / "missing", "no such folder"),
+        (lambda d: d, "no run.mcap in it"),
+    ],
+)
+def test_bad_input_is_exit_2_and_one_line(tmp_path: Path, make: Any, expected: str) -> None:
+    done = subprocess.run(
+        dashboard_cmd("--replay", str(make(tmp_path)), "--port", str(free_port())),
+        env=env(), capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1 and expected in done.stderr
+
+
+def test_a_port_in_use_is_exit_2_and_one_line(recorded_run: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        done = subprocess.run(
+            dashboard_cmd("--replay", str(recorded_run), "--port", str(port)),
+            env=env(), capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"error: cannot listen on 127.0.0.1:{port} (Address already in use)"
+    ]
