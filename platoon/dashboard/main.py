@@ -34,6 +34,10 @@ if TYPE_CHECKING:
     from platoon.dashboard.app import Source
 
 DEFAULT_PORT = 8765
+# Each connection's kernel send buffer (accepted sockets inherit the listener's; Linux doubles
+# it): a stalled browser then holds at most this, the transport's 64 kB and one frame, instead
+# of the megabytes that autotuning would grow for it. A frame is a few kB at 10-20 Hz.
+SEND_BUFFER_BYTES = 32 * 1024
 DASHBOARD_CN = "dashboard"
 
 
@@ -87,6 +91,7 @@ def bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     try:
         sock.bind((host.strip("[]"), port))
     except OSError as exc:
