@@ -22,6 +22,7 @@ import pytest
 import yaml
 
 from platoon.agent.main import agent_parser
+from platoon.dashboard.main import dashboard_parser
 from platoon.v2v.pki import main as keys_main
 from platoon.v2v.pki import make_platoon_pki, write_pki
 from platoon.v2v.router import main as router_main
@@ -167,6 +168,8 @@ def describe(
         return agent_proc(name, argv[1:], after, host)
     if command == "platoon-router":
         return router_proc(name, argv[1:], after, host, keys)
+    if command == "platoon-dashboard":
+        return dashboard_proc(name, argv[1:], after, host)
     raise DeployError(f"{name}: tests/test_deploy.py cannot read a {command} command line yet")
 
 
@@ -181,6 +184,24 @@ def agent_proc(name: str, args_: list[str], after: set[str], host: Callable[[str
         connect=list(args.zenoh_connect),
         listen=list(args.zenoh_listen),
         certs=host(str(args.certs)),
+        needs=["ca.pem", f"{stem}.pem", f"{stem}.key"] if tls else [],
+        after=after,
+    )
+
+
+def dashboard_proc(
+    name: str, args_: list[str], after: set[str], host: Callable[[str], str]
+) -> Proc:
+    args, _, _ = quietly(name, lambda: dashboard_parser().parse_args(args_))
+    if args.replay is None and not args.zenoh_connect:
+        raise DeployError(f"{name}: a platoon-dashboard with no --zenoh-connect sees no platoon")
+    tls = any(e.startswith("tls/") for e in [*args.zenoh_connect, *args.zenoh_listen])
+    stem = "dashboard"  # platoon/dashboard/main.py: its identity, platoon.v2v.pki.DASHBOARD_CN
+    return Proc(
+        name,
+        connect=list(args.zenoh_connect),
+        listen=list(args.zenoh_listen),
+        certs=None if args.certs is None else host(str(args.certs)),
         needs=["ca.pem", f"{stem}.pem", f"{stem}.key"] if tls else [],
         after=after,
     )
@@ -426,7 +447,10 @@ def _set(service: str, key: str, value: Any) -> Callable[[dict[str, Any]], None]
         (_set("agent-0", "depends_on", []), "agent-0 connects to router (tls/127.0.0.1:7447), not"),
         (_set("agent-0", "network_mode", "bridge"), "agent-0: network_mode is 'bridge', not host"),
         (_arg("agent-1", "--zenoh-mode", "router"), "agent-1: its command line is a usage error"),
-        (_set("agent-1", "command", ["platoon-dashboard"]), "agent-1: runs platoon-dashboard, not"),
+        (_set("agent-1", "command", ["platoon-dashboard"]), "agent-1: a platoon-dashboard with no"),
+        (_arg("dashboard", "--zenoh-connect", "tls/127.0.0.1:7448"), "dashboard connects to tls/"),
+        (_set("dashboard", "depends_on", []), "dashboard connects to router (tls/127.0.0.1:7447)"),
+        (_set("agent-1", "command", ["platoon-viewer"]), "agent-1: runs platoon-viewer, not"),
     ],
 )
 def test_the_check_finds_a_wrong_deployment(
@@ -442,7 +466,7 @@ def test_the_check_finds_a_wrong_deployment(
 def test_compose_agents_stop_under_control_after_the_router_as_their_service_names() -> None:
     services = compose_doc()["services"]
     agents = sorted(k for k in services if k.startswith("agent-"))
-    assert len(agents) >= 4 and set(services) == {"router", *agents}
+    assert len(agents) >= 4 and set(services) == {"router", "dashboard", *agents}
     for name in agents:
         svc = services[name]
         assert svc["stop_signal"] == "SIGTERM" and "router" in svc["depends_on"], name
@@ -470,6 +494,20 @@ def test_agent_unit_runs_the_agent_for_its_instance_on_can0() -> None:
     assert args.report.parent == Path("/var/lib") / one(u, "Service", "StateDirectory")
     assert one(u, "Service", "KillSignal") == "SIGTERM"
     assert one(u, "Install", "WantedBy") == "multi-user.target"
+
+
+def test_dashboard_runs_read_only_behind_the_router_on_loopback() -> None:
+    path = UNITS / "platoon-dashboard.service"
+    u = unit(path)
+    unit_args = dashboard_parser().parse_args(exec_start(path, u)[1:])
+    svc = compose_doc()["services"]["dashboard"]
+    compose_args = dashboard_parser().parse_args(compose_argv(svc)[1:])
+    for args in (unit_args, compose_args):
+        assert args.host == "127.0.0.1" and args.replay is None and args.port == 8765
+        assert args.zenoh_mode == "client" and args.zenoh_connect == ["tls/127.0.0.1:7447"]
+    assert "platoon-router.service" in " ".join(u["Unit"]["After"]).split()
+    assert "router" in svc["depends_on"] and svc["stop_signal"] == "SIGTERM"
+    assert one(u, "Service", "KillSignal") == "SIGTERM"
 
 
 def test_router_unit_listens_only_with_mutual_tls(unit_keys: Path) -> None:

@@ -8,7 +8,7 @@
 #     --zenoh-mode client --zenoh-connect tls/127.0.0.1:7447
 # Each agent joins with its id and keys alone: the world hands it its run configuration over
 # Zenoh, signed with the simulator's certificate.
-# The dashboard issue adds the platoon-dashboard command and its service here.
+# The dashboard (read-only, http://127.0.0.1:8765/ on this host) joins as CN "dashboard".
 name: platoon
 x-agent: &agent
   image: platoon:latest
@@ -38,3 +38,12 @@ services:
   agent-3:
     <<: *agent
     command: ["platoon-agent", "--id", "3", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]
+  dashboard:
+    image: platoon:latest
+    network_mode: host
+    restart: on-failure
+    stop_signal: SIGTERM
+    command: ["platoon-dashboard", "--port", "8765", "--certs", "/run/platoon/certs", "--zenoh-mode", "client", "--zenoh-connect", "tls/127.0.0.1:7447"]
+    volumes:
+      - ./run:/run/platoon:ro
+    depends_on: [router]

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 
 from platoon.cmdline import Parser, finite, guarded
 from platoon.errors import ConfigError, InputError
+from platoon.v2v.pki import DASHBOARD_CN
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args, tls_files
 
 if TYPE_CHECKING:
@@ -38,7 +39,6 @@ DEFAULT_PORT = 8765
 # it): a stalled browser then holds at most this, the transport's 64 kB and one frame, instead
 # of the megabytes that autotuning would grow for it. A frame is a few kB at 10-20 Hz.
 SEND_BUFFER_BYTES = 32 * 1024
-DASHBOARD_CN = "dashboard"
 
 
 def dashboard_parser() -> argparse.ArgumentParser:

@@ -5,7 +5,9 @@ certificate (CN ``veh-<id>``, O = platoon; clientAuth and serverAuth so the same
 Zenoh mTLS in peer mode), plus a router pair and the simulator's (CN ``sim``: its identity towards
 a router, and the signer of the run configuration it hands the agents). File names: ``ca.pem``,
 ``ca.key``, ``veh-<id>.pem``, ``veh-<id>.key``, ``router.pem``, ``router.key``, ``sim.pem``,
-``sim.key``. A car holds its own key, the CA and its platoon's public certificates.
+``sim.key``, and ``dashboard.pem``, ``dashboard.key`` (CN ``dashboard``: the dashboard's identity
+towards a router, whose ACL lets it read and nothing else). A car holds its own key, the CA and
+its platoon's public certificates.
 
 ``platoon-keys init DIR --platoon P --vehicles 1,2,...`` (``main``) writes such a folder.
 """
@@ -51,6 +53,7 @@ class Identity:
 
 
 SIMULATOR_CN = "sim"
+DASHBOARD_CN = "dashboard"
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,7 @@ class Pki:
     vehicles: dict[int, Identity]
     router: Identity
     simulator: Identity  # CN "sim": the world's Zenoh identity when a run crosses a router
+    dashboard: Identity | None = None  # CN "dashboard": a read-only watcher behind a router
 
 
 def _name(cn: str, platoon: str) -> x509.Name:
@@ -122,7 +126,10 @@ def make_platoon_pki(platoon: str, vehicle_ids: list[int], days: int = 365) -> P
     ca = _issue(f"{platoon} platoon CA", platoon, None, days, now)
     vehicles = {vid: _issue(f"veh-{vid}", platoon, ca, days, now) for vid in vehicle_ids}
     router = _issue("router", platoon, ca, days, now)
-    return Pki(platoon, ca, vehicles, router, _issue(SIMULATOR_CN, platoon, ca, days, now))
+    return Pki(
+        platoon, ca, vehicles, router, _issue(SIMULATOR_CN, platoon, ca, days, now),
+        _issue(DASHBOARD_CN, platoon, ca, days, now),
+    )  # fmt: skip
 
 
 def _write_pair(folder: Path, stem: str, ident: Identity) -> None:
@@ -145,6 +152,8 @@ def write_pki(folder: Path, pki: Pki) -> list[Path]:
         _write_pair(folder, f"veh-{vid}", ident)
     _write_pair(folder, "router", pki.router)
     _write_pair(folder, SIMULATOR_CN, pki.simulator)
+    if pki.dashboard is not None:
+        _write_pair(folder, DASHBOARD_CN, pki.dashboard)
     return sorted(folder.iterdir())
 
 

@@ -235,6 +235,8 @@ def test_keys_on_disk_round_trip(tmp_path: Path, pki: Pki) -> None:
         "router.key",
         "sim.pem",
         "sim.key",
+        "dashboard.pem",
+        "dashboard.key",
         "veh-1.pem",
         "veh-1.key",
         "veh-2.pem",
