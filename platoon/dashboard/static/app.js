@@ -34,7 +34,7 @@
     const ws = new WebSocket(withToken(proto + location.host + "/ws"));
     ws.onopen = () => { retryMs = 500; state.connected = true; setConn("conn-ok", "connected"); };
     ws.onmessage = (ev) => {
-      const received = performance.timeOrigin + performance.now();  // ms since the epoch
+      const received = Date.now();  // the wall clock (ms), as the server's and agents' stamps
       const frame = JSON.parse(ev.data);
       if (frame.type !== "frame") return;
       // [frame seq, server stamp (ns), page receive (ms), the agents' stamps (ns)]
@@ -52,6 +52,9 @@
   }
 
   // -- frames ---------------------------------------------------------------------------
+  // Every frame's samples go into the charts' buffers; the drawing is done once per display
+  // refresh with the newest frame, so a slow page skips frames instead of falling behind.
+  let drawPending = false;
   function onFrame(f, receivedMs) {
     state.frames += 1;
     state.lastFrame = f;
@@ -63,10 +66,20 @@
       state.epoch = f.epoch;
       resetCharts(f);
     }
+    appendSample(f);
+    if (!drawPending) {
+      drawPending = true;
+      requestAnimationFrame(draw);
+    }
+  }
+
+  function draw() {
+    drawPending = false;
+    const f = state.lastFrame;
     drawHeader(f);
     drawStrip(f);
     drawTable(f);
-    appendSample(f);
+    drawCharts();
     drawStability(f);
     drawEvents(f);
     if (f.source === "replay") drawReplay(f.status);
@@ -265,6 +278,11 @@
         for (const arr of b[k]) arr.splice(0, drop);
       }
     }
+  }
+
+  function drawCharts() {
+    const b = state.buf;
+    if (!b || !state.charts.speed) return;
     state.charts.speed.setData([b.t, ...b.speed]);
     state.charts.error.setData([b.t, ...b.error]);
     state.charts.headway.setData([b.t, ...b.headway, b.ref]);
