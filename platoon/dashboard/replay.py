@@ -17,7 +17,6 @@ frame looks up every vehicle's row at the clock's time (a binary search).
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 import time
@@ -26,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message
@@ -35,6 +35,7 @@ from platoon.dashboard.frame import STABILITY_WINDOW_S, Snapshot, VehicleRow
 from platoon.errors import InputError
 
 RUN_MCAP = "run.mcap"
+_DECODER = msgspec.json.Decoder(dict[str, Any])
 NUMERIC = (
     "x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
     "spacing_error_m", "time_headway_s", "ttc_s",
@@ -91,15 +92,17 @@ def read_recording(path: Path) -> Recording:
                     if ch is None or ch.message_encoding != "json":
                         continue
                     topic = ch.topic
-                    msg = json.loads(record.data)
+                    msg = _DECODER.decode(record.data)
                     parts = topic.split("/")
                     if len(parts) == 4 and parts[1] == "veh" and parts[3] == "state":
                         states.setdefault(int(parts[2]), []).append(msg)
                     elif len(parts) == 4 and parts[1] == "veh" and parts[3] == "bsm":
-                        gen = msg.get("generation_time_us")
+                        # Its generation time: t_s (the recorder's), or the BSM's own field.
+                        gen_us = msg.get("generation_time_us")
+                        gen = msg.get("t_s") if gen_us is None else gen_us * 1e-6
                         if gen is not None:
                             bsms.setdefault(int(parts[2]), []).append(
-                                (record.log_time * 1e-9, gen * 1e-6)
+                                (record.log_time * 1e-9, float(gen))
                             )
                     elif topic == "/events":
                         events.append(msg)
@@ -111,7 +114,7 @@ def read_recording(path: Path) -> Recording:
             truncated = True
         except EOFError:
             truncated = True
-        except (ValueError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError, msgspec.DecodeError) as exc:
             raise InputError(f"{path}: a message is not the recording's JSON ({exc})") from None
     if not states:
         raise InputError(f"{path}: no /veh/<id>/state messages (not a platoon-sim recording?)")

@@ -175,8 +175,7 @@ def sim_parser() -> argparse.ArgumentParser:
         "--pace",
         type=finite,
         metavar="X",
-        help="lockstep at most X times real time (default: as fast as it goes; 1 with "
-        "--dashboard)",
+        help="lockstep at most X times real time (default: unpaced; 1 with --dashboard)",
     )
     return p
 

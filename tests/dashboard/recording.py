@@ -37,7 +37,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "type": "object",
         "properties": {
-            "vehicle_id": {"type": "integer"}, "generation_time_us": {"type": "integer"},
+            "t_s": {"type": "number"}, "vehicle": {"type": "integer"},
             "x_m": {"type": "number"}, "speed_mps": {"type": "number"},
             "accel_mps2": {"type": "number"},
         },
@@ -116,7 +116,7 @@ def write_run_mcap(
                 counts[i] += 1
                 if k % bsm_every == 0:
                     bsm = {
-                        "vehicle_id": i, "generation_time_us": round(t * 1e6),
+                        "t_s": t, "vehicle": i,
                         "x_m": msg["x_m"], "speed_mps": v, "accel_mps2": msg["accel_mps2"],
                     }  # fmt: skip
                     w.add_message(bsm_ch[i], ns, json.dumps(bsm).encode(), ns)

@@ -22,7 +22,7 @@ from tests.dashboard.pagecheck import (
 )
 
 VEHICLES = 8
-DURATION_S = 12.0  # paced at twice real time: about 6 s of watching after the agents joined
+DURATION_S = 20.0  # paced at twice real time: about 10 s of watching after the agents joined
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +79,13 @@ def test_charts_have_points_no_console_errors_nothing_leaves_loopback(
     run: PageRun = live["run"]
     points = run.page.evaluate("window.dashboard.chartPoints()")
     assert set(points) == {"speed", "error", "headway", "accel"} and min(points.values()) >= 5
+    # While the run goes (after it the page says, rightly, that the server went away).
+    assert live["sim"].poll() is None
+    errors = [m for m in run.console if m[0] in ("error", "pageerror")]
     shot = screenshot(run, live["tmp"] / "dashboard-live.png")
     keep_artifact(shot)
     assert shot.stat().st_size > 10_000
-    assert [m for m in run.console if m[0] in ("error", "pageerror")] == []
+    assert errors == []
     assert run.foreign == []
     assert any(u.startswith(f"ws://127.0.0.1:{live['port']}/ws") for u in run.requests)
     assert all("127.0.0.1" in u for u in run.requests if not u.startswith("data:"))

@@ -65,6 +65,8 @@ def test_the_replayed_page_shows_the_recording(replay: dict[str, Any]) -> None:
     for v in state["vehicles"][1:]:
         want = series["time_headway_s"][k, v["id"]]
         assert v["time_headway_s"] == pytest.approx(want, abs=1e-4)  # the CSV's 4 decimals
+        # Its predecessor's newest BSM (one every 100 ms in the recording) was this old.
+        assert 0.0 <= v["bsm_age_ms"] < 100.0 + 1e-6
     points = run.page.evaluate("window.dashboard.chartPoints()")
     assert min(points.values()) >= 5
     shot = screenshot(run, replay["tmp"] / "dashboard-replay.png")
@@ -95,6 +97,12 @@ def test_pause_speed_and_seek_drive_the_playback(replay: dict[str, Any]) -> None
     post(base + "api/replay/seek?t_s=1.0")
     run: PageRun = replay["run"]
     run.page.wait_for_function("Number(document.getElementById('slider').value) === 1")
+    # The event log shows what happened up to the replay's time, newest first.
+    assert run.page.locator("#events li").count() == 0
+    post(base + "api/replay/seek?t_s=5.0")
+    run.page.wait_for_function("document.querySelectorAll('#events li').length === 2")
+    shown = run.page.locator("#events li").all_inner_texts()
+    assert "acc -> cacc" in shown[0] and "cacc -> acc" in shown[1], shown
     bad = urllib.request.Request(base + "api/replay/speed?x=-1", method="POST")
     with pytest.raises(urllib.error.HTTPError) as err:
         urllib.request.urlopen(bad, timeout=5.0)
@@ -156,3 +164,31 @@ def test_a_port_in_use_is_exit_2_and_one_line(recorded_run: Path) -> None:
     assert done.stderr.strip().splitlines() == [
         f"error: cannot listen on 127.0.0.1:{port} (Address already in use)"
     ]
+
+
+def test_the_page_reconnects_by_itself_when_the_server_comes_back(
+    recorded_run: Path, browser: Any
+) -> None:
+    port = free_port()
+    cmd = dashboard_cmd("--replay", str(recorded_run), "--port", str(port))
+    base = f"http://127.0.0.1:{port}/"
+    first = subprocess.Popen(cmd, env=env(), stderr=subprocess.DEVNULL)
+    second = None
+    try:
+        wait_http(base + "api/state", 30.0, first)
+        run = open_page(browser, base)
+        wait_frames(run, 8, 20.0)
+        stop(first)
+        run.page.wait_for_function("document.getElementById('conn').textContent === 'reconnecting'")
+        frames = run.page.evaluate("window.dashboard.frames")
+        second = subprocess.Popen(cmd, env=env(), stderr=subprocess.DEVNULL)
+        wait_http(base + "api/state", 30.0, second)
+        run.page.wait_for_function(f"window.dashboard.frames > {frames} + 5", timeout=20_000)
+        assert run.page.locator("#conn").inner_text() == "replay"
+        # What the page logged is the lost connection's, nothing else.
+        errors = [m[1] for m in run.console if m[0] in ("error", "pageerror")]
+        assert all("WebSocket connection" in e for e in errors), errors
+    finally:
+        stop(first)
+        if second is not None:
+            stop(second)
