@@ -75,12 +75,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=30.0, help="measured wall time")
     ap.add_argument("--vehicles", type=int, default=8)
+    ap.add_argument(
+        "--rates", default="10,20", help="frame rates, one dashboard and page each (10,20)"
+    )
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = start_run(args.vehicles, args.seconds + 40.0, 1.0, endpoint)
-    ports = {10.0: free_port(), 20.0: free_port()}
+    ports = {float(r): free_port() for r in args.rates.split(",")}
     time.sleep(1.0)
     dashboards = {rate: start_dashboard(endpoint, port, rate) for rate, port in ports.items()}
     out: dict[str, Any] = {"vehicles": args.vehicles, "seconds": args.seconds, "pace": 1.0}
@@ -101,6 +104,7 @@ def main() -> None:
             time.sleep(2.0)  # warm-up: the pages' first frames and charts
             for rate, page in pages.items():
                 page.evaluate("window.dashboard.received.length = 0")
+                page.evaluate("window.dashboard.drawMs.length = 0")
                 clients[rate].received.clear()
             time.sleep(args.seconds)
             for rate, page in pages.items():
@@ -109,6 +113,7 @@ def main() -> None:
                 clients[rate].running = False
                 out[f"{rate:g}_hz"] = {
                     "page": {k: stats(v) for k, v in got.items()},
+                    "page_draw_ms": stats(page.evaluate("window.dashboard.drawMs")),
                     "python_client": {k: stats(v) for k, v in py.items()},
                 }
             browser.close()
@@ -117,6 +122,7 @@ def main() -> None:
             stop(d)
         stop(run)
     out["goal"] = "agent_to_page_ms p95 <= 150 at 10 Hz"
+    out["load_average_1min"] = round(__import__("os").getloadavg()[0], 2)
     print(json.dumps(out, indent=2))
 
 

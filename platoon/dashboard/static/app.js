@@ -73,8 +73,10 @@
     }
   }
 
+  state.drawMs = [];  // how long each draw took (ms): the page's own share of the latency
   function draw() {
     drawPending = false;
+    const t0 = performance.now();
     const f = state.lastFrame;
     drawHeader(f);
     drawStrip(f);
@@ -83,6 +85,8 @@
     drawStability(f);
     drawEvents(f);
     if (f.source === "replay") drawReplay(f.status);
+    state.drawMs.push(performance.now() - t0);
+    if (state.drawMs.length > 5000) state.drawMs.splice(0, 1000);
   }
 
   const fmt = (x, d) => (x === null || x === undefined || !isFinite(x)) ? "–" : x.toFixed(d);
