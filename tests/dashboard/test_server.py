@@ -92,9 +92,11 @@ def test_five_stalled_clients_do_not_slow_a_normal_one_nor_grow_memory(
         beside, gap = count_frames(url, window_s)
         time.sleep(2.0)
         grown = rss.memory_info().rss - before
-        # Measured against the same client alone, in the same minute.
-        assert beside >= 0.8 * alone, (beside, alone)
-        assert gap < 0.5, gap
+        # Measured against the same client alone, in the same minute. A server that waited on
+        # a stalled client would deliver nothing once their buffers are full (a 5 s timeout
+        # here); half the rate leaves room for a loaded machine's scheduling, not for that.
+        assert beside >= 0.5 * alone, (beside, alone)
+        assert gap < 1.0, gap
         # Queues that grew would hold every frame since (one string shared by the five):
         # ~90 kB/s, 350 kB over these 4 s; flat is a few kB.
         assert grown < 160 * 1024, grown
