@@ -29,6 +29,7 @@ import asyncio
 import contextlib
 import json
 import secrets
+import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
@@ -80,6 +81,7 @@ class Hub:
         self.frame: dict[str, Any] | None = None
         self.seq = 0
         self.late = 0  # frames started after their deadline had passed by a whole period
+        self.errors = 0
 
     def build(self) -> str:
         self.seq += 1
@@ -91,9 +93,15 @@ class Hub:
         loop = asyncio.get_running_loop()
         deadline = loop.time()
         while True:
-            text = self.build()
-            for client in list(self.clients):
-                client.offer(text)
+            try:
+                text = self.build()
+            except Exception as exc:  # a frame that cannot be built must not end the task
+                self.errors += 1
+                if self.errors == 1:
+                    sys.stderr.write(f"platoon-dashboard: a frame could not be built: {exc!r}\n")
+            else:
+                for client in list(self.clients):
+                    client.offer(text)
             deadline += self.period_s
             delay = deadline - loop.time()
             if delay < -self.period_s:  # far behind (a suspended process): skip, do not burst
