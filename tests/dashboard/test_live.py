@@ -102,3 +102,35 @@ def test_the_run_ends_whole_and_takes_its_dashboard_with_it(live: dict[str, Any]
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", live["port"])) != 0
     assert Path(live["tmp"] / "run" / "summary.json").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--dashboard", "--backend", "inproc"], "--dashboard needs --backend process"),
+        (["--pace", "0"], "--pace must be > 0"),
+        (["--pace", "2", "--realtime"], "--pace paces a lockstep run"),
+        (["--dashboard", "--dashboard-port", "70000"], "--dashboard-port 70000: not a TCP port"),
+        (["--dashboard", "--dashboard-port", "{busy}"], "cannot listen there"),
+    ],
+)
+def test_bad_dashboard_options_exit_2_with_one_line(
+    args: list[str], expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import signal
+    import socket
+
+    from platoon.sim.main import sim_main
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        argv = [a.replace("{busy}", str(busy.getsockname()[1])) for a in args]
+        try:
+            code = sim_main(["--vehicles", "2", "--duration", "1", *argv])
+        finally:
+            for s, h in handlers.items():
+                signal.signal(s, h)
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and expected in err, err
