@@ -206,6 +206,8 @@ class DashboardChild:
             argv += ["--zenoh-config", str(a.zenoh_config)]
         if a.certs is not None:
             argv += ["--certs", str(a.certs)]
+        if a.out is not None:  # GET /api/runs: this run's folder and those beside it
+            argv += ["--runs", str(a.out.resolve().parent)]
         return argv
 
     def start(self, endpoint: str) -> None:
