@@ -57,20 +57,25 @@ def test_the_replayed_page_shows_the_recording(replay: dict[str, Any]) -> None:
     assert run.page.locator("#vehicles tbody tr").count() == 8
     assert run.page.locator("#replay").is_visible()  # the controls: only in a replay
     headways_agree(run)
-    # What the page shows is the recorded time series at the replay's time.
-    post(replay["base"] + "api/replay/pause")
-    state = get_json(replay["base"] + "api/state")
-    series = read_timeseries(replay["dir"] / TIMESERIES)
-    k = int(np.searchsorted(series["t_s"], state["t_s"] + 1e-9)) - 1
-    for v in state["vehicles"][1:]:
-        want = series["time_headway_s"][k, v["id"]]
-        assert v["time_headway_s"] == pytest.approx(want, abs=1e-4)  # the CSV's 4 decimals
-        # Its predecessor's newest BSM (one every 100 ms in the recording) was this old.
-        assert 0.0 <= v["bsm_age_ms"] < 100.0 + 1e-6
     points = run.page.evaluate("window.dashboard.chartPoints()")
     assert min(points.values()) >= 5
     shot = screenshot(run, replay["tmp"] / "dashboard-replay.png")
     keep_artifact(shot)
+    # What the page shows is the recorded time series at the replay's time (8.3 s: every car
+    # moves faster than 2 m/s, so every follower has a time headway).
+    post(replay["base"] + "api/replay/pause")
+    post(replay["base"] + "api/replay/seek?t_s=8.3")
+    state = get_json(replay["base"] + "api/state")
+    while abs(state["t_s"] - 8.3) > 0.011:  # a frame built before the seek
+        state = get_json(replay["base"] + "api/state")
+    series = read_timeseries(replay["dir"] / TIMESERIES)
+    k = int(np.searchsorted(series["t_s"], state["t_s"] + 1e-9)) - 1
+    for v in state["vehicles"][1:]:
+        want = series["time_headway_s"][k, v["id"]]
+        assert np.isfinite(want)
+        assert v["time_headway_s"] == pytest.approx(want, abs=1e-4)  # the CSV's 4 decimals
+        # Its predecessor's newest BSM (one every 100 ms in the recording) was this old.
+        assert 0.0 <= v["bsm_age_ms"] < 100.0 + 1e-6
     assert [m for m in run.console if m[0] in ("error", "pageerror")] == []
     assert run.foreign == []
 
