@@ -4,7 +4,9 @@
     a_ff  = F(s) a_pred,            F(s) = (tau s + 1)/(h s + 1)  (eq. 4)
     a_des = a_fb + a_ff             (CACC);   a_des = a_fb   (ACC: the same loop, no feedforward)
 
-e is the spacing error of eqs. (1-3) and de/dt = (v_pred - v_own) - h a_own. With the low-level
+e is the spacing error of eqs. (1-3) and de/dt = (v_pred - v_own) - h a_own. With multi-vehicle
+look-ahead the vehicles beyond the predecessor add their own spacing errors, speeds and
+accelerations (weights and topologies: ``platoon.agent.feedforward``). With the low-level
 loop a/a_des = 1/(tau s + 1) the CACC's string transfer function is exactly
 Gamma(s) = 1/(h s + 1) (see ``platoon.sim.analysis``).
 
@@ -51,16 +53,19 @@ Around the control law sit the safety layers:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Annotated, Literal
 
 import msgspec
 
-from platoon.agent.feedforward import LeadLagFilter
+from platoon.agent.feedforward import LeadLagFilter, LowPass
 from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
 from platoon.agent.spacing import spacing_error_m, spacing_error_rate_mps
 
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
+Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 CACC = "cacc"
 ACC = "acc"
@@ -95,6 +100,28 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # Approach envelope (module docstring): ISO 15622's ACC deceleration is up to 3.5 m/s^2.
     approach_decel_mps2: Pos = 3.0
     approach_gain_per_s: Pos = 2.0
+    # Multi-vehicle look-ahead (platoon.agent.feedforward's docstring): the far vehicles' share
+    # of the spacing error, of its rate and of the fed-forward acceleration, and the low pass on
+    # a far vehicle's acceleration.
+    lookahead_position_weight: Weight = 0.9
+    lookahead_speed_weight: Weight = 0.1
+    lookahead_accel_weight: Weight = 0.65
+    lookahead_filter_s: NonNeg = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class AheadTerm:
+    """What a vehicle beyond the predecessor says (its BSM, moved on to now).
+
+    places: how many places ahead (2 = the predecessor's predecessor); distance_m: from the own
+    front bumper to its rear bumper less the lengths of the vehicles in between, i.e. the sum
+    of the j gaps; speed_mps, accel_mps2: its speed and acceleration."""
+
+    vehicle_id: int
+    places: int
+    distance_m: float
+    speed_mps: float
+    accel_mps2: float
 
 
 def accel_limit_mps2(v_mps: float, params: UpperParams) -> float:
@@ -120,6 +147,8 @@ class UpperController:
         "_decay",
         "_dt",
         "_fade_step",
+        "_far_filters",
+        "_far_weight",
         "_ff",
         "_ff_out",
         "_formed",
@@ -152,6 +181,8 @@ class UpperController:
         self._jup = params.jerk_up_mps3 * dt_s
         self._jdn = params.jerk_down_mps3 * dt_s
         self._formed = False
+        self._far_filters: dict[int, LowPass] = {}  # per far vehicle, while it is heard
+        self._far_weight = 0.0  # the far terms' fade-in, 0..1
         self.a_des_mps2 = 0.0
         self.ff_weight = 0.0
         self.ff_mps2 = 0.0  # the feedforward's contribution to this step's a_des
@@ -198,6 +229,45 @@ class UpperController:
         self._tail *= self._decay
         return self._tail
 
+    def _far(
+        self, ahead: Sequence[AheadTerm], v_mps: float, a_mps2: float
+    ) -> tuple[float, float, float, float, float, float] | None:
+        """The far terms' mean spacing error, its rate and the mean low-passed acceleration,
+        with the weights (w_a, w_x, w_v) times the fade-in; None without far terms (the
+        feedforward module's docstring)."""
+        p = self._p
+        filters = self._far_filters
+        if not ahead:
+            filters.clear()
+            self._far_weight = 0.0
+            return None
+        heard = {t.vehicle_id for t in ahead}
+        for vid in [v for v in filters if v not in heard]:
+            del filters[vid]  # gone: when it returns its filter restarts in steady state
+        e_sum = rate_sum = acc_sum = 0.0
+        for t in ahead:
+            j = t.places
+            e_sum += spacing_error_m(t.distance_m / j, v_mps, self._h, self._s0)
+            rate_sum += spacing_error_rate_mps((t.speed_mps - v_mps) / j, a_mps2, self._h)
+            lp = filters.get(t.vehicle_id)
+            if lp is None:
+                lp = filters[t.vehicle_id] = LowPass(p.lookahead_filter_s, self._dt)
+                lp.reset(t.accel_mps2)
+            acc_sum += lp.step(t.accel_mps2)
+        n = len(ahead)
+        if self._formed:  # a platoon that starts formed: the first far input at full weight
+            self._far_weight = 1.0
+        w = self._far_weight + self._fade_step
+        w = self._far_weight = w if w < 1.0 else 1.0
+        return (
+            e_sum / n,
+            rate_sum / n,
+            acc_sum / n,
+            w * p.lookahead_accel_weight,
+            w * p.lookahead_position_weight,
+            w * p.lookahead_speed_weight,
+        )
+
     def step(
         self,
         gap_m: float | None,
@@ -205,13 +275,15 @@ class UpperController:
         v_mps: float,
         a_mps2: float,
         a_pred_mps2: float | None,
+        ahead: Sequence[AheadTerm] = (),
     ) -> float:
         """Desired acceleration (m/s^2) for this step; ``holding`` says to hold the brake.
 
         gap_m: bumper-to-bumper distance to the in-lane target, None without a target.
         range_rate_mps: v_pred - v_own. a_pred_mps2: the predecessor's acceleration from V2V,
         None when no fresh, verified message of the radar target's is available (the loop then
-        runs as ACC).
+        runs as ACC). ``ahead``: the fresh, verified BSMs of the vehicles beyond the predecessor
+        that the look-ahead topology names (used only while CACC runs on the predecessor's).
         """
         p = self._p
         if not (
@@ -220,6 +292,7 @@ class UpperController:
             and math.isfinite(a_mps2)
             and (gap_m is None or math.isfinite(gap_m))
             and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
+            and all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
         ):
             # Never accelerate on garbage: hold a braking command, drop a pushing one (as fast
             # as the braking jerk allows).
@@ -227,7 +300,12 @@ class UpperController:
             self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
             return self.a_des_mps2
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
-        ff = self._feedforward(a_pred_mps2 if gap_m is not None else None)
+        a_in = a_pred_mps2 if gap_m is not None else None
+        far = self._far(ahead if a_in is not None and self._cacc else (), v_mps, a_mps2)
+        if far is not None and a_in is not None:
+            w_a = far[3]
+            a_in = (1.0 - w_a) * a_in + w_a * far[2]
+        ff = self._feedforward(a_in)
         self.ff_mps2 = ff
         leave_it = False  # behind a car that stands, with no more than a metre or two of room
         if gap_m is None:
@@ -235,6 +313,10 @@ class UpperController:
         else:
             e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
             e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
+            if far is not None:
+                w_x, w_v = far[4], far[5]
+                e = (1.0 - w_x) * e + w_x * far[0]
+                e_rate = (1.0 - w_v) * e_rate + w_v * far[1]
             raw = pd_accel_mps2(e, e_rate, self._wk) + ff
             if cruise < raw:
                 raw = cruise

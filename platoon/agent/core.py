@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 from cryptography import x509
 
 from platoon.agent import spacing
+from platoon.agent.controller import AheadTerm
 from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
 from platoon.agent.perception import (
@@ -48,10 +49,21 @@ from platoon.v2v.pki import Identity
 from platoon.v2v.security import Signer, Verifier
 
 
+class AheadVehicle(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A vehicle beyond the predecessor whose BSMs the look-ahead uses, ``places`` ahead."""
+
+    vehicle_id: int
+    places: Annotated[int, msgspec.Meta(ge=2)]
+
+
 class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vehicle_id: int
     platoon: str = "p1"
     predecessor: int | None = None  # None: this vehicle leads (follows the scenario's target)
+    # Multi-vehicle look-ahead (platoon.agent.feedforward): the vehicles beyond the predecessor
+    # whose BSMs this car listens to, as the platoon's order gives them (the world, or a car's
+    # platoon management, says which). Empty: the predecessor only.
+    lookahead: list[AheadVehicle] = []
     control: ControlParams = ControlParams()
     bsm_hz: float = 10.0
     stale_after_s: float = 0.5
@@ -188,7 +200,12 @@ class AgentCore:
                         gap, rr = self._fuse(heard.bsm, t)
                 if self.matched and self._cooperative:
                     a_pred = heard.bsm.accel_mps2
-            thr, brk = self.ctl.step(ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2)
+            ahead: list[AheadTerm] = []
+            if a_pred is not None and heard is not None and gap is not None and cfg.lookahead:
+                ahead = self._ahead(heard.bsm, t, x_m, gap)
+            thr, brk = self.ctl.step(
+                ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead
+            )
             up = self.ctl.upper
             mode = "hold" if up.holding else up.mode
             self.mode = up.mode
@@ -230,6 +247,32 @@ class AgentCore:
         if not tracker.valid:
             return None, 0.0
         return tracker.extrapolated()
+
+    def _ahead(self, pred: Bsm, t_s: float, x_m: float, gap_m: float) -> list[AheadTerm]:
+        """The far vehicles' terms from their fresh verified BSMs, moved on to now; a vehicle
+        not heard (or stale) is left out. The lengths of the vehicles in between come from
+        their BSMs where heard, else the own length. A far vehicle that is not beyond the
+        predecessor (the sum of its gaps less than the radar's first) is not where the
+        platoon's order says it is: left out too."""
+        cfg = self.cfg
+        heard: list[tuple[AheadVehicle, Bsm]] = []
+        for av in cfg.lookahead:
+            got = self.table.fresh(av.vehicle_id, t_s, cfg.stale_after_s)
+            if got is not None:
+                heard.append((av, got.bsm))
+        lengths = {1: pred.length_m}
+        for av, bsm in heard:
+            lengths[av.places] = bsm.length_m
+        terms = []
+        for av, bsm in heard:
+            _, v_now, x_now = self._sender_now(bsm, t_s)
+            j = av.places
+            between = sum(lengths.get(k, cfg.length_m) for k in range(1, j + 1))
+            dist = x_now - x_m - between
+            if dist < gap_m:
+                continue
+            terms.append(AheadTerm(av.vehicle_id, j, dist, v_now, bsm.accel_mps2))
+        return terms
 
     @staticmethod
     def _sender_now(bsm: Bsm, t_s: float) -> tuple[float, float, float]:

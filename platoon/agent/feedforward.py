@@ -10,6 +10,33 @@ the continuous one at every sample. With a = exp(-T/h):
 
     y_k     = (tau/h) u_k + (1 - tau/h) z_k
     z_(k+1) = a z_k + (1 - a) u_k
+
+Multi-vehicle look-ahead (issue 13). Vehicle i hears the BSMs of the vehicles its topology
+names (``AgentConfig.lookahead``: the world says which, and how many places ahead each is):
+
+- ``pred`` (R = 1, the default and the paper's): the predecessor only;
+- ``R predecessors`` (``--lookahead R``): the predecessor and the vehicles 2..R places ahead;
+- ``pred+leader`` (``--lookahead-topology pred+leader``): the predecessor and the leader.
+
+The vehicles beyond the predecessor ("far" terms, j places ahead, their BSM position and speed
+moved on to now by the BSM's age as ``AgentCore`` does for the predecessor) enter the loop as
+
+    e_j      = (x_(i-j) - x_i - sum of the lengths of i-1..i-j - j s0)/j - h v_i
+    de_j/dt  = (v_(i-j) - v_i)/j - h a_i
+    e_fb     = (1 - w_x) e_1 + w_x mean_j e_j          (the spacing error per vehicle, j ahead)
+    de_fb/dt = (1 - w_v) de_1/dt + w_v mean_j de_j/dt
+    u_ff     = (1 - w_a) a_(i-1) + w_a mean_j L(s) a_(i-j),   L(s) = 1/(tau_L s + 1)
+    a_des    = kP e_fb + kD de_fb/dt + F(s) u_ff
+
+(e_j is the average spacing error over the j gaps up to vehicle i-j; all terms equal the
+predecessor's ones in steady following.) The weights (``UpperParams.lookahead_*``): w_x = 0.9,
+w_v = 0.1, w_a = 0.65, tau_L = 0.05 s, chosen by minimising the analytic smallest string-stable
+headway of ``platoon.sim.analysis.lookahead_responses`` at 100 ms V2V latency with R = 2 (0.28 s
+with the predecessor only, 0.20 s so). The far terms act only while CACC does (a fresh verified
+BSM of the radar target's predecessor); a far vehicle whose BSM is stale or missing drops its
+terms (the others share its weight), never the controller; the far weight fades in over
+``ff_fade_s`` when the first far term appears and is cut when the last goes (the rate limiter
+keeps the step in a_des within the jerk limits).
 """
 
 from __future__ import annotations
@@ -46,3 +73,27 @@ class LeadLagFilter:
         a, d, c = self._a, self._d, self._c
         # Y/U = d + c (1 - a) z^-1 / (1 - a z^-1)
         return [d, c * (1.0 - a) - d * a], [1.0, -a]
+
+
+class LowPass:
+    """L(s) = 1/(tau s + 1) at sample time dt_s, zero-order hold on the input (exact for a held
+    input): y_k = z_k, z_(k+1) = a z_k + (1 - a) u_k with a = exp(-dt/tau); tau = 0 passes the
+    input through."""
+
+    __slots__ = ("_a", "_z")
+
+    def __init__(self, tau_s: float, dt_s: float) -> None:
+        if tau_s < 0.0 or dt_s <= 0.0:
+            raise ValueError("LowPass needs tau >= 0 and dt > 0")
+        self._a = math.exp(-dt_s / tau_s) if tau_s > 0.0 else 0.0
+        self._z = 0.0
+
+    def reset(self, u: float = 0.0) -> None:
+        self._z = u
+
+    def step(self, u: float) -> float:
+        if self._a == 0.0:
+            return u
+        y = self._z
+        self._z = self._a * y + (1.0 - self._a) * u
+        return y

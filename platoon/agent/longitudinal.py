@@ -5,9 +5,11 @@ This is the object the in-process simulator steps and the agent process runs: on
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import msgspec
 
-from platoon.agent.controller import UpperController, UpperParams
+from platoon.agent.controller import AheadTerm, UpperController, UpperParams
 from platoon.agent.lowlevel import LowLevelController, LowLevelParams
 
 SAFE_STOP_DECEL_MPS2 = 3.0  # controlled braking when the agent leaves (not an emergency stop)
@@ -36,13 +38,14 @@ class LongitudinalController:
         range_rate_mps: float,
         a_pred_mps2: float | None,
         a_smooth_mps2: float | None = None,
+        ahead: Sequence[AheadTerm] = (),
     ) -> tuple[float, float]:
         """``a_mps2``: the own acceleration as fast as it is measured (the low-level loop's
         feedback); ``a_smooth_mps2``: the same smoothed, for the spacing law's h a term
         (default: ``a_mps2``)."""
         upper = self.upper
         a_up = a_mps2 if a_smooth_mps2 is None else a_smooth_mps2
-        a_des = upper.step(gap_m, range_rate_mps, v_mps, a_up, a_pred_mps2)
+        a_des = upper.step(gap_m, range_rate_mps, v_mps, a_up, a_pred_mps2, ahead)
         return self.lowlevel.step(a_des, a_mps2, v_mps, upper.holding)
 
     def safe_stop(

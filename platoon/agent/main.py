@@ -144,7 +144,8 @@ class Agent:
             session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s, lockstep=lockstep
         )
         if cfg.predecessor is not None:
-            self.link.listen_to([cfg.predecessor])
+            # exactly the keys the topology needs: the predecessor's, and the look-ahead's
+            self.link.listen_to([cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)])
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
         # Telemetry is built only while somebody subscribes to it (a dashboard, a logger): in a
         # lockstep run nobody does, and each message cost an agent 20-30 us of CPU on this VM.
@@ -249,6 +250,10 @@ class Agent:
         present = pred is None or pred in self.link.members()
         if self.lockstep and pred is not None and present:
             self._await_bsm(k, pred)
+            members = self.link.members()
+            for av in self.cfg.lookahead:  # the same trace as in-process: wait for these too
+                if av.vehicle_id in members:
+                    self._await_bsm(k, av.vehicle_id)
             present = pred in self.link.members()
         out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
         if out.send_command and not self.core.leader:

@@ -26,7 +26,14 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # --fault: "kill-agent:ID@T" (SIGKILL at simulated time T), "v2v-blackout:T0-T1".
     faults: list[str] = []
     platoon: str = "p1"
+    # Multi-vehicle look-ahead (platoon.agent.feedforward): R vehicles ahead, which ones by the
+    # topology: "preds" the nearest R, "pred+leader" the predecessor and the leader (R >= 2).
     lookahead: Annotated[int, msgspec.Meta(ge=1)] = 1
+    lookahead_topology: Literal["preds", "pred+leader"] = "preds"
+    # The leader: "kinematic" moves exactly as the scenario's profile says; "driven" is one of
+    # the platoon's cars (same plant and low-level loop) whose driver tracks the profile's speed
+    # (platoon.sim.profiles.DrivenLeader).
+    leader: Literal["kinematic", "driven"] = "kinematic"
     # What the cars' sensors report (platoon.sim.sensors): "noisy" (noise, bias and the DBC's
     # quantisation, as a real car's bus carries them), "can" (quantisation only), "ideal"
     # (in-process only: exact ground truth every step, to study the control law apart from the

@@ -27,7 +27,7 @@ from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
-from platoon.sim.world import World, agent_config
+from platoon.sim.world import World, agent_config, listeners
 from platoon.v2v.neighbours import v2v_summary
 from platoon.v2v.pki import Pki, make_platoon_pki
 
@@ -79,6 +79,7 @@ def run_inproc(
         radar_q = _exact
         radar_period = 1
     meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
+    listening = listeners(config)
     kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
     dead: set[int] = set()
     wall0 = time.perf_counter()
@@ -120,10 +121,11 @@ def run_inproc(
             world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
         if world.end_of_step(k):
             break
-        # Every BSM sent at this step reaches the radio of the vehicle listening to its sender.
+        # Every BSM sent at this step reaches the radios of the vehicles listening to its
+        # sender (its follower, and those whose look-ahead names it).
         for sender, raw in bsms:
-            if sender + 1 < n:
-                tables[sender + 1].offer(sender, raw, t)
+            for receiver in listening[sender]:
+                tables[receiver].offer(sender, raw, t)
         if inject is not None:
             for receiver, sender, raw in inject(t):
                 tables[receiver].offer(sender, raw, t)

@@ -57,6 +57,8 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
         raise ConfigError(f"--burst-len must be >= 1 message (got {args.burst_len})")
     if args.bsm_hz is not None and not 0.0 < args.bsm_hz <= 100.0:
         raise ConfigError(f"--bsm-hz must be within (0, 100] (got {args.bsm_hz})")
+    if args.lookahead is not None and args.lookahead < 1:
+        raise ConfigError(f"--lookahead must be at least 1 vehicle (got {args.lookahead})")
     for name in ("latency_ms", "jitter_ms"):
         value = getattr(args, name)
         if value is not None and value < 0.0:
@@ -69,6 +71,9 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
         ("duration_s", "duration"),
         ("backend", "backend"),
         ("platoon", "platoon"),
+        ("lookahead", "lookahead"),
+        ("lookahead_topology", "lookahead_topology"),
+        ("leader", "leader"),
     ):
         if getattr(args, attr) is not None:
             top[key] = getattr(args, attr)
@@ -113,6 +118,22 @@ def sim_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
     p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
+    p.add_argument(
+        "--lookahead",
+        type=int,
+        metavar="R",
+        help="vehicles ahead each car listens to (default 1: the predecessor only)",
+    )
+    p.add_argument(
+        "--lookahead-topology",
+        choices=["preds", "pred+leader"],
+        help="with --lookahead R >= 2: the nearest R (preds, default) or predecessor and leader",
+    )
+    p.add_argument(
+        "--leader",
+        choices=["kinematic", "driven"],
+        help="kinematic (default: exactly the profile) or driven (a platoon car tracking it)",
+    )
     p.add_argument("--duration", type=finite, metavar="S", help="default: the scenario's")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument(

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.agent.can_io import MODE_CODES
-from platoon.agent.core import AgentConfig
+from platoon.agent.core import AgentConfig, AheadVehicle
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m
@@ -19,6 +19,7 @@ from platoon.errors import InputError
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
+from platoon.sim.profiles import DrivenLeader
 from platoon.sim.scenarios import Scenario
 from platoon.sim.trace import Trace
 
@@ -32,11 +33,34 @@ def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
     return desired_gap_m(speed_mps, up.headway_s, up.standstill_m)
 
 
+def lookahead_vehicles(config: SimConfig, vehicle_id: int) -> list[AheadVehicle]:
+    """The vehicles beyond the predecessor that vehicle ``vehicle_id`` listens to (vehicle i
+    follows i - 1; ``SimConfig.lookahead`` and ``lookahead_topology``)."""
+    r = config.lookahead
+    if r < 2 or vehicle_id < 2:
+        return []
+    if config.lookahead_topology == "pred+leader":
+        return [AheadVehicle(0, vehicle_id)]
+    return [AheadVehicle(vehicle_id - j, j) for j in range(2, min(r, vehicle_id) + 1)]
+
+
+def listeners(config: SimConfig) -> list[list[int]]:
+    """For every sender, the vehicles that listen to its BSMs (its follower and the look-ahead
+    of those behind)."""
+    out: list[list[int]] = [[] for _ in range(config.vehicles)]
+    for i in range(1, config.vehicles):
+        out[i - 1].append(i)
+        for av in lookahead_vehicles(config, i):
+            out[av.vehicle_id].append(i)
+    return out
+
+
 def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
     return AgentConfig(
         vehicle_id=vehicle_id,
         platoon=config.platoon,
         predecessor=None if vehicle_id == 0 else vehicle_id - 1,
+        lookahead=lookahead_vehicles(config, vehicle_id),
         control=config.control,
         bsm_hz=config.v2v.bsm_hz,
         stale_after_s=config.v2v.stale_after_s,
@@ -92,6 +116,8 @@ class World:
         veh = config.vehicle
         self.length = veh.length_m
         self.leader = scenario.leader
+        if config.leader == "driven":  # one of the platoon's own cars, tracking the profile
+            self.leader = DrivenLeader(scenario.leader, veh, self.dt, limits=config.control.upper)
         v_init = self.v_init = scenario.initial_speed_mps
         gap0 = initial_gap_m(config, v_init)
         # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.

@@ -105,6 +105,11 @@ class V2VLink:
                 self._session.declare_subscriber(bsm_key(self._platoon, vid), self._handler(vid))
             )
 
+    @property
+    def subscribed_keys(self) -> list[str]:
+        """The BSM keys this radio listens to (liveliness aside), in the order declared."""
+        return [str(sub.key_expr) for sub in self._subscribers]
+
     def _handler(self, vid: int) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
             self._on_bsm(vid, sample)
