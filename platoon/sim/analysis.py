@@ -10,11 +10,33 @@ F(s) = (tau_ff s + 1)/(h s + 1) on the predecessor's acceleration received theta
 
 ACC is the same with F = 0. For theta = 0 and tau_ff = tau, Gamma(s) = 1/(h s + 1) exactly.
 L2 string stability: sup_w |Gamma(jw)| <= 1 (Ploeg et al., IEEE TCST 2014; facts.md).
+
+Multi-vehicle look-ahead (``platoon.agent.feedforward``'s law, weights w_x, w_v, w_a, the far
+low pass L(s) = 1/(tau_L s + 1)): a far vehicle j places ahead is heard through its BSM, theta
+old, moved on to now by its speed and acceleration as the agent does, so with E = e^(-theta s)
+
+    X_(i-j) -> E (1/s^2 + theta/s + theta^2/2) A_(i-j) = P_x A_(i-j)
+    V_(i-j) -> E (1/s + theta) A_(i-j)               = P_v A_(i-j)
+
+and A_i = G (r_i - c A_i), i.e. A_i = G r_i / (1 + G c), with (means over the far set J_i)
+
+    c   = kP [(1 - w_x)(1/s^2 + h/s) + w_x (mean 1/(j s^2) + h/s)]
+        + kD [(1 - w_v)(1/s + h)     + w_v (mean 1/(j s)   + h)]
+    r_i = kP [(1 - w_x) A_(i-1)/s^2 + w_x mean P_x A_(i-j)/j]
+        + kD [(1 - w_v) A_(i-1)/s   + w_v mean P_v A_(i-j)/j]
+        + F E [(1 - w_a) A_(i-1) + w_a mean L A_(i-j)]
+
+With the far set empty this is the predecessor-only loop above. The followers' transfer
+functions differ now (vehicle 1 has nobody but the leader ahead), so the recursion is solved
+per frequency from H_0 = 1 (H_i = A_i/A_0) and Gamma_i = H_i/H_(i-1); the platoon is string
+stable when sup_w |Gamma_i(jw)| <= 1 for every follower i >= 2 (the run summary's definition,
+DESIGN.md).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import optimize, signal
@@ -115,3 +137,114 @@ def min_string_stable_headway(
 def acc_low_frequency_min_headway(wk_radps: float) -> float:
     """kP h^2 >= 2 with kP = wK^2: h_min = sqrt(2)/wK (facts.md; exact while tau wK <= 1.21)."""
     return math.sqrt(2.0) / wk_radps
+
+
+@dataclass(frozen=True)
+class Loop:
+    """The linearised loop of one homogeneous platoon (the module docstring's symbols)."""
+
+    tau_s: float
+    wk_radps: float
+    headway_s: float
+    cacc: bool
+    delay_s: float = 0.0
+    tau_ff_s: float | None = None
+    lookahead: int = 1
+    topology: str = "preds"
+    w_position: float = 0.9
+    w_speed: float = 0.1
+    w_accel: float = 0.65
+    far_filter_s: float = 0.05
+
+    def far_places(self, i: int) -> list[int]:
+        """How many places ahead each far vehicle of follower i is (the world's rule)."""
+        if not self.cacc or self.lookahead < 2 or i < 2:
+            return []
+        if self.topology == "pred+leader":
+            return [i]
+        return list(range(2, min(self.lookahead, i) + 1))
+
+
+def platoon_responses(w_radps: np.ndarray, loop: Loop, vehicles: int) -> np.ndarray:
+    """H_i(jw) = A_i/A_0 for i = 0..vehicles-1 (rows), by the module docstring's recursion."""
+    w = np.asarray(w_radps, dtype=float)
+    s = 1j * w
+    kp, kd = loop.wk_radps**2, loop.wk_radps
+    h, th = loop.headway_s, loop.delay_s
+    tff = loop.tau_s if loop.tau_ff_s is None else loop.tau_ff_s
+    g = 1.0 / (loop.tau_s * s + 1.0)
+    e = np.exp(-th * s)
+    f = (tff * s + 1.0) / (h * s + 1.0) if loop.cacc else np.zeros_like(s)
+    lp = 1.0 / (loop.far_filter_s * s + 1.0)
+    px = e * (1.0 / s**2 + th / s + th * th / 2.0)
+    pv = e * (1.0 / s + th)
+    out = np.empty((vehicles, w.size), dtype=complex)
+    out[0] = 1.0
+    for i in range(1, vehicles):
+        far = loop.far_places(i)
+        wx, wv, wa = (loop.w_position, loop.w_speed, loop.w_accel) if far else (0.0, 0.0, 0.0)
+        prev = out[i - 1]
+        c = kp * (1.0 / s**2 + h / s) + kd * (1.0 / s + h)
+        r = kp * (1.0 - wx) * prev / s**2 + kd * (1.0 - wv) * prev / s
+        r = r + f * e * (1.0 - wa) * prev
+        if far:
+            n = len(far)
+            inv_j = sum(1.0 / j for j in far) / n
+            c = c + kp * wx * (inv_j - 1.0) / s**2 + kd * wv * (inv_j - 1.0) / s
+            for j in far:
+                hj = out[i - j]
+                r = r + (kp * wx * px + kd * wv * pv) * hj / (j * n) + f * e * wa * lp * hj / n
+        out[i] = g * r / (1.0 + g * c)
+    return out
+
+
+def follower_gammas(w_radps: np.ndarray, loop: Loop, vehicles: int) -> np.ndarray:
+    """|Gamma_i(jw)| = |H_i/H_(i-1)| for the followers i = 1..vehicles-1 (rows)."""
+    hs = platoon_responses(w_radps, loop, vehicles)
+    return np.asarray(np.abs(hs[1:] / hs[:-1]))
+
+
+def platoon_peak_gamma(loop: Loop, vehicles: int) -> float:
+    """max over followers i >= 2 (i = 1 for two vehicles) of sup_w |Gamma_i(jw)|, on a log
+    grid of w refined around the peak by a bounded search."""
+    w = np.logspace(-3, 2, 1500)
+    mags = follower_gammas(w, loop, vehicles)
+    rows = mags[1:] if vehicles > 2 else mags
+    flat = np.max(rows, axis=0)
+    k = int(np.argmax(flat))
+    lo, hi = w[max(k - 1, 0)], w[min(k + 1, w.size - 1)]
+    res = optimize.minimize_scalar(
+        lambda x: (
+            -float(
+                np.max(
+                    follower_gammas(np.array([x]), loop, vehicles)[1:]
+                    if vehicles > 2
+                    else follower_gammas(np.array([x]), loop, vehicles)
+                )
+            )
+        ),
+        bounds=(lo, hi),
+        method="bounded",
+    )
+    return max(float(flat[k]), float(-res.fun))
+
+
+def platoon_min_headway(
+    loop: Loop, vehicles: int, tol_s: float = 1e-4, margin: float = 1e-9, hi_s: float = 1.5
+) -> float:
+    """Smallest headway with ``platoon_peak_gamma`` <= 1 + margin, by bisection on
+    [0.01, hi_s]; hi_s when even that is unstable. (With look-ahead the loop is string unstable
+    again at large headways, above 1.5 s at 100 ms: the bracket ends below.)"""
+    lo, hi = 0.01, hi_s
+
+    def unstable(h: float) -> bool:
+        return platoon_peak_gamma(replace(loop, headway_s=h), vehicles) > 1.0 + margin
+
+    if not unstable(lo):
+        return lo
+    if unstable(hi):
+        return hi
+    while hi - lo > tol_s:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if unstable(mid) else (lo, mid)
+    return hi
