@@ -4,6 +4,13 @@
     s*    = s0 + v T + v dv / (2 sqrt(a b)),   dv = v - v_lead             (7)
 
 Parameters after facts.md: delta = 4, s0 = 2 m, T = 1.0 s, a = 1.0 m/s^2, b = 1.5 m/s^2.
+
+A speed-tracking driver (the driven leader, ``platoon.sim.profiles.DrivenLeader``), as Plexe's
+leader tracks its profile with a car of the platoon's model:
+
+    a_cmd = a_ref + k_v (v_ref - v)
+
+limited as a car's driver assistance limits it (the followers' envelope, ``UpperParams``).
 """
 
 from __future__ import annotations
@@ -51,3 +58,11 @@ def idm_equilibrium_gap_m(v_mps: float, v0_mps: float, p: IdmParams) -> float:
     From 0 = 1 - (v/v0)^delta - ((s0 + v T)/s)^2:  s_e = (s0 + v T) / sqrt(1 - (v/v0)^delta).
     """
     return (p.min_gap_m + v_mps * p.time_gap_s) / math.sqrt(1.0 - math.pow(v_mps / v0_mps, p.delta))
+
+
+def speed_tracking_accel(
+    v_mps: float, v_ref_mps: float, a_ref_mps2: float, gain_per_s: float
+) -> float:
+    """a_cmd = a_ref + k_v (v_ref - v): the reference's acceleration fed forward, the speed
+    error fed back."""
+    return a_ref_mps2 + gain_per_s * (v_ref_mps - v_mps)

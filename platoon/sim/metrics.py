@@ -105,6 +105,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
     wall = result.wall_s
     summary: dict[str, Any] = {
         "scenario": result.scenario.name,
+        "leader": cfg.leader,
         "controller": up.controller,
         "headway_s": up.headway_s,
         "vehicles": n,

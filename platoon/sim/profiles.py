@@ -1,10 +1,13 @@
 """Leader motion: IDM-driven targets, analytic profiles and replayed speed traces.
 
-Every leader is a kinematic target (the paper's virtual target vehicle): the simulator moves it
-exactly as its profile says. After ``step`` it holds the state at the end of the step and
-``accel_mps2``, its true acceleration: the world passes it through the leader car's
-accelerometer model (``platoon.sim.sensors.CarSensors.accel_mps2``) as it does for every car,
-and the leader's agent puts what that sensor reads into its BSM.
+Every profile is a kinematic target (the paper's virtual target vehicle): the simulator moves it
+exactly as its profile says. ``DrivenLeader`` instead makes the leader one of the platoon's own
+cars (the same plant and low-level controller as the followers) driven by a speed-tracking
+driver towards a profile (``SimConfig.leader = "driven"``): what a car can do, its power, its
+lag and its comfort limits, not what a profile asks. After ``step`` a leader holds the state at
+the end of the step and ``accel_mps2``, its true acceleration: the world passes it through the
+leader car's accelerometer model (``platoon.sim.sensors.CarSensors.accel_mps2``) as it does for
+every car, and the leader's agent puts what that sensor reads into its BSM.
 """
 
 from __future__ import annotations
@@ -18,13 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
+from platoon.agent.controller import UpperParams, accel_limit_mps2
+from platoon.agent.lowlevel import LowLevelController, LowLevelParams
 from platoon.errors import InputError
-from platoon.sim.drivers import IdmParams, idm_accel
+from platoon.sim.drivers import IdmParams, idm_accel, speed_tracking_accel
+from platoon.sim.plant import Plant
+from platoon.vehicle import VehicleParams
 
 
 class Leader:
     """Base: x_m (front bumper), v_mps, accel_mps2; ``step(t_s, dt_s)`` advances to t + dt."""
 
+    kind = "kinematic"  # the run summary's ``leader``
     x_m: float = 0.0
     v_mps: float = 0.0
     accel_mps2: float = 0.0
@@ -149,6 +157,36 @@ class SinusoidLeader(Leader):
         ph = self._w * (t1 - self._t0)
         self.v_mps = self._vc + self._amp * math.sin(ph)
         self.accel_mps2 = self._amp * self._w * math.cos(ph)
+
+
+class MultiSineLeader(Leader):
+    """v(t) = v_c + sum_k (a_k/w_k) (sin(w_k t + phi_k) - sin(phi_k)): a sum of sinusoids of
+    acceleration amplitude a_k each (frequency-response experiments: every component is fitted
+    apart). Schroeder's phases phi_k = -pi k (k - 1)/K keep the sum's peak low."""
+
+    def __init__(self, v_center_mps: float, accel_amps_mps2: Sequence[float],
+                 w_radps: Sequence[float]) -> None:  # fmt: skip
+        k = len(w_radps)
+        self._vc = v_center_mps
+        self._w = np.asarray(w_radps, dtype=float)
+        self._amp = np.asarray(accel_amps_mps2, dtype=float) / self._w  # speed amplitudes
+        self._phi = -math.pi * np.arange(k) * (np.arange(k) - 1.0) / max(k, 1)
+        self._s0 = np.sin(self._phi)
+        self.x_m = 0.0
+        self.v_mps = v_center_mps
+        self.accel_mps2 = float(np.sum(self._amp * self._w * np.cos(self._phi)))
+
+    def _position(self, t_s: float) -> float:
+        w, amp, phi = self._w, self._amp, self._phi
+        osc = amp * ((np.cos(phi) - np.cos(w * t_s + phi)) / w - t_s * self._s0)
+        return self._vc * t_s + float(np.sum(osc))
+
+    def step(self, t_s: float, dt_s: float) -> None:
+        t1 = t_s + dt_s
+        self.x_m += self._position(t1) - self._position(t_s)
+        ph = self._w * t1 + self._phi
+        self.v_mps = self._vc + float(np.sum(self._amp * (np.sin(ph) - self._s0)))
+        self.accel_mps2 = float(np.sum(self._amp * self._w * np.cos(ph)))
 
 
 class BrakingLeader(Leader):
@@ -391,3 +429,43 @@ class TraceLeader(Leader):
 
     def step(self, t_s: float, dt_s: float) -> None:
         self.x_m, self.v_mps, self.accel_mps2 = self.state(t_s + dt_s)
+
+
+class DrivenLeader(Leader):
+    """A platoon car (``Plant`` of ``vehicle``, the agents' low-level PI) whose driver tracks
+    ``reference``'s speed: a_cmd = a_ref + k_v (v_ref - v) (``speed_tracking_accel``), within
+    the followers' envelope (``UpperParams``: up to the ISO 15622 acceleration limit, down to
+    the tyre limit, jerk +5 / -30 m/s^3). The reference is stepped as it would move alone."""
+
+    kind = "driven"
+
+    def __init__(
+        self,
+        reference: Leader,
+        vehicle: VehicleParams,
+        dt_s: float,
+        gain_per_s: float = 1.0,
+        limits: UpperParams | None = None,
+    ) -> None:
+        self.reference = reference
+        self.plant = Plant(vehicle, x_m=reference.x_m, v_mps=reference.v_mps)
+        self._low = LowLevelController(LowLevelParams(vehicle=vehicle), dt_s)
+        self._gain = gain_per_s
+        self._limits = limits or UpperParams()
+        self._a_cmd = 0.0
+        self.x_m, self.v_mps, self.accel_mps2 = reference.x_m, reference.v_mps, 0.0
+
+    def step(self, t_s: float, dt_s: float) -> None:
+        ref, plant, lim = self.reference, self.plant, self._limits
+        ref.step(t_s, dt_s)
+        a = speed_tracking_accel(plant.v_mps, ref.v_mps, ref.accel_mps2, self._gain)
+        a = min(a, accel_limit_mps2(plant.v_mps, lim))
+        a = max(a, -lim.decel_max_mps2)
+        prev = self._a_cmd
+        a = min(a, prev + lim.jerk_up_mps3 * dt_s)
+        a = max(a, prev - lim.jerk_down_mps3 * dt_s)
+        self._a_cmd = a
+        hold = plant.v_mps < lim.stop_speed_mps and ref.v_mps < lim.stop_speed_mps
+        thr, brk = self._low.step(a, plant.accel_mps2, plant.v_mps, hold)
+        plant.step(thr, brk, dt_s)
+        self.x_m, self.v_mps, self.accel_mps2 = plant.x_m, plant.v_mps, plant.accel_mps2
