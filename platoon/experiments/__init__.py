@@ -1,0 +1,2 @@
+"""Multi-run experiments on the simulator (``platoon-experiment``): the top layer, above
+``platoon.sim``."""
