@@ -150,6 +150,9 @@ BAD_CSV = {
         ["--vehicles", "eight"],
         ["--controller", "pid"],
         ["--bsm-hz", "0"],
+        ["--lookahead", "0"],
+        ["--lookahead-topology", "ring"],
+        ["--leader", "robot"],
         ["--config", "/nonexistent/run.toml"],
         # a record that cannot fit in memory (it used to end in a MemoryError traceback)
         ["--duration", "1e12"],

@@ -93,6 +93,14 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     v2v_speed_sigma_per_s: float = 0.05
 
 
+def bsm_sources(cfg: AgentConfig) -> list[int]:
+    """The vehicles whose BSMs this agent needs: its predecessor, then the look-ahead's (none
+    for the leader). The agent subscribes to exactly these keys."""
+    if cfg.predecessor is None:
+        return []
+    return [cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)]
+
+
 @dataclass(slots=True)
 class CycleOutput:
     throttle: float

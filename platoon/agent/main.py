@@ -44,7 +44,7 @@ from cryptography import x509
 from platoon.agent import can_io
 from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
-from platoon.agent.core import build_agent_core
+from platoon.agent.core import bsm_sources, build_agent_core
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
 from platoon.agent.perception import RadarTrack
 from platoon.agent.protocol import (
@@ -143,9 +143,7 @@ class Agent:
         self.link = V2VLink(
             session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s, lockstep=lockstep
         )
-        if cfg.predecessor is not None:
-            # exactly the keys the topology needs: the predecessor's, and the look-ahead's
-            self.link.listen_to([cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)])
+        self.link.listen_to(bsm_sources(cfg))  # exactly the keys its topology needs
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
         # Telemetry is built only while somebody subscribes to it (a dashboard, a logger): in a
         # lockstep run nobody does, and each message cost an agent 20-30 us of CPU on this VM.

@@ -184,6 +184,7 @@ def test_world_counts_only_its_own_runs_reports() -> None:
     sub = world.declare_subscriber(report_key("p1", "*"), reports.on_report)
     try:
         time.sleep(0.5)
+
         def report(vehicle: int, run_id: str) -> bytes:
             return REPORT_ENCODER.encode(
                 AgentReport(
@@ -202,3 +203,17 @@ def test_world_counts_only_its_own_runs_reports() -> None:
         sub.undeclare()  # type: ignore[no-untyped-call]
         other.close()  # type: ignore[no-untyped-call]
         world.close()  # type: ignore[no-untyped-call]
+
+
+def test_lookahead_reaches_process_agents_and_gives_the_inproc_trace(tmp_path: Path) -> None:
+    """R = 2: each agent process gets its far vehicle in the signed run configuration,
+    subscribes to it, waits for its BSMs in lockstep, and the trace is the in-process one's
+    (which differs from R = 1's: the far terms act)."""
+    cfg = sim_config(vehicles=4, duration_s=7.0, scenario="sinusoid", latency_ms=50.0, lookahead=2)
+    proc = run_process(cfg, workdir=tmp_path)
+    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
+    assert same_traces(proc, inproc)
+    assert "[[agent.lookahead]]" in (tmp_path / "agent-3.toml").read_text()
+    r1 = run_inproc(msgspec.structs.replace(cfg, backend="inproc", lookahead=1))
+    assert not np.array_equal(r1.trace.a_des_mps2[:, 2:], inproc.trace.a_des_mps2[:, 2:])
+    assert np.array_equal(r1.trace.a_des_mps2[:, :2], inproc.trace.a_des_mps2[:, :2])
