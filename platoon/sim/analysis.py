@@ -155,6 +155,9 @@ class Loop:
     w_speed: float = 0.1
     w_accel: float = 0.65
     far_filter_s: float = 0.05
+    # A dead time in the low-level loop, G = e^(-delta s)/(tau s + 1): what a first-order fit
+    # of a step response leaves out (the 50 Hz commands' hold, the actuators' own lags).
+    actuator_delay_s: float = 0.0
 
     def far_places(self, i: int) -> list[int]:
         """How many places ahead each far vehicle of follower i is (the world's rule)."""
@@ -172,7 +175,7 @@ def platoon_responses(w_radps: np.ndarray, loop: Loop, vehicles: int) -> np.ndar
     kp, kd = loop.wk_radps**2, loop.wk_radps
     h, th = loop.headway_s, loop.delay_s
     tff = loop.tau_s if loop.tau_ff_s is None else loop.tau_ff_s
-    g = 1.0 / (loop.tau_s * s + 1.0)
+    g = np.exp(-loop.actuator_delay_s * s) / (loop.tau_s * s + 1.0)
     e = np.exp(-th * s)
     f = (tff * s + 1.0) / (h * s + 1.0) if loop.cacc else np.zeros_like(s)
     lp = 1.0 / (loop.far_filter_s * s + 1.0)
@@ -232,18 +235,25 @@ def platoon_peak_gamma(loop: Loop, vehicles: int) -> float:
 def platoon_min_headway(
     loop: Loop, vehicles: int, tol_s: float = 1e-4, margin: float = 1e-9, hi_s: float = 1.5
 ) -> float:
-    """Smallest headway with ``platoon_peak_gamma`` <= 1 + margin, by bisection on
-    [0.01, hi_s]; hi_s when even that is unstable. (With look-ahead the loop is string unstable
-    again at large headways, above 1.5 s at 100 ms: the bracket ends below.)"""
-    lo, hi = 0.01, hi_s
+    """Smallest headway with ``platoon_peak_gamma`` <= 1 + margin: the first stable one on a
+    0.01 s grid from 0.01 s up (with look-ahead the loop is string unstable again at large
+    headways, so the stable set is a window, not a half-line), refined by bisection against
+    the unstable grid point below it; hi_s when none up to hi_s is stable."""
 
     def unstable(h: float) -> bool:
         return platoon_peak_gamma(replace(loop, headway_s=h), vehicles) > 1.0 + margin
 
+    step = 0.01
+    lo = step
     if not unstable(lo):
         return lo
-    if unstable(hi):
-        return hi
+    while True:
+        hi = lo + step
+        if hi > hi_s:
+            return hi_s
+        if not unstable(hi):
+            break
+        lo = hi
     while hi - lo > tol_s:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if unstable(mid) else (lo, mid)
