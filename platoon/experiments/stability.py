@@ -15,13 +15,19 @@ BSMs at 100 Hz, which the frequency response does not depend on):
   least-squares fit of sin, cos (every component at once) and an offset to each vehicle's
   acceleration after the transient;
 - the analysis: ``platoon.sim.analysis.platoon_responses`` with the implemented gains, the
-  identified tau, the feedforward's tau and the look-ahead's weights, and the BSM's age theta =
-  latency + one control step (a BSM made at step k is used at step k + 1). Loss is not in the
-  linear model: with ``--loss`` only the measurement sees it;
+  feedforward's tau and the look-ahead's weights, the BSM's age theta = latency + one control
+  step (a BSM made at step k is used at step k + 1), and the low-level loop as identified in
+  the frequency domain, a/a_des = e^(-delta s)/(tau s + 1) with tau = ``FREQ_TAU_S`` and delta =
+  ``FREQ_DEAD_TIME_S`` (``identify_lowlevel``: a least-squares fit of the followers' a/a_des
+  over 0.5-12.5 rad/s in these runs; the step-response tau of 0.235 s without the dead time
+  misses 0.14 rad of phase at 10 rad/s, enough to put CACC's h_min at 0 ms 60 % off). Loss is
+  not in the linear model: with ``--loss`` only the measurement sees it;
 - the smallest string-stable headway: measured (``h_min_measured_s``) by bisection on h with a
   run per step, unstable when any follower i >= 2 (the run summary's definition) amplifies any
   of the frequencies by more than ``TOL``; analytic (``h_min_analytic_s``) from sup_w over the
-  same followers. The bisection's bracket is checked at both ends before it is halved.
+  same followers (strictly: sup <= 1). The bisection's bracket is checked at both ends before
+  it is halved. ``limits_inactive`` in the record covers the runs within 15 % of the measured
+  h_min (a string far below it amplifies until some limit acts: its verdict stands).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+from scipy import optimize
 
 from platoon.agent.controller import UpperParams, accel_limit_mps2
 from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
@@ -52,12 +59,17 @@ from platoon.sim.scenarios import Scenario
 
 SPEED_MPS = 25.0
 ACCEL_AMP_MPS2 = 0.02
+# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), fitted by ``identify_lowlevel`` (two
+# followers at 25 m/s: tau 0.2428 / 0.2431 s, delta 12.5 / 12.4 ms); tests re-identify it.
+FREQ_TAU_S = 0.243
+FREQ_DEAD_TIME_S = 0.0125
 CONTROL_DT_S = 0.01  # ControlParams().dt_s: the BSM of step k is used at step k + 1
 TOL = 1e-3  # a gain above 1 + TOL is an amplification (the run summary's string_stable)
 # Frequency grids (rad/s), where each loop's |Gamma| peaks near its smallest stable headway:
 # ACC's below 1 rad/s (0.19-0.63 rad/s at 0.95 h_min), CACC's at 2-5 rad/s.
 ACC_W_RADPS = (0.15, 0.2, 0.26, 0.33, 0.42, 0.53, 0.67, 0.85, 1.1)
-CACC_W_RADPS = (1.0, 1.4, 1.8, 2.2, 2.6, 3.0, 3.5, 4.0, 4.7, 5.5, 6.5)
+CACC_W_RADPS = (1.0, 1.4, 1.8, 2.2, 2.6, 3.0, 3.5, 4.0, 4.7, 5.5, 6.5, 8.0, 10.0)
+IDENT_W_RADPS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.5)
 
 
 @dataclass(frozen=True)
@@ -94,7 +106,8 @@ class Setup:
     def loop(self, headway_s: float) -> Loop:
         up = UpperParams()
         return Loop(
-            tau_s=LOW_LEVEL_TAU_S, wk_radps=up.wk_radps, headway_s=headway_s,
+            tau_s=FREQ_TAU_S, actuator_delay_s=FREQ_DEAD_TIME_S, wk_radps=up.wk_radps,
+            headway_s=headway_s,
             cacc=self.controller == "cacc", delay_s=self.delay_s, tau_ff_s=up.tau_ff_s,
             lookahead=self.lookahead, topology=self.topology,
             w_position=up.lookahead_position_weight, w_speed=up.lookahead_speed_weight,
@@ -170,12 +183,44 @@ def measure(setup: Setup, headway_s: float) -> Measured:
     return Measured(headway_s, gam, limits, r.collision, r.wall_s)
 
 
+def identify_lowlevel(w_radps: tuple[float, ...] = IDENT_W_RADPS) -> list[tuple[float, float]]:
+    """(tau, delta) of a/a_des = e^(-delta s)/(tau s + 1) per follower, fitted (least squares,
+    real and imaginary parts) to the fitted a/a_des of a 3-car run at h = 0.6 s behind the
+    multi-sine."""
+    setup = Setup("cacc", 0.0, vehicles=3, w_radps=w_radps)
+    cfg = setup.sim_config(0.6)
+    settle, window = setup.durations_s()
+    w = np.asarray(w_radps)
+    leader = MultiSineLeader(SPEED_MPS, [ACCEL_AMP_MPS2] * w.size, w_radps)
+    tr = run_inproc(cfg, Scenario("multisine", leader, settle + window, SPEED_MPS)).trace
+    m = tr.t_s >= settle
+    tm = tr.t_s[m]
+    basis = np.column_stack([np.sin(np.outer(tm, w)), np.cos(np.outer(tm, w)), np.ones(tm.size)])
+
+    def phasors(y: np.ndarray) -> np.ndarray:
+        c, *_ = np.linalg.lstsq(basis, y, rcond=None)
+        return np.asarray(c[: w.size] + 1j * c[w.size : 2 * w.size])
+
+    out = []
+    for i in range(1, 3):
+        g = phasors(tr.a_mps2[m, i]) / phasors(tr.a_des_mps2[m, i])
+
+        def residual(p: np.ndarray, g: np.ndarray = g) -> np.ndarray:
+            model = np.exp(-1j * w * p[1]) / (1j * w * p[0] + 1.0)
+            return np.concatenate([(model - g).real, (model - g).imag])
+
+        fit = optimize.least_squares(residual, [LOW_LEVEL_TAU_S, 0.0])
+        out.append((float(fit.x[0]), float(fit.x[1])))
+    return out
+
+
 def analytic_gammas(setup: Setup, headway_s: float, w_radps: np.ndarray) -> np.ndarray:
     return follower_gammas(np.asarray(w_radps), setup.loop(headway_s), setup.vehicles)
 
 
 def analytic_min_headway(setup: Setup) -> float:
-    return platoon_min_headway(setup.loop(0.6), setup.vehicles, tol_s=1e-4, margin=TOL)
+    """sup_w |Gamma_i(jw)| <= 1 for every follower i >= 2 (facts.md's definition, strict)."""
+    return platoon_min_headway(setup.loop(0.6), setup.vehicles, tol_s=1e-4)
 
 
 @dataclass
@@ -261,8 +306,11 @@ def experiment(setup: Setup, headways: list[float] | None, rel_tol: float) -> di
         "h_min_analytic_s": h_ana,
         "h_min_relative_difference": (h_meas - h_ana) / h_ana if math.isfinite(h_meas) else None,
         "bisection": bis.steps,
-        "limits_inactive": all(s["limits_inactive"] for s in sweeps)
-        and all(s["limits_inactive"] for s in bis.steps),
+        "limits_inactive": all(
+            s["limits_inactive"]
+            for s in [*sweeps, *bis.steps]
+            if math.isfinite(h_meas) and abs(s["headway_s"] - h_meas) <= 0.15 * h_meas
+        ),
         "sweeps": sweeps,
         "wall_s": time.perf_counter() - wall0,
     }
