@@ -31,12 +31,15 @@ moved on to now by the BSM's age as ``AgentCore`` does for the predecessor) ente
 (e_j is the average spacing error over the j gaps up to vehicle i-j; all terms equal the
 predecessor's ones in steady following.) The weights (``UpperParams.lookahead_*``): w_x = 0.9,
 w_v = 0.1, w_a = 0.65, tau_L = 0.05 s, chosen by minimising the analytic smallest string-stable
-headway of ``platoon.sim.analysis.lookahead_responses`` at 100 ms V2V latency with R = 2 (0.28 s
-with the predecessor only, 0.20 s so). The far terms act only while CACC does (a fresh verified
-BSM of the radar target's predecessor); a far vehicle whose BSM is stale or missing drops its
-terms (the others share its weight), never the controller; the far weight fades in over
-``ff_fade_s`` when the first far term appears and is cut when the last goes (the rate limiter
-keeps the step in a_des within the jerk limits).
+headway of ``platoon.sim.analysis.platoon_responses`` at 100 ms V2V latency with R = 2 (with
+the low-level loop as ``platoon-experiment string-stability`` models it: 0.31 s with the
+predecessor only, 0.23 s so). The same weights do worse elsewhere: R = 3 and pred+leader are
+above R = 1, and at large headways (about 1.5 s at 100 ms) the loop with look-ahead is string
+unstable again; they are parameters, not a general optimum. The far terms act only while CACC
+does (a fresh verified BSM of the radar target's predecessor); a far vehicle whose BSM is stale
+or missing drops its terms (the others share its weight), never the controller; the far weight
+fades in over ``ff_fade_s`` when the first far term appears and is cut when the last goes (the
+rate limiter keeps the step in a_des within the jerk limits).
 """
 
 from __future__ import annotations
