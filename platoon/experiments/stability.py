@@ -5,7 +5,7 @@ readings, so that the loop's own response is measured apart from the sensors' no
 BSMs at 100 Hz, which the frequency response does not depend on):
 
 - the leader is a platoon car (``SimConfig.leader = "driven"``) tracking a sum of sinusoids
-  around 25 m/s (``MultiSineLeader``), ``ACCEL_AMP_MPS2`` = 0.02 m/s^2 of acceleration per
+  around 25 m/s (``MultiSineLeader``), ``ACCEL_AMP_MPS2`` = 0.012 m/s^2 of acceleration per
   component. At that amplitude every limit stays inactive, and each run checks it: no brake
   (the low-level loop stays in throttle mode, no actuator switching; coasting at 25 m/s needs
   about -0.25 m/s^2), the throttle inside (0, 1), |a_des| below the 2 m/s^2 comfort limit, the
@@ -58,7 +58,7 @@ from platoon.sim.profiles import MultiSineLeader
 from platoon.sim.scenarios import Scenario
 
 SPEED_MPS = 25.0
-ACCEL_AMP_MPS2 = 0.02
+ACCEL_AMP_MPS2 = 0.012
 # The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), fitted by ``identify_lowlevel`` (two
 # followers at 25 m/s: tau 0.2428 / 0.2431 s, delta 12.5 / 12.4 ms); tests re-identify it.
 FREQ_TAU_S = 0.243
@@ -82,6 +82,7 @@ class Setup:
     vehicles: int = 5
     seed: int = 0
     w_radps: tuple[float, ...] = ()
+    amplitude_mps2: float = ACCEL_AMP_MPS2
 
     @property
     def freqs(self) -> tuple[float, ...]:
@@ -159,7 +160,7 @@ def measure(setup: Setup, headway_s: float) -> Measured:
     cfg = setup.sim_config(headway_s)
     settle, window = setup.durations_s()
     w = np.asarray(setup.freqs)
-    leader = MultiSineLeader(SPEED_MPS, [ACCEL_AMP_MPS2] * w.size, setup.freqs)
+    leader = MultiSineLeader(SPEED_MPS, [setup.amplitude_mps2] * w.size, setup.freqs)
     r = run_inproc(cfg, Scenario("multisine", leader, settle + window, SPEED_MPS))
     tr = r.trace
     t, a = tr.t_s, tr.a_mps2
@@ -299,7 +300,7 @@ def experiment(setup: Setup, headways: list[float] | None, rel_tol: float) -> di
         "bsm_hz": 100.0,
         "backend": "inproc",
         "speed_mps": SPEED_MPS,
-        "accel_amplitude_mps2": ACCEL_AMP_MPS2,
+        "accel_amplitude_mps2": setup.amplitude_mps2,
         "delay_s": setup.delay_s,
         "frequencies_radps": [float(x) for x in w],
         "h_min_measured_s": h_meas if math.isfinite(h_meas) else None,
@@ -382,6 +383,7 @@ def setup_of(record: dict[str, Any]) -> Setup:
         controller=record["controller"], latency_ms=record["latency_ms"], loss=record["loss"],
         lookahead=record["lookahead"], topology=record["lookahead_topology"],
         vehicles=record["vehicles"], w_radps=tuple(record["frequencies_radps"]),
+        amplitude_mps2=record["accel_amplitude_mps2"],
     )  # fmt: skip
 
 
@@ -441,6 +443,8 @@ def setup_from_args(args: argparse.Namespace) -> Setup:
         raise ConfigError(f"--lookahead must be at least 1 (got {args.lookahead})")
     if args.vehicles < 3:
         raise ConfigError(f"--vehicles must be at least 3 (got {args.vehicles})")
+    if not 0.0 < args.amplitude <= 0.1:
+        raise ConfigError(f"--amplitude must be within (0, 0.1] m/s^2 (got {args.amplitude})")
     if not 0.0 < args.tolerance < 1.0:
         raise ConfigError(f"--tolerance must be within (0, 1) (got {args.tolerance})")
     for name in ("headways", "frequencies"):
@@ -451,7 +455,7 @@ def setup_from_args(args: argparse.Namespace) -> Setup:
     return Setup(
         controller=args.controller, latency_ms=args.latency_ms, loss=args.loss,
         lookahead=args.lookahead, topology=args.lookahead_topology, vehicles=args.vehicles,
-        w_radps=w,
+        w_radps=w, amplitude_mps2=args.amplitude,
     )  # fmt: skip
 
 
