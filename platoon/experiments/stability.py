@@ -423,6 +423,13 @@ def add_parser(subparsers: Any) -> None:
         help="rad/s (default: a grid where the controller's |Gamma| peaks)",
     )
     p.add_argument(
+        "--amplitude",
+        type=finite,
+        default=ACCEL_AMP_MPS2,
+        metavar="A",
+        help="the leader's acceleration per component, m/s^2 (default 0.012)",
+    )
+    p.add_argument(
         "--tolerance",
         type=finite,
         default=0.03,
