@@ -85,6 +85,7 @@ def test_record_and_figures(record) -> None:  # type: ignore[no-untyped-def]
         (["string-stability", "--latency-ms", "-5"], "--latency-ms"),
         (["string-stability", "--headways", "0.3,x"], "--headways"),
         (["string-stability", "--controller", "pid"], "--controller"),
+        (["string-stability", "--amplitude", "0"], "--amplitude"),
         (["no-such-experiment"], "no-such-experiment"),
     ],
 )
