@@ -291,13 +291,18 @@ class Agent:
         the first clock frame arrives; returns its tick, or why it gave up."""
         pred = self.cfg.predecessor
         deadline = time.monotonic() + self.predecessor_timeout_s
-        while pred is not None and pred not in self.link.members():
+        # In lockstep the look-ahead's vehicles are part of the run too: wait for them as well,
+        # so that their first BSMs are heard as in the in-process backend (in real time a far
+        # vehicle that is missing only drops its terms).
+        needed = bsm_sources(self.cfg) if self.lockstep else ([] if pred is None else [pred])
+        while missing := [v for v in needed if v not in self.link.members()]:
             if (why := self._interrupted()) is not None:
                 return why
             if time.monotonic() > deadline:
+                who = "predecessor" if missing[0] == pred else "look-ahead vehicle"
                 return Leave(
                     EXIT_GAVE_UP,
-                    f"vehicle {self.cfg.vehicle_id}'s predecessor (vehicle {pred}) did not "
+                    f"vehicle {self.cfg.vehicle_id}'s {who} (vehicle {missing[0]}) did not "
                     f"appear on the platoon's network within {self.predecessor_timeout_s:g} s; "
                     "giving up",
                 )
