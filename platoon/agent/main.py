@@ -44,7 +44,7 @@ from cryptography import x509
 from platoon.agent import can_io, spacing
 from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
-from platoon.agent.core import build_agent_core
+from platoon.agent.core import bsm_sources, build_agent_core
 from platoon.agent.inputs import Sensors, decode_frame
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
 from platoon.agent.protocol import (
@@ -135,8 +135,7 @@ class Agent:
         self.link = V2VLink(
             session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s, lockstep=lockstep
         )
-        if cfg.predecessor is not None:
-            self.link.listen_to([cfg.predecessor])
+        self.link.listen_to(bsm_sources(cfg))  # exactly the keys its topology needs
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
         # Telemetry is built only while somebody subscribes to it (a dashboard, a logger): in a
         # lockstep run nobody does, and each message cost an agent 20-30 us of CPU on this VM.
@@ -247,6 +246,10 @@ class Agent:
         present = pred is None or pred in self.link.members()
         if self.lockstep and pred is not None and present:
             self._await_bsm(k, pred)
+            members = self.link.members()
+            for av in self.cfg.lookahead:  # the same trace as in-process: wait for these too
+                if av.vehicle_id in members:
+                    self._await_bsm(k, av.vehicle_id)
             present = pred in self.link.members()
         out = self.core.step(k, s.v_mps, s.a_mps2, s.x_m, t_s=t, predecessor_present=present)
         if out.send_command and not self.core.leader:
@@ -288,13 +291,18 @@ class Agent:
         the first clock frame arrives; returns its tick, or why it gave up."""
         pred = self.cfg.predecessor
         deadline = time.monotonic() + self.predecessor_timeout_s
-        while pred is not None and pred not in self.link.members():
+        # In lockstep the look-ahead's vehicles are part of the run too: wait for them as well,
+        # so that their first BSMs are heard as in the in-process backend (in real time a far
+        # vehicle that is missing only drops its terms).
+        needed = bsm_sources(self.cfg) if self.lockstep else ([] if pred is None else [pred])
+        while missing := [v for v in needed if v not in self.link.members()]:
             if (why := self._interrupted()) is not None:
                 return why
             if time.monotonic() > deadline:
+                who = "predecessor" if missing[0] == pred else "look-ahead vehicle"
                 return Leave(
                     EXIT_GAVE_UP,
-                    f"vehicle {self.cfg.vehicle_id}'s predecessor (vehicle {pred}) did not "
+                    f"vehicle {self.cfg.vehicle_id}'s {who} (vehicle {missing[0]}) did not "
                     f"appear on the platoon's network within {self.predecessor_timeout_s:g} s; "
                     "giving up",
                 )

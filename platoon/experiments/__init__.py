@@ -1,2 +1,3 @@
-"""Experiments of many runs (``platoon-experiment``), the layer above the simulator: parameter
-sweeps on a Dask cluster (``sweep``) and the string-stability analysis."""
+"""Experiments of many runs (``platoon-experiment``), the top layer, above ``platoon.sim``:
+parameter sweeps on a Dask cluster (``sweep``) and the string-stability analysis
+(``stability``)."""

@@ -16,6 +16,7 @@ from platoon.cmdline import Parser, StopOnce, guarded
 
 # One line per experiment (the module, imported when the command line is built).
 COMMANDS = (
+    "platoon.experiments.stability",
     "platoon.experiments.sweep",
 )  # fmt: skip
 

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from platoon.agent.core import AheadVehicle
+from platoon.agent.protocol import AgentRunConfig
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 from platoon.sim.process import agent_argv, run_process
@@ -184,6 +186,7 @@ def test_world_counts_only_its_own_runs_reports() -> None:
     sub = world.declare_subscriber(report_key("p1", "*"), reports.on_report)
     try:
         time.sleep(0.5)
+
         def report(vehicle: int, run_id: str) -> bytes:
             return REPORT_ENCODER.encode(
                 AgentReport(
@@ -202,3 +205,20 @@ def test_world_counts_only_its_own_runs_reports() -> None:
         sub.undeclare()  # type: ignore[no-untyped-call]
         other.close()  # type: ignore[no-untyped-call]
         world.close()  # type: ignore[no-untyped-call]
+
+
+def test_lookahead_reaches_process_agents_and_gives_the_inproc_trace(tmp_path: Path) -> None:
+    """R = 2: each agent process gets its far vehicle in the signed run configuration,
+    subscribes to it, waits for its BSMs in lockstep, and the trace is the in-process one's
+    (which differs from R = 1's: the far terms act)."""
+    # (paper-idm starts from rest: with a moving start the two backends differ already
+    # without look-ahead, a separate matter)
+    cfg = sim_config(vehicles=4, duration_s=6.0, latency_ms=50.0, lookahead=2)
+    proc = run_process(cfg, workdir=tmp_path)
+    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
+    assert same_traces(proc, inproc)
+    told = msgspec.toml.decode((tmp_path / "agent-3.toml").read_bytes(), type=AgentRunConfig)
+    assert told.agent.lookahead == [AheadVehicle(1, 2)]
+    r1 = run_inproc(msgspec.structs.replace(cfg, backend="inproc", lookahead=1))
+    assert not np.array_equal(r1.trace.a_des_mps2[:, 2:], inproc.trace.a_des_mps2[:, 2:])
+    assert np.array_equal(r1.trace.a_des_mps2[:, :2], inproc.trace.a_des_mps2[:, :2])
