@@ -211,9 +211,10 @@ def test_lookahead_reaches_process_agents_and_gives_the_inproc_trace(tmp_path: P
     """R = 2: each agent process gets its far vehicle in the signed run configuration,
     subscribes to it, waits for its BSMs in lockstep, and the trace is the in-process one's
     (which differs from R = 1's: the far terms act)."""
-    # (paper-idm starts from rest: with a moving start the two backends differ already
-    # without look-ahead, a separate matter)
-    cfg = sim_config(vehicles=4, duration_s=6.0, latency_ms=50.0, lookahead=2)
+    # (a moving start: both backends' agents start from their first reading)
+    cfg = sim_config(
+        scenario="sinusoid", vehicles=4, duration_s=8.0, latency_ms=50.0, lookahead=2
+    )
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)
