@@ -188,6 +188,7 @@ class LaneLine:
 
 
 QUALITY_MIN = 2
+LANE_MIN_M, LANE_MAX_M = 2.5, 5.0  # a lane's width, as roads are built (3-3.75 m mostly)
 HOLD_S = 1.0  # both lines gone: the last pair seen is used this long (moved by the car's motion)
 # Hysteresis at the lane's edge: another object enters the lane ENTER_M inside a boundary, the
 # current target leaves it HYSTERESIS_M beyond one, or HYSTERESIS_UNSURE_M where the lane is
@@ -222,8 +223,13 @@ class LaneModel:
         self.source = LANES_PATH
 
     def update(self, left: LaneLine, right: LaneLine) -> None:
-        ok_l = left.quality >= QUALITY_MIN
-        ok_r = right.quality >= QUALITY_MIN
+        """A camera frame's lines. A line counts if its quality is good and it lies on its side
+        of the car within a lane's width or so; a pair, if it is a lane (2.5-5 m wide): lines
+        that could be no lane the car is in (a lying frame, a misread) are not believed."""
+        ok_l = left.quality >= QUALITY_MIN and 0.0 < left.c0 < LANE_MAX_M
+        ok_r = right.quality >= QUALITY_MIN and -LANE_MAX_M < right.c0 < 0.0
+        if ok_l and ok_r and not LANE_MIN_M <= left.c0 - right.c0 <= LANE_MAX_M:
+            ok_l = ok_r = False
         self._left = left if ok_l else None
         self._right = right if ok_r else None
         if ok_l and ok_r:

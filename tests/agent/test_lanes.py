@@ -108,3 +108,23 @@ def test_the_lateral_filter_follows_a_lane_change_and_halves_the_noise() -> None
     assert e.std() < 0.6 * 0.15
     # A NEW status starts afresh where the scan says.
     assert f.scan([RadarTrack(20.0, 0.0, 0.0, 1, 2)])[2] == 0.0
+
+
+def test_lines_that_are_no_lane_are_not_believed() -> None:
+    lanes = LaneModel(3.5)
+    lanes.update(line(1.7), line(-1.8))
+    assert lanes.boundaries(0.0, 20.0)[2:] == (0.0, 0.0) and lanes.source == P.LANES_SEEN
+    for left, right in (
+        (line(1.0), line(-0.5)),  # 1.5 m wide
+        (line(4.0), line(-2.5)),  # 6.5 m wide
+        (line(-0.5), line(-6.0)),  # a left line right of the car, a right one 6 m off
+    ):
+        fresh = LaneModel(3.5)
+        fresh.update(left, right)
+        fresh.boundaries(0.0, 20.0)
+        assert fresh.source == P.LANES_PATH, (left, right)
+    # One good line of the two: the other is made from it.
+    fresh = LaneModel(3.5)
+    fresh.update(line(-0.5), line(-1.7))
+    assert fresh.boundaries(0.0, 20.0)[0].c0 == pytest.approx(1.8)
+    assert fresh.source == P.LANES_SYNTHETIC

@@ -89,7 +89,12 @@ class CanGarbage(Attack):
         data = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 8)))
         session.put(can_key(self.platoon, self.vehicle, "rx"), encode_batch(0.0, [(fid, data)]))
         self.sent += 1
-        time.sleep(1.0 / self.hz)
+        # Absolute deadlines (began + sent / hz): a late wake-up on a loaded machine is made up
+        # by the next frames, not lost.
+        assert self.began is not None
+        delay = self.began + self.sent / self.hz - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
 
 
 @dataclass
