@@ -97,7 +97,7 @@ def test_run_folder_and_overlay(tmp_path: Path) -> None:
         assert p.returncode == 0, p.stderr
         assert "collision: False" in p.stdout
         names = {f.name for f in (tmp_path / c).iterdir()}
-        run_files = {"summary.json", "config.toml", "timeseries.csv.gz", "platoon.png"}
+        run_files = {"summary.json", "config.toml", "timeseries.csv.gz", "run.mcap", "platoon.png"}
         assert names == (run_files | {"agents"} if backend == "process" else run_files)
     agents = {f.name for f in (tmp_path / "cacc" / "agents").iterdir()}
     assert {"agent-1.toml", "agent-1.log", "agent-1.json", "certs"} <= agents
@@ -151,9 +151,6 @@ BAD_CSV = {
         ["--controller", "pid"],
         ["--bsm-hz", "0"],
         ["--config", "/nonexistent/run.toml"],
-        # a record that cannot fit in memory (it used to end in a MemoryError traceback)
-        ["--duration", "1e12"],
-        ["--backend", "inproc", "--duration", "1e12"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args: list[str]) -> None:

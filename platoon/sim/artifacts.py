@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import io
 import json
 import tempfile
 from pathlib import Path
@@ -56,19 +57,33 @@ def trace_series(trace: Trace, headway_s: float, standstill_m: float) -> dict[st
     }
 
 
-def write_timeseries(path: Path, series: dict[str, np.ndarray]) -> None:
-    """One row per step and vehicle (long format): easy to load with pandas or numpy."""
+_FORMATS = ["%.3f", "%d"] + ["%.4f"] * (len(COLUMNS) - 3) + ["%d"]
+
+
+def timeseries_csv(series: dict[str, np.ndarray], header: bool = True) -> bytes:
+    """Rows of the time series as CSV text: one row per step and vehicle (long format, easy to
+    load with pandas or numpy), after the column names if ``header``."""
     steps, n = series["x_m"].shape
     cols = [np.repeat(series["t_s"], n), np.tile(np.arange(n, dtype=float), steps)]
     cols += [series[c].reshape(-1) for c in COLUMNS[2:]]
     table = np.column_stack(cols)
-    fmt = ["%.3f", "%d"] + ["%.4f"] * (len(COLUMNS) - 3) + ["%d"]
-    with gzip.open(path, "wt", newline="", compresslevel=5) as fh:
-        np.savetxt(fh, table, fmt=fmt, delimiter=",", header=",".join(COLUMNS), comments="")
+    buf = io.BytesIO()
+    if header:
+        buf.write((",".join(COLUMNS) + "\n").encode())
+    np.savetxt(buf, table, fmt=_FORMATS, delimiter=",")
+    return buf.getvalue()
+
+
+def write_timeseries(path: Path, series: dict[str, np.ndarray]) -> None:
+    """A whole time series in one go (a run streams its own: ``platoon.sim.record``)."""
+    with open(path, "wb") as fh:
+        fh.write(gzip.compress(timeseries_csv(series), compresslevel=5))
 
 
 def read_timeseries(path: Path) -> dict[str, np.ndarray]:
-    """Columns of a run's time series as (steps, vehicles) arrays, plus ``t_s`` (steps,)."""
+    """Columns of a run's time series as (steps, vehicles) arrays, plus ``t_s`` (steps,).
+    (A run streams the file as one gzip member per chunk of its record; gzip reads the members
+    as one.)"""
     try:
         with gzip.open(path, "rt", newline="") as fh:
             data = np.genfromtxt(fh, delimiter=",", names=True)
@@ -94,14 +109,18 @@ def prepare_run_folder(out: Path) -> None:
 
 
 def write_run_folder(out: Path, result: RunResult, summary: dict[str, Any]) -> None:
+    """The end of a run folder: config.toml, the figure (from the record's decimated copy,
+    ``RunResult.figure``), then summary.json. The run streamed timeseries.csv.gz and run.mcap
+    into it as it went (``platoon.sim.record.RecordOptions.folder``)."""
     from platoon.sim.plots import plot_runs  # matplotlib only when figures are wanted
 
     out.mkdir(parents=True, exist_ok=True)
     up = result.config.control.upper
     (out / "config.toml").write_bytes(to_toml(result.config))
-    # The time series and figures go first: a summary.json says the folder is complete.
-    series = trace_series(result.trace, up.headway_s, up.standstill_m)
-    write_timeseries(out / TIMESERIES, series)
+    # The figure goes first: a summary.json says the folder is complete.
+    series = result.figure
+    if not series:
+        raise ValueError("write_run_folder: the run was not recorded into a run folder")
     label = f"{summary['controller'].upper()} h={up.headway_s:g} s"
     plot_runs(
         [(label, series, up.headway_s)],

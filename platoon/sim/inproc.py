@@ -25,11 +25,13 @@ from platoon.agent.core import AgentCore, build_agent_core
 from platoon.agent.perception import RadarTrack
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.record import RecordOptions
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
 from platoon.v2v.neighbours import v2v_summary
 from platoon.v2v.pki import Pki, make_platoon_pki
+from platoon.v2v.security import Verifier
 
 PROGRESS_PERIOD_S = 0.5
 
@@ -48,9 +50,11 @@ def run_inproc(
     inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
     pki: Pki | None = None,
     progress: Callable[[float, float], None] | None = None,
+    record: RecordOptions | None = None,
 ) -> RunResult:
     """Run ``config``; ``scenario``: one already made from it, or another (analysis, tests).
-    ``progress(sim_s, total_s)`` is called every simulated half second.
+    ``progress(sim_s, total_s)`` is called every simulated half second. ``record``: where the
+    record streams (default: the whole trace back in the result, no run folder).
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
@@ -58,9 +62,33 @@ def run_inproc(
     dt = config.control.dt_s
     if scenario is None:
         scenario = make_scenario(config.scenario, config.seed, dt, config.leader_profile)
-    world = World(config, scenario)
+    world = World(config, scenario, record)
+    try:
+        return _run(world, config, scenario, inject, pki, progress)
+    except BaseException:
+        world.rec.close()
+        world.rec.discard()
+        raise
+
+
+def _run(
+    world: World,
+    config: SimConfig,
+    scenario: Scenario,
+    inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None,
+    pki: Pki | None,
+    progress: Callable[[float, float], None] | None,
+) -> RunResult:
+    dt = config.control.dt_s
     n = world.n
     pki = pki or make_platoon_pki(config.platoon, list(range(n)))
+    if world.rec.records_mcap:
+        # The recording hears every BSM on the air as a listener of the platoon does.
+        world.rec.verifier = Verifier(
+            pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
+            check_signatures=config.v2v.sign,
+        )  # fmt: skip
+    listen = world.rec.records_bsms
     agents = [make_agent_core(config, i, pki) for i in range(n)]
     for core in agents:
         core.start_moving(world.v_init, 0.0)
@@ -118,6 +146,9 @@ def run_inproc(
             if out.send_command:
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
             world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
+        if listen:
+            for sender, raw in bsms:
+                world.heard_bsm(sender, raw, t)
         if world.end_of_step(k):
             break
         # Every BSM sent at this step reaches the radio of the vehicle listening to its sender.
@@ -129,6 +160,7 @@ def run_inproc(
                 tables[receiver].offer(sender, raw, t)
         world.advance(k)
     wall = time.perf_counter() - wall0
+    world.finish()
     return RunResult(
         config,
         scenario,
@@ -138,7 +170,9 @@ def run_inproc(
         v2v_summary(tables[1:]),
         wall,
         world.k_done,
+        world.rec.stats,
         inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
+        figure=world.rec.plot_series(),
     )
 
 

@@ -152,7 +152,7 @@ def sim_parser() -> argparse.ArgumentParser:
         "--out",
         type=Path,
         metavar="DIR",
-        help="write summary.json, config.toml, timeseries.csv.gz and platoon.png",
+        help="write summary.json, config.toml, timeseries.csv.gz, run.mcap and platoon.png",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON, nothing else")
     return p
@@ -233,11 +233,21 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     )
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
+    from platoon.sim.record import RecordOptions, check_disk
+
+    # The record streams as the run goes (memory stays flat however long it runs): with --out
+    # into the run folder (run.mcap, timeseries.csv.gz), without it only into the summary.
+    record = RecordOptions(folder=out, keep_trace=False)
+    if out is not None:
+        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        check_disk(out, (round(duration / config.control.dt_s) + 1) * config.vehicles)
     with Progress(enabled=not as_json and sys.stderr.isatty()) as progress:
         if config.backend == "inproc":
             from platoon.sim.inproc import run_inproc
 
-            result = run_inproc(config, scenario=scenario, progress=progress.update)
+            result = run_inproc(
+                config, scenario=scenario, progress=progress.update, record=record
+            )
         else:
             from platoon.sim.process import run_process
             from platoon.v2v.zenoh_io import options_from_args
@@ -251,6 +261,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
                 certs=args.certs,
                 progress=progress.update,
                 scenario=scenario,
+                record=record,
             )
     with signals_deferred() as signals:  # the run is over: what it made is kept whole
         summary = summarize(result)

@@ -71,17 +71,31 @@ def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> dict[str, Any]:
     }
 
 
-def summarize(result: RunResult) -> dict[str, Any]:
-    cfg = result.config
-    up = cfg.control.upper
-    tr = result.trace
-    dt = cfg.control.dt_s
-    n = cfg.vehicles
-    e = spacing_errors_m(tr, up.headway_s, up.standstill_m)
-    norms = l2_norms(tr.a_mps2, dt)
+def _motion_keys(
+    n: int, sim_s: float, norms: np.ndarray, peak_e: np.ndarray, followers: list[dict[str, Any]],
+    min_gap: float, min_ttc: float | None,
+) -> dict[str, Any]:
+    """The summary's keys that come from the motion, given its per-vehicle reductions."""
     amp_l2 = [_ratio(norms[i], norms[i - 1]) for i in range(1, n)]
-    peak_e = np.max(np.abs(e), axis=0)
     amp_peak = [_ratio(peak_e[i - 1], peak_e[i - 2]) for i in range(2, n)]
+    return {
+        "sim_s": sim_s,
+        "min_gap_m": min_gap,
+        "min_ttc_s": min_ttc,
+        "string_stable": all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
+        "amplification_l2_accel": amp_l2,
+        "amplification_peak_spacing_error": amp_peak,
+        "followers": followers,
+    }  # fmt: skip
+
+
+def trace_metrics(tr: Trace, headway_s: float, standstill_m: float, dt: float) -> dict[str, Any]:
+    """The summary's motion keys from a whole trace in memory (the definitions, written as
+    array reductions; ``MotionStats`` computes the same from the record's chunks)."""
+    n = tr.x_m.shape[1]
+    e = spacing_errors_m(tr, headway_s, standstill_m)
+    norms = l2_norms(tr.a_mps2, dt)
+    peak_e = np.max(np.abs(e), axis=0)
     followers = []
     for i in range(1, n):
         v = tr.v_mps[:, i]
@@ -102,6 +116,94 @@ def summarize(result: RunResult) -> dict[str, Any]:
             }
         )
     sim_s = float(tr.t_s[-1]) if tr.t_s.size else 0.0
+    return _motion_keys(
+        n, sim_s, norms, peak_e, followers, float(np.min(tr.gap_m[:, 1:])), min_ttc_s(tr)
+    )
+
+
+class MotionStats:
+    """The summary's motion keys, accumulated chunk by chunk as the record streams (sums of
+    squares, counts, maxima and minima per vehicle; the last row of a chunk for the jerk across
+    its boundary): memory does not grow with the run. Equal to ``trace_metrics`` of the whole
+    trace up to the rounding of sums taken in another order."""
+
+    def __init__(self, n: int, headway_s: float, standstill_m: float, dt: float) -> None:
+        self.n, self.headway_s, self.standstill_m, self.dt = n, headway_s, standstill_m, dt
+        f = n - 1
+        self.rows = 0
+        self.t_last = 0.0
+        self.sum_a2 = np.zeros(n)  # every vehicle: the L2 norms include the leader
+        self.sum_e2 = np.zeros(f)
+        self.peak_e = np.zeros(f)
+        self.sum_tg2 = np.zeros(f)
+        self.count_tg = np.zeros(f, dtype=np.int64)
+        self.peak_a = np.zeros(f)
+        self.min_gap = np.full(f, np.inf)
+        self.sum_jerk2 = np.zeros(f)
+        self.a_last: np.ndarray | None = None
+        self.min_ttc: float | None = None
+
+    def add(self, tr: Trace) -> None:
+        """The next rows of the record, in order."""
+        rows = tr.t_s.size
+        if rows == 0:
+            return
+        self.rows += rows
+        self.t_last = float(tr.t_s[-1])
+        a = tr.a_mps2
+        self.sum_a2 += np.sum(np.square(a), axis=0)
+        e = spacing_errors_m(tr, self.headway_s, self.standstill_m)
+        self.sum_e2 += np.sum(e**2, axis=0)
+        np.maximum(self.peak_e, np.max(np.abs(e), axis=0), out=self.peak_e)
+        tg = time_gap_errors_s(e, tr.v_mps[:, 1:])
+        ok = np.isfinite(tg)
+        self.sum_tg2 += np.sum(np.where(ok, tg, 0.0) ** 2, axis=0)
+        self.count_tg += np.sum(ok, axis=0)
+        np.maximum(self.peak_a, np.max(np.abs(a[:, 1:]), axis=0), out=self.peak_a)
+        np.minimum(self.min_gap, np.min(tr.gap_m[:, 1:], axis=0), out=self.min_gap)
+        af = a[:, 1:] if self.a_last is None else np.vstack([self.a_last, a[:, 1:]])
+        if af.shape[0] >= 2:
+            self.sum_jerk2 += np.sum((np.diff(af, axis=0) / self.dt) ** 2, axis=0)
+        self.a_last = a[-1:, 1:].copy()
+        ttc = min_ttc_s(tr)
+        if ttc is not None and (self.min_ttc is None or ttc < self.min_ttc):
+            self.min_ttc = ttc
+
+    def metrics(self) -> dict[str, Any]:
+        rows, n, dt = self.rows, self.n, self.dt
+        norms = np.sqrt(self.sum_a2 * dt)
+        followers = []
+        for i in range(1, n):
+            j = i - 1
+            count_tg = int(self.count_tg[j])
+            followers.append(
+                {
+                    "index": i,
+                    "rms_spacing_error_m": float(np.sqrt(self.sum_e2[j] / rows)),
+                    "max_abs_spacing_error_m": float(self.peak_e[j]),
+                    "rms_time_gap_error_s": (
+                        float(np.sqrt(self.sum_tg2[j] / count_tg)) if count_tg else None
+                    ),
+                    "max_abs_accel_mps2": float(self.peak_a[j]),
+                    "min_gap_m": float(self.min_gap[j]),
+                    "rms_accel_mps2": float(np.sqrt(self.sum_a2[i] / rows)),
+                    "rms_jerk_mps3": (
+                        float(np.sqrt(self.sum_jerk2[j] / (rows - 1))) if rows >= 2 else 0.0
+                    ),
+                }
+            )
+        return _motion_keys(
+            n, self.t_last, norms, self.peak_e, followers, float(np.min(self.min_gap)),
+            self.min_ttc,
+        )  # fmt: skip
+
+
+def summarize(result: RunResult) -> dict[str, Any]:
+    cfg = result.config
+    up = cfg.control.upper
+    n = cfg.vehicles
+    motion = result.stats.metrics()
+    sim_s = motion["sim_s"]
     wall = result.wall_s
     summary: dict[str, Any] = {
         "scenario": result.scenario.name,
@@ -112,12 +214,12 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "seed": cfg.seed,
         "sim_s": sim_s,
         "collision": result.collision,
-        "min_gap_m": float(np.min(tr.gap_m[:, 1:])),
-        "min_ttc_s": min_ttc_s(tr),
-        "string_stable": all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
-        "amplification_l2_accel": amp_l2,
-        "amplification_peak_spacing_error": amp_peak,
-        "followers": followers,
+        "min_gap_m": motion["min_gap_m"],
+        "min_ttc_s": motion["min_ttc_s"],
+        "string_stable": motion["string_stable"],
+        "amplification_l2_accel": motion["amplification_l2_accel"],
+        "amplification_peak_spacing_error": motion["amplification_peak_spacing_error"],
+        "followers": motion["followers"],
         "v2v": result.v2v,
         "inputs": inputs_summary(result.inputs_rejected),
         "timing": {

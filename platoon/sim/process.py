@@ -61,17 +61,21 @@ from platoon.sim.can_transport import (
     world_key,
 )
 from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.record import RecordOptions
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config
+from platoon.v2v.link import bsm_key
 from platoon.v2v.neighbours import summarize_v2v
 from platoon.v2v.pki import (
     SIMULATOR_CN,
+    load_ca,
     load_identity,
     load_vehicle_certs,
     make_platoon_pki,
     write_pki,
 )
+from platoon.v2v.security import Verifier
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_files
 
 READY_TIMEOUT_S = 60.0
@@ -281,9 +285,12 @@ class ProcessRun:
         progress: Callable[[float, float], None] | None = None,
         agent_command: list[str] | None = None,
         scenario: Scenario | None = None,
+        record: RecordOptions | None = None,
     ) -> None:
-        """``certs``: a platoon-keys folder to use (vehicles 0..N-1 and ``sim``), as a router
-        across hosts requires; by default the run makes its own in ``<workdir>/certs``.
+        """``record``: where the world's record streams (default: the whole trace back in the
+        result, no run folder). ``certs``: a platoon-keys folder to use (vehicles 0..N-1 and
+        ``sim``), as a router across hosts requires; by default the run makes its own in
+        ``<workdir>/certs``.
         ``progress(sim_s, total_s)`` is called about every simulated half second.
         ``agent_command``: what starts a spawned agent, before its options (``agent_argv``);
         a benchmark's stand-in agent (``benchmarks/floor_agent.py``). ``scenario``: one
@@ -301,7 +308,7 @@ class ProcessRun:
         self.scenario = scenario or make_scenario(
             config.scenario, config.seed, dt, config.leader_profile
         )
-        self.world = World(config, self.scenario)
+        self.world = World(config, self.scenario, record)
         self.n = n = self.world.n
         # The configuration's kill-agent faults, read as the in-process backend reads them.
         self.kill_at = {round(k.t_s / dt): k.vehicle for k in faults(config).kills}
@@ -349,6 +356,17 @@ class ProcessRun:
             self.session.declare_subscriber(can_key(platoon, "*", "tx"), self.inbox.on_batch),
             self.session.declare_queryable(config_key(platoon, "*"), self._on_config_query),
         ]
+        # The recording hears the BSMs on the air as any listener of the platoon would: its
+        # callback only hands the bytes over; the loop verifies and records them.
+        self.bsms: deque[tuple[int, bytes]] = deque()
+        if self.world.rec.records_mcap:
+            self.world.rec.verifier = Verifier(
+                load_ca(certs), platoon, list(load_vehicle_certs(certs).values()),
+                check_signatures=config.v2v.sign,
+            )  # fmt: skip
+            self._declared.append(
+                self.session.declare_subscriber(bsm_key(platoon, "*"), self._on_bsm)
+            )
         self.broadcast = self.session.declare_publisher(
             broadcast_key(platoon),
             express=True,
@@ -362,6 +380,20 @@ class ProcessRun:
         self.dead: set[int] = set()
         self.started = False
         self.wall_s = 0.0
+
+    def _on_bsm(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = int(str(sample.key_expr).split("/")[3])
+        except (ValueError, IndexError):
+            return
+        self.bsms.append((vid, sample.payload.to_bytes()))
+
+    def _hear_bsms(self, now_s: float) -> None:
+        """The BSMs that arrived since the last round, into the recording."""
+        bsms, world = self.bsms, self.world
+        while bsms:
+            sender, raw = bsms.popleft()
+            world.heard_bsm(sender, raw, now_s)
 
     def _agent_runs(self) -> list[AgentRunConfig]:
         """Each vehicle's run configuration; also written to the work folder (``--config`` for
@@ -444,6 +476,7 @@ class ProcessRun:
                 t_end = ticks[-1]
                 answers = self._drain() if self.realtime else self._collect(t_end)
                 self._apply(answers, ticks, t_end, counts)
+                self._hear_bsms(t_end * self.dt)
                 if world.end_of_step(t_end):
                     done = t_end
                     break
@@ -600,13 +633,18 @@ class ProcessRun:
             # The run is over and recorded; a session that will not close must not lose it.
             sys.stderr.write(f"platoon-sim: the Zenoh session did not close cleanly ({exc})\n")
 
+    def finish(self) -> None:
+        """The record's last chunk, after the last round (and the BSMs still on their way)."""
+        self._hear_bsms(self.world.k_done * self.dt)
+        self.world.finish()
+
     def result(self) -> RunResult:
         v2v, timing = _summarize_reports(self.reports.received, self.n)
         w = self.world
         rejected = {i: r.inputs_rejected for i, r in self.reports.received.items() if i > 0}
         return RunResult(
             self.config, self.scenario, w.trace(), w.collision, w.events, v2v, self.wall_s,
-            w.k_done, timing, rejected,
+            w.k_done, w.rec.stats, timing, rejected, w.rec.plot_series(),
         )  # fmt: skip
 
 
@@ -620,19 +658,26 @@ def run_process(
     progress: Callable[[float, float], None] | None = None,
     agent_command: list[str] | None = None,
     scenario: Scenario | None = None,
+    record: RecordOptions | None = None,
 ) -> RunResult:
     run = ProcessRun(
         config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command,
-        scenario,
+        scenario, record,
     )  # fmt: skip
     try:
         run.start()
         run.rounds()
-    finally:
-        # A signal after the last tick (a second Ctrl-C, a scheduler's repeated SIGTERM) waits:
-        # the agents are stopped and their reports kept, the run is whole.
+    except BaseException:
         with signals_deferred():
             run.stop()
+            run.world.rec.close()  # what was written stays readable
+            run.world.rec.discard()
+        raise
+    # A signal after the last tick (a second Ctrl-C, a scheduler's repeated SIGTERM) waits:
+    # the agents are stopped and their reports kept, the run is whole.
+    with signals_deferred():
+        run.stop()
+        run.finish()
     return run.result()
 
 

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from platoon.sim.config import SimConfig
 from platoon.sim.scenarios import Scenario
+
+if TYPE_CHECKING:  # (metrics imports this module)
+    from platoon.sim.metrics import MotionStats
 
 
 @dataclass
@@ -30,12 +34,19 @@ class Trace:
 class RunResult:
     config: SimConfig
     scenario: Scenario
-    trace: Trace
+    # The whole per-step record, read back from the record's chunk files at the end of the
+    # run when it was asked for (``RecordOptions.keep_trace``: tests, analysis, short runs);
+    # None otherwise (``platoon-sim``: the summary comes from ``stats``, memory stays flat).
+    trace: Trace | None
     collision: bool
     events: list[dict[str, object]]
     v2v: dict[str, object]
     wall_s: float
     steps: int
+    stats: MotionStats  # the summary's motion keys, accumulated as the record streamed
     timing: dict[str, object] = field(default_factory=dict)
     # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
+    # With a run folder: the figure's decimated copy of the plotted columns (``t_s`` and
+    # (steps, vehicles) arrays of v_mps, a_mps2, spacing_error_m, time_headway_s).
+    figure: dict[str, np.ndarray] = field(default_factory=dict)

@@ -8,17 +8,16 @@ world steps the same physics with the same held commands, so the traces are the 
 
 from __future__ import annotations
 
-import numpy as np
-
 from platoon.agent.can_io import MODE_CODES
 from platoon.agent.core import AgentConfig
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m
-from platoon.errors import InputError
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig
 from platoon.sim.plant import Plant
+from platoon.sim.record import Record, RecordOptions
+from platoon.sim.recording import RunSettings
 from platoon.sim.scenarios import Scenario
 from platoon.sim.trace import Trace
 
@@ -47,42 +46,24 @@ def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
     )
 
 
-# What the record costs per vehicle and step: eight Python lists of floats (a pointer and a
-# float object each), and the trace's numpy arrays made from them at the end.
-RECORD_BYTES_PER_SAMPLE = 8 * (8 + 24) + 8 * 8
-
-
-def available_memory_bytes() -> int | None:
-    """The kernel's estimate of memory available without swapping (MemAvailable: free memory
-    and what the page cache can give back), None where there is no /proc/meminfo."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def check_record_fits(samples: int, duration_s: float) -> None:
-    """The world keeps every step of every vehicle in memory until the run ends: a run whose
-    record cannot fit in this machine's available memory is refused before it starts (an
-    InputError, one line), instead of ending in a MemoryError after the work."""
-    need = samples * RECORD_BYTES_PER_SAMPLE
-    avail = available_memory_bytes()
-    if avail is None:
-        return
-    if need > avail:
-        raise InputError(
-            f"--duration {duration_s:g} s: its record ({samples:,} vehicle-steps) needs about "
-            f"{need / 1e9:.3g} GB of memory, more than the {avail / 1e9:.3g} GB available; "
-            "run it shorter or with fewer vehicles"
-        )
+def run_settings(config: SimConfig, scenario: Scenario, duration_s: float) -> RunSettings:
+    """The run's settings as its recording carries them (``/run``)."""
+    up, v2v = config.control.upper, config.v2v
+    return RunSettings(
+        scenario=scenario.name, controller=up.controller, headway_s=up.headway_s,
+        standstill_m=up.standstill_m, vehicles=config.vehicles, latency_ms=v2v.latency_ms,
+        jitter_ms=v2v.jitter_ms, loss=v2v.loss, bsm_hz=v2v.bsm_hz, seed=config.seed,
+        platoon=config.platoon, backend=config.backend, dt_s=config.control.dt_s,
+        duration_s=duration_s,
+    )  # fmt: skip
 
 
 class World:
-    def __init__(self, config: SimConfig, scenario: Scenario) -> None:
+    def __init__(
+        self, config: SimConfig, scenario: Scenario, record: RecordOptions | None = None
+    ) -> None:
+        """``record``: where the per-step record streams (default: only the summary's
+        accumulators and the trace's temporary chunk files, ``RecordOptions()``)."""
         self.config = config
         self.scenario = scenario
         self.dt = config.control.dt_s
@@ -116,17 +97,16 @@ class World:
         # The platoon starts formed: each follower holds the pedal that keeps it in equilibrium.
         for i in range(1, n):
             self.cmd_thr[i] = self.plants[i - 1].phi
-        rows = self.steps + 1
-        size = rows * n
-        check_record_fits(size, duration)
-        self._X = [0.0] * size
-        self._V = [0.0] * size
-        self._A = [0.0] * size
-        self._AD = [0.0] * size
-        self._TH = [0.0] * size
-        self._BR = [0.0] * size
-        self._G = [float("nan")] * size
-        self._M = [0] * size
+        up = config.control.upper
+        # The record streams in chunks (platoon.sim.record): its lists hold one chunk and a
+        # little slack, whatever the run's length; step k of vehicle i is at
+        # (k - rec.base) * n + i.
+        self.rec = rec = Record(
+            n, self.dt, self.length, up.headway_s, up.standstill_m,
+            record or RecordOptions(), run_settings(config, scenario, duration),
+        )  # fmt: skip
+        self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
+        self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
         self.events: list[dict[str, object]] = []
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
         self.faults = [0] * n
@@ -141,7 +121,7 @@ class World:
         flags a collision; the drive-by-wire watchdog (no command for 100 ms: brake to a
         stop)."""
         n = self.n
-        base = k * n
+        base = (k - self.rec.base) * n
         if k > self.watchdog_steps:
             for i in range(1, n):
                 if k - self.last_cmd[i] > self.watchdog_steps:
@@ -185,7 +165,7 @@ class World:
             if fault:
                 name = FAULT_NAMES.get(fault, f"fault {fault}")
                 self.event(k, i, "fault", f"{name}: persistently implausible, controlled stop")
-        j = k * self.n + i
+        j = (k - self.rec.base) * self.n + i
         self._AD[j] = a_des_mps2
         if mode == self._reported[i]:  # the same as its last report: the same code, no event
             self._M[j] = self._reported_code[i]
@@ -200,9 +180,15 @@ class World:
             self.modes[i] = base_mode
 
     def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
-        self.events.append(
-            {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
-        )
+        ev: dict[str, object] = {
+            "t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail,
+        }  # fmt: skip
+        self.events.append(ev)
+        self.rec.event(ev)
+
+    def heard_bsm(self, sender: int, raw: bytes, now_s: float) -> None:
+        """A BSM on the air under ``sender``'s key (the recording's listener)."""
+        self.rec.bsm(sender, raw, now_s)
 
     def end_of_step(self, k: int) -> bool:
         """True when the run ends at step k: a collision (recorded as an event) or the end."""
@@ -214,11 +200,12 @@ class World:
         if k == self.steps:
             self._record_commands(k)
             return True
+        self.rec.commit(k)  # every step before k is whole: its chunk can go
         return False
 
     def _record_commands(self, k: int) -> None:
         """The commands the cars hold over step k (what the actuators get)."""
-        base = k * self.n
+        base = (k - self.rec.base) * self.n
         for i in range(1, self.n):
             self._TH[base + i] = self.cmd_thr[i]
             self._BR[base + i] = self.cmd_brk[i]
@@ -236,22 +223,12 @@ class World:
             plant.step(self.cmd_thr[i], self.cmd_brk[i], dt)
             self.x[i], self.v[i], self.a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
 
-    def trace(self) -> Trace:
-        k_done, n = self.k_done, self.n
-        used = (k_done + 1) * n
+    def finish(self) -> None:
+        """The run is over (at ``k_done``): the record's last chunk, and its files closed."""
+        self.rec.finish(self.k_done)
 
-        def arr(lst: list[float]) -> np.ndarray:
-            return np.asarray(lst[:used], dtype=float).reshape(k_done + 1, n)
-
-        return Trace(
-            t_s=np.arange(k_done + 1) * self.dt,
-            x_m=arr(self._X),
-            v_mps=arr(self._V),
-            a_mps2=arr(self._A),
-            a_des_mps2=arr(self._AD),
-            throttle=arr(self._TH),
-            brake_mps2=arr(self._BR),
-            gap_m=arr(self._G),
-            mode=np.asarray(self._M[:used], dtype=np.int8).reshape(k_done + 1, n),
-            length_m=self.length,
-        )
+    def trace(self) -> Trace | None:
+        """The whole record, read back from its chunk files (``RecordOptions.keep_trace``;
+        None without), after ``finish``."""
+        self.finish()
+        return self.rec.trace()

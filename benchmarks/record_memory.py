@@ -1,0 +1,130 @@
+"""Peak memory of the world against the run's length: lockstep runs of 8 vehicles (in-process:
+the world and the agents in one process), 10 and 60 simulated minutes, each in a fresh
+subprocess that reports its peak resident set (VmHWM from /proc/self/status).
+
+The record streams to disk in chunks (``platoon.sim.record``), so the peak should not grow with
+the duration: the goal is the 60-minute run within 10 % of the 10-minute one. Two ways a run is
+recorded: ``summary`` (``platoon-sim`` without ``--out``: the summary's accumulators only) and
+``out`` (with a run folder: run.mcap, timeseries.csv.gz and the figure's copy).
+
+``--code DIR`` runs another checkout's code the same way (e.g. a worktree of main before the
+streaming record, whose world kept every sample in memory), for contrast.
+
+    python benchmarks/record_memory.py [--minutes 10 60] [--modes summary out] [--code DIR]
+
+prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve()
+GOAL_RATIO = 1.10
+
+
+def _status_kb(field: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    raise RuntimeError(f"no {field} in /proc/self/status")
+
+
+def one_run(minutes: float, mode: str) -> dict[str, Any]:
+    """In this process: one run, and what it cost."""
+    import msgspec
+
+    from platoon.sim.config import SimConfig
+    from platoon.sim.inproc import run_inproc
+    from platoon.sim.metrics import summarize
+
+    cfg = msgspec.structs.replace(
+        SimConfig(), vehicles=8, backend="inproc", duration_s=minutes * 60.0, scenario="urban"
+    )
+    streaming = "record" in inspect.signature(run_inproc).parameters
+    rss_before_kb = _status_kb("VmRSS")
+    with tempfile.TemporaryDirectory() as d:
+        kw: dict[str, Any] = {}
+        if streaming:
+            from platoon.sim.record import RecordOptions
+
+            folder = Path(d) if mode == "out" else None
+            kw["record"] = RecordOptions(folder=folder, keep_trace=False)
+        t0 = time.perf_counter()
+        result = run_inproc(cfg, **kw)
+        summary = summarize(result)
+        if streaming and mode == "out":  # as platoon-sim --out ends: the figure, the summary
+            from platoon.sim.artifacts import write_run_folder
+
+            write_run_folder(Path(d), result, summary)
+        wall = time.perf_counter() - t0
+        files = {p.name: p.stat().st_size for p in Path(d).iterdir()}
+    return {
+        "minutes": minutes,
+        "mode": mode if streaming else "whole-trace",
+        "streaming_record": streaming,
+        "sim_s": summary["sim_s"],
+        "wall_s": wall,
+        "rss_before_run_mb": rss_before_kb / 1024,
+        "peak_rss_mb": _status_kb("VmHWM") / 1024,
+        "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "files_bytes": files,
+        "bytes_per_vehicle_step": (
+            sum(files.values()) / ((summary["sim_s"] / 0.01 + 1) * 8) if files else None
+        ),
+    }
+
+
+def in_subprocess(minutes: float, mode: str, code: Path) -> dict[str, Any]:
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    p = subprocess.run(
+        [sys.executable, str(HERE), "--one", str(minutes), "--mode", mode],
+        capture_output=True, text=True, env=env, check=False, cwd=code,
+    )  # fmt: skip
+    if p.returncode != 0:
+        raise RuntimeError(f"run of {minutes} min ({mode}, {code}) failed: {p.stderr[-2000:]}")
+    out: dict[str, Any] = json.loads(p.stdout)
+    out["code"] = str(code)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, nargs="+", default=[10.0, 60.0])
+    ap.add_argument("--modes", nargs="+", default=["summary", "out"], choices=["summary", "out"])
+    ap.add_argument("--code", type=Path, default=HERE.parents[1], help="checkout to run")
+    ap.add_argument("--one", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--mode", default="summary", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one is not None:
+        print(json.dumps(one_run(args.one, args.mode)))
+        return 0
+    runs = [in_subprocess(m, mode, args.code) for mode in args.modes for m in args.minutes]
+    report: dict[str, Any] = {"vehicles": 8, "scenario": "urban", "runs": runs, "ratios": {}}
+    lo, hi = min(args.minutes), max(args.minutes)
+    for mode in {r["mode"] for r in runs}:
+        peak = {r["minutes"]: r["peak_rss_mb"] for r in runs if r["mode"] == mode}
+        if lo in peak and hi in peak and lo != hi:
+            ratio = peak[hi] / peak[lo]
+            report["ratios"][mode] = {
+                f"peak_{hi:g}min_over_{lo:g}min": ratio,
+                "goal": GOAL_RATIO,
+                "met": ratio <= GOAL_RATIO,
+            }
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
