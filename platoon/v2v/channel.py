@@ -21,6 +21,7 @@ outsider neither consumes the link's random numbers nor changes what happens to 
 from __future__ import annotations
 
 import bisect
+from array import array
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
@@ -104,7 +105,9 @@ class LinkChannel(Generic[T]):
         self._last_due = float("-inf")
         self.sent = 0
         self.lost = 0
-        self.latencies_s: list[float] = []
+        # Every delivered message's latency, for the summary's exact percentiles: packed
+        # doubles (8 B each, not a list's 32), since a long run delivers millions.
+        self.latencies_s: array[float] = array("d")
 
     def _state_bad(self, slot: int) -> bool:
         """Gilbert-Elliott state at ``slot``, advancing the chain slot by slot (forward only;
