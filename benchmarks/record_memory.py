@@ -10,7 +10,12 @@ recorded: ``summary`` (``platoon-sim`` without ``--out``: the summary's accumula
 ``--code DIR`` runs another checkout's code the same way (e.g. a worktree of main before the
 streaming record, whose world kept every sample in memory), for contrast.
 
+``--overhead PAIRS`` measures instead what recording into a run folder costs in time:
+interleaved pairs of 1-minute runs, ``summary`` then ``out``, each in its own subprocess; the
+ratio of their wall times, median and spread.
+
     python benchmarks/record_memory.py [--minutes 10 60] [--modes summary out] [--code DIR]
+    python benchmarks/record_memory.py --overhead 5
 
 prints one JSON object.
 """
@@ -22,6 +27,7 @@ import inspect
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -99,16 +105,40 @@ def in_subprocess(minutes: float, mode: str, code: Path) -> dict[str, Any]:
     return out
 
 
+def overhead(pairs: int, code: Path) -> dict[str, Any]:
+    walls: dict[str, list[float]] = {"summary": [], "out": []}
+    for _ in range(pairs):
+        for mode in walls:
+            walls[mode].append(in_subprocess(1.0, mode, code)["wall_s"])
+    ratios = sorted(o / s for s, o in zip(walls["summary"], walls["out"], strict=True))
+    return {
+        "what": "wall time of a 1-minute 8-vehicle in-process run with a run folder over the "
+        "same run without (each pair back to back)",
+        "pairs": pairs,
+        "ratio_median": statistics.median(ratios),
+        "ratio_min": ratios[0],
+        "ratio_max": ratios[-1],
+        "wall_s_summary_median": statistics.median(walls["summary"]),
+        "wall_s_out_median": statistics.median(walls["out"]),
+        "cpu_count": os.cpu_count(),
+        "loadavg_1min": os.getloadavg()[0],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, nargs="+", default=[10.0, 60.0])
     ap.add_argument("--modes", nargs="+", default=["summary", "out"], choices=["summary", "out"])
     ap.add_argument("--code", type=Path, default=HERE.parents[1], help="checkout to run")
+    ap.add_argument("--overhead", type=int, metavar="PAIRS", help="time cost of a run folder")
     ap.add_argument("--one", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--mode", default="summary", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
         print(json.dumps(one_run(args.one, args.mode)))
+        return 0
+    if args.overhead:
+        print(json.dumps(overhead(args.overhead, args.code), indent=2))
         return 0
     runs = [in_subprocess(m, mode, args.code) for mode in args.modes for m in args.minutes]
     report: dict[str, Any] = {"vehicles": 8, "scenario": "urban", "runs": runs, "ratios": {}}

@@ -380,6 +380,7 @@ class ProcessRun:
         self.dead: set[int] = set()
         self.started = False
         self.wall_s = 0.0
+        self.epoch_s = 0.0  # the wall clock at tick 0 (real time)
 
     def _on_bsm(self, sample: zenoh.Sample) -> None:
         try:
@@ -388,12 +389,15 @@ class ProcessRun:
             return
         self.bsms.append((vid, sample.payload.to_bytes()))
 
-    def _hear_bsms(self, now_s: float) -> None:
-        """The BSMs that arrived since the last round, into the recording."""
+    def _hear_bsms(self, k: int) -> None:
+        """The BSMs that arrived since the last round (tick k), into the recording. Lockstep
+        agents stamp them with simulated time; real-time ones with the wall clock, which read
+        ``self.epoch_s`` at tick 0."""
         bsms, world = self.bsms, self.world
+        now_s, epoch_s = (time.time(), self.epoch_s) if self.realtime else (k * self.dt, 0.0)
         while bsms:
             sender, raw = bsms.popleft()
-            world.heard_bsm(sender, raw, now_s)
+            world.heard_bsm(sender, raw, now_s, epoch_s)
 
     def _agent_runs(self) -> list[AgentRunConfig]:
         """Each vehicle's run configuration; also written to the work folder (``--config`` for
@@ -460,6 +464,7 @@ class ProcessRun:
         period = 1 if self.realtime else agent_config(self.config, 0).command_period_cycles
         counts = [-1] * self.n
         wall0 = time.perf_counter()
+        self.epoch_s = time.time()
         next_ns = time.monotonic_ns()
         period_ns = round(self.dt * 1e9)
         every = max(1, round(0.5 / self.dt))  # progress every simulated half second
@@ -476,7 +481,7 @@ class ProcessRun:
                 t_end = ticks[-1]
                 answers = self._drain() if self.realtime else self._collect(t_end)
                 self._apply(answers, ticks, t_end, counts)
-                self._hear_bsms(t_end * self.dt)
+                self._hear_bsms(t_end)
                 if world.end_of_step(t_end):
                     done = t_end
                     break
@@ -635,7 +640,7 @@ class ProcessRun:
 
     def finish(self) -> None:
         """The record's last chunk, after the last round (and the BSMs still on their way)."""
-        self._hear_bsms(self.world.k_done * self.dt)
+        self._hear_bsms(self.world.k_done)
         self.world.finish()
 
     def result(self) -> RunResult:

@@ -214,7 +214,7 @@ class Record:
         self.finished = False
         # What the recording gets with the next chunk: events and BSMs heard meanwhile.
         self._events: list[dict[str, object]] = []
-        self._bsms: list[tuple[int, bytes, float]] = []
+        self._bsms: list[tuple[int, bytes, float, float]] = []
         self._writer = _Writer(self._write)
 
     @property
@@ -270,11 +270,13 @@ class Record:
         if self._mcap is not None:
             self._events.append(event)
 
-    def bsm(self, sender: int, raw: bytes, now_s: float) -> None:
+    def bsm(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
         """A BSM on the air from ``sender``'s key: recorded if the platoon's verifier takes it
-        (as any listener would), as the verified message (checked on the writer's thread)."""
+        at ``now_s`` (as any listener would), as the verified message (checked on the
+        writer's thread). ``epoch_s``: the time of the BSMs' clock at simulated time 0 (real
+        time: agents stamp with the wall clock; lockstep: 0)."""
         if self._mcap is not None and self.verifier is not None:
-            self._bsms.append((sender, raw, now_s))
+            self._bsms.append((sender, raw, now_s, epoch_s))
 
     def finish(self, k_done: int) -> None:
         """The run ended at step ``k_done``: its last chunk written, and the files closed.
@@ -282,8 +284,8 @@ class Record:
         if self.finished:
             return
         try:
-            rows = k_done - self.base + 1
-            if rows > 0:
+            rows = max(0, k_done - self.base + 1)
+            if rows or self._events or self._bsms:
                 self._emit(rows)
         finally:
             self.close()
@@ -333,8 +335,8 @@ class Record:
             for ev in item.events:
                 t = ev["t_s"]
                 self._mcap.event(round(float(t) * 1e9) if isinstance(t, int | float) else 0, ev)
-            for sender, raw, now_s in item.bsms:
-                self._write_bsm(sender, raw, now_s)
+            for sender, raw, now_s, epoch_s in item.bsms:
+                self._write_bsm(sender, raw, now_s, epoch_s)
         if self._series is not None or self._mcap is not None or self._plot is not None:
             series = trace_series(chunk, self.headway_s, self.standstill_m)
             if self._series is not None:
@@ -345,7 +347,7 @@ class Record:
                 self._states(chunk, k0, series)
                 self._mcap.flush()
 
-    def _write_bsm(self, sender: int, raw: bytes, now_s: float) -> None:
+    def _write_bsm(self, sender: int, raw: bytes, now_s: float, epoch_s: float) -> None:
         assert self._mcap is not None and self.verifier is not None
         bsm = self.verifier.accept(raw, round(now_s * 1e6))
         if bsm is None or bsm.vehicle_id != sender:
@@ -353,7 +355,7 @@ class Record:
         fields = msgspec.structs.asdict(bsm)
         for drop in ("version", "vehicle_id", "generation_time_us"):
             del fields[drop]
-        t_ns = bsm.generation_time_us * 1000
+        t_ns = max(0, bsm.generation_time_us * 1000 - round(epoch_s * 1e9))
         fields["t_s"] = t_ns / 1e9
         fields["vehicle"] = sender
         fields["bytes"] = len(raw)
@@ -421,7 +423,7 @@ class _Item:
     chunk: Trace
     k0: int
     events: list[dict[str, object]]
-    bsms: list[tuple[int, bytes, float]]
+    bsms: list[tuple[int, bytes, float, float]]
 
 
 class _Writer:

@@ -186,9 +186,10 @@ class World:
         self.events.append(ev)
         self.rec.event(ev)
 
-    def heard_bsm(self, sender: int, raw: bytes, now_s: float) -> None:
-        """A BSM on the air under ``sender``'s key (the recording's listener)."""
-        self.rec.bsm(sender, raw, now_s)
+    def heard_bsm(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
+        """A BSM on the air under ``sender``'s key, heard at ``now_s`` on the BSMs' clock, which
+        read ``epoch_s`` at simulated time 0 (the recording's listener: ``Record.bsm``)."""
+        self.rec.bsm(sender, raw, now_s, epoch_s)
 
     def end_of_step(self, k: int) -> bool:
         """True when the run ends at step k: a collision (recorded as an event) or the end."""

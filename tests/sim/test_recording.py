@@ -351,3 +351,19 @@ def test_a_record_the_disk_cannot_hold_is_refused(tmp_path: Path) -> None:
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "disk" in lines[0] and "Traceback" not in p.stderr, p.stderr
+
+
+def test_a_real_time_run_records_its_bsms_on_simulated_time(tmp_path: Path) -> None:
+    """Real-time agents stamp their BSMs with the wall clock: the recording verifies them
+    against it and files them at simulated time (the wall clock since tick 0)."""
+    cfg = sim_config(vehicles=2, duration_s=2.0)
+    record = RecordOptions(tmp_path / "r", keep_trace=False)
+    run_process(cfg, realtime=True, workdir=tmp_path / "agents", record=record)
+    msgs = by_topic(tmp_path / "r" / RECORDING)
+    for i in range(2):
+        t = np.array([m.log_time_ns for m in msgs[bsm_topic(i)]]) * 1e-9
+        assert t.size >= 15, i  # 10 Hz for 2 s (a loaded machine's agent may miss one)
+        assert 0.0 <= t[0] < 0.5 and 1.5 < t[-1] < 2.5, (i, t[0], t[-1])
+        assert np.median(np.diff(t)) == pytest.approx(0.1, abs=0.02)
+        assert [m.data["t_s"] for m in msgs[bsm_topic(i)]] == pytest.approx(t.tolist())
+    assert len(msgs[state_topic(1)]) == 201
