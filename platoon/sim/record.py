@@ -24,6 +24,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,6 +93,9 @@ class _TraceFiles:
     def __init__(self, n: int, length_m: float) -> None:
         self.n, self.length_m = n, length_m
         self.dir = Path(tempfile.mkdtemp(prefix="platoon-record-"))
+        # Gone with this object (or at exit) whatever happens to the run: a world that is
+        # never finished (a test's) leaves nothing behind.
+        self._gone = weakref.finalize(self, shutil.rmtree, self.dir, ignore_errors=True)
         self.files: dict[str, IO[bytes]] = {
             name: open(self.dir / name, "wb")  # noqa: SIM115 - closed in close()
             for name in (*_FIELDS, "mode")
@@ -122,7 +126,7 @@ class _TraceFiles:
 
     def remove(self) -> None:
         self.close()
-        shutil.rmtree(self.dir, ignore_errors=True)
+        self._gone()
 
 
 class _Timeseries:
