@@ -244,35 +244,51 @@ class NeighbourTable:
             return None
         return got
 
-    def stats(self) -> LinkStats:
+    def latencies_s(self) -> np.ndarray:
+        """Every delivered message's latency (s), over this receiver's links."""
+        parts = [np.frombuffer(ch.latencies_s, dtype=float) for ch in self._channels.values()]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def stats(self, latencies: bool = True) -> LinkStats:
+        """The counts, and (``latencies``) every latency as a list (an agent's report)."""
         return LinkStats(
             sent=sum(ch.sent for ch in self._channels.values()),
             lost=sum(ch.lost for ch in self._channels.values()),
-            latencies_s=[x for ch in self._channels.values() for x in ch.latencies_s],
+            latencies_s=self.latencies_s().tolist() if latencies else [],
             accepted=self.verifier.accepted,
             rejected=dict(self.verifier.rejected + self.screened_out),
         )
 
 
 def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
-    """The run summary's ``v2v`` block over all receivers."""
-    return summarize_v2v([tb.stats() for tb in tables])
+    """The run summary's ``v2v`` block over all receivers (their latencies as packed arrays:
+    a long run's millions never become a list of floats)."""
+    lat = [tb.latencies_s() for tb in tables]
+    return summarize_v2v(
+        [tb.stats(latencies=False) for tb in tables],
+        latencies_s=np.concatenate(lat) if lat else np.zeros(0),
+    )
 
 
-def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> dict[str, Any]:
+def summarize_v2v(
+    stats: Iterable[LinkStats], lockstep_timeouts: int = 0, latencies_s: np.ndarray | None = None
+) -> dict[str, Any]:
     """The ``v2v`` block from receivers' ``NeighbourTable.stats()`` (in this process, or from
-    the agents' reports). ``lockstep_timeouts``: the process backend's pacing waits that gave up."""
+    the agents' reports), with ``latencies_s`` besides theirs. ``lockstep_timeouts``: the
+    process backend's pacing waits that gave up."""
     sent = lost = accepted = 0
-    lat: list[float] = []
+    lat: list[np.ndarray] = [] if latencies_s is None else [latencies_s]
     rejected = dict.fromkeys(REJECT_REASONS, 0)
     for s in stats:
         sent += s.sent
         lost += s.lost
         accepted += s.accepted
-        lat.extend(s.latencies_s)
+        if s.latencies_s:
+            lat.append(np.asarray(s.latencies_s, dtype=float))
         for k, n in s.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
-    arr = np.asarray(lat) * 1000.0
+    arr = np.concatenate(lat) if lat else np.zeros(0)
+    arr *= 1000.0
     return {
         "sent": sent,
         "received": accepted,
