@@ -244,9 +244,13 @@ class NeighbourTable:
             return None
         return got
 
+    def latency_arrays(self) -> list[np.ndarray]:
+        """Every delivered message's latency (s), per link (views of the links' own)."""
+        return [np.frombuffer(ch.latencies_s, dtype=float) for ch in self._channels.values()]
+
     def latencies_s(self) -> np.ndarray:
         """Every delivered message's latency (s), over this receiver's links."""
-        parts = [np.frombuffer(ch.latencies_s, dtype=float) for ch in self._channels.values()]
+        parts = self.latency_arrays()
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def stats(self, latencies: bool = True) -> LinkStats:
@@ -263,21 +267,20 @@ class NeighbourTable:
 def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
     """The run summary's ``v2v`` block over all receivers (their latencies as packed arrays:
     a long run's millions never become a list of floats)."""
-    lat = [tb.latencies_s() for tb in tables]
-    return summarize_v2v(
-        [tb.stats(latencies=False) for tb in tables],
-        latencies_s=np.concatenate(lat) if lat else np.zeros(0),
-    )
+    lat = [a for tb in tables for a in tb.latency_arrays()]
+    return summarize_v2v([tb.stats(latencies=False) for tb in tables], latencies_s=lat)
 
 
 def summarize_v2v(
-    stats: Iterable[LinkStats], lockstep_timeouts: int = 0, latencies_s: np.ndarray | None = None
+    stats: Iterable[LinkStats],
+    lockstep_timeouts: int = 0,
+    latencies_s: Iterable[np.ndarray] = (),
 ) -> dict[str, Any]:
     """The ``v2v`` block from receivers' ``NeighbourTable.stats()`` (in this process, or from
     the agents' reports), with ``latencies_s`` besides theirs. ``lockstep_timeouts``: the
     process backend's pacing waits that gave up."""
     sent = lost = accepted = 0
-    lat: list[np.ndarray] = [] if latencies_s is None else [latencies_s]
+    lat: list[np.ndarray] = list(latencies_s)
     rejected = dict.fromkeys(REJECT_REASONS, 0)
     for s in stats:
         sent += s.sent
@@ -287,15 +290,16 @@ def summarize_v2v(
             lat.append(np.asarray(s.latencies_s, dtype=float))
         for k, n in s.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
-    arr = np.concatenate(lat) if lat else np.zeros(0)
-    arr *= 1000.0
+    arr = np.concatenate(lat) if lat else np.zeros(0)  # (a copy of its own: scaled and
+    arr *= 1000.0  # partitioned in place, the one array of the run's latencies made here)
+    p50, p99 = np.percentile(arr, [50, 99], overwrite_input=True) if arr.size else (None, None)
     return {
         "sent": sent,
         "received": accepted,
         "lost": lost,
         "loss_ratio": lost / sent if sent else 0.0,
-        "latency_ms_p50": float(np.percentile(arr, 50)) if arr.size else None,
-        "latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
+        "latency_ms_p50": None if p50 is None else float(p50),
+        "latency_ms_p99": None if p99 is None else float(p99),
         "rejected": sum(rejected.values()),
         "rejected_by_reason": {k: n for k, n in rejected.items() if n},
         "lockstep_bsm_waits_timed_out": lockstep_timeouts,
