@@ -163,6 +163,7 @@ def measure(setup: Setup, headway_s: float) -> Measured:
     leader = MultiSineLeader(SPEED_MPS, [setup.amplitude_mps2] * w.size, setup.freqs)
     r = run_inproc(cfg, Scenario("multisine", leader, settle + window, SPEED_MPS))
     tr = r.trace
+    assert tr is not None  # (run_inproc keeps the trace by default)
     t, a = tr.t_s, tr.a_mps2
     m = t >= settle
     tm = t[m]
@@ -194,6 +195,7 @@ def identify_lowlevel(w_radps: tuple[float, ...] = IDENT_W_RADPS) -> list[tuple[
     w = np.asarray(w_radps)
     leader = MultiSineLeader(SPEED_MPS, [ACCEL_AMP_MPS2] * w.size, w_radps)
     tr = run_inproc(cfg, Scenario("multisine", leader, settle + window, SPEED_MPS)).trace
+    assert tr is not None  # (run_inproc keeps the trace by default)
     m = tr.t_s >= settle
     tm = tr.t_s[m]
     basis = np.column_stack([np.sin(np.outer(tm, w)), np.cos(np.outer(tm, w)), np.ones(tm.size)])

@@ -26,11 +26,13 @@ from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
 from platoon.sim.pacing import Pacer
+from platoon.sim.record import RecordOptions
 from platoon.sim.scenarios import Scenario, make_scenario
 from platoon.sim.trace import RunResult
 from platoon.sim.world import World, agent_config, listeners
 from platoon.v2v.neighbours import v2v_summary
 from platoon.v2v.pki import Pki, make_platoon_pki
+from platoon.v2v.security import Verifier
 
 PROGRESS_PERIOD_S = 0.5
 
@@ -50,10 +52,13 @@ def run_inproc(
     pki: Pki | None = None,
     progress: Callable[[float, float], None] | None = None,
     pace: float | None = None,
+    record: RecordOptions | None = None,
 ) -> RunResult:
     """Run ``config``; ``scenario``: one already made from it, or another (analysis, tests).
     ``progress(sim_s, total_s)`` is called every simulated half second; ``pace``: simulated
     time kept at most pace x wall time (``platoon.sim.pacing``; None: as fast as it goes).
+    ``record``: where the record streams (default: the whole trace back in the result, no run
+    folder).
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
@@ -63,9 +68,34 @@ def run_inproc(
         scenario = make_scenario(
             config.scenario, config.seed, dt, config.leader_profile, config.road
         )
-    world = World(config, scenario)
+    world = World(config, scenario, record)
+    try:
+        return _run(world, config, scenario, inject, pki, progress, pace)
+    except BaseException:
+        world.rec.close()
+        world.rec.discard()
+        raise
+
+
+def _run(
+    world: World,
+    config: SimConfig,
+    scenario: Scenario,
+    inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None,
+    pki: Pki | None,
+    progress: Callable[[float, float], None] | None,
+    pace: float | None,
+) -> RunResult:
+    dt = config.control.dt_s
     n = world.n
     pki = pki or make_platoon_pki(config.platoon, list(range(n)))
+    if world.rec.records_mcap:
+        # The recording hears every BSM on the air as a listener of the platoon does.
+        world.rec.verifier = Verifier(
+            pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
+            check_signatures=config.v2v.sign,
+        )  # fmt: skip
+    listen = world.rec.records_bsms
     agents = [make_agent_core(config, i, pki) for i in range(n)]
     tables = [core.table for core in agents]
     ideal = config.sensors == "ideal"
@@ -140,6 +170,9 @@ def run_inproc(
             if out.targets is not None:
                 world.perceived(i, k, *out.targets)
             world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
+        if listen:
+            for sender, raw in bsms:
+                world.heard_bsm(sender, raw, t)
         if world.end_of_step(k):
             break
         # Every BSM sent at this step reaches the radios of the vehicles listening to its
@@ -152,6 +185,7 @@ def run_inproc(
                 tables[receiver].offer(sender, raw, t)
         world.advance(k)
     wall = time.perf_counter() - wall0
+    world.finish()
     return RunResult(
         config,
         scenario,
@@ -161,9 +195,11 @@ def run_inproc(
         v2v_summary(tables[1:]),
         wall,
         world.k_done,
+        world.rec.stats,
         inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
         perception=[] if sur is None else sur.summary(),
         birdseye={} if sur is None else sur.birdseye(),
+        figure=world.rec.plot_series(),
     )
 
 

@@ -25,6 +25,7 @@ from platoon.sim.config import SimConfig, load_config, parse_fault
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
 
 if TYPE_CHECKING:
+    from platoon.sim.record import RecordOptions
     from platoon.sim.scenarios import Scenario
     from platoon.sim.trace import RunResult
     from platoon.v2v.zenoh_io import ZenohOptions
@@ -196,7 +197,7 @@ def sim_parser() -> argparse.ArgumentParser:
         "--out",
         type=Path,
         metavar="DIR",
-        help="write summary.json, config.toml, timeseries.csv.gz and platoon.png",
+        help="write summary.json, config.toml, timeseries.csv.gz, run.mcap and platoon.png",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON, nothing else")
     g = p.add_argument_group("dashboard")
@@ -354,16 +355,18 @@ def simulate(
     certs: Path | None = None,
     pace: float | None = None,
     on_open: Callable[[str], None] | None = None,
+    record: RecordOptions | None = None,
 ) -> RunResult:
     """One run of ``config`` on its backend (platoon-sim's, and each run of a sweep's);
     ``scenario``: the one made from it; ``pace``: a lockstep run kept to that many times real
     time (None: as fast as it goes). The rest is the process backend's (``workdir``: where
     the agents' keys and logs go, None: a temporary folder; ``on_open``: called with the
-    endpoint where the dashboard joins, once its Zenoh session is open)."""
+    endpoint where the dashboard joins, once its Zenoh session is open). ``record``: where
+    the record streams (default: the whole trace back in the result, no run folder)."""
     if config.backend == "inproc":
         from platoon.sim.inproc import run_inproc
 
-        return run_inproc(config, scenario=scenario, progress=progress, pace=pace)
+        return run_inproc(config, scenario=scenario, progress=progress, pace=pace, record=record)
     from platoon.sim.process import run_process
 
     return run_process(
@@ -377,6 +380,7 @@ def simulate(
         scenario=scenario,
         pace=pace,
         on_open=on_open,
+        record=record,
     )
 
 
@@ -396,6 +400,14 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     )
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
+    from platoon.sim.record import RecordOptions, check_disk
+
+    # The record streams as the run goes (memory stays flat however long it runs): with --out
+    # into the run folder (run.mcap, timeseries.csv.gz), without it only into the summary.
+    record = RecordOptions(folder=out, keep_trace=False)
+    if out is not None:
+        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        check_disk(out, (round(duration / config.control.dt_s) + 1) * config.vehicles)
     pace = args.pace
     dashboard = None
     if args.dashboard:
@@ -416,6 +428,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
                 certs=args.certs,
                 pace=pace,
                 on_open=None if dashboard is None else dashboard.start,
+                record=record,
             )
         finally:
             if dashboard is not None:

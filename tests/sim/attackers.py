@@ -28,6 +28,7 @@ class Attack:
     length_s: float = 15.0
     sent: int = 0
     began: float | None = None
+    ended: float | None = None
     stop: threading.Event = field(default_factory=threading.Event)
     thread: threading.Thread | None = None
 
@@ -62,8 +63,18 @@ class Attack:
             end = self.began + self.length_s
             while time.monotonic() < end and not self.stop.is_set():
                 self.step(s, newest)
+            self.ended = time.monotonic()
+
+    @property
+    def attacked_s(self) -> float:
+        """How long it attacked (0 if it never began)."""
+        return 0.0 if self.began is None or self.ended is None else self.ended - self.began
 
     def step(self, session: zenoh.Session, newest: list[bytes]) -> None:
+        raise NotImplementedError
+
+    @property
+    def rate_per_s(self) -> float:
         raise NotImplementedError
 
 
@@ -79,6 +90,10 @@ class CanGarbage(Attack):
     vehicle: int = 3
     hz: float = 100.0
     seed: int = 0
+
+    @property
+    def rate_per_s(self) -> float:
+        return self.hz
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
@@ -104,6 +119,10 @@ class BsmFlood(Attack):
 
     rate: float = 2000.0
     burst: int = 20
+
+    @property
+    def rate_per_s(self) -> float:
+        return self.rate
 
     def step(self, session: zenoh.Session, newest: list[bytes]) -> None:
         t0 = time.monotonic()

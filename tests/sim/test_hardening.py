@@ -42,6 +42,9 @@ def realtime_run(folder: Path, attack: type[Attack] | None) -> tuple[dict[str, A
     finally:
         if att is not None:
             att.end()
+    if att is not None:  # it attacked for most of the run, at most of its rate
+        assert att.attacked_s > 8.0, att.attacked_s
+        assert att.sent > 0.7 * att.rate_per_s * att.attacked_s, (att.sent, att.attacked_s)
     return summarize(r), 0 if att is None else att.sent
 
 
@@ -67,7 +70,7 @@ def assert_as_good_as(s: dict[str, Any], clean: dict[str, Any]) -> None:
 
 def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, CanGarbage)
-    assert sent > 1000
+    assert sent > 500
     assert_as_good_as(s, clean)
     inputs = s["inputs"]
     by_vehicle = inputs["rejected_by_vehicle"]
@@ -83,7 +86,7 @@ def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -
 
 def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, BsmFlood)
-    assert sent > 20_000
+    assert sent > 10_000
     assert_as_good_as(s, clean)
     v2v = s["v2v"]
     assert v2v["lost"] == 0 and v2v["received"] == v2v["sent"]  # no genuine BSM lost

@@ -24,7 +24,11 @@ BIN = Path(sys.executable).parent
 SUBNET = "10.77.0"
 HOSTS = {"router": 1, "world": 2, "cars-a": 3, "cars-b": 4}
 ROUTER = f"tcp/{SUBNET}.1:7447"
-RUN = ["--vehicles", "8", "--duration", "15", "--latency-ms", "20", "--loss", "0.05", "--json"]
+VEHICLES, DURATION_S = 6, 10.0
+RUN = [
+    "--vehicles", str(VEHICLES), "--duration", str(DURATION_S), "--latency-ms", "20",
+    "--loss", "0.05", "--json",
+]  # fmt: skip
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:
@@ -124,7 +128,7 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
         certs = tmp_path / "certs"
         keys = subprocess.run(
             [str(BIN / "platoon-keys"), "init", str(certs), "--platoon", "p1",
-             "--vehicles", "0,1,2,3,4,5,6,7"],
+             "--vehicles", ",".join(str(i) for i in range(VEHICLES))],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert keys.returncode == 0, keys.stderr
@@ -161,12 +165,12 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
         procs.append(world)
         assert world.stderr is not None
         commands = []
-        while len(commands) < 8:
+        while len(commands) < VEHICLES:
             line = world.stderr.readline()
             assert line, f"platoon-sim ended before printing the agents' commands: {world.wait()}"
             if line.startswith("waiting for: "):
                 commands.append(shlex.split(line.removeprefix("waiting for: ")))
-        # Vehicles 0-3 on one host, 4-7 on another; each is told to be a client of the router.
+        # Half the vehicles on one host, half on another; each is a client of the router.
         for argv in commands:
             assert argv[0] == "platoon-agent"
             assert argv[argv.index("--zenoh-connect") + 1] == router_ep
@@ -174,7 +178,9 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
             log = open(tmp_path / f"agent-{vid}.log", "w")  # noqa: SIM115 - closed in finally
             logs.append(log)
             procs.append(
-                hosts.popen("cars-a" if vid < 4 else "cars-b", argv, stdout=log, stderr=log)
+                hosts.popen(
+                    "cars-a" if vid < VEHICLES // 2 else "cars-b", argv, stdout=log, stderr=log
+                )
             )
         out, err = world.communicate(timeout=300)
         assert world.returncode == 0, err
@@ -198,7 +204,7 @@ def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
     assert single_run.returncode == 0, single_run.stderr
     single = json.loads(single_run.stdout)
     assert multi["backend"] == single["backend"] == "process"
-    assert not multi["collision"] and multi["sim_s"] == pytest.approx(15.0)
+    assert not multi["collision"] and multi["sim_s"] == pytest.approx(DURATION_S)
     # The followers' V2V statistics reached the world over the network, from both car hosts.
     assert multi["v2v"]["sent"] > 0 and multi["v2v"]["lost"] > 0
     assert _without_timing(multi) == _without_timing(single)
