@@ -42,6 +42,9 @@ LIMITS: dict[int, dict[str, tuple[float, float]]] = {
     # The own lane's boundary lies within a lane's width of the camera (a 5 m lane, a car at
     # its edge), turns no tighter than a 50 m radius (C2 = 1/(2R)), and heads within 0.5 rad of
     # the car (more would be no lane it drives along).
+    # 1 rad/s: a car at 5 m/s on a 5 m radius; faster, the tyres cannot turn it harder (the
+    # DBC carries 6.5 rad/s).
+    can_io.GYRO: {"GYRO_YAW": (-1.0, 1.0)},
     **{f: _LANE_A for f in (can_io.LANE_LEFT_A, can_io.LANE_RIGHT_A)},
     **{f: _LANE_B for f in (can_io.LANE_LEFT_B, can_io.LANE_RIGHT_B)},
 }

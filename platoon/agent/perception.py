@@ -142,6 +142,22 @@ class TrackTable:
         return confirmed
 
 
+# ISO 15622's tightest curve class for ACC (curve capability class III: R >= 125 m): a
+# predicted path is never bent harder, whatever the gyro says (a lying or failing gyro frame
+# must not bend the path off a car straight ahead).
+MAX_PATH_CURVATURE_PER_M = 1.0 / 125.0
+
+
+def path_curvature(yaw_rate_radps: float, v_mps: float) -> float:
+    """The path's curvature k = yaw rate / speed (0 below 1 m/s), within
+    +-MAX_PATH_CURVATURE_PER_M."""
+    if v_mps <= 1.0 or not math.isfinite(yaw_rate_radps):
+        return 0.0
+    k = yaw_rate_radps / v_mps
+    lim = MAX_PATH_CURVATURE_PER_M
+    return lim if k > lim else (-lim if k < -lim else k)
+
+
 def cartesian(tr: RadarTrack) -> tuple[float, float]:
     """Eqs. (8-9): the track in the radar's axes, x forward, y to the left (the ESR's angle is
     positive to the right)."""
@@ -154,7 +170,7 @@ def select_on_predicted_path(
 ) -> RadarTrack | None:
     """Nearest track within half a lane width of the path the yaw rate predicts: a circle of
     curvature k = yaw rate / speed, y_path(x) = k x^2 / 2 (the radar's own ACC target)."""
-    k = yaw_rate_radps / v_mps if v_mps > 1.0 else 0.0
+    k = path_curvature(yaw_rate_radps, v_mps)
     best: RadarTrack | None = None
     best_x = math.inf
     for tr in tracks:
@@ -262,7 +278,7 @@ class LaneModel:
             self.source = LANES_HELD
             return self._held[0], self._held[1], self._travel_m, self._turn_rad
         self.source = LANES_PATH
-        k = 0.5 * yaw_rate_radps / v_mps if v_mps > 1.0 else 0.0
+        k = 0.5 * path_curvature(yaw_rate_radps, v_mps)
         half = self._half
         return LaneLine(half, 0.0, k, 0.0, 3, 0.0), LaneLine(-half, 0.0, k, 0.0, 3, 0.0), 0.0, 0.0
 

@@ -226,6 +226,7 @@ def test_the_leaders_accelerometer_reads_the_replayed_motion() -> None:
         for k in range(round(120.0 / dt)):
             world.sense(k)
             resid.append(world.meas_a[0] - lead.state(k * dt)[2])
+            world.end_of_step(k)  # (the record's chunk goes as in a run)
             world.advance(k)
         r = np.asarray(resid)
         if mode == "can":
