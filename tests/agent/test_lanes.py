@@ -128,3 +128,15 @@ def test_lines_that_are_no_lane_are_not_believed() -> None:
     fresh.update(line(-0.5), line(-1.7))
     assert fresh.boundaries(0.0, 20.0)[0].c0 == pytest.approx(1.8)
     assert fresh.source == P.LANES_SYNTHETIC
+
+
+def test_a_lying_yaw_rate_cannot_bend_the_path_off_the_car_ahead() -> None:
+    assert P.path_curvature(0.1, 25.0) == pytest.approx(0.004)
+    assert P.path_curvature(6.0, 25.0) == P.MAX_PATH_CURVATURE_PER_M  # 6 rad/s: a lie
+    assert P.path_curvature(-6.0, 25.0) == -P.MAX_PATH_CURVATURE_PER_M
+    assert P.path_curvature(float("nan"), 25.0) == 0.0
+    ahead = track(17.0, 0.0, 1)
+    lanes = LaneModel(3.5)
+    left, right, travel, turn = lanes.boundaries(6.0, 25.0)
+    assert P.select_target([ahead], left, right, 1.9, 1, travel, turn, unsure=True) is ahead
+    assert P.select_on_predicted_path([ahead], 6.0, 25.0, 1.75) is ahead
