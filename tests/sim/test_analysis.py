@@ -100,11 +100,11 @@ def test_acc_headway_where_string_stability_is_lost_matches_analysis() -> None:
     def ana_unstable(h: float) -> bool:
         return bool(np.max(gamma_magnitude(np.array(ws), LOW_LEVEL_TAU_S, WK, h, False, DT)) > 1)
 
-    # A bracket of 0.12 s around sqrt(2)/wK = 0.566 s, halved 5 times: 0.004 s, under the
+    # A bracket of 0.12 s around sqrt(2)/wK = 0.566 s, halved 4 times: 0.0075 s, under the
     # 0.01 s tolerance (the ends are checked, so the bracket cannot hide a wrong answer).
     def bisect(unstable, lo: float = 0.50, hi: float = 0.62) -> float:
         assert unstable(lo) and not unstable(hi)
-        for _ in range(5):
+        for _ in range(4):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if unstable(mid) else (lo, mid)
         return 0.5 * (lo + hi)

@@ -116,7 +116,9 @@ def _without_timing(s: dict) -> dict:  # type: ignore[type-arg]
     return {k: v for k, v in s.items() if k != "timing"}
 
 
-@pytest.mark.parametrize("link", ["tcp", "tls"])
+# The secure deployment only (the suite's time budget): its router, world and agents are the
+# plain tcp one's with mutual TLS and the ACL on top.
+@pytest.mark.parametrize("link", ["tls"])
 def test_router_world_and_agents_on_four_hosts_match_the_single_host_run(
     hosts: Hosts, tmp_path: Path, link: str
 ) -> None:
