@@ -103,4 +103,3 @@ class FrameGuard:
     def _reject(self, reason: str) -> dict[str, Any] | None:
         self.rejected[reason] += 1
         return None
-

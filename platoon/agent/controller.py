@@ -52,6 +52,25 @@ Around the control law sit the safety layers:
   is not closing); the derivative term still sees the true relative speed, and the approach
   envelope bounds it as always. Under ``relief_min_m`` of shortfall (a target lost and found
   again at its place) nothing changes;
+- degraded CACC (dCACC, Ploeg et al. 2015): without a usable BSM the feedforward takes the
+  radar tracker's estimate of the target's acceleration instead (``a_est_mps2``), through the
+  same F(s); a switch between the two sources is a loss and a return at once, at full weight:
+  the filter restarts in its steady state for the new input (nothing of the old push goes on)
+  and a brake of the old one decays as above, so a stale link costs the estimate's lag;
+- the held headway (issue 13): the headway in use is the user's, or the floor the agent sets
+  for its link (``set_floor``: the smallest string-stable headway for what it knows of the
+  predecessor, ``platoon.agent.stability``) when that is higher. It moves towards the larger of
+  the two so that the desired gap opens or closes at most at ``gap_open_rate_mps`` (the rate a
+  cut-in's gap opens at); it narrows again only after the floor has stayed below it for
+  ``narrow_after_s`` (a link that flickers keeps the wider headway). The spacing error's rate
+  carries the planned change, de/dt = (v_pred - v) - h a - (dh/dt) v, and F(s) follows h;
+- a time-to-collision emergency layer, last, over everything above: when closing on the target
+  (TTC = gap / closing speed below ``ttc_emergency_s``) and the law brakes less than what stops
+  the closing before ``emergency_margin_m`` (whichever of the two needs more: equal-deceleration
+  closing, b >= -a_t + c^2 / (2 room); or the target braking to a stop, b >= v^2 / (2 (room +
+  v_t^2 / (2 b_t)))), the car brakes with that, up to ``decel_max_mps2`` (the vehicle's
+  capacity), with neither the comfort envelope nor the jerk limit in the way. It is never
+  switched off (also not in a research run that switches the widening off);
 - a non-finite input (a sensor fault upstream) gives the safe output, never NaN: a braking
   command is held, a pushing one released.
 """
@@ -74,6 +93,7 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 CACC = "cacc"
+DCACC = "dcacc"  # degraded CACC: the predecessor's acceleration estimated on board
 ACC = "acc"
 
 
@@ -116,6 +136,15 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lookahead_speed_weight: Weight = 0.1
     lookahead_accel_weight: Weight = 0.65
     lookahead_filter_s: NonNeg = 0.05
+    # Degraded CACC and the held headway (module docstring; the floor: ``platoon.agent.core``).
+    # headway_floor False: a research run that studies a headway below the link's floor.
+    dcacc: bool = True
+    headway_floor: bool = True
+    floor_margin: NonNeg = 0.05
+    narrow_after_s: NonNeg = 3.0
+    # The time-to-collision emergency layer (module docstring).
+    ttc_emergency_s: Pos = 3.0
+    emergency_margin_m: NonNeg = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +172,32 @@ def accel_limit_mps2(v_mps: float, params: UpperParams) -> float:
     return lo + (hi - lo) * (v_mps - 5.0) / 15.0
 
 
+def emergency_decel_mps2(
+    gap_m: float,
+    range_rate_mps: float,
+    v_mps: float,
+    a_target_mps2: float | None,
+    params: UpperParams,
+) -> float | None:
+    """The TTC layer's braking (module docstring), m/s^2 > 0 up to the vehicle's capacity; None
+    when it does not act (not closing, TTC above ``ttc_emergency_s``). A target acceleration
+    not known is taken as 0 (the radar's range rate still tells the closing)."""
+    closing = -range_rate_mps
+    if closing <= 0.0 or gap_m > params.ttc_emergency_s * closing:
+        return None
+    room = gap_m - params.emergency_margin_m
+    if room <= 0.01:
+        return params.decel_max_mps2
+    a_t = 0.0 if a_target_mps2 is None else a_target_mps2
+    need = -a_t + closing * closing / (2.0 * room)  # both decelerating alike from now on
+    v_t = v_mps - closing
+    if a_t < -0.1 and v_t > 0.0:  # the target brakes to a stop first: stop behind where it stops
+        stop = v_mps * v_mps / (2.0 * (room + v_t * v_t / (-2.0 * a_t)))
+        if stop > need:
+            need = stop
+    return need if need < params.decel_max_mps2 else params.decel_max_mps2
+
+
 def pd_accel_mps2(e_m: float, e_rate_mps: float, wk_radps: float) -> float:
     """a_fb = kP e + kD de/dt with kP = wK^2, kD = wK (paper)."""
     return wk_radps * (wk_radps * e_m + e_rate_mps)
@@ -152,6 +207,7 @@ class UpperController:
     """CACC / ACC upper controller for one vehicle at a fixed control period dt_s."""
 
     __slots__ = (
+        "_below_s",
         "_cacc",
         "_decay",
         "_dt",
@@ -160,6 +216,7 @@ class UpperController:
         "_far_weight",
         "_ff",
         "_ff_out",
+        "_floor",
         "_formed",
         "_h",
         "_jdn",
@@ -170,6 +227,7 @@ class UpperController:
         "_tail",
         "_wk",
         "a_des_mps2",
+        "emergency",
         "ff_mps2",
         "ff_weight",
         "holding",
@@ -179,7 +237,9 @@ class UpperController:
     def __init__(self, params: UpperParams, dt_s: float) -> None:
         self._p = params
         self._dt = dt_s
-        self._h = params.headway_s
+        self._h = params.headway_s  # the headway held (module docstring)
+        self._floor = 0.0  # the agent's floor for its link, 0: none
+        self._below_s = 0.0  # how long the target headway has been below the held one
         self._s0 = params.standstill_m
         self._wk = params.wk_radps
         self._cacc = params.controller == CACC
@@ -198,11 +258,42 @@ class UpperController:
         self.ff_weight = 0.0
         self.ff_mps2 = 0.0  # the feedforward's contribution to this step's a_des
         self.holding = False
+        self.emergency = False  # the TTC layer decided this step's command
         self.mode = ACC
 
     @property
     def stop_speed_mps(self) -> float:
         return self._p.stop_speed_mps
+
+    @property
+    def headway_s(self) -> float:
+        """The headway held now (module docstring)."""
+        return self._h
+
+    def set_floor(self, floor_s: float) -> None:
+        """The smallest headway the agent's link allows (0: no floor)."""
+        self._floor = floor_s
+
+    def _hold_headway(self, v_mps: float) -> float:
+        """Move the held headway towards max(user's, floor) (module docstring); dh/dt."""
+        p = self._p
+        target = p.headway_s if p.headway_s > self._floor else self._floor
+        h = self._h
+        if target == h:
+            self._below_s = 0.0
+            return 0.0
+        if target < h:
+            self._below_s += self._dt
+            if self._below_s < p.narrow_after_s:
+                return 0.0
+        else:
+            self._below_s = 0.0
+        step = p.gap_open_rate_mps / (v_mps if v_mps > 5.0 else 5.0) * self._dt
+        h = min(target, h + step) if target > h else max(target, h - step)
+        dh = (h - self._h) / self._dt
+        self._h = h
+        self._ff.set_headway(h)
+        return dh
 
     def start_moving(self, v_mps: float, a_mps2: float, formed: bool = False) -> None:
         """Initialise at speed v_mps and acceleration a_mps2. ``formed``: the platoon starts
@@ -218,17 +309,23 @@ class UpperController:
         short = -spacing_error_m(gap_m, v_mps, self._h, self._s0)
         self._relief = short if short > self._p.relief_min_m else 0.0
 
-    def _feedforward(self, a_pred_mps2: float | None) -> float:
-        """This step's feedforward contribution (module docstring)."""
+    def _feedforward(self, a_pred_mps2: float | None, source: str = CACC) -> float:
+        """This step's feedforward contribution (module docstring); ``source``: CACC for a
+        BSM's acceleration, DCACC for the on-board estimate."""
         if not self._cacc:
             return 0.0
         if a_pred_mps2 is not None:
-            if self.mode != CACC:  # (re)engaged: the filter starts in its steady state
+            if self.mode == ACC:  # (re)engaged: the filter starts in its steady state
                 self._ff.reset(a_pred_mps2)
                 if self._formed:
                     self.ff_weight = 1.0
                 self._formed = False
-            self.mode = CACC
+            elif self.mode != source:  # BSM <-> estimate: as lost and found again, unfaded
+                lost = self.ff_weight * self._ff_out
+                if lost < self._tail:
+                    self._tail = lost
+                self._ff.reset(a_pred_mps2)
+            self.mode = source
             self._ff_out = self._ff.step(a_pred_mps2)
             w = self.ff_weight + self._fade_step
             self.ff_weight = w if w < 1.0 else 1.0
@@ -238,7 +335,7 @@ class UpperController:
                 if self._tail < ff:
                     return self._tail
             return ff
-        if self.mode == CACC:  # just lost: cut a push, let a brake decay
+        if self.mode != ACC:  # just lost: cut a push, let a brake decay
             lost = self.ff_weight * self._ff_out
             self._tail = lost if lost < 0.0 else 0.0
             self.ff_weight = 0.0
@@ -293,6 +390,7 @@ class UpperController:
         a_mps2: float,
         a_pred_mps2: float | None,
         ahead: Sequence[AheadTerm] = (),
+        a_est_mps2: float | None = None,
     ) -> float:
         """Desired acceleration (m/s^2) for this step; ``holding`` says to hold the brake.
 
@@ -301,6 +399,8 @@ class UpperController:
         None when no fresh, verified message of the radar target's is available (the loop then
         runs as ACC). ``ahead``: the fresh, verified BSMs of the vehicles beyond the predecessor
         that the look-ahead topology names (used only while CACC runs on the predecessor's).
+        ``a_est_mps2``: the radar tracker's estimate of the target's acceleration, None while it
+        has none worth feeding forward (dCACC uses it when there is no ``a_pred_mps2``).
         """
         p = self._p
         if not (
@@ -309,6 +409,7 @@ class UpperController:
             and math.isfinite(a_mps2)
             and (gap_m is None or math.isfinite(gap_m))
             and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
+            and (a_est_mps2 is None or math.isfinite(a_est_mps2))
             and all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
         ):
             # Never accelerate on garbage: hold a braking command, drop a pushing one (as fast
@@ -317,12 +418,16 @@ class UpperController:
             self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
             return self.a_des_mps2
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
+        dh = self._hold_headway(v_mps)
         a_in = a_pred_mps2 if gap_m is not None else None
         far = self._far(ahead if a_in is not None and self._cacc else (), v_mps, a_mps2)
         if far is not None and a_in is not None:
             w_a = far[3]
             a_in = (1.0 - w_a) * a_in + w_a * far[2]
-        ff = self._feedforward(a_in)
+        source = CACC
+        if a_in is None and gap_m is not None and p.dcacc and a_est_mps2 is not None:
+            a_in, source = a_est_mps2, DCACC
+        ff = self._feedforward(a_in, source)
         self.ff_mps2 = ff
         leave_it = False  # behind a car that stands, with no more than a metre or two of room
         if gap_m is None:
@@ -332,7 +437,7 @@ class UpperController:
             if self._relief > 0.0:
                 e += self._relief
                 self._relief = max(0.0, self._relief - p.gap_open_rate_mps * self._dt)
-            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
+            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h) - dh * v_mps
             if far is not None:
                 w_x, w_v = far[4], far[5]
                 e = (1.0 - w_x) * e + w_x * far[0]
@@ -391,5 +496,12 @@ class UpperController:
             raw = prev + self._jup
         elif raw < prev - self._jdn:
             raw = prev - self._jdn
+        self.emergency = False
+        if gap_m is not None:
+            a_t = a_pred_mps2 if a_pred_mps2 is not None else a_est_mps2
+            need = emergency_decel_mps2(gap_m, range_rate_mps, v_mps, a_t, p)
+            if need is not None and -raw < need:  # the law brakes too little: brake with that
+                raw = -need
+                self.emergency = True
         self.a_des_mps2 = raw
         return raw

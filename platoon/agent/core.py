@@ -16,9 +16,17 @@ Per control cycle (100 Hz):
    radar target's: its position and speed, moved on to now, agree with the radar's range and
    range rate (``bsm_match_gap_m``, ``bsm_match_speed_mps``). Only then does CACC use its
    acceleration (and, for the tracker, its speed); otherwise the loop runs as ACC;
-4. the upper and low-level controllers; whether this cycle sends the drive-by-wire commands
+4. what the car knows of its predecessor's acceleration, and so the smallest headway it may
+   hold (``platoon.agent.stability``): CACC on the BSM's, with the link's delay measured as
+   the BSM's age where the loop uses it (``LinkMonitor``); without a usable BSM, degraded CACC
+   on the radar tracker's estimate once the track has settled (``DCACC_SETTLE_S``); else ACC.
+   The floor (the smallest string-stable headway for that, times 1 + ``floor_margin``) goes to
+   the controller, which widens its headway to it when the user's is below
+   (``UpperParams.headway_floor``; a research run may switch the floor off);
+5. the upper and low-level controllers; whether this cycle sends the drive-by-wire commands
    (every 2nd cycle: 50 Hz, the Dataspeed period) and a BSM (every 1/bsm_hz), which carries the
-   filtered speed and acceleration.
+   filtered speed and acceleration; and, when it changed, the link's report (``LinkReport``:
+   the headway held, the measured delay, why the mode is what it is, the TTC layer acting).
 """
 
 from __future__ import annotations
@@ -49,9 +57,10 @@ from platoon.agent.perception import (
     select_target,
 )
 from platoon.agent.plausibility import FAULT_CODES, InputChecks
+from platoon.agent.stability import HeadwayFloor
 from platoon.config import V2VParams
 from platoon.v2v.messages import Bsm, ControlMode
-from platoon.v2v.neighbours import BsmSender, ChannelParams, NeighbourTable
+from platoon.v2v.neighbours import BsmSender, ChannelParams, Heard, NeighbourTable
 from platoon.v2v.pki import Identity
 from platoon.v2v.security import Signer, Verifier
 
@@ -111,6 +120,50 @@ def bsm_sources(cfg: AgentConfig) -> list[int]:
     return [cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)]
 
 
+# Why the mode is what it is (the link report's REASON, ``can_io.LINK_REASONS`` names them).
+REASON_V2V = 0  # CACC on a fresh BSM of the radar target's
+REASON_STALE = 1  # the predecessor's BSMs are stale (or none came)
+REASON_GONE = 2  # the predecessor left the platoon's network
+REASON_MISMATCH = 3  # its BSMs do not describe the radar target
+REASON_NO_TARGET = 4  # no in-lane target
+REASON_RADAR_ONLY = 5  # configured as ACC (no V2V in its loop)
+REASON_SETTLING = 6  # a new track: its acceleration estimate is not yet worth feeding forward
+
+# A track's acceleration estimate is fed forward (dCACC) once the track is this old: the IMM
+# starts with 1 m/s^2 of uncertainty on it and needs about ten scans to settle.
+DCACC_SETTLE_S = 0.5
+# The BSM age's smoothing (the delay the loop sees): a 10 Hz hold averages out within 1 s,
+# bursts of loss over a few seconds.
+DELAY_SMOOTHING_S = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class LinkReport:
+    """What the agent knows of its link and does about it (sent when it changes)."""
+
+    headway_s: float  # held
+    delay_s: float  # the measured age of the predecessor's acceleration where the loop uses it
+    reason: int  # REASON_*
+    emergency: bool  # the TTC layer decides the command
+    widened: bool  # the headway held is above the user's
+
+
+class LinkMonitor:
+    """The delay of the predecessor's BSM as the loop uses it: its age at each cycle that uses
+    it, smoothed (``DELAY_SMOOTHING_S``). The first age starts it; without BSMs it holds."""
+
+    __slots__ = ("_k", "delay_s")
+
+    def __init__(self, dt_s: float) -> None:
+        self._k = 1.0 - math.exp(-dt_s / DELAY_SMOOTHING_S)
+        self.delay_s: float | None = None
+
+    def used(self, age_s: float) -> float:
+        d = self.delay_s
+        self.delay_s = d = age_s if d is None else d + self._k * (age_s - d)
+        return d
+
+
 @dataclass(slots=True)
 class CycleOutput:
     throttle: float
@@ -124,6 +177,7 @@ class CycleOutput:
     # After a radar scan: the slots (-1: none) of the target chosen, and of the two baselines'
     # (the naive window's, the yaw-rate path's), as the agent reports them on CAN.
     targets: tuple[int, int, int] | None = None
+    link: LinkReport | None = None  # when it changed (reported on CAN)
 
 
 # A target missing from the radar's scans (a rejected frame, a scan lost) is coasted on the
@@ -167,6 +221,11 @@ class AgentCore:
         # ACC is the radar-only baseline (the paper's): no V2V in its loop or its perception.
         self._cooperative = cfg.control.upper.controller == "cacc"
         self.mode: str = "leader" if self.leader else self.ctl.upper.mode
+        up = cfg.control.upper
+        self.floor = HeadwayFloor(up.wk_radps, up.tau_ff_s)
+        self.link = LinkMonitor(self._dt)
+        self._t_track = 0.0  # when the current track started
+        self._reported: LinkReport | None = None
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
         """Start at speed v_mps (the first reading, or the simulator's start), in equilibrium.
@@ -237,8 +296,12 @@ class AgentCore:
             ahead: list[AheadTerm] = []
             if a_pred is not None and heard is not None and gap is not None and cfg.lookahead:
                 ahead = self._ahead(heard.bsm, t, x_m, gap)
+            a_est = None
+            if self._cooperative and gap is not None and t - self._t_track >= DCACC_SETTLE_S:
+                a_est = self.tracker.target_accel_mps2
+            reason = self._set_floor(t, heard, predecessor_present, gap, a_pred, a_est)
             thr, brk = self.ctl.step(
-                ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead
+                ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead, a_est
             )
             up = self.ctl.upper
             mode = "hold" if up.holding else up.mode
@@ -246,6 +309,7 @@ class AgentCore:
             send = k % cfg.command_period_cycles == 0
             out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
             out.targets, self._targets = self._targets, None
+            out.link = self._link_report(reason)
         if checks.fault is not None:
             out.fault = FAULT_CODES[checks.fault]
         if k % self._bsm_period == 0:
@@ -257,6 +321,54 @@ class AgentCore:
                 out.brake_mps2 > 0.0,
             )  # fmt: skip
         return out
+
+    def _set_floor(
+        self,
+        t_s: float,
+        heard: Heard | None,
+        present: bool,
+        gap: float | None,
+        a_pred: float | None,
+        a_est: float | None,
+    ) -> int:
+        """The smallest headway this cycle's knowledge of the predecessor allows, to the
+        controller (module docstring, 4); returns why the mode is what it is (REASON_*)."""
+        up = self.cfg.control.upper
+        floor = self.floor
+        if a_pred is not None:
+            assert heard is not None
+            delay = self.link.used(t_s - heard.bsm.generation_time_us * 1e-6 + self._dt)
+            h, reason = floor.cacc_s(delay), REASON_V2V
+        else:
+            if not self._cooperative:
+                reason = REASON_RADAR_ONLY
+            elif gap is None:
+                reason = REASON_NO_TARGET
+            elif not present:
+                reason = REASON_GONE
+            elif heard is None:
+                reason = REASON_STALE
+            elif a_est is None:
+                reason = REASON_SETTLING
+            else:
+                reason = REASON_MISMATCH
+            h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
+        self.ctl.upper.set_floor(h * (1.0 + up.floor_margin) if up.headway_floor else 0.0)
+        return reason
+
+    def _link_report(self, reason: int) -> LinkReport | None:
+        """This cycle's link report if it differs from the last one sent (the headway to 1 ms,
+        the delay to 10 ms)."""
+        up = self.ctl.upper
+        d = self.link.delay_s
+        rep = LinkReport(
+            round(up.headway_s, 3), 0.0 if d is None else round(d, 2), reason, up.emergency,
+            up.headway_s > self.cfg.control.upper.headway_s + 5e-4,
+        )  # fmt: skip
+        if rep == self._reported:
+            return None
+        self._reported = rep
+        return rep
 
     def _perceive(self) -> tuple[float | None, float]:
         """(gap, range rate) of the in-lane target now, (None, 0) without one."""
@@ -278,6 +390,7 @@ class AgentCore:
                 # Another object (or none): whatever matched the old one is checked again.
                 if tracker.valid:
                     self.ctl.upper.new_target(tracker.extrapolated()[0], self.ego.v_mps)
+                    self._t_track = self._t_scan
                 self._restarts = tracker.restarts
                 self.matched = False
                 self._checked_gen_s = None

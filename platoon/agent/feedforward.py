@@ -50,15 +50,21 @@ import math
 class LeadLagFilter:
     """F(s) = (tau s + 1)/(h s + 1) at sample time dt_s; keeps its one state between calls."""
 
-    __slots__ = ("_a", "_c", "_d", "_z")
+    __slots__ = ("_a", "_c", "_d", "_dt", "_tau", "_z")
 
     def __init__(self, tau_s: float, headway_s: float, dt_s: float) -> None:
         if tau_s < 0.0 or headway_s <= 0.0 or dt_s <= 0.0:
             raise ValueError("LeadLagFilter needs tau >= 0, h > 0 and dt > 0")
-        self._a = math.exp(-dt_s / headway_s)
-        self._d = tau_s / headway_s
-        self._c = 1.0 - self._d
+        self._tau, self._dt = tau_s, dt_s
         self._z = 0.0
+        self.set_headway(headway_s)
+
+    def set_headway(self, headway_s: float) -> None:
+        """Another h from the next step on; the state (the low-pass's output) carries over, so
+        a held input gives the same output before and after."""
+        self._a = math.exp(-self._dt / headway_s)
+        self._d = self._tau / headway_s
+        self._c = 1.0 - self._d
 
     def reset(self, u: float = 0.0) -> None:
         """Put the filter in steady state for a constant input u (output u)."""

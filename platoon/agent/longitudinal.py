@@ -39,13 +39,14 @@ class LongitudinalController:
         a_pred_mps2: float | None,
         a_smooth_mps2: float | None = None,
         ahead: Sequence[AheadTerm] = (),
+        a_est_mps2: float | None = None,
     ) -> tuple[float, float]:
         """``a_mps2``: the own acceleration as fast as it is measured (the low-level loop's
         feedback); ``a_smooth_mps2``: the same smoothed, for the spacing law's h a term
         (default: ``a_mps2``)."""
         upper = self.upper
         a_up = a_mps2 if a_smooth_mps2 is None else a_smooth_mps2
-        a_des = upper.step(gap_m, range_rate_mps, v_mps, a_up, a_pred_mps2, ahead)
+        a_des = upper.step(gap_m, range_rate_mps, v_mps, a_up, a_pred_mps2, ahead, a_est_mps2)
         return self.lowlevel.step(a_des, a_mps2, v_mps, upper.holding)
 
     def safe_stop(

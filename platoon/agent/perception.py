@@ -638,6 +638,16 @@ class TargetTracker:
         self._propagate()
         self._m[0].update_rate(range_rate_mps, sigma_mps * sigma_mps)
 
+    @property
+    def target_accel_mps2(self) -> float | None:
+        """The target's own acceleration as the filter estimates it (the models' mixture); None
+        without filtering (``raw``: scans as they come carry no estimate) or without a track."""
+        if self._raw or not self.valid:
+            return None
+        a, b = self._m
+        mu = self._mu0
+        return mu * a.at + (1.0 - mu) * b.at
+
     def extrapolated(self) -> tuple[float, float]:
         """(gap, range rate) now: the filter's state, or the newest scan moved on by its range
         rate (``raw``)."""

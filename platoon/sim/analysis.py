@@ -36,10 +36,26 @@ DESIGN.md).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from scipy import optimize, signal
+
+# The loop itself lives with the agent, which needs it to know which headway it may hold.
+from platoon.agent.stability import Loop, platoon_responses
+
+__all__ = [
+    "Loop",
+    "acc_low_frequency_min_headway",
+    "follower_gammas",
+    "gamma_magnitude",
+    "min_string_stable_headway",
+    "peak_gamma",
+    "platoon_min_headway",
+    "platoon_peak_gamma",
+    "platoon_responses",
+    "string_transfer_function",
+]  # fmt: skip
 
 
 def _polys(
@@ -137,68 +153,6 @@ def min_string_stable_headway(
 def acc_low_frequency_min_headway(wk_radps: float) -> float:
     """kP h^2 >= 2 with kP = wK^2: h_min = sqrt(2)/wK (facts.md; exact while tau wK <= 1.21)."""
     return math.sqrt(2.0) / wk_radps
-
-
-@dataclass(frozen=True)
-class Loop:
-    """The linearised loop of one homogeneous platoon (the module docstring's symbols)."""
-
-    tau_s: float
-    wk_radps: float
-    headway_s: float
-    cacc: bool
-    delay_s: float = 0.0
-    tau_ff_s: float | None = None
-    lookahead: int = 1
-    topology: str = "preds"
-    w_position: float = 0.9
-    w_speed: float = 0.1
-    w_accel: float = 0.65
-    far_filter_s: float = 0.05
-    # A dead time in the low-level loop, G = e^(-delta s)/(tau s + 1): what a first-order fit
-    # of a step response leaves out (the 50 Hz commands' hold, the actuators' own lags).
-    actuator_delay_s: float = 0.0
-
-    def far_places(self, i: int) -> list[int]:
-        """How many places ahead each far vehicle of follower i is (the world's rule)."""
-        if not self.cacc or self.lookahead < 2 or i < 2:
-            return []
-        if self.topology == "pred+leader":
-            return [i]
-        return list(range(2, min(self.lookahead, i) + 1))
-
-
-def platoon_responses(w_radps: np.ndarray, loop: Loop, vehicles: int) -> np.ndarray:
-    """H_i(jw) = A_i/A_0 for i = 0..vehicles-1 (rows), by the module docstring's recursion."""
-    w = np.asarray(w_radps, dtype=float)
-    s = 1j * w
-    kp, kd = loop.wk_radps**2, loop.wk_radps
-    h, th = loop.headway_s, loop.delay_s
-    tff = loop.tau_s if loop.tau_ff_s is None else loop.tau_ff_s
-    g = np.exp(-loop.actuator_delay_s * s) / (loop.tau_s * s + 1.0)
-    e = np.exp(-th * s)
-    f = (tff * s + 1.0) / (h * s + 1.0) if loop.cacc else np.zeros_like(s)
-    lp = 1.0 / (loop.far_filter_s * s + 1.0)
-    px = e * (1.0 / s**2 + th / s + th * th / 2.0)
-    pv = e * (1.0 / s + th)
-    out = np.empty((vehicles, w.size), dtype=complex)
-    out[0] = 1.0
-    for i in range(1, vehicles):
-        far = loop.far_places(i)
-        wx, wv, wa = (loop.w_position, loop.w_speed, loop.w_accel) if far else (0.0, 0.0, 0.0)
-        prev = out[i - 1]
-        c = kp * (1.0 / s**2 + h / s) + kd * (1.0 / s + h)
-        r = kp * (1.0 - wx) * prev / s**2 + kd * (1.0 - wv) * prev / s
-        r = r + f * e * (1.0 - wa) * prev
-        if far:
-            n = len(far)
-            inv_j = sum(1.0 / j for j in far) / n
-            c = c + kp * wx * (inv_j - 1.0) / s**2 + kd * wv * (inv_j - 1.0) / s
-            for j in far:
-                hj = out[i - j]
-                r = r + (kp * wx * px + kd * wv * pv) * hj / (j * n) + f * e * wa * lp * hj / n
-        out[i] = g * r / (1.0 + g * c)
-    return out
 
 
 def follower_gammas(w_radps: np.ndarray, loop: Loop, vehicles: int) -> np.ndarray:

@@ -7,7 +7,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
-from platoon.agent.controller import UpperController, UpperParams, accel_limit_mps2
+from platoon.agent.controller import (
+    UpperController,
+    UpperParams,
+    accel_limit_mps2,
+    emergency_decel_mps2,
+)
 
 DT = 0.01
 # Limits lifted, so that the law itself is observed (the safety layers are tested apart).
@@ -76,7 +81,11 @@ def test_output_respects_saturation_and_rate_limits(gap, rr, v, a, a_pred, prev)
         return
     assert -p.decel_max_mps2 - 1e-12 <= out <= max(prev, accel_limit_mps2(v, p)) + 1e-12
     assert out - prev <= p.jerk_up_mps3 * DT + 1e-12
-    assert prev - out <= p.jerk_down_mps3 * DT + 1e-12
+    if ctl.emergency:  # the TTC layer brakes past the jerk limit, with what it computes
+        assert gap is not None
+        assert out == -emergency_decel_mps2(gap, rr, v, a_pred, p)
+    else:
+        assert prev - out <= p.jerk_down_mps3 * DT + 1e-12
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import msgspec
 import pytest
 
 from platoon.agent.can_io import TRACK_UPDATED
-from platoon.agent.core import AgentConfig, AgentCore, build_agent_core
+from platoon.agent.core import DCACC_SETTLE_S, AgentConfig, AgentCore, build_agent_core
+from platoon.agent.longitudinal import ControlParams
 from platoon.agent.perception import RadarTrack
 from platoon.config import V2VParams
 from platoon.v2v.pki import make_platoon_pki
@@ -66,8 +68,16 @@ class Drive:
 
 @pytest.mark.parametrize("formed", [False, True])
 def test_no_bsm_no_cacc_even_at_a_formed_start(formed: bool) -> None:
-    """Today's code planted a predecessor BSM at the start: 0.5 s of CACC on a made-up 0."""
+    """Today's code planted a predecessor BSM at the start: 0.5 s of CACC on a made-up 0.
+    Without BSMs the car runs ACC until its track settles (0.5 s), then degraded CACC on the
+    radar's estimate of a target that keeps its speed (about 0)."""
     d = Drive(core(1, formed_start=formed))
+    d.run(1.0, bsms=False)
+    first = d.modes.index("dcacc")  # the track starts with the first or the second scan
+    assert round(DCACC_SETTLE_S / DT) <= first <= round((DCACC_SETTLE_S + 0.05) / DT)
+    assert set(d.modes[:first]) == {"acc"} and max(map(abs, d.ff[:first])) == 0.0
+    assert set(d.modes[first:]) == {"dcacc"} and max(map(abs, d.ff)) < 0.01
+    d = Drive(core(1, formed_start=formed, control=_control(dcacc=False)))
     d.run(1.0, bsms=False)
     assert set(d.modes) == {"acc"} and max(map(abs, d.ff)) == 0.0
 
@@ -86,7 +96,7 @@ def test_a_bsm_that_is_not_the_radar_targets_never_engages_cacc() -> None:
     the BSM is genuine and verified, but it is not the target's: ACC."""
     d = Drive(core(1, formed_start=True))
     d.run(2.0, radar_gap=d.gap - 9.0)
-    assert set(d.modes) <= {"acc", "hold"} and not d.follower.matched
+    assert set(d.modes) <= {"acc", "dcacc", "hold"} and not d.follower.matched
 
 
 def test_cacc_leaves_at_the_radar_scan_that_confirms_a_cut_in() -> None:
@@ -100,13 +110,16 @@ def test_cacc_leaves_at_the_radar_scan_that_confirms_a_cut_in() -> None:
     d.run(1.0, radar_gap=d.gap - 9.0)
     first, second = [i for i in range(n, len(d.modes)) if i % 5 == 0][:2]
     assert d.modes[first] == "cacc"  # coasting across the single scan
-    assert d.modes[second] == "acc" and "cacc" not in d.modes[second:]
+    assert d.modes[second] in ("acc", "dcacc") and "cacc" not in d.modes[second:]
 
 
-def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale() -> None:
+@pytest.mark.parametrize("dcacc", [True, False])
+def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale(dcacc: bool) -> None:
     """The leader's BSMs said +2 m/s^2; then they stop coming. Until stale (0.5 s) the held value
-    is used, as a BSM period's hold; from then on the feedforward adds nothing."""
-    d = Drive(core(1, formed_start=True))
+    is used, as a BSM period's hold; from then on nothing of it: degraded CACC feeds forward
+    the radar's estimate (here a target that keeps its distance and speed: about 0) from that
+    cycle on, and ACC (dCACC switched off) nothing."""
+    d = Drive(core(1, formed_start=True, control=_control(dcacc=dcacc)))
     d.run(2.0, leader_accel=2.0)
     assert d.modes[-1] == "cacc" and d.ff[-1] > 1.5
     n = len(d.ff)
@@ -114,7 +127,10 @@ def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale() -> None:
     last_bsm_t = (n - 1) // 10 * 10 * DT  # the last BSM made before the link went quiet
     stale_k = next(i for i in range(n, len(d.ff)) if i * DT - last_bsm_t > 0.5)
     assert all(f > 1.5 for f in d.ff[n:stale_k])
-    assert max(d.ff[stale_k:]) <= 0.0 and set(d.modes[stale_k:]) == {"acc"}
+    if dcacc:
+        assert max(d.ff[stale_k:]) < 0.01 and set(d.modes[stale_k:]) == {"dcacc"}
+    else:
+        assert max(d.ff[stale_k:]) <= 0.0 and set(d.modes[stale_k:]) == {"acc"}
 
 
 def test_acc_is_the_radar_only_baseline() -> None:
@@ -125,10 +141,10 @@ def test_acc_is_the_radar_only_baseline() -> None:
     assert set(d.modes) == {"acc"} and max(map(abs, d.ff)) == 0.0
 
 
-def _acc_control():  # type: ignore[no-untyped-def]
-    import msgspec
+def _acc_control() -> ControlParams:
+    return _control(controller="acc")
 
-    from platoon.agent.longitudinal import ControlParams
 
+def _control(**upper: object) -> ControlParams:
     c = ControlParams()
-    return msgspec.structs.replace(c, upper=msgspec.structs.replace(c.upper, controller="acc"))
+    return msgspec.structs.replace(c, upper=msgspec.structs.replace(c.upper, **upper))
