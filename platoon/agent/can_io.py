@@ -42,6 +42,7 @@ GYRO = 0x06C
 GNSS = 0x0B0
 HEARTBEAT = 0x0F0
 AGENT_TARGET = 0x0F1
+AGENT_LINK = 0x0F2
 NO_SLOT = 127  # AgentTarget's "none"
 SIM_CLOCK = 0x7F0
 RADAR_FIRST = 0x500
@@ -51,8 +52,13 @@ LANE_LEFT_A, LANE_LEFT_B, LANE_RIGHT_A, LANE_RIGHT_B = 0x766, 0x767, 0x768, 0x76
 CMD_TYPE_PEDAL = 1
 CMD_TYPE_DECEL = 6
 TRACK_NONE, TRACK_NEW, TRACK_UPDATED, TRACK_COASTED = 0, 1, 3, 4
-MODE_CODES = {"acc": 0, "cacc": 1, "hold": 2, "leader": 3, "safe-stop": 4}
+MODE_CODES = {"acc": 0, "cacc": 1, "hold": 2, "leader": 3, "safe-stop": 4, "dcacc": 5}
 MODE_NAMES = {v: k for k, v in MODE_CODES.items()}
+# AgentLink's REASON (``platoon.agent.core``'s REASON_* in this order).
+LINK_REASONS = (
+    "v2v", "bsm stale", "predecessor gone", "bsm not the radar target's", "no target",
+    "radar only", "estimate settling",
+)  # fmt: skip
 KMH_PER_MPS = 3.6
 
 

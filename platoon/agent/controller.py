@@ -142,9 +142,11 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     headway_floor: bool = True
     floor_margin: NonNeg = 0.05
     narrow_after_s: NonNeg = 3.0
-    # The time-to-collision emergency layer (module docstring).
-    ttc_emergency_s: Pos = 3.0
-    emergency_margin_m: NonNeg = 1.0
+    # The time-to-collision emergency layer (module docstring): AEB's full-braking stage acts
+    # at a TTC of about 1 s (Euro NCAP's AEB tests); a normal hard stop behind the ``braking``
+    # leader reaches 1.03 s at h = 0.6 s, where the law alone suffices.
+    ttc_emergency_s: Pos = 1.0
+    emergency_margin_m: NonNeg = 0.5
 
 
 @dataclass(frozen=True, slots=True)

@@ -44,7 +44,7 @@ from cryptography import x509
 from platoon.agent import can_io, spacing
 from platoon.agent.can_guard import FrameGuard
 from platoon.agent.can_io import Codec
-from platoon.agent.core import bsm_sources, build_agent_core
+from platoon.agent.core import LinkReport, bsm_sources, build_agent_core
 from platoon.agent.inputs import Sensors, decode_frame
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
 from platoon.agent.protocol import (
@@ -187,6 +187,14 @@ class Agent:
             )
         )
 
+    def report_link(self, tick: int, rep: LinkReport) -> None:
+        """What the agent knows of its link and does about it, when that changed."""
+        values = {
+            "TICK": tick, "HEADWAY": rep.headway_s, "DELAY": rep.delay_s, "REASON": rep.reason,
+            "EMERGENCY": int(rep.emergency), "WIDENED": int(rep.widened),
+        }  # fmt: skip
+        self.bus.send(self.codec.frame(can_io.AGENT_LINK, values))
+
     def report_targets(self, tick: int, targets: tuple[int, int, int]) -> None:
         """The scan's target slots (chosen, naive window, yaw-rate path), as an ACC module
         reports its target on the bus."""
@@ -256,6 +264,8 @@ class Agent:
             self.send_commands(out.throttle, out.brake_mps2)
         if out.targets is not None:
             self.report_targets(k, out.targets)
+        if out.link is not None:
+            self.report_link(k, out.link)
         self.heartbeat(k, str(out.mode), out.a_des_mps2, out.fault)
         if out.bsm is not None:  # commands first; then sign (in lockstep: the world goes on)
             self.link.publish(self.core.sign(out.bsm))

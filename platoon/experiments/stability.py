@@ -48,6 +48,7 @@ from scipy import optimize
 
 from platoon.agent.controller import UpperParams, accel_limit_mps2
 from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
+from platoon.agent.stability import ACTUATOR_DEAD_TIME_S, ACTUATOR_TAU_S
 from platoon.cmdline import finite
 from platoon.config import V2VParams
 from platoon.errors import ConfigError
@@ -59,10 +60,10 @@ from platoon.sim.scenarios import Scenario
 
 SPEED_MPS = 25.0
 ACCEL_AMP_MPS2 = 0.012
-# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), fitted by ``identify_lowlevel`` (two
-# followers at 25 m/s: tau 0.2428 / 0.2431 s, delta 12.5 / 12.4 ms); tests re-identify it.
-FREQ_TAU_S = 0.243
-FREQ_DEAD_TIME_S = 0.0125
+# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), fitted by ``identify_lowlevel``; the
+# agent's floor uses the same (``platoon.agent.stability``); tests re-identify it.
+FREQ_TAU_S = ACTUATOR_TAU_S
+FREQ_DEAD_TIME_S = ACTUATOR_DEAD_TIME_S
 CONTROL_DT_S = 0.01  # ControlParams().dt_s: the BSM of step k is used at step k + 1
 TOL = 1e-3  # a gain above 1 + TOL is an amplification (the run summary's string_stable)
 # Frequency grids (rad/s), where each loop's |Gamma| peaks near its smallest stable headway:
@@ -123,9 +124,12 @@ class Setup:
             lookahead_topology="pred+leader" if self.topology == "pred+leader" else "preds",
             v2v=V2VParams(bsm_hz=100.0, sign=False, latency_ms=self.latency_ms, loss=self.loss),
         )  # fmt: skip
+        # A research run: the headway asked for, also below the link's floor (the bisection
+        # must see instability); the TTC layer stays on (never acts at these amplitudes).
         up = msgspec.structs.replace(
-            cfg.control.upper, controller=self.controller, headway_s=headway_s
-        )
+            cfg.control.upper, controller=self.controller, headway_s=headway_s,
+            headway_floor=False,
+        )  # fmt: skip
         return msgspec.structs.replace(cfg, control=msgspec.structs.replace(cfg.control, upper=up))
 
 

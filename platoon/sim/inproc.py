@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
-from platoon.agent.core import AgentCore, build_agent_core
+from platoon.agent.core import AgentCore, LinkReport, build_agent_core
 from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim import sensors
 from platoon.sim.config import SimConfig, faults, radio
@@ -108,11 +108,12 @@ def _run(
     radar_q: Callable[[RadarTrack | None], RadarTrack | None] = sensors.radar_track
     lane_q: Callable[[LaneLine], LaneLine] = sensors.lane_line
     yaw_q: Callable[[float], float] = sensors.yaw_rate
+    link_q: Callable[[LinkReport], LinkReport] = sensors.link_report
     sur = world.surround
     radar_period = world.radar_period
     if ideal:
         speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
-        radar_q = lane_q = yaw_q = _exact
+        radar_q = lane_q = yaw_q = link_q = _exact
         if sur is None:
             radar_period = 1
     meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
@@ -169,6 +170,8 @@ def _run(
                 world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
             if out.targets is not None:
                 world.perceived(i, k, *out.targets)
+            if out.link is not None:
+                world.link(i, k, link_q(out.link))
             world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
         if listen:
             for sender, raw in bsms:
@@ -198,6 +201,7 @@ def _run(
         world.rec.stats,
         inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
         perception=[] if sur is None else sur.summary(),
+        links=world.link_summary(),
         birdseye={} if sur is None else sur.birdseye(),
         figure=world.rec.plot_series(),
     )

@@ -81,8 +81,13 @@ def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> dict[str, Any]:
 
 
 def _motion_keys(
-    n: int, sim_s: float, norms: np.ndarray, peak_e: np.ndarray, followers: list[dict[str, Any]],
-    min_gap: float, min_ttc: float | None,
+    n: int,
+    sim_s: float,
+    norms: np.ndarray,
+    peak_e: np.ndarray,
+    followers: list[dict[str, Any]],
+    min_gap: float,
+    min_ttc: float | None,
 ) -> dict[str, Any]:
     """The summary's keys that come from the motion, given its per-vehicle reductions."""
     amp_l2 = [_ratio(norms[i], norms[i - 1]) for i in range(1, n)]
@@ -233,6 +238,10 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "v2v": result.v2v,
         "inputs": inputs_summary(result.inputs_rejected),
         "perception": result.perception,
+        "links": result.links,
+        "headway_held_max_s": max(
+            (lk["headway_held_s"]["max"] for lk in result.links), default=up.headway_s
+        ),
         "timing": {
             "wall_s": wall,
             "realtime_factor": sim_s / wall if wall > 0 else None,

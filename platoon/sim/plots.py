@@ -104,8 +104,12 @@ def plot_birdseye(data: dict[str, Any], path: Path, title: str = "") -> None:
         c = f["chosen"][i]
         if isinstance(c, int) and c in f["ids"]:
             j = f["ids"].index(c)
-            mid.annotate("", (f["s"][j] - s_ref - 4.8, f["d"][j]), (f["s"][i] - s_ref, f["d"][i]),
-                         arrowprops={"arrowstyle": "->", "color": cmap((i - 1) / max(1, n - 2))})
+            mid.annotate(
+                "",
+                (f["s"][j] - s_ref - 4.8, f["d"][j]),
+                (f["s"][i] - s_ref, f["d"][i]),
+                arrowprops={"arrowstyle": "->", "color": cmap((i - 1) / max(1, n - 2))},
+            )
     mid.set_xlim(min(f["s"][:n]) - s_ref - 30.0, 40.0)
     mid.set_ylim(min(data["lanes_d"]) - 1.0, max(data["lanes_d"]) + 1.0)
     mid.set_xlabel("arc length from the leader's front (m)")

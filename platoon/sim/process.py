@@ -41,6 +41,7 @@ import zenoh
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
+from platoon.agent.core import LinkReport
 from platoon.agent.protocol import (
     READY_TICK,
     REPORT_DECODER,
@@ -121,6 +122,7 @@ class Answer:
     heartbeats: dict[int, Heartbeat] = field(default_factory=dict)
     last: Heartbeat | None = None
     targets: list[tuple[int, int, int, int]] = field(default_factory=list)  # (tick, slots...)
+    links: list[tuple[int, LinkReport]] = field(default_factory=list)  # (tick, report)
 
     def command(self) -> Command | None:
         """The command pair, if both halves of one counter value arrived."""
@@ -295,6 +297,9 @@ class _AgentFrames:
         self.brake = codec.unpacker(can_io.BRAKE_CMD, "EN", "PCMD", "COUNT")
         self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES", "FAULT")
         self.target = codec.unpacker(can_io.AGENT_TARGET, "TICK", "TARGET", "NAIVE", "PATH")
+        self.link = codec.unpacker(
+            can_io.AGENT_LINK, "TICK", "HEADWAY", "DELAY", "REASON", "EMERGENCY", "WIDENED"
+        )
 
     def parse(self, frames: deque[tuple[int, bytes]], out: Answer) -> int | None:
         """Fold an agent's frames into ``out``; returns the tick of the last heartbeat seen."""
@@ -309,6 +314,8 @@ class _AgentFrames:
                     out.brake = (v[1], v[2])
             elif fid == can_io.AGENT_TARGET and (v := self.target(data)) is not None:
                 out.targets.append(v)
+            elif fid == can_io.AGENT_LINK and (v := self.link(data)) is not None:
+                out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), bool(v[5]))))
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
                 t = v[0]
                 if t < READY_TICK - 1:
@@ -615,10 +622,14 @@ class ProcessRun:
             # Lockstep: each scan's report beside its tick's heartbeat, as the in-process
             # backend records them; real time: as they came.
             targets = {v[0]: v for v in ans.targets}
+            links = dict(ans.links)
             if self.realtime:
                 for tick, chosen, naive, path in ans.targets:
                     world.perceived(i, tick, chosen, naive, path)
+                for tick, rep in ans.links:
+                    world.link(i, tick, rep)
                 targets.clear()
+                links.clear()
             cmd = ans.command()
             if cmd is not None and cmd.count != counts[i]:
                 counts[i] = cmd.count
@@ -626,6 +637,8 @@ class ProcessRun:
             for t in ticks:
                 if (tg := targets.get(t)) is not None:
                     world.perceived(i, *tg)
+                if (got := links.get(t)) is not None:
+                    world.link(i, t, got)
                 hb = ans.last if self.realtime else ans.heartbeats.get(t)
                 if hb is not None:
                     mode = can_io.MODE_NAMES.get(hb.mode, "safe-stop")
@@ -746,6 +759,7 @@ class ProcessRun:
             w.k_done, w.rec.stats, timing, rejected,
             figure=w.rec.plot_series(),
             perception=[] if sur is None else sur.summary(),
+            links=w.link_summary(),
             birdseye={} if sur is None else sur.birdseye(),
         )  # fmt: skip
 

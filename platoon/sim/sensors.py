@@ -31,6 +31,7 @@ import numpy as np
 
 from platoon.agent.can_io import (
     ACCEL,
+    AGENT_LINK,
     BRAKE_CMD,
     GNSS,
     GYRO,
@@ -44,6 +45,7 @@ from platoon.agent.can_io import (
     TRACK_UPDATED,
     quantizer,
 )
+from platoon.agent.core import LinkReport
 from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.units import G_MPS2
 
@@ -204,6 +206,18 @@ position_m = quantizer(GNSS, "POS_X")
 throttle_cmd = quantizer(THROTTLE_CMD, "PCMD")
 brake_cmd = quantizer(BRAKE_CMD, "PCMD")
 a_des_report = quantizer(HEARTBEAT, "A_DES")
+_link_headway = quantizer(AGENT_LINK, "HEADWAY")
+_link_delay = quantizer(AGENT_LINK, "DELAY")
+
+
+def link_report(rep: LinkReport) -> LinkReport:
+    """An agent's link report as its AgentLink frame carries it."""
+    return LinkReport(
+        _link_headway(rep.headway_s), _link_delay(rep.delay_s), rep.reason, rep.emergency,
+        rep.widened,
+    )  # fmt: skip
+
+
 _range = quantizer(RADAR_FIRST, "TRACK_RANGE")
 _angle = quantizer(RADAR_FIRST, "TRACK_ANGLE")
 _rate = quantizer(RADAR_FIRST, "TRACK_RANGE_RATE")

@@ -49,6 +49,8 @@ class RunResult:
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
     # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).
     perception: list[dict[str, Any]] = field(default_factory=list)
+    # Per follower: the headway held and the TTC layer's time (``World.link_summary``).
+    links: list[dict[str, Any]] = field(default_factory=list)
     # The bird's-eye record of a road with lanes (every 0.5 s), for the figure.
     birdseye: dict[str, Any] = field(default_factory=dict)
     # With a run folder: the figure's decimated copy of the plotted columns (``t_s`` and

@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from platoon.agent.can_io import MODE_CODES
-from platoon.agent.core import AgentConfig, AheadVehicle
+from platoon.agent.can_io import LINK_REASONS, MODE_CODES
+from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m
@@ -144,6 +144,16 @@ class World:
         self.faults = [0] * n
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
         self._reported_code = [0] * n  # ... and its code
+        # What each agent reported of its link (``LinkReport``), and the headway held: its
+        # least, greatest and time integral (the summary's ``headway_held_s``).
+        self.links: list[LinkReport | None] = [None] * n
+        self._held = [up.headway_s] * n
+        self._held_min = [up.headway_s] * n
+        self._held_max = [up.headway_s] * n
+        self._held_sum = [0.0] * n
+        self._held_steps = [0] * n
+        self._emergency_steps = [0] * n
+        self._widened_steps = [0] * n
         self.collision = False
         self.collision_detail = "gap <= 0"
         self.k_done = self.steps
@@ -224,9 +234,57 @@ class World:
         self.cmd_brk[i] = brake_mps2
         self.last_cmd[i] = k
 
+    def link(self, i: int, k: int, rep: LinkReport) -> None:
+        """Vehicle i's agent reported a change of its link at step k (before its heartbeat):
+        ``headway`` events when it starts or stops holding more than the headway asked for,
+        ``emergency`` events when its TTC layer takes over and gives back."""
+        prev = self.links[i]
+        self.links[i] = rep
+        h = rep.headway_s
+        self._held[i] = h
+        self._held_min[i] = min(self._held_min[i], h)
+        self._held_max[i] = max(self._held_max[i], h)
+        why = LINK_REASONS[rep.reason] if rep.reason < len(LINK_REASONS) else str(rep.reason)
+        was_widened = prev is not None and prev.widened
+        if rep.widened and not was_widened:
+            self.event(
+                k, i, "headway",
+                f"widening to the link's floor ({why}, measured delay {rep.delay_s:.2f} s)",
+            )  # fmt: skip
+        elif was_widened and not rep.widened:
+            self.event(k, i, "headway", f"back to {h:.3f} s ({why})")
+        if rep.emergency != (prev is not None and prev.emergency):
+            self.event(k, i, "emergency", "TTC braking" if rep.emergency else "TTC braking over")
+
+    def link_summary(self) -> list[dict[str, object]]:
+        """Per follower: the headway it held (least, mean, greatest), and for how long it was
+        widened and how long its TTC layer acted."""
+        out: list[dict[str, object]] = []
+        for i in range(1, self.n):
+            steps = self._held_steps[i]
+            out.append({
+                "vehicle": i,
+                "headway_held_s": {
+                    "min": self._held_min[i],
+                    "mean": self._held_sum[i] / steps if steps else self._held[i],
+                    "max": self._held_max[i],
+                },
+                "widened_s": round(self._widened_steps[i] * self.dt, 4),
+                "emergency_s": round(self._emergency_steps[i] * self.dt, 4),
+            })  # fmt: skip
+        return out
+
     def report(self, i: int, k: int, a_des_mps2: float, mode: str, fault: int = 0) -> None:
         """What vehicle i's agent reported for step k (its heartbeat): record, mode events,
         and a ``fault`` event when its agent latches a sensor fault (``fault``: its code)."""
+        self._held_sum[i] += self._held[i]
+        self._held_steps[i] += 1
+        lk = self.links[i]
+        if lk is not None:
+            if lk.widened:
+                self._widened_steps[i] += 1
+            if lk.emergency:
+                self._emergency_steps[i] += 1
         if fault != self.faults[i]:
             self.faults[i] = fault
             if fault:
@@ -243,14 +301,17 @@ class World:
         base_mode = "acc" if mode == "hold" else mode
         if base_mode != self.modes[i] and mode != "hold":
             if self.modes[i]:
-                self.event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
+                ev = self._event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
+                if lk is not None and lk.reason < len(LINK_REASONS):
+                    ev["reason"] = LINK_REASONS[lk.reason]
+                self._emit(ev)
             self.modes[i] = base_mode
 
     def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
-        ev: dict[str, object] = {
-            "t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail,
-        }  # fmt: skip
-        self._emit(ev)
+        self._emit(self._event(k, vehicle, kind, detail))
+
+    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> dict[str, object]:
+        return {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
 
     def _emit(self, ev: dict[str, object]) -> None:
         """An event into the run's list, its recording and whoever watches (the dashboard)."""
