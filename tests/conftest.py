@@ -9,6 +9,7 @@ from typing import Any
 import msgspec
 import pytest
 
+from platoon.agent.controller import UpperParams
 from platoon.sim.config import SimConfig
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
@@ -17,8 +18,9 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def sim_config(**kw: Any) -> SimConfig:
-    """A SimConfig with the CLI's shorthands: controller=, headway_s= and v2v fields."""
-    upper = {k: kw.pop(k) for k in ("controller", "headway_s") if k in kw}
+    """A SimConfig with shorthands: the upper controller's fields (controller=, headway_s=, ...)
+    and the V2V fields."""
+    upper = {k: kw.pop(k) for k in list(kw) if k in UpperParams.__struct_fields__}
     v2v = {
         k: kw.pop(k)
         for k in ("bsm_hz", "latency_ms", "jitter_ms", "loss", "burst_len", "blackouts", "sign")

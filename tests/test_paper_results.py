@@ -152,14 +152,14 @@ def test_latency_and_jitter_reach_the_summary() -> None:
     assert s["v2v"]["latency_ms_p99"] == pytest.approx(119.6, abs=1.0)
 
 
-def test_v2v_blackout_degrades_to_acc_and_back() -> None:
+def test_v2v_blackout_degrades_to_dcacc_and_back() -> None:
     """The blackout comes as the command line gives it, a fault spec; the simulator turns it
-    into the radios' blackout."""
+    into the radios' blackout. The followers degrade to CACC on their radar's estimate."""
     s = run_summary(vehicles=8, headway_s=0.6, faults=["v2v-blackout:20-25"])
     assert not s["collision"]
     mode = [e for e in s["events"] if e["kind"] == "mode" and e["t_s"] > 1.0]
-    to_acc = [e for e in mode if e["detail"] == "cacc -> acc"]
-    back = [e for e in mode if e["detail"] == "acc -> cacc"]
+    to_acc = [e for e in mode if e["detail"] == "cacc -> dcacc" and e["reason"] == "bsm stale"]
+    back = [e for e in mode if e["detail"] == "dcacc -> cacc" and e["reason"] == "v2v"]
     assert {e["vehicle"] for e in to_acc} == set(range(1, 8)) == {e["vehicle"] for e in back}
     # Stale after 0.5 s without a BSM; back with the first BSM after the blackout.
     assert all(20.3 <= e["t_s"] <= 20.6 for e in to_acc)
@@ -178,8 +178,8 @@ def test_cacc_engages_on_the_first_bsm_not_before() -> None:
 def test_inproc_kill_agent_the_follower_falls_back_at_once() -> None:
     s = run_summary(vehicles=8, headway_s=0.6, duration_s=40.0, faults=["kill-agent:3@30"])
     assert not s["collision"]
-    left = [e for e in s["events"] if e["vehicle"] == 4 and e["detail"] == "cacc -> acc"]
-    assert left and left[0]["t_s"] == 30.0
+    left = [e for e in s["events"] if e["vehicle"] == 4 and e["detail"] == "cacc -> dcacc"]
+    assert left and left[0]["t_s"] == 30.0 and left[0]["reason"] == "predecessor gone"
 
 
 STEADY_RMS_GOAL_MPS2 = 0.05

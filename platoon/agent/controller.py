@@ -65,10 +65,12 @@ Around the control law sit the safety layers:
   ``narrow_after_s`` (a link that flickers keeps the wider headway). The spacing error's rate
   carries the planned change, de/dt = (v_pred - v) - h a - (dh/dt) v, and F(s) follows h;
 - a time-to-collision emergency layer, last, over everything above: when closing on the target
-  (TTC = gap / closing speed below ``ttc_emergency_s``) and the law brakes less than what stops
-  the closing before ``emergency_margin_m`` (whichever of the two needs more: equal-deceleration
-  closing, b >= -a_t + c^2 / (2 room); or the target braking to a stop, b >= v^2 / (2 (room +
-  v_t^2 / (2 b_t)))), the car brakes with that, up to ``decel_max_mps2`` (the vehicle's
+  (TTC = gap / closing speed below ``ttc_emergency_s``) and the law brakes less than what ends
+  the closing ``emergency_margin_m`` short of the target (room = gap - margin, closing speed c,
+  target acceleration a_t = -b_t held: b = b_t + c^2 / (2 room) while the target still moves
+  when the closing ends, else, the target stopping first, b = v^2 / (2 (room + v_t^2 / (2
+  b_t))); behind a car that stands b = v^2 / (2 room)), the car brakes with that, up to
+  ``decel_max_mps2`` (the vehicle's
   capacity), with neither the comfort envelope nor the jerk limit in the way. It is never
   switched off (also not in a research run that switches the widening off);
 - a non-finite input (a sensor fault upstream) gives the safe output, never NaN: a braking
@@ -191,12 +193,15 @@ def emergency_decel_mps2(
     if room <= 0.01:
         return params.decel_max_mps2
     a_t = 0.0 if a_target_mps2 is None else a_target_mps2
-    need = -a_t + closing * closing / (2.0 * room)  # both decelerating alike from now on
     v_t = v_mps - closing
-    if a_t < -0.1 and v_t > 0.0:  # the target brakes to a stop first: stop behind where it stops
-        stop = v_mps * v_mps / (2.0 * (room + v_t * v_t / (-2.0 * a_t)))
-        if stop > need:
-            need = stop
+    if v_t <= 0.0:  # it stands: stop behind it
+        need = v_mps * v_mps / (2.0 * room)
+    else:
+        need = -a_t + closing * closing / (2.0 * room)  # the closing ends at the margin...
+        # ... unless the target stops first (at v_t / b_t, before the closing would end at
+        # 2 room / c): then stop behind where it stops.
+        if a_t < 0.0 and 2.0 * room / closing > v_t / -a_t:
+            need = v_mps * v_mps / (2.0 * (room + v_t * v_t / (-2.0 * a_t)))
     return need if need < params.decel_max_mps2 else params.decel_max_mps2
 
 
@@ -209,7 +214,7 @@ class UpperController:
     """CACC / ACC upper controller for one vehicle at a fixed control period dt_s."""
 
     __slots__ = (
-        "_below_s",
+        "_below",
         "_cacc",
         "_decay",
         "_dt",
@@ -223,6 +228,7 @@ class UpperController:
         "_h",
         "_jdn",
         "_jup",
+        "_narrow",
         "_p",
         "_relief",
         "_s0",
@@ -241,7 +247,8 @@ class UpperController:
         self._dt = dt_s
         self._h = params.headway_s  # the headway held (module docstring)
         self._floor = 0.0  # the agent's floor for its link, 0: none
-        self._below_s = 0.0  # how long the target headway has been below the held one
+        self._below = 0  # steps the target headway has been below the held one
+        self._narrow = round(params.narrow_after_s / dt_s)
         self._s0 = params.standstill_m
         self._wk = params.wk_radps
         self._cacc = params.controller == CACC
@@ -282,14 +289,14 @@ class UpperController:
         target = p.headway_s if p.headway_s > self._floor else self._floor
         h = self._h
         if target == h:
-            self._below_s = 0.0
+            self._below = 0
             return 0.0
         if target < h:
-            self._below_s += self._dt
-            if self._below_s < p.narrow_after_s:
+            self._below += 1
+            if self._below < self._narrow:
                 return 0.0
         else:
-            self._below_s = 0.0
+            self._below = 0
         step = p.gap_open_rate_mps / (v_mps if v_mps > 5.0 else 5.0) * self._dt
         h = min(target, h + step) if target > h else max(target, h - step)
         dh = (h - self._h) / self._dt

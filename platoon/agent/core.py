@@ -18,7 +18,8 @@ Per control cycle (100 Hz):
    acceleration (and, for the tracker, its speed); otherwise the loop runs as ACC;
 4. what the car knows of its predecessor's acceleration, and so the smallest headway it may
    hold (``platoon.agent.stability``): CACC on the BSM's, with the link's delay measured as
-   the BSM's age where the loop uses it (``LinkMonitor``); without a usable BSM, degraded CACC
+   the BSM's age where the loop uses it (``LinkMonitor``), plus the lag of the sender's
+   acceleration smoothing; without a usable BSM, degraded CACC
    on the radar tracker's estimate once the track has settled (``DCACC_SETTLE_S``); else ACC.
    The floor (the smallest string-stable headway for that, times 1 + ``floor_margin``) goes to
    the controller, which widens its headway to it when the user's is below
@@ -225,6 +226,10 @@ class AgentCore:
         self.floor = HeadwayFloor(up.wk_radps, up.tau_ff_s)
         self.link = LinkMonitor(self._dt)
         self._t_track = 0.0  # when the current track started
+        # The BSM's acceleration is the sender's smoothed one (``EgoMotion.a_smooth_mps2``): a
+        # first-order lag of accel_smoothing_s, as old again as it is at the frequencies that
+        # matter; the predecessor's is taken to be the own (one platoon, one software).
+        self._smoothing_s = 0.0 if raw else sens.accel_smoothing_s
         self._reported: LinkReport | None = None
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
@@ -338,7 +343,7 @@ class AgentCore:
         if a_pred is not None:
             assert heard is not None
             delay = self.link.used(t_s - heard.bsm.generation_time_us * 1e-6 + self._dt)
-            h, reason = floor.cacc_s(delay), REASON_V2V
+            h, reason = floor.cacc_s(delay + self._smoothing_s), REASON_V2V
         else:
             if not self._cooperative:
                 reason = REASON_RADAR_ONLY

@@ -304,3 +304,87 @@ def test_a_brake_it_was_told_about_is_not_dropped_when_the_input_returns() -> No
     k = np.exp(-DT / p.ff_decay_s)
     assert ff[8] <= ff[7] * k + 1e-9  # the brake goes on decaying, not to the fade's 0.06
     assert max(ff) <= -6.0 * k**60 + 1e-9
+
+
+# -- the held headway and the TTC layer (issue 13) --------------------------------------------
+def test_the_headway_widens_to_the_floor_at_the_gap_opening_rate() -> None:
+    """A floor above the user's 0.3 s: the held headway rises so that the desired gap opens at
+    gap_open_rate_mps (1.5 m/s at 25 m/s: 0.06 s of headway per s) and stops at the floor; a
+    floor that falls again is followed only after narrow_after_s, at the same rate."""
+    p = UpperParams(headway_s=0.3)
+    ctl = UpperController(p, DT)
+    v = 25.0
+    ctl.start_moving(v, 0.0)
+    ctl.set_floor(0.45)
+    held = []
+    for _ in range(500):
+        ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
+        held.append(ctl.headway_s)
+    rate = p.gap_open_rate_mps / v
+    assert held[0] == pytest.approx(0.3 + rate * DT)
+    assert held[99] == pytest.approx(0.3 + rate * 100 * DT)
+    assert held[-1] == 0.45  # (0.15 s at 0.06 s/s: reached after 2.5 s)
+    ctl.set_floor(0.0)  # the link is back: the user's headway again, after a wait
+    for _ in range(round(p.narrow_after_s / DT) - 1):
+        ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
+    assert ctl.headway_s == 0.45
+    ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
+    assert ctl.headway_s == pytest.approx(0.45 - rate * DT)
+
+
+def test_widening_is_a_planned_spacing_error_rate() -> None:
+    """While the headway widens the spacing error's rate carries -dh/dt v: at the policy gap of
+    the old headway and no relative speed, the law brakes by kD dh/dt v + kP (h - h_new) v."""
+    p = UpperParams(controller="acc", headway_s=0.3, **UNLIMITED)
+    ctl = UpperController(p, DT)
+    v = 25.0
+    ctl.start_moving(v, 0.0)
+    ctl.set_floor(0.6)
+    gap = on_policy_gap(p, v)
+    out = ctl.step(gap, 0.0, v, 0.0, None)
+    dh = p.gap_open_rate_mps / v
+    e = gap - p.standstill_m - ctl.headway_s * v
+    assert out == pytest.approx(p.wk_radps * (p.wk_radps * e - dh * v))
+
+
+@pytest.mark.parametrize(
+    ("gap", "rr", "v", "a_t", "need"),
+    [
+        # the closing ends at the margin, the target still moving: b_t + c^2 / (2 room)
+        (10.0, -11.0, 25.0, 0.0, 121.0 / (2 * 9.5)),
+        (10.0, -11.0, 25.0, -1.0, 1.0 + 121.0 / (2 * 9.5)),  # (it moves 14 s more)
+        # the target stops first (in 0.25 s; the closing would end in 2 * 7 / 8 s): stop
+        # behind where it stops, v^2 / (2 (room + v_t^2 / (2 b_t)))
+        (7.5, -8.0, 10.0, -8.0, 100.0 / (2 * (7.0 + 4.0 / 16.0))),
+        # it stands: v^2 / (2 room)
+        (5.0, -5.0, 5.0, 0.0, 25.0 / 9.0),
+        # no room left: the vehicle's capacity
+        (0.4, -1.0, 5.0, 0.0, 9.0),
+    ],
+)
+def test_emergency_deceleration_closed_forms(
+    gap: float, rr: float, v: float, a_t: float, need: float
+) -> None:
+    p = UpperParams()
+    assert emergency_decel_mps2(gap, rr, v, a_t, p) == pytest.approx(min(need, p.decel_max_mps2))
+
+
+def test_the_ttc_layer_acts_only_below_its_ttc_and_only_when_closing() -> None:
+    p = UpperParams()
+    assert emergency_decel_mps2(10.0, 2.0, 25.0, -9.0, p) is None  # opening
+    assert emergency_decel_mps2(10.0, -9.0, 25.0, 0.0, p) is None  # TTC 1.1 s
+    assert emergency_decel_mps2(10.0, -11.0, 25.0, 0.0, p) is not None  # TTC 0.91 s
+
+
+def test_the_ttc_layer_brakes_past_the_comfort_limits_when_the_law_brakes_too_little() -> None:
+    """Cruising at 25 m/s, a car appears 8 m ahead closing at 10 m/s (TTC 0.8 s): the first
+    command is the layer's deceleration (10^2 / (2 * 7.5) = 6.7 m/s^2) at once, not the jerk
+    limiter's 0.3 m/s^2 per step; without such a car the layer never acts."""
+    p = UpperParams()
+    ctl = UpperController(p, DT)
+    ctl.start_moving(25.0, 0.0)
+    ctl.step(None, 0.0, 25.0, 0.0, None)
+    assert not ctl.emergency
+    out = ctl.step(8.0, -10.0, 25.0, 0.0, None)
+    assert ctl.emergency
+    assert out == pytest.approx(-100.0 / 15.0)

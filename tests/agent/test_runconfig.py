@@ -122,7 +122,8 @@ def test_fetch_with_nobody_answering_gives_up_saying_why(world) -> None:  # type
 
 
 def test_an_agent_handed_an_impostors_configuration_exits_2_with_one_line(
-    world, tmp_path: Path  # type: ignore[no-untyped-def]
+    world,
+    tmp_path: Path,  # type: ignore[no-untyped-def]
 ) -> None:
     """platoon-agent --id 1 --certs DIR --zenoh-connect E, as on another host; the only answer
     is signed by vehicle 3's key."""

@@ -63,7 +63,10 @@ def simulated_gain(controller: str, h: float, w: float, accel_amp: float = 0.05)
     cfg = SimConfig(
         vehicles=2, duration_s=duration, sensors="ideal", v2v=V2VParams(bsm_hz=100.0, sign=False)
     )
-    up = msgspec.structs.replace(cfg.control.upper, controller=controller, headway_s=h)
+    # A research run: the headway asked for, also below the floor its link allows.
+    up = msgspec.structs.replace(
+        cfg.control.upper, controller=controller, headway_s=h, headway_floor=False
+    )
     cfg = msgspec.structs.replace(cfg, control=msgspec.structs.replace(cfg.control, upper=up))
     # About 15 m/s with a small amplitude: the loop stays linear (throttle mode, no limits).
     leader = SinusoidLeader(15.0, accel_amp / w, w / (2 * math.pi), 0.0)

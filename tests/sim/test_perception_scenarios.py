@@ -39,9 +39,18 @@ def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
     # It opened the gap without braking harder than 3.5 m/s^2 (ISO 15622's ACC limit).
     f3 = s["followers"][2]
     assert f3["max_abs_accel_mps2"] <= 3.5
-    # CACC gave way to ACC behind the stranger (its BSMs are nobody's), and came back.
-    modes = [e["detail"] for e in s["events"] if e["kind"] == "mode" and e["vehicle"] == 3]
-    assert modes[-2:] == ["cacc -> acc", "acc -> cacc"]
+    # CACC gave way behind the stranger (its BSMs are nobody's): ACC while the new track
+    # settles, then degraded CACC on the radar's estimate of it; and came back.
+    modes = [
+        (e["detail"], e["reason"])
+        for e in s["events"]
+        if e["kind"] == "mode" and e["vehicle"] == 3 and e["t_s"] > 1.0
+    ]
+    assert modes == [
+        ("cacc -> acc", "estimate settling"),
+        ("acc -> dcacc", "bsm not the radar target's"),
+        ("dcacc -> cacc", "v2v"),
+    ]
     p3 = s["perception"][2]
     assert p3["accuracy"] >= 0.99 and p3["frames"] == 621
     # Nobody else was disturbed in their choice.

@@ -61,11 +61,10 @@ def test_killed_agent_no_collision_and_follower_leaves_cacc(tmp_path: Path) -> N
     events = s["events"]
     kill = next(e for e in events if e["kind"] == "fault" and e["vehicle"] == 3)
     assert kill["t_s"] == pytest.approx(30.0)
-    left = next(
-        e
-        for e in events
-        if e["kind"] == "mode" and e["vehicle"] == 4 and e["detail"] == "cacc -> acc"
-    )
+    # Its follower leaves CACC at once: degraded CACC on its radar (the car still drives on,
+    # braked by its watchdog), and says why.
+    left = next(e for e in events if e["kind"] == "mode" and e["vehicle"] == 4)
+    assert left["detail"] == "cacc -> dcacc" and left["reason"] == "predecessor gone"
     assert 0.0 <= left["t_s"] - 30.0 <= 0.3
     # Vehicle 3's car is braked to a stop by its drive-by-wire watchdog.
     assert r.trace.v_mps[-1, 3] == 0.0 and r.trace.brake_mps2[-1, 3] == pytest.approx(3.0)
@@ -212,9 +211,7 @@ def test_lookahead_reaches_process_agents_and_gives_the_inproc_trace(tmp_path: P
     subscribes to it, waits for its BSMs in lockstep, and the trace is the in-process one's
     (which differs from R = 1's: the far terms act)."""
     # (a moving start: both backends' agents start from their first reading)
-    cfg = sim_config(
-        scenario="sinusoid", vehicles=4, duration_s=8.0, latency_ms=50.0, lookahead=2
-    )
+    cfg = sim_config(scenario="sinusoid", vehicles=4, duration_s=8.0, latency_ms=50.0, lookahead=2)
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)

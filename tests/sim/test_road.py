@@ -51,7 +51,12 @@ def test_lanes_are_numbered_from_the_right() -> None:
     spec = BUILTIN["straight"]
     assert [spec.lane_center_m(j) for j in range(3)] == [-8.75, -5.25, -1.75]
     assert [spec.lane_of(d) for d in (-10.4, -7.1, -3.6, -0.1, 0.1, -11.0)] == [
-        0, 0, 1, 2, None, None,
+        0,
+        0,
+        1,
+        2,
+        None,
+        None,
     ]
 
 

@@ -1,0 +1,105 @@
+"""The agent's floor: the smallest string-stable headway for what it knows of its predecessor
+(``platoon.agent.stability``), against the simulator's precise analysis, and the dCACC estimate's
+delay identified from the radar tracker itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from platoon.agent.controller import UpperParams
+from platoon.agent.estimation import SensingParams
+from platoon.agent.feedforward import LeadLagFilter
+from platoon.agent.perception import TargetTracker
+from platoon.agent.stability import (
+    ACTUATOR_DEAD_TIME_S,
+    ACTUATOR_TAU_S,
+    DCACC_ESTIMATE_DELAY_S,
+    HeadwayFloor,
+    Loop,
+)
+from platoon.sim.analysis import platoon_min_headway
+
+UP = UpperParams()
+DT = 0.01
+
+
+def precise(delay_s: float, cacc: bool = True) -> float:
+    loop = Loop(
+        tau_s=ACTUATOR_TAU_S, wk_radps=UP.wk_radps, headway_s=1.0, cacc=cacc, delay_s=delay_s,
+        tau_ff_s=UP.tau_ff_s, actuator_delay_s=ACTUATOR_DEAD_TIME_S,
+    )  # fmt: skip
+    return platoon_min_headway(loop, 3, tol_s=1e-4, hi_s=3.0)
+
+
+@pytest.mark.parametrize("delay_s", [0.01, 0.11, 0.21, 0.3])
+def test_the_floor_is_the_analysis_h_min_for_the_delay(delay_s: float) -> None:
+    """The coarse grid and the 2 ms bisection against the scipy-refined search: within 1 %
+    (the facts.md table's 0.176 s at 0 ms and 0.312 s at 100 ms, with the control step)."""
+    floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s)
+    assert floor.cacc_s(delay_s) == pytest.approx(precise(delay_s), rel=0.01)
+
+
+def test_the_floor_orders_what_the_car_knows() -> None:
+    """CACC on a fresh BSM < dCACC on the radar's estimate < ACC (0.566 s, facts.md); a delay
+    rounds up to the next 10 ms (never a floor for a fresher link than measured)."""
+    floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s)
+    assert floor.acc_s() == pytest.approx(precise(0.0, cacc=False), rel=0.01)
+    assert floor.acc_s() == pytest.approx(0.566, abs=0.005)
+    assert floor.cacc_s(0.06) < floor.dcacc_s() < floor.acc_s()
+    assert floor.cacc_s(0.101) == floor.cacc_s(0.11) > floor.cacc_s(0.1)
+
+
+def tracker_delay_s(w_radps: float, noisy: bool, seed: int = 0) -> float:
+    """The phase of the IMM's target-acceleration estimate against a target accelerating at
+    0.5 sin(w t) behind a car at constant speed, scanned at 20 Hz, as a delay (s)."""
+    s = SensingParams()
+    rng = np.random.default_rng(seed)
+    tr = TargetTracker(
+        DT, s.radar_range_sigma_m, s.radar_range_rate_sigma_mps, s.target_jerk_cruise_mps3,
+        s.target_jerk_manoeuvre_mps3, s.accel_noise_sigma_mps2,
+    )  # fmt: skip
+    amp = 0.5
+    n = round(max(40.0, 16.0 * math.pi / w_radps) / DT)
+    est = np.empty(n)
+    for k in range(n):
+        t = k * DT
+        r = 20.0 - amp / w_radps**2 * math.sin(w_radps * t) + amp / w_radps * t
+        rd = amp / w_radps * (1.0 - math.cos(w_radps * t))
+        tr.predict(0.0, DT)
+        if k % 5 == 0:
+            if noisy:
+                r += rng.normal(0.0, s.radar_range_sigma_m)
+                rd += rng.normal(0.0, s.radar_range_rate_sigma_mps)
+            tr.update(round(r, 1), round(rd, 2), 0.0)
+        got = tr.target_accel_mps2
+        assert got is not None
+        est[k] = got
+    t = np.arange(n)[n // 2 :] * DT
+    fit, *_ = np.linalg.lstsq(
+        np.column_stack([np.sin(w_radps * t), np.cos(w_radps * t)]), est[n // 2 :], rcond=None
+    )
+    return -math.atan2(fit[1], fit[0]) / w_radps
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_dcacc_delay_is_the_trackers(noisy: bool) -> None:
+    """DCACC_ESTIMATE_DELAY_S against the tracker's phase at 2 rad/s (where dCACC's |Gamma|
+    peaks near its floor): the constant is no fresher than the tracker, by at most 0.06 s."""
+    d = tracker_delay_s(2.0, noisy)
+    assert d <= DCACC_ESTIMATE_DELAY_S <= d + 0.06
+
+
+def test_a_new_headway_keeps_a_held_input_steady() -> None:
+    """F(s) changes h mid-run (the held headway widens): in steady state for a held input it
+    stays there (its state carries over), and its next step is the new h's."""
+    f = LeadLagFilter(UP.tau_ff_s, 0.3, DT)
+    f.reset(1.5)
+    assert f.step(1.5) == pytest.approx(1.5)
+    f.set_headway(0.45)
+    assert f.step(1.5) == pytest.approx(1.5)
+    g = LeadLagFilter(UP.tau_ff_s, 0.45, DT)
+    g.reset(1.5)
+    assert f.step(0.0) == pytest.approx(g.step(0.0))
