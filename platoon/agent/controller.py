@@ -60,10 +60,14 @@ Around the control law sit the safety layers:
 - the held headway (issue 13): the headway in use is the user's, or the floor the agent sets
   for its link (``set_floor``: the smallest string-stable headway for what it knows of the
   predecessor, ``platoon.agent.stability``) when that is higher. It moves towards the larger of
-  the two so that the desired gap opens or closes at most at ``gap_open_rate_mps`` (the rate a
-  cut-in's gap opens at); it narrows again only after the floor has stayed below it for
-  ``narrow_after_s`` (a link that flickers keeps the wider headway). The spacing error's rate
-  carries the planned change, de/dt = (v_pred - v) - h a - (dh/dt) v, and F(s) follows h;
+  the two so that the desired gap opens or closes at most at ``widen_rate_mps``; it narrows
+  again only after the floor has stayed below it for ``narrow_after_s`` (a link that flickers
+  keeps the wider headway). As with a cut-in's gap, the change enters the spacing error alone,
+  never its rate (a planned dh/dt v in de/dt would step a_des by kD dh/dt v at once: 3.75
+  m/s^2 at 1.5 m/s). Slower than a cut-in's gap: every car of the platoon widens at once and
+  their transients add up down the string (at 1.5 m/s, h = 0.2 s widened to 0.378 s, the
+  ``braking`` scenario's 8 m/s^2 stop at 10 s collided; at 1.0 m/s, as at 0.5, it keeps
+  2.55 m). F(s) follows h;
 - a time-to-collision emergency layer, last, over everything above: when closing on the target
   (TTC = gap / closing speed below ``ttc_emergency_s``) and the law brakes less than what ends
   the closing ``emergency_margin_m`` short of the target (room = gap - margin, closing speed c,
@@ -143,6 +147,7 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     dcacc: bool = True
     headway_floor: bool = True
     floor_margin: NonNeg = 0.05
+    widen_rate_mps: Pos = 1.0
     narrow_after_s: NonNeg = 3.0
     # The time-to-collision emergency layer (module docstring): AEB's full-braking stage acts
     # at a TTC of about 1 s (Euro NCAP's AEB tests); a normal hard stop behind the ``braking``
@@ -283,26 +288,24 @@ class UpperController:
         """The smallest headway the agent's link allows (0: no floor)."""
         self._floor = floor_s
 
-    def _hold_headway(self, v_mps: float) -> float:
-        """Move the held headway towards max(user's, floor) (module docstring); dh/dt."""
+    def _hold_headway(self, v_mps: float) -> None:
+        """Move the held headway towards max(user's, floor) (module docstring)."""
         p = self._p
         target = p.headway_s if p.headway_s > self._floor else self._floor
         h = self._h
         if target == h:
             self._below = 0
-            return 0.0
+            return
         if target < h:
             self._below += 1
             if self._below < self._narrow:
-                return 0.0
+                return
         else:
             self._below = 0
-        step = p.gap_open_rate_mps / (v_mps if v_mps > 5.0 else 5.0) * self._dt
+        step = p.widen_rate_mps / (v_mps if v_mps > 5.0 else 5.0) * self._dt
         h = min(target, h + step) if target > h else max(target, h - step)
-        dh = (h - self._h) / self._dt
         self._h = h
         self._ff.set_headway(h)
-        return dh
 
     def start_moving(self, v_mps: float, a_mps2: float, formed: bool = False) -> None:
         """Initialise at speed v_mps and acceleration a_mps2. ``formed``: the platoon starts
@@ -427,7 +430,7 @@ class UpperController:
             self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
             return self.a_des_mps2
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
-        dh = self._hold_headway(v_mps)
+        self._hold_headway(v_mps)
         a_in = a_pred_mps2 if gap_m is not None else None
         far = self._far(ahead if a_in is not None and self._cacc else (), v_mps, a_mps2)
         if far is not None and a_in is not None:
@@ -446,7 +449,7 @@ class UpperController:
             if self._relief > 0.0:
                 e += self._relief
                 self._relief = max(0.0, self._relief - p.gap_open_rate_mps * self._dt)
-            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h) - dh * v_mps
+            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
             if far is not None:
                 w_x, w_v = far[4], far[5]
                 e = (1.0 - w_x) * e + w_x * far[0]

@@ -307,34 +307,34 @@ def test_a_brake_it_was_told_about_is_not_dropped_when_the_input_returns() -> No
 
 
 # -- the held headway and the TTC layer (issue 13) --------------------------------------------
-def test_the_headway_widens_to_the_floor_at_the_gap_opening_rate() -> None:
+def test_the_headway_widens_to_the_floor_at_its_rate_and_narrows_after_a_wait() -> None:
     """A floor above the user's 0.3 s: the held headway rises so that the desired gap opens at
-    gap_open_rate_mps (1.5 m/s at 25 m/s: 0.06 s of headway per s) and stops at the floor; a
+    widen_rate_mps (1 m/s at 25 m/s: 0.04 s of headway per s) and stops at the floor; a
     floor that falls again is followed only after narrow_after_s, at the same rate."""
     p = UpperParams(headway_s=0.3)
     ctl = UpperController(p, DT)
     v = 25.0
     ctl.start_moving(v, 0.0)
-    ctl.set_floor(0.45)
+    ctl.set_floor(0.35)
     held = []
-    for _ in range(500):
+    for _ in range(300):
         ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
         held.append(ctl.headway_s)
-    rate = p.gap_open_rate_mps / v
+    rate = p.widen_rate_mps / v
     assert held[0] == pytest.approx(0.3 + rate * DT)
     assert held[99] == pytest.approx(0.3 + rate * 100 * DT)
-    assert held[-1] == 0.45  # (0.15 s at 0.06 s/s: reached after 2.5 s)
+    assert held[-1] == 0.35  # (0.05 s at 0.04 s/s: reached after 1.25 s)
     ctl.set_floor(0.0)  # the link is back: the user's headway again, after a wait
     for _ in range(round(p.narrow_after_s / DT) - 1):
         ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
-    assert ctl.headway_s == 0.45
+    assert ctl.headway_s == 0.35
     ctl.step(on_policy_gap(p, v), 0.0, v, 0.0, 0.0)
-    assert ctl.headway_s == pytest.approx(0.45 - rate * DT)
+    assert ctl.headway_s == pytest.approx(0.35 - rate * DT)
 
 
-def test_widening_is_a_planned_spacing_error_rate() -> None:
-    """While the headway widens the spacing error's rate carries -dh/dt v: at the policy gap of
-    the old headway and no relative speed, the law brakes by kD dh/dt v + kP (h - h_new) v."""
+def test_widening_enters_the_spacing_error_not_its_rate() -> None:
+    """The first step of a widening, at the old headway's policy gap, cruising: the law asks
+    kP (gap - s0 - h_new v), the derivative term nothing (it sees the true relative speed)."""
     p = UpperParams(controller="acc", headway_s=0.3, **UNLIMITED)
     ctl = UpperController(p, DT)
     v = 25.0
@@ -342,9 +342,9 @@ def test_widening_is_a_planned_spacing_error_rate() -> None:
     ctl.set_floor(0.6)
     gap = on_policy_gap(p, v)
     out = ctl.step(gap, 0.0, v, 0.0, None)
-    dh = p.gap_open_rate_mps / v
-    e = gap - p.standstill_m - ctl.headway_s * v
-    assert out == pytest.approx(p.wk_radps * (p.wk_radps * e - dh * v))
+    h_new = 0.3 + p.widen_rate_mps / v * DT
+    assert ctl.headway_s == pytest.approx(h_new)
+    assert out == pytest.approx(p.wk_radps**2 * (gap - p.standstill_m - h_new * v))
 
 
 @pytest.mark.parametrize(
