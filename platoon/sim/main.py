@@ -92,6 +92,8 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
         upper["controller"] = args.controller
     if args.headway is not None:
         upper["headway_s"] = args.headway
+    if args.no_headway_floor:
+        upper["headway_floor"] = False
     v2v = {
         k: getattr(args, k)
         for k in ("latency_ms", "jitter_ms", "loss", "burst_len", "bsm_hz")
@@ -142,6 +144,12 @@ def sim_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
     p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
+    p.add_argument(
+        "--no-headway-floor",
+        action="store_true",
+        help="research: hold the headway asked for even below the smallest string-stable one "
+        "for the link (by default the agents widen to it); the TTC emergency layer stays on",
+    )
     p.add_argument(
         "--lookahead",
         type=int,
@@ -291,7 +299,7 @@ def _human_summary(s: dict[str, Any]) -> str:
         f"h={s['headway_s']} s,"
         f" {s['sim_s']:.1f} s simulated in {s['timing']['wall_s']:.2f} s ({s['backend']})",
         f"collision: {s['collision']}   min gap {s['min_gap_m']:.2f} m   string stable: "
-        f"{s['string_stable']}",
+        f"{s['string_stable']}   headway held up to {s['headway_held_max_s']:.3f} s",
         "L2 accel amplification: " + " ".join(f"{r:.3f}" for r in s["amplification_l2_accel"]),
         "follower  rms e (m)  max|e| (m)  rms time-gap err (s)  max|a| (m/s2)  min gap (m)",
     ]

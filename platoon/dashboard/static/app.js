@@ -122,7 +122,7 @@
     if (m === "cacc") return ["CACC", "cacc"];
     if (m === "acc" || m === "hold") return ["ACC", "acc"];
     if (m === "leader") return ["LEAD", "leader"];
-    if (m === "degraded") return ["degraded", "degraded"];
+    if (m === "dcacc" || m === "degraded") return ["dCACC", "degraded"];  // on the radar's estimate
     return ["fault", "fault"];  // safe-stop, fault, anything the page does not know
   }
 
