@@ -54,9 +54,14 @@ Around the control law sit the safety layers:
   again at its place) nothing changes;
 - degraded CACC (dCACC, Ploeg et al. 2015): without a usable BSM the feedforward takes the
   radar tracker's estimate of the target's acceleration instead (``a_est_mps2``), through the
-  same F(s); a switch between the two sources is a loss and a return at once, at full weight:
-  the filter restarts in its steady state for the new input (nothing of the old push goes on)
-  and a brake of the old one decays as above, so a stale link costs the estimate's lag;
+  same F(s). A switch between the two sources keeps the filter's state and weight: both
+  describe the same car's acceleration, F's state is its recent history, and F lets go of it
+  as it does in CACC when the predecessor stops pushing (with time constant h). Restarting F
+  at every switch, as a loss and a return, cost behind the sinusoid at 200 ms and 30 % bursty
+  loss (346 switches in 120 s) max spacing errors of 0.99 / 0.50 / 0.29 m for followers 2-4,
+  against 0.23 / 0.19 / 0.16 m kept; so did a reset only where the two sources differ by more
+  than 1 m/s^2 at the switch (0.99 / 0.48 / 0.30 m): behind this leader they differ by that
+  much at most switches, both being late copies of one fast signal;
 - the held headway (issue 13): the headway in use is the user's, or the floor the agent sets
   for its link (``set_floor``: the smallest string-stable headway for what it knows of the
   predecessor, ``platoon.agent.stability``) when that is higher. It moves towards the larger of
@@ -332,11 +337,7 @@ class UpperController:
                 if self._formed:
                     self.ff_weight = 1.0
                 self._formed = False
-            elif self.mode != source:  # BSM <-> estimate: as lost and found again, unfaded
-                lost = self.ff_weight * self._ff_out
-                if lost < self._tail:
-                    self._tail = lost
-                self._ff.reset(a_pred_mps2)
+            # (BSM <-> estimate: the filter goes on; module docstring)
             self.mode = source
             self._ff_out = self._ff.step(a_pred_mps2)
             w = self.ff_weight + self._fade_step

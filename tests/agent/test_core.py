@@ -7,6 +7,7 @@ follower's emulated radio and verifier; the follower's radar sees one track.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import msgspec
@@ -116,19 +117,23 @@ def test_cacc_leaves_at_the_radar_scan_that_confirms_a_cut_in() -> None:
 @pytest.mark.parametrize("dcacc", [True, False])
 def test_a_quiet_link_stops_the_push_when_its_bsms_go_stale(dcacc: bool) -> None:
     """The leader's BSMs said +2 m/s^2; then they stop coming. Until stale (0.5 s) the held value
-    is used, as a BSM period's hold; from then on nothing of it: degraded CACC feeds forward
-    the radar's estimate (here a target that keeps its distance and speed: about 0) from that
-    cycle on, and ACC (dCACC switched off) nothing."""
+    is used, as a BSM period's hold; from then on nothing new of it: degraded CACC feeds the
+    radar's estimate (here a target that keeps its distance and speed: about 0) into F(s),
+    which lets go of the +2 as it does in CACC (time constant h: never above what it gave,
+    under 0.05 m/s^2 after 3 s), and ACC (dCACC switched off) cuts the push at once."""
     d = Drive(core(1, formed_start=True, control=_control(dcacc=dcacc)))
     d.run(2.0, leader_accel=2.0)
     assert d.modes[-1] == "cacc" and d.ff[-1] > 1.5
     n = len(d.ff)
-    d.run(1.0, bsms=False, leader_accel=2.0)
+    d.run(4.0 if dcacc else 1.0, bsms=False, leader_accel=2.0)
     last_bsm_t = (n - 1) // 10 * 10 * DT  # the last BSM made before the link went quiet
     stale_k = next(i for i in range(n, len(d.ff)) if i * DT - last_bsm_t > 0.5)
     assert all(f > 1.5 for f in d.ff[n:stale_k])
     if dcacc:
-        assert max(d.ff[stale_k:]) < 0.01 and set(d.modes[stale_k:]) == {"dcacc"}
+        assert set(d.modes[stale_k:]) == {"dcacc"}
+        after = d.ff[stale_k:]
+        assert all(b <= a + 1e-3 for a, b in itertools.pairwise([d.ff[stale_k - 1], *after]))
+        assert max(map(abs, after[300:])) < 0.05
     else:
         assert max(d.ff[stale_k:]) <= 0.0 and set(d.modes[stale_k:]) == {"acc"}
 
