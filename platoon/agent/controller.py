@@ -106,6 +106,7 @@ Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 CACC = "cacc"
 DCACC = "dcacc"  # degraded CACC: the predecessor's acceleration estimated on board
 ACC = "acc"
+MOVE_HOLD, MOVE_WIDEN, MOVE_NARROW = 0, 1, 2  # what the held headway does (AgentLink's MOVE)
 
 
 class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -248,6 +249,7 @@ class UpperController:
         "emergency",
         "ff_mps2",
         "ff_weight",
+        "headway_move",
         "holding",
         "mode",
     )
@@ -278,6 +280,7 @@ class UpperController:
         self.ff_mps2 = 0.0  # the feedforward's contribution to this step's a_des
         self.holding = False
         self.emergency = False  # the TTC layer decided this step's command
+        self.headway_move = MOVE_HOLD  # what the held headway did this step
         self.mode = ACC
 
     @property
@@ -298,6 +301,7 @@ class UpperController:
         p = self._p
         target = p.headway_s if p.headway_s > self._floor else self._floor
         h = self._h
+        self.headway_move = MOVE_HOLD
         if target == h:
             self._below = 0
             return
@@ -305,8 +309,10 @@ class UpperController:
             self._below += 1
             if self._below < self._narrow:
                 return
+            self.headway_move = MOVE_NARROW
         else:
             self._below = 0
+            self.headway_move = MOVE_WIDEN
         step = p.widen_rate_mps / (v_mps if v_mps > 5.0 else 5.0) * self._dt
         h = min(target, h + step) if target > h else max(target, h - step)
         self._h = h

@@ -21,7 +21,8 @@ Per control cycle (100 Hz):
    the BSM's age where the loop uses it (``LinkMonitor``), plus the lag of the sender's
    acceleration smoothing; without a usable BSM, degraded CACC
    on the radar tracker's estimate once the track has settled (``DCACC_SETTLE_S``); else ACC.
-   The floor (the smallest string-stable headway for that, times 1 + ``floor_margin``) goes to
+   The floor (the smallest string-stable headway for that, times 1 + ``floor_margin``, rounded
+   up to ``FLOOR_STEP_S``) goes to
    the controller, which widens its headway to it when the user's is below
    (``UpperParams.headway_floor``; a research run may switch the floor off);
 5. the upper and low-level controllers; whether this cycle sends the drive-by-wire commands
@@ -133,6 +134,9 @@ REASON_SETTLING = 6  # a new track: its acceleration estimate is not yet worth f
 # A track's acceleration estimate is fed forward (dCACC) once the track is this old: the IMM
 # starts with 1 m/s^2 of uncertainty on it and needs about ten scans to settle.
 DCACC_SETTLE_S = 0.5
+# The floor is rounded up to this (the held headway moves in steps of it, not with every 10 ms
+# of the measured delay).
+FLOOR_STEP_S = 0.025
 # The BSM age's smoothing (the delay the loop sees): a 10 Hz hold averages out within 1 s,
 # bursts of loss over a few seconds.
 DELAY_SMOOTHING_S = 2.0
@@ -146,7 +150,7 @@ class LinkReport:
     delay_s: float  # the measured age of the predecessor's acceleration where the loop uses it
     reason: int  # REASON_*
     emergency: bool  # the TTC layer decides the command
-    widened: bool  # the headway held is above the user's
+    move: int  # the headway held: MOVE_HOLD, MOVE_WIDEN or MOVE_NARROW
 
 
 class LinkMonitor:
@@ -358,7 +362,9 @@ class AgentCore:
             else:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
-        self.ctl.upper.set_floor(h * (1.0 + up.floor_margin) if up.headway_floor else 0.0)
+        if up.headway_floor:  # rounded up: a delay estimate that creeps moves it seldom
+            h = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9) * FLOOR_STEP_S
+        self.ctl.upper.set_floor(h if up.headway_floor else 0.0)
         return reason
 
     def _link_report(self, reason: int) -> LinkReport | None:
@@ -368,7 +374,7 @@ class AgentCore:
         d = self.link.delay_s
         rep = LinkReport(
             round(up.headway_s, 3), 0.0 if d is None else round(d, 2), reason, up.emergency,
-            up.headway_s > self.cfg.control.upper.headway_s + 5e-4,
+            up.headway_move,
         )  # fmt: skip
         if rep == self._reported:
             return None

@@ -298,7 +298,7 @@ class _AgentFrames:
         self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES", "FAULT")
         self.target = codec.unpacker(can_io.AGENT_TARGET, "TICK", "TARGET", "NAIVE", "PATH")
         self.link = codec.unpacker(
-            can_io.AGENT_LINK, "TICK", "HEADWAY", "DELAY", "REASON", "EMERGENCY", "WIDENED"
+            can_io.AGENT_LINK, "TICK", "HEADWAY", "DELAY", "REASON", "EMERGENCY", "MOVE"
         )
 
     def parse(self, frames: deque[tuple[int, bytes]], out: Answer) -> int | None:
@@ -315,7 +315,7 @@ class _AgentFrames:
             elif fid == can_io.AGENT_TARGET and (v := self.target(data)) is not None:
                 out.targets.append(v)
             elif fid == can_io.AGENT_LINK and (v := self.link(data)) is not None:
-                out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), bool(v[5]))))
+                out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), v[5])))
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
                 t = v[0]
                 if t < READY_TICK - 1:

@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 
 from platoon.agent.can_io import LINK_REASONS, MODE_CODES
+from platoon.agent.controller import MOVE_HOLD, MOVE_WIDEN
 from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
@@ -154,6 +155,7 @@ class World:
         self._held_steps = [0] * n
         self._emergency_steps = [0] * n
         self._widened_steps = [0] * n
+        self._asked = up.headway_s
         self.collision = False
         self.collision_detail = "gap <= 0"
         self.k_done = self.steps
@@ -236,8 +238,8 @@ class World:
 
     def link(self, i: int, k: int, rep: LinkReport) -> None:
         """Vehicle i's agent reported a change of its link at step k (before its heartbeat):
-        ``headway`` events when it starts or stops holding more than the headway asked for,
-        ``emergency`` events when its TTC layer takes over and gives back."""
+        ``headway`` events when the headway it holds starts to widen or to narrow, and when it
+        holds still again; ``emergency`` events when its TTC layer takes over and gives back."""
         prev = self.links[i]
         self.links[i] = rep
         h = rep.headway_s
@@ -245,14 +247,16 @@ class World:
         self._held_min[i] = min(self._held_min[i], h)
         self._held_max[i] = max(self._held_max[i], h)
         why = LINK_REASONS[rep.reason] if rep.reason < len(LINK_REASONS) else str(rep.reason)
-        was_widened = prev is not None and prev.widened
-        if rep.widened and not was_widened:
-            self.event(
-                k, i, "headway",
-                f"widening to the link's floor ({why}, measured delay {rep.delay_s:.2f} s)",
-            )  # fmt: skip
-        elif was_widened and not rep.widened:
-            self.event(k, i, "headway", f"back to {h:.3f} s ({why})")
+        move = rep.move
+        if move != (MOVE_HOLD if prev is None else prev.move):
+            if move == MOVE_HOLD:
+                self.event(k, i, "headway", f"holding {h:.3f} s ({why})")
+            else:
+                what = "widening" if move == MOVE_WIDEN else "narrowing"
+                self.event(
+                    k, i, "headway",
+                    f"{what} from {h:.3f} s ({why}, measured delay {rep.delay_s:.2f} s)",
+                )  # fmt: skip
         if rep.emergency != (prev is not None and prev.emergency):
             self.event(k, i, "emergency", "TTC braking" if rep.emergency else "TTC braking over")
 
@@ -281,7 +285,7 @@ class World:
         self._held_steps[i] += 1
         lk = self.links[i]
         if lk is not None:
-            if lk.widened:
+            if lk.headway_s > self._asked + 5e-4:
                 self._widened_steps[i] += 1
             if lk.emergency:
                 self._emergency_steps[i] += 1

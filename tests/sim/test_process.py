@@ -36,7 +36,12 @@ def without_timing(s: dict) -> dict:  # type: ignore[type-arg]
 
 
 def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: Path) -> None:
-    cfg = sim_config(vehicles=8, duration_s=20.0, latency_ms=50.0, loss=0.1, burst_len=3.0)
+    """Also the link: at h = 0.3 s the agents widen to their floor (reported on CAN's
+    AgentLink in the process backend, handed over in process), and loss bursts take them to
+    dCACC and back: the same events, the same headways held."""
+    cfg = sim_config(
+        vehicles=8, duration_s=20.0, latency_ms=50.0, loss=0.1, burst_len=3.0, headway_s=0.3
+    )
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)
@@ -45,6 +50,7 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
     assert without_timing(sp) == without_timing(si)
     assert sp["v2v"]["lost"] > 0 and sp["v2v"]["latency_ms_p50"] == pytest.approx(50.0)
     assert sp["v2v"]["lockstep_bsm_waits_timed_out"] == 0
+    assert sp["headway_held_max_s"] > 0.3 and any(e["kind"] == "headway" for e in sp["events"])
     # Every agent left its report and log in the work folder; at the end of a run it leaves
     # without a word (any other way out says why).
     for i in range(8):
