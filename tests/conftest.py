@@ -8,12 +8,18 @@ from typing import Any
 
 import msgspec
 import pytest
+from hypothesis import settings
 
 from platoon.sim.config import SimConfig
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+# Hypothesis's 200 ms per example is a wall-clock check: on a loaded 2-core machine running the
+# suite on two workers a scheduler stall alone exceeds it. What the properties assert stays.
+settings.register_profile("platoon", deadline=None)
+settings.load_profile("platoon")
 
 
 def sim_config(**kw: Any) -> SimConfig:

@@ -80,6 +80,7 @@ def test_no_predecessor_gives_up_saying_so(net, tmp_path: Path) -> None:  # type
     assert "predecessor (vehicle 1) did not appear" in lines[0] and "1 s" in lines[0]
 
 
+@pytest.mark.realtime
 def test_a_run_that_ended_before_the_agent_joined(net, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     endpoint, s, certs = net
     p = start_agent(0, endpoint, certs, tmp_path)
@@ -92,6 +93,7 @@ def test_a_run_that_ended_before_the_agent_joined(net, tmp_path: Path) -> None: 
     ]
 
 
+@pytest.mark.realtime
 def test_the_simulator_vanishing_is_said(net, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     endpoint, s, certs = net
     token = s.liveliness().declare_token(world_key("p1"))
@@ -103,6 +105,7 @@ def test_the_simulator_vanishing_is_said(net, tmp_path: Path) -> None:  # type: 
     assert code == EXIT_WORLD_GONE and lines == ["platoon-agent: the simulator is gone; stopping"]
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("sig", "running"), [("SIGTERM", False), ("SIGINT", True)])
 def test_a_signal_is_said_with_its_name(net, tmp_path: Path, sig: str, running: bool) -> None:  # type: ignore[no-untyped-def]
     """Before the run (waiting for the predecessor) or in it (after the first tick)."""

@@ -98,6 +98,7 @@ def test_the_world_names_each_cars_sources(topology: str, vehicle: int, sources:
     assert all((vehicle in lst[s]) == (s in sources) for s in range(5))
 
 
+@pytest.mark.realtime
 def test_agent_with_r2_subscribes_to_exactly_its_keys_on_real_zenoh() -> None:
     """Vehicle 3 with R = 2 listens to vehicles 2 and 1 and to nobody else: its run
     configuration goes through TOML as the world signs it, the keys are declared on a real

@@ -48,6 +48,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[dic
             stop(sim)
 
 
+@pytest.mark.realtime
 def test_the_page_shows_every_vehicle_with_the_api_headways(live: dict[str, Any]) -> None:
     run: PageRun = live["run"]
     state = get_json(live["base"] + "api/state")
@@ -61,6 +62,7 @@ def test_the_page_shows_every_vehicle_with_the_api_headways(live: dict[str, Any]
     assert all(abs(v["time_headway_s"] - 0.6) < 0.1 for v in followers), followers
 
 
+@pytest.mark.realtime
 def test_the_state_carries_what_only_the_agents_know(live: dict[str, Any]) -> None:
     state = get_json(live["base"] + "api/state")
     assert state["run"]["vehicles"] == VEHICLES and state["run"]["backend"] == "process"
@@ -75,6 +77,7 @@ def test_the_state_carries_what_only_the_agents_know(live: dict[str, Any]) -> No
     assert get_json(live["base"] + "api/runs")["runs_dir"] == str(live["tmp"].resolve())
 
 
+@pytest.mark.realtime
 def test_charts_have_points_no_console_errors_nothing_leaves_loopback(
     live: dict[str, Any],
 ) -> None:
@@ -93,6 +96,7 @@ def test_charts_have_points_no_console_errors_nothing_leaves_loopback(
     assert all("127.0.0.1" in u for u in run.requests if not u.startswith("data:"))
 
 
+@pytest.mark.realtime
 def test_the_run_ends_whole_and_takes_its_dashboard_with_it(live: dict[str, Any]) -> None:
     sim: subprocess.Popen[bytes] = live["sim"]
     out, err = sim.communicate(timeout=90)

@@ -80,6 +80,7 @@ def test_the_replayed_page_shows_the_recording(replay: dict[str, Any]) -> None:
     assert run.foreign == []
 
 
+@pytest.mark.realtime
 def test_pause_speed_and_seek_drive_the_playback(replay: dict[str, Any]) -> None:
     base = replay["base"]
     paused = post(base + "api/replay/pause")

@@ -73,6 +73,7 @@ def server(recorded_run: Path) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
         stop(proc)
 
 
+@pytest.mark.realtime
 def test_five_stalled_clients_do_not_slow_a_normal_one_nor_grow_memory(
     server: tuple[subprocess.Popen[bytes], int],
 ) -> None:

@@ -8,6 +8,7 @@ import time
 from typing import Any
 
 import can
+import pytest
 
 from platoon.agent import can_io
 from platoon.sim.can_transport import (
@@ -26,6 +27,7 @@ def _recv(bus: can.BusABC, timeout_s: float = 5.0) -> can.Message:
     return msg
 
 
+@pytest.mark.realtime
 def test_time_stamps_channel_and_who_hears_whom() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     codec = can_io.Codec()

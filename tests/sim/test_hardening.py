@@ -73,6 +73,7 @@ def assert_as_good_as(s: dict[str, Any], clean: dict[str, Any]) -> None:
         assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
 
 
+@pytest.mark.realtime
 def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, CanGarbage)
     assert sent > 500
@@ -89,6 +90,7 @@ def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -
     assert not [e for e in s["events"] if e["kind"] == "fault"]  # a lie now and then: no fault
 
 
+@pytest.mark.realtime
 def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, BsmFlood)
     assert sent > 10_000

@@ -133,6 +133,7 @@ def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Pa
     assert clean.v2v["rejected"] == 0
 
 
+@pytest.mark.realtime
 def test_realtime_run_reports_timing(tmp_path: Path) -> None:
     cfg = sim_config(vehicles=3, duration_s=3.0)
     r = run_process(cfg, realtime=True, workdir=tmp_path)
@@ -172,6 +173,7 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
     assert not s["collision"] and s["sim_s"] == pytest.approx(5.0)
 
 
+@pytest.mark.realtime
 def test_world_counts_only_its_own_runs_reports() -> None:
     """A report from another run (same platoon name on a shared network), or one without an
     agent report's fields, is not counted; the run's own is."""

@@ -353,6 +353,7 @@ def test_a_record_the_disk_cannot_hold_is_refused(tmp_path: Path) -> None:
     assert len(lines) == 1 and "disk" in lines[0] and "Traceback" not in p.stderr, p.stderr
 
 
+@pytest.mark.realtime
 def test_a_real_time_run_records_its_bsms_on_simulated_time(tmp_path: Path) -> None:
     """Real-time agents stamp their BSMs with the wall clock: the recording verifies them
     against it and files them at simulated time (the wall clock since tick 0)."""

@@ -38,6 +38,7 @@ def wait_for(cond, timeout_s: float = 5.0) -> bool:  # type: ignore[no-untyped-d
     return False
 
 
+@pytest.mark.realtime
 def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-untyped-def]
     a, b, outsider = sessions
     pki = make_platoon_pki("p1", [1, 2])
@@ -71,6 +72,7 @@ def test_bsms_flow_and_members_are_seen(sessions) -> None:  # type: ignore[no-un
         assert wait_for(lambda: l3.members() == {3})
 
 
+@pytest.mark.realtime
 def test_emulated_latency_on_real_zenoh(sessions) -> None:  # type: ignore[no-untyped-def]
     """100 ms emulated latency on top of real transport: delivered 100 ms after generation."""
     a, b, _ = sessions
@@ -108,6 +110,7 @@ def test_emulated_latency_on_real_zenoh(sessions) -> None:  # type: ignore[no-un
         assert min(deliveries) >= 0.1 - 1e-6 and sorted(deliveries)[len(deliveries) // 2] < 0.105
 
 
+@pytest.mark.realtime
 def test_wait_seen_wakes_on_arrival_and_on_leaving(sessions) -> None:  # type: ignore[no-untyped-def]
     """Lockstep pacing: a follower sleeps until its predecessor's BSM of a given generation
     time arrives; it gives up early when the predecessor leaves, and at the timeout."""

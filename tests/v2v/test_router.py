@@ -75,6 +75,7 @@ def _settle(arrived: Callable[[], bool]) -> None:
     time.sleep(0.5)
 
 
+@pytest.mark.realtime
 def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path) -> None:
     veh1 = client(router, certs / "ca.pem", certs, "veh-1")
     veh2 = client(router, certs / "ca.pem", certs, "veh-2")
@@ -102,6 +103,7 @@ def test_authorised_bsm_delivered_impersonation_dropped(router: int, certs: Path
         veh2.close()
 
 
+@pytest.mark.realtime
 def test_simulator_traffic_only_from_the_simulator_and_each_cars_own_agent(
     router: int, certs: Path
 ) -> None:
