@@ -8,6 +8,7 @@ from typing import Any
 
 import msgspec
 import pytest
+from hypothesis import settings
 
 from platoon.agent.controller import UpperParams
 from platoon.sim.config import SimConfig
@@ -15,6 +16,11 @@ from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+# Hypothesis's 200 ms per example is a wall-clock check: on a loaded 2-core machine running the
+# suite on two workers a scheduler stall alone exceeds it. What the properties assert stays.
+settings.register_profile("platoon", deadline=None)
+settings.load_profile("platoon")
 
 
 def sim_config(**kw: Any) -> SimConfig:
