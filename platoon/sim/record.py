@@ -8,8 +8,9 @@ loop never waits for the disk or the encoders unless it runs two chunks ahead), 
 - the summary's accumulators (``MotionStats``): always;
 - with a run folder, ``timeseries.csv.gz`` (one gzip member per chunk, appended: the file
   reads whole up to its last chunk however the run ends), ``run.mcap``
-  (``platoon.sim.recording``) and a decimated copy of the plotted columns for the figure (at
-  most ``PLOT_SAMPLES`` values, every k-th step);
+  (``platoon.sim.recording``) and a bounded copy of the plotted columns for the figure
+  (``_Envelope``: each column's lowest and highest value per bucket of steps, as many
+  buckets however long the run);
 - with ``keep_trace``, binary chunk files in a temporary folder, read back as the run's whole
   ``Trace`` at the end and removed (tests, analysis, short runs).
 
@@ -51,9 +52,11 @@ from platoon.v2v.security import Verifier
 # Rows a round may sense ahead of the last complete one (the process backend senses a round of
 # ticks, two at 50 Hz commands, before their reports arrive).
 SLACK_ROWS = 64
-# The figure's copy of the record: at most this many values per plotted column; past it every
-# second kept step is dropped (runs up to ~200 s of 8 vehicles keep every step).
-PLOT_SAMPLES = 200_000
+# The figure's copy of the record (``_Envelope``): this many values per plotted column, two per
+# bucket (its lowest and highest), however long the run: 2048 buckets of 8 vehicles, about
+# two a pixel of the figure's 930-pixel axes (runs up to 20 s of 8 vehicles keep every step).
+PLOT_SAMPLES = 32_768
+PLOT_MIN_BUCKETS = 256  # (many vehicles: no fewer buckets than this)
 PLOT_COLUMNS = ("v_mps", "a_mps2", "spacing_error_m", "time_headway_s")
 # What a run folder takes on disk per vehicle and step (run.mcap about 72 B, timeseries.csv.gz
 # about 20 B, measured on a 60 s paper-idm run of 8 vehicles), rounded up.
@@ -147,35 +150,182 @@ class _Timeseries:
         self.fh.close()
 
 
-class _Decimated:
-    """The figure's copy of the plotted columns: every ``stride``-th step, at most
-    ``PLOT_SAMPLES`` values a column (the stride doubles when it would be more)."""
+class _Envelope:
+    """The figure's copy of the plotted columns: per column and vehicle, the lowest and the
+    highest value of every ``stride`` consecutive steps (a bucket), and where in it they were.
+
+    At most ``2 * buckets`` buckets are held; past that, neighbours merge pairwise and the
+    stride doubles, so the copy never grows with the run's length. ``series`` gives the
+    figure exactly ``buckets`` of them (regrouped: one or two held buckets each) as two rows,
+    the bucket's extremes in the order they came: the line the figure draws covers every
+    value the run had (a min/max decimation, the plotted picture of the whole record at the
+    figure's resolution), and the figure draws as many points however long the run was
+    (matplotlib's memory grows with its points: a copy that kept every k-th step drew
+    between half and all of its cap, 36 MB more at its cap than at half of it).
+
+    Internally an empty bucket (every value NaN) has lo = +inf and hi = -inf."""
 
     def __init__(self, n: int) -> None:
-        self.cap_rows = max(1000, PLOT_SAMPLES // n)
+        self.n = n
+        self.buckets = max(PLOT_MIN_BUCKETS, PLOT_SAMPLES // (2 * n))
+        self.cap = 2 * self.buckets
         self.stride = 1
-        self.parts: list[dict[str, np.ndarray]] = []
-        self.rows = 0
+        self.width = np.zeros(0, dtype=np.int64)  # steps in each bucket (the last may be short)
+        self.t0 = np.zeros(0)  # time of each bucket's first and last step
+        self.t1 = np.zeros(0)
+        # Per column: lo, hi (buckets x n) and the steps they were at.
+        self.lo: dict[str, np.ndarray] = {c: np.zeros((0, n)) for c in PLOT_COLUMNS}
+        self.hi: dict[str, np.ndarray] = {c: np.zeros((0, n)) for c in PLOT_COLUMNS}
+        self.klo: dict[str, np.ndarray] = {c: np.zeros((0, n), np.int64) for c in PLOT_COLUMNS}
+        self.khi: dict[str, np.ndarray] = {c: np.zeros((0, n), np.int64) for c in PLOT_COLUMNS}
 
     def add(self, series: dict[str, np.ndarray], k0: int) -> None:
-        k = k0 + np.arange(series["t_s"].size)
-        keep = k % self.stride == 0
-        part = {c: series[c][keep] for c in ("t_s", *PLOT_COLUMNS)}
-        part["k"] = k[keep]
-        self.parts.append(part)
-        self.rows += int(np.count_nonzero(keep))
-        while self.rows > self.cap_rows:
-            whole = self._joined()
-            self.stride *= 2
-            keep = whole["k"] % self.stride == 0
-            self.parts = [{c: v[keep] for c, v in whole.items()}]
-            self.rows = int(np.count_nonzero(keep))
+        """Steps k0, k0 + 1, ... of the plotted columns (``trace_series``'s)."""
+        t = np.asarray(series["t_s"], dtype=float)
+        r = t.size
+        if r == 0:
+            return
+        k = k0 + np.arange(r, dtype=np.int64)
+        start = 0
+        if self.width.size and self.width[-1] < self.stride:  # fill the short last bucket
+            m = min(int(self.stride - self.width[-1]), r)
+            self._append(series, k, t, 0, m, into_last=True)
+            start = m
+        if start < r:
+            self._append(series, k, t, start, r, into_last=False)
+        while self.width.size > self.cap:
+            self._merge_pairs()
 
-    def _joined(self) -> dict[str, np.ndarray]:
-        return {c: np.concatenate([p[c] for p in self.parts]) for c in self.parts[0]}
+    def _append(
+        self,
+        series: dict[str, np.ndarray],
+        k: np.ndarray,
+        t: np.ndarray,
+        a: int,
+        b: int,
+        into_last: bool,
+    ) -> None:
+        """Rows a..b-1 as new buckets of ``stride`` steps, or (``into_last``) into the last."""
+        s = (b - a) if into_last else self.stride
+        nb = -(-(b - a) // s)
+        pad = nb * s - (b - a)
+        width = np.full(nb, s, dtype=np.int64)
+        width[-1] -= pad
+        first = a + np.arange(nb) * s
+        last = first + width - 1
+        kk = np.concatenate([k[a:b], np.full(pad, k[b - 1])]).reshape(nb, s)
+        for c in PLOT_COLUMNS:
+            v = np.asarray(series[c][a:b], dtype=float)
+            nan = np.isnan(v)
+            low = np.where(nan, np.inf, v)
+            high = np.where(nan, -np.inf, v)
+            if pad:
+                fill = np.full((pad, self.n), np.inf)
+                low = np.concatenate([low, fill])
+                high = np.concatenate([high, -fill])
+            low = low.reshape(nb, s, self.n)
+            high = high.reshape(nb, s, self.n)
+            jlo, jhi = low.argmin(axis=1), high.argmax(axis=1)
+            lo = np.take_along_axis(low, jlo[:, None, :], axis=1)[:, 0, :]
+            hi = np.take_along_axis(high, jhi[:, None, :], axis=1)[:, 0, :]
+            klo = np.take_along_axis(kk, jlo, axis=1)
+            khi = np.take_along_axis(kk, jhi, axis=1)
+            if into_last:
+                j = slice(-1, None)
+                lo, klo = _lower(self.lo[c][j], self.klo[c][j], lo, klo)
+                hi, khi = _higher(self.hi[c][j], self.khi[c][j], hi, khi)
+                self.lo[c][j], self.klo[c][j], self.hi[c][j], self.khi[c][j] = lo, klo, hi, khi
+            else:
+                self.lo[c] = np.concatenate([self.lo[c], lo])
+                self.hi[c] = np.concatenate([self.hi[c], hi])
+                self.klo[c] = np.concatenate([self.klo[c], klo])
+                self.khi[c] = np.concatenate([self.khi[c], khi])
+        if into_last:
+            self.width[-1] += b - a
+            self.t1[-1] = t[b - 1]
+        else:
+            self.width = np.concatenate([self.width, width])
+            self.t0 = np.concatenate([self.t0, t[first]])
+            self.t1 = np.concatenate([self.t1, t[last]])
+
+    def _merge_pairs(self) -> None:
+        """Buckets 2j and 2j + 1 become one (an odd last one stays alone, short)."""
+        nb = self.width.size
+        a = np.arange(0, nb, 2)
+        self._set(self._grouped(a, np.minimum(a + 1, nb - 1)))
+        self.stride *= 2
+
+    def _grouped(self, a: np.ndarray, b: np.ndarray) -> _Buckets:
+        """Buckets a[g] and b[g] (the same, or the next) as one, bucket g."""
+        two = b != a
+        lo, hi, klo, khi = {}, {}, {}, {}
+        for c in PLOT_COLUMNS:
+            lo[c], klo[c] = _lower(self.lo[c][a], self.klo[c][a], self.lo[c][b], self.klo[c][b])
+            hi[c], khi[c] = _higher(self.hi[c][a], self.khi[c][a], self.hi[c][b], self.khi[c][b])
+        width = self.width[a] + np.where(two, self.width[b], 0)
+        return _Buckets(width, self.t0[a], self.t1[b], lo, hi, klo, khi)
+
+    def _held(self) -> _Buckets:
+        return _Buckets(self.width, self.t0, self.t1, self.lo, self.hi, self.klo, self.khi)
+
+    def _set(self, g: _Buckets) -> None:
+        self.width, self.t0, self.t1 = g.width, g.t0, g.t1
+        self.lo, self.hi, self.klo, self.khi = g.lo, g.hi, g.klo, g.khi
 
     def series(self) -> dict[str, np.ndarray]:
-        return self._joined() if self.parts else {}
+        """The figure's rows (``t_s`` and the plotted columns, NaN where a bucket had no
+        value): one per step while every bucket is one step, else two per bucket."""
+        nb = self.width.size
+        if nb == 0:
+            return {}
+        g = self._held()
+        if nb > self.buckets:  # exactly ``buckets`` for the figure, one or two held each
+            starts = (np.arange(self.buckets) * nb) // self.buckets
+            g = self._grouped(starts, np.append(starts[1:], nb) - 1)
+        out: dict[str, np.ndarray] = {}
+        if not np.any(g.width > 1):
+            out["t_s"] = g.t0.copy()
+            for c in PLOT_COLUMNS:
+                out[c] = np.where(np.isinf(g.lo[c]), np.nan, g.lo[c])
+            return out
+        out["t_s"] = np.column_stack([g.t0, g.t1]).ravel()
+        for c in PLOT_COLUMNS:
+            lo, hi = g.lo[c], g.hi[c]
+            lo_first = g.klo[c] <= g.khi[c]
+            first, second = np.where(lo_first, lo, hi), np.where(lo_first, hi, lo)
+            rows = np.stack([first, second], axis=1).reshape(2 * first.shape[0], self.n)
+            out[c] = np.where(np.isinf(rows), np.nan, rows)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class _Buckets:
+    """``_Envelope``'s buckets: steps in each, times of their first and last step, and per
+    column the lowest and highest values with their steps."""
+
+    width: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    lo: dict[str, np.ndarray]
+    hi: dict[str, np.ndarray]
+    klo: dict[str, np.ndarray]
+    khi: dict[str, np.ndarray]
+
+
+def _lower(
+    va: np.ndarray, ka: np.ndarray, vb: np.ndarray, kb: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lower of two (value, step) arrays, elementwise; ties keep the earlier step."""
+    take_b = (vb < va) | ((vb == va) & (kb < ka))
+    return np.where(take_b, vb, va), np.where(take_b, kb, ka)
+
+
+def _higher(
+    va: np.ndarray, ka: np.ndarray, vb: np.ndarray, kb: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The higher of two (value, step) arrays, elementwise; ties keep the earlier step."""
+    take_b = (vb > va) | ((vb == va) & (kb < ka))
+    return np.where(take_b, vb, va), np.where(take_b, kb, ka)
 
 
 class Record:
@@ -213,7 +363,7 @@ class Record:
             folder.mkdir(parents=True, exist_ok=True)
         self._series = _Timeseries(folder / TIMESERIES) if folder else None
         self._mcap = RecordingWriter(folder / RECORDING, settings) if folder else None
-        self._plot = _Decimated(n) if folder else None
+        self._plot = _Envelope(n) if folder else None
         self.verifier: Verifier | None = None
         self.finished = False
         # What the recording gets with the next chunk: events and BSMs heard meanwhile.
@@ -326,7 +476,8 @@ class Record:
             self._trace = None
 
     def plot_series(self) -> dict[str, np.ndarray]:
-        """The figure's decimated copy (empty without a run folder), after ``finish``."""
+        """The figure's rows (``_Envelope.series``; empty without a run folder), after
+        ``finish``."""
         return self._plot.series() if self._plot is not None else {}
 
     # -- the writer's side -------------------------------------------------------------------

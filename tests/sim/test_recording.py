@@ -26,7 +26,7 @@ from platoon.sim.artifacts import TIMESERIES, read_timeseries, timeseries_csv, t
 from platoon.sim.inproc import run_inproc
 from platoon.sim.metrics import summarize, trace_metrics
 from platoon.sim.process import run_process
-from platoon.sim.record import PLOT_SAMPLES, RecordOptions, _Decimated
+from platoon.sim.record import PLOT_COLUMNS, PLOT_SAMPLES, RecordOptions, _Envelope
 from platoon.sim.recording import (
     BSM_SCHEMA_NAME,
     CHUNK_S,
@@ -241,23 +241,75 @@ def test_streamed_time_series_is_the_whole_one(recorded: tuple[Path, RunResult])
         assert fh.read() == whole
 
 
-def test_the_figure_copy_is_decimated_and_bounded() -> None:
-    """Past PLOT_SAMPLES values a column, every second kept step goes: what stays is the
-    record at every stride-th step, whatever the chunks were."""
+def _plotted(steps: int, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Columns like the plotted ones: random walks, spikes, the leader's NaNs and a stretch of
+    NaN time headways (a stop)."""
+    rng = np.random.default_rng(seed)
+    out = {"t_s": np.arange(steps) * 0.01}
+    for c in PLOT_COLUMNS:
+        v = np.cumsum(rng.normal(size=(steps, n)), axis=0)
+        v[rng.integers(0, steps, 50), rng.integers(0, n, 50)] += 1e3  # one-step spikes
+        out[c] = v
+    out["spacing_error_m"][:, 0] = np.nan
+    out["time_headway_s"][:, 0] = np.nan
+    out["time_headway_s"][steps // 3 : steps // 3 + 5000, 1:] = np.nan
+    return out
+
+
+def _fed(full: dict[str, np.ndarray], n: int, sizes: list[int]) -> dict[str, np.ndarray]:
+    env = _Envelope(n)
+    k0, j = 0, 0
+    steps = full["t_s"].size
+    while k0 < steps:
+        size = sizes[j % len(sizes)]
+        env.add({c: v[k0 : k0 + size] for c, v in full.items()}, k0)
+        k0 += size
+        j += 1
+    return env.series()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # nanmin of a span without values
+def test_the_figure_copy_is_every_value_s_envelope_and_bounded() -> None:
+    """The figure's copy holds, for each of a fixed number of spans of steps that tile the run,
+    exactly the lowest and the highest value of each column in it, in the order they came
+    (so no spike is lost), NaN only for a span without any value; as many rows for a run four
+    times as long, and the same whatever the chunks were."""
     n = 8
-    dec = _Decimated(n)
-    k_all = np.arange(100_000)
-    for k0 in range(0, k_all.size, 1000):
-        k = k_all[k0 : k0 + 1000]
-        series = {"t_s": k * 0.01}
-        for c in ("v_mps", "a_mps2", "spacing_error_m", "time_headway_s"):
-            series[c] = np.repeat(k[:, None] * 1.0, n, axis=1)
-        dec.add(series, k0)
-    s = dec.series()
-    assert s["v_mps"].size <= PLOT_SAMPLES and s["v_mps"].shape[1] == n
-    stride = 1 << int(np.ceil(np.log2(k_all.size / (PLOT_SAMPLES // n))))
-    np.testing.assert_array_equal(s["k"], k_all[::stride])
-    np.testing.assert_array_equal(s["v_mps"][:, 3], k_all[::stride] * 1.0)
+    full = _plotted(120_000, n)
+    got = _fed(full, n, [1000])
+    assert got["t_s"].size == PLOT_SAMPLES // n  # 2048 spans, two rows each
+    assert _fed(_plotted(480_000, n, seed=1), n, [1000])["t_s"].size == got["t_s"].size
+    again = _fed(full, n, [777, 1, 3001, 250])
+    for c in got:
+        np.testing.assert_array_equal(again[c], got[c])
+    t0, t1 = got["t_s"][0::2], got["t_s"][1::2]
+    first = np.rint(t0 / 0.01).astype(int)
+    last = np.rint(t1 / 0.01).astype(int)
+    assert first[0] == 0 and last[-1] == 119_999
+    np.testing.assert_array_equal(first[1:], last[:-1] + 1)  # the spans tile the run
+    for c in PLOT_COLUMNS:
+        for g in range(0, first.size, 97):
+            span = full[c][first[g] : last[g] + 1]
+            pair = got[c][2 * g : 2 * g + 2]
+            lo, hi = np.nanmin(span, axis=0), np.nanmax(span, axis=0)
+            np.testing.assert_array_equal(np.nanmin(pair, axis=0), lo)
+            np.testing.assert_array_equal(np.nanmax(pair, axis=0), hi)
+            j_lo = np.argmin(np.where(np.isnan(span), np.inf, span), axis=0)
+            j_hi = np.argmax(np.where(np.isnan(span), -np.inf, span), axis=0)
+            ok = ~np.isnan(lo)
+            np.testing.assert_array_equal(pair[0][ok], np.where(j_lo <= j_hi, lo, hi)[ok])
+        np.testing.assert_array_equal(np.nanmax(got[c], axis=0), np.nanmax(full[c], axis=0))
+    assert np.isnan(got["spacing_error_m"][:, 0]).all()
+    assert np.isnan(got["time_headway_s"][:, 1]).any()  # the stop's spans stay empty
+
+
+def test_a_short_run_s_figure_copy_is_its_record() -> None:
+    """Up to as many steps as the figure has spans, the copy is the record itself."""
+    n = 8
+    full = _plotted(PLOT_SAMPLES // (2 * n), n)
+    got = _fed(full, n, [333])
+    for c in full:
+        np.testing.assert_array_equal(got[c], full[c])
 
 
 def test_process_backend_records_the_same(tmp_path: Path) -> None:
