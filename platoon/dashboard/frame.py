@@ -22,28 +22,18 @@ from typing import Any
 
 import msgspec
 
+from platoon.sim.recording import VehicleStateBase
+
 STABILITY_WINDOW_S = 20.0
 EVENTS_PER_FRAME = 50  # the newest events ride along every frame (a dropped frame loses none)
 
 FRAME_ENCODER = msgspec.json.Encoder()
 
 
-class VehicleRow(msgspec.Struct):
-    """One vehicle's newest state (SI units; None where a value does not apply)."""
+class VehicleRow(VehicleStateBase, frozen=True):
+    """One vehicle's newest state: the recording's ``platoon.VehicleState`` fields but the
+    pedals (``VehicleStateBase``), then what only a live agent says."""
 
-    t_s: float
-    vehicle: int
-    index: int
-    mode: str
-    x_m: float
-    speed_mps: float
-    accel_mps2: float
-    a_des_mps2: float
-    gap_m: float | None = None
-    desired_gap_m: float | None = None
-    spacing_error_m: float | None = None
-    time_headway_s: float | None = None
-    ttc_s: float | None = None
     bsm_age_ms: float | None = None
     v2v_loss_ratio: float | None = None
     stamp_ns: int = 0  # the agent's wall clock when it sent this (0: not known, a recording)

@@ -181,8 +181,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
-class VehicleState(msgspec.Struct, frozen=True):
-    """``platoon.VehicleState`` (NaN is encoded as null, which is what the schema says)."""
+class VehicleStateBase(msgspec.Struct, frozen=True):
+    """What a recording's state and the dashboard's row (``platoon.dashboard.frame.VehicleRow``)
+    both say of one vehicle at one time: SI units, None (null) where a value does not apply
+    (the leader's gap; a time headway below 2 m/s; no closing speed)."""
 
     t_s: float
     vehicle: int
@@ -197,6 +199,12 @@ class VehicleState(msgspec.Struct, frozen=True):
     spacing_error_m: float | None
     time_headway_s: float | None
     ttc_s: float | None
+
+
+class VehicleState(VehicleStateBase, frozen=True):
+    """``platoon.VehicleState`` (NaN is encoded as null, which is what the schema says): the
+    shared fields, then the pedal commands."""
+
     throttle: float
     brake_mps2: float
 
