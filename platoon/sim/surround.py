@@ -81,6 +81,16 @@ class _Follower:
     lines_gone: int = 0  # scans without either lane line
 
 
+@dataclass(frozen=True, slots=True)
+class TargetSwitch:
+    """A follower's chosen object changed: ``detail`` (from -> to), ``latency_s`` since the
+    truth changed to it (None: it has not, or not lately), ``t_s`` the time of the scan."""
+
+    detail: str
+    latency_s: float | None
+    t_s: float
+
+
 def describe(obj: int | None) -> str:
     if obj is None:
         return "none"
@@ -127,7 +137,6 @@ class Surroundings:
         self._static_kinds = [KIND_SIGN if k == 1 else KIND_POST for k in sc.static_kind]
         self.figure: list[dict[str, Any]] = []
         self._scan_no = 0
-        self._switch_t = 0.0
         self._lateral: list[list[tuple[float, float]]] = [[] for _ in range(n)]
 
     # -- one scan ----------------------------------------------------------------------------
@@ -281,11 +290,9 @@ class Surroundings:
         }
 
     # -- the agents' answers -----------------------------------------------------------------
-    def report(
-        self, i: int, k: int, chosen: int, naive: int, path: int
-    ) -> tuple[str, float | None] | None:
+    def report(self, i: int, k: int, chosen: int, naive: int, path: int) -> TargetSwitch | None:
         """Follower i's report for its scan at (or, in real time, last before) tick k; returns
-        a target switch (detail, latency) when its chosen object changed."""
+        a target switch when its chosen object changed."""
         fol = self.followers[i]
         if not fol.pending:
             return None
@@ -312,14 +319,14 @@ class Surroundings:
             since = key * self.dt - fol.truth_since_s
             # (A switch back to a truth that did not change, after a wrong scan: no latency.)
             latency = round(since, 4) if c == truth and since <= TRUTH_RECENT_S else None
-            self._switch_t = key * self.dt
-            return f"{describe(prev)} -> {describe(c)}", latency
+            return TargetSwitch(f"{describe(prev)} -> {describe(c)}", latency, key * self.dt)
         return None
 
-    def early_switch(self, i: int, event: dict[str, object]) -> None:
-        """Follower i switched (``event``) to an object the truth has not yet changed to."""
+    def early_switch(self, i: int, t_s: float, event: dict[str, object]) -> None:
+        """Follower i switched (``event``, at its scan's time ``t_s``: ``TargetSwitch.t_s``)
+        to an object the truth has not yet changed to."""
         fol = self.followers[i]
-        fol.early = (fol.last_chosen, self._switch_t, event)
+        fol.early = (fol.last_chosen, t_s, event)
 
     def summary(self) -> list[dict[str, Any]]:
         out = []

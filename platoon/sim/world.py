@@ -209,14 +209,13 @@ class World:
             return
         switch = self.surround.report(i, k, chosen, naive, path)
         if switch is not None:
-            detail, latency = switch
             event: dict[str, object] = {
                 "t_s": round(k * self.dt, 4), "vehicle": i, "kind": "target",
-                "detail": detail, "latency_s": latency,
+                "detail": switch.detail, "latency_s": switch.latency_s,
             }  # fmt: skip
             self._emit(event)
-            if latency is None:  # maybe before the truth changed: the latency comes when it does
-                self.surround.early_switch(i, event)
+            if switch.latency_s is None:  # maybe before the truth changed: its latency then
+                self.surround.early_switch(i, switch.t_s, event)
 
     def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
         """A drive-by-wire command arrived (already as the DBC carries it)."""
