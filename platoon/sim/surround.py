@@ -203,6 +203,7 @@ class Surroundings:
         )
         scan_no = self._scan_no
         self._scan_no += 1
+        lanes = sc.lanes()  # (indexed as ids: the platoon, then the traffic)
         lane_w = sc.lane_width_m
         same_dir = [j for j in range(m) if j < n or not sc.cars[j - n].spec.oncoming]
         for i in range(1, n):
@@ -212,7 +213,7 @@ class Surroundings:
                 scan_no, snap, i, (ex, ey, h), (v[i] * c, v[i] * s), (a[i] * c, a[i] * s), x[i]
             )
             d_i = sc.platoon_d[i]
-            lane = sc.lane_of(d_i)
+            lane = lanes[i]
             if lane is None:
                 self.lanes[i] = None
             else:
@@ -239,7 +240,7 @@ class Surroundings:
                 if abs(d_pt[j] - d_i) < hw[j] + 0.5 * self.width and -L < gap <= 0.0:
                     self.collision = True
                     self.collision_detail = f"vehicle {i} hit {describe(ids[j])}"
-                if gap > 0.0 and lane is not None and sc.lane_of(d_pt[j]) == lane and gap < best:
+                if gap > 0.0 and lane is not None and lanes[j] == lane and gap < best:
                     truth, best = ids[j], gap
             if best < fol.min_gap_ahead_m:
                 fol.min_gap_ahead_m = best
@@ -260,7 +261,7 @@ class Surroundings:
             })  # fmt: skip
         # Figure 10's record: each follower's chosen target, laterally, against its lane.
         for i in range(1, n):
-            ego_lane = sc.lane_of(sc.platoon_d[i])
+            ego_lane = lanes[i]
             chosen = self.followers[i].last_chosen
             if ego_lane is not None and chosen is not None and chosen in ids:
                 centre = road.spec.lane_center_m(ego_lane)

@@ -200,10 +200,20 @@ class Scene:
         for i, m in enumerate(self.platoon):
             self.platoon_d[i], self.platoon_d_rate[i] = m.lateral(0.0)
         self.t_s = 0.0
+        self._lanes: list[int | None] | None = None
 
     # -- lanes ---------------------------------------------------------------------------------
     def lane_of(self, d_m: float) -> int | None:
         return self.spec.road.lane_of(d_m)
+
+    def lanes(self) -> list[int | None]:
+        """The lane of every vehicle where it is now: the platoon's (0..N-1), then each
+        traffic car's (``lane_of``; an oncoming car's is None). Found once between moves: the
+        scan's truth and the next step's traffic read the same list."""
+        if self._lanes is None:
+            lane_of = self.spec.road.lane_of
+            self._lanes = [lane_of(d) for d in self.platoon_d] + [lane_of(c.d_m) for c in self.cars]
+        return self._lanes
 
     def lines_missing(self, s_m: float) -> tuple[bool, bool]:
         """(left missing, right missing) of the lane lines at arc length s."""
@@ -219,6 +229,7 @@ class Scene:
         """Every platoon vehicle's lateral offset at t."""
         for i, m in enumerate(self.platoon):
             self.platoon_d[i], self.platoon_d_rate[i] = m.lateral(t_s)
+        self._lanes = None
 
     def step(self, t_s: float, dt_s: float, platoon_s: list[float], platoon_v: list[float],
              length_m: float) -> None:  # fmt: skip
@@ -226,12 +237,15 @@ class Scene:
         lane (platoon vehicles included), oncoming cars at constant speed."""
         cars = self.cars
         # Who is where: (rear s, speed, lane) of every same-direction vehicle.
+        lanes = self.lanes()
+        n = len(platoon_s)
         rears: list[tuple[float, float, int | None]] = []
         for i, s in enumerate(platoon_s):
-            rears.append((s - length_m, platoon_v[i], self.lane_of(self.platoon_d[i])))
-        for c in cars:
+            rears.append((s - length_m, platoon_v[i], lanes[i]))
+        for j, c in enumerate(cars):
             if not c.spec.oncoming:
-                rears.append((c.s_m - c.spec.length_m, c.v_mps, self.lane_of(c.d_m)))
+                rears.append((c.s_m - c.spec.length_m, c.v_mps, lanes[n + j]))
+        self._lanes = None  # (the cars move)
         for c in cars:
             c.d_m, c.d_rate_mps = c.mover.lateral(t_s)
             if c.spec.oncoming:
