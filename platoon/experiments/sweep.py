@@ -18,7 +18,8 @@ configuration's own validation, as in a TOML file; a list field takes a TOML arr
 What a sweep writes in ``--out``:
 
 - ``runs/<run>/``: one folder per combination, as ``platoon-sim --out`` writes it (summary.json,
-  config.toml, timeseries.csv.gz; platoon.png with ``--figures``, which costs about 2 s a
+  config.toml, timeseries.csv.gz and run.mcap, streamed as the run goes, so a worker's memory
+  does not grow with a run's length; platoon.png with ``--figures``, which costs about 2 s a
   run, several times a short run: ``platoon-compare`` draws it from the folder when
   wanted); ``<run>`` names the swept fields and values
   (``control.upper.headway_s=0.6__v2v.loss=0.1``). summary.json is written last and whole, so
@@ -411,13 +412,17 @@ def run_one(config: SimConfig, folder: str, figure: bool) -> dict[str, Any]:
     from platoon.sim.artifacts import prepare_run_folder, write_run_folder
     from platoon.sim.main import simulate
     from platoon.sim.metrics import summarize
+    from platoon.sim.record import RecordOptions
     from platoon.sim.scenarios import make_scenario
 
     out = Path(folder)
     prepare_run_folder(out)
     c = config
     scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile, c.road)
-    result = simulate(config, scenario, workdir=out / "agents")
+    # Streamed into the folder as platoon-sim --out does (timeseries.csv.gz and run.mcap as
+    # the run goes): a worker's memory does not grow with the run's length.
+    record = RecordOptions(folder=out, keep_trace=False)
+    result = simulate(config, scenario, workdir=out / "agents", record=record)
     summary = summarize(result)
     write_run_folder(out, result, summary, figure=figure)
     return summary

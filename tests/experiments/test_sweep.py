@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from platoon.sim.config import SimConfig, load_config
 from platoon.sim.inproc import run_inproc
 from platoon.sim.main import build_sim_config, sim_parser
 from platoon.sim.metrics import summarize
+from platoon.sim.recording import RECORDING, read_recording, state_topic
 from platoon.v2v.zenoh_io import free_tcp_port
 
 # 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
@@ -125,6 +127,9 @@ def test_a_sweep_on_a_local_cluster(local_out: Path) -> None:
         assert config.backend == "inproc"
         summary = json.loads((folder / "summary.json").read_text())
         assert (folder / "timeseries.csv.gz").stat().st_size > 0
+        # Streamed as platoon-sim --out streams it: the recording too, a state a step.
+        states = Counter(m.topic for m in read_recording(folder / RECORDING, [state_topic(2)]))
+        assert states[state_topic(2)] == round(6.0 / 0.01) + 1
         assert not (folder / "platoon.png").exists()  # figures only with --figures
         # The summary's figures flattened as documented.
         assert float(r["min_gap_m"]) == summary["min_gap_m"]
