@@ -54,6 +54,7 @@ from platoon.agent.protocol import (
     TELEMETRY_ENCODER,
     AgentReport,
     AgentRunConfig,
+    LoopJitter,
     Telemetry,
     report_key,
     state_key,
@@ -149,7 +150,7 @@ class Agent:
         self.predecessor_timeout_s = predecessor_timeout_s
         self.bsm_waits_timed_out = 0
         self.cycles = 0
-        self.jitter_ms: list[float] = []
+        self.jitter = LoopJitter()
         self.overruns = 0
         self.last_out: Any = None
 
@@ -366,7 +367,7 @@ class Agent:
                 next_ns = now  # do not try to catch up a burst of missed cycles
                 continue
             time.sleep((next_ns - now) / 1e9)
-            self.jitter_ms.append((time.monotonic_ns() - next_ns) / 1e6)
+            self.jitter.add((time.monotonic_ns() - next_ns) / 1e6)
 
     def world_gone(self) -> bool:
         """The simulator vanished without its stop frame (killed): nothing will drive this
@@ -384,9 +385,6 @@ class Agent:
             time.sleep(0.01)
 
     def report(self) -> AgentReport:
-        import numpy as np
-
-        j = np.asarray(self.jitter_ms)
         return AgentReport(
             vehicle=self.cfg.vehicle_id,
             run_id=self.run.run_id,
@@ -396,8 +394,8 @@ class Agent:
             lockstep_bsm_waits_timed_out=self.bsm_waits_timed_out,
             v2v=self.core.table.stats(),
             deadline_misses=self.overruns,
-            loop_jitter_ms_p99=float(np.percentile(j, 99)) if j.size else None,
-            loop_jitter_ms=[round(x, 4) for x in self.jitter_ms],
+            loop_jitter_ms_p99=self.jitter.percentile(99),
+            loop_jitter_ms=self.jitter,
             inputs_rejected={**self.guard.rejected, **self.core.checks.rejected},
         )
 

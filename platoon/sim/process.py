@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
-import numpy as np
 import zenoh
 
 from platoon.agent import can_io
@@ -46,6 +45,7 @@ from platoon.agent.protocol import (
     REPORT_DECODER,
     AgentReport,
     AgentRunConfig,
+    LoopJitter,
     config_key,
     report_key,
 )
@@ -832,11 +832,11 @@ def _summarize_reports(
     cycles = sum(r.cycles for r in reports)
     misses = sum(r.deadline_misses for r in reports)
     timeouts = sum(r.lockstep_bsm_waits_timed_out for r in reports)
-    jitter = [x for r in reports for x in r.loop_jitter_ms]
+    jitter = LoopJitter.merged([r.loop_jitter_ms for r in reports])
     v2v = summarize_v2v([r.v2v for r in reports], timeouts)
     timing = {
-        "deadline_miss_ratio": misses / cycles if cycles and jitter else None,
+        "deadline_miss_ratio": misses / cycles if cycles and jitter.n else None,
         # Over every agent's cycles together (the platoon's loops, pooled).
-        "loop_jitter_ms_p99": float(np.percentile(jitter, 99)) if jitter else None,
+        "loop_jitter_ms_p99": jitter.percentile(99),
     }
     return v2v, timing

@@ -16,7 +16,7 @@ import zenoh
 from platoon.agent import can_io
 from platoon.agent.core import AgentConfig
 from platoon.agent.main import EXIT_GAVE_UP, EXIT_WORLD_GONE
-from platoon.agent.protocol import READY_TICK, AgentRunConfig
+from platoon.agent.protocol import JITTER_BINS, READY_TICK, REPORT_DECODER, AgentRunConfig
 from platoon.config import to_toml
 from platoon.sim.can_transport import can_key, encode_batch, world_key
 from platoon.v2v.link import member_key
@@ -37,11 +37,11 @@ def net(tmp_path: Path) -> Iterator[tuple[str, zenoh.Session, Path]]:
 
 
 def start_agent(
-    vid: int, endpoint: str, certs: Path, tmp_path: Path, *extra: str
+    vid: int, endpoint: str, certs: Path, tmp_path: Path, *extra: str, lockstep: bool = True
 ) -> subprocess.Popen[str]:
     cfg = AgentConfig(vehicle_id=vid, predecessor=vid - 1 if vid else None)
     path = tmp_path / f"veh-{vid}.toml"
-    path.write_bytes(to_toml(AgentRunConfig(agent=cfg, run_id="r1", lockstep=True)))
+    path.write_bytes(to_toml(AgentRunConfig(agent=cfg, run_id="r1", lockstep=lockstep)))
     argv = [sys.executable, "-m", "platoon.agent.main", "--id", str(vid), "--certs", str(certs),
             "--config", str(path), "--zenoh-connect", endpoint, *extra]  # fmt: skip
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -120,3 +120,25 @@ def test_a_signal_is_said_with_its_name(net, tmp_path: Path, sig: str, running: 
     assert code == 128 + signum and len(lines) == 1, lines
     assert f"stopped by {sig}" in lines[0]
     assert ("at t = 0.00 s" if running else "before the run began") in lines[0]
+
+
+def test_real_time_loop_jitter_is_a_bounded_histogram(net, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A real-time loop's jitter is kept as a histogram, not a sample per cycle: the report
+    counts every cycle that slept (the others overran), in at most JITTER_BINS bins, and its
+    p99 is the histogram's."""
+    endpoint, s, certs = net
+    report = tmp_path / "report.json"
+    p = start_agent(0, endpoint, certs, tmp_path, "--report", str(report), lockstep=False)
+    wait_member(s, 0)
+    time.sleep(0.3)
+    clock(s, 0, 0)  # the start
+    time.sleep(1.5)
+    clock(s, 0, READY_TICK)  # the end of the run
+    code, lines = finish(p)
+    assert code == 0, lines
+    r = REPORT_DECODER.decode(report.read_bytes())
+    j = r.loop_jitter_ms
+    assert r.cycles >= 50 and j.n + r.deadline_misses == r.cycles
+    assert sum(j.counts.values()) == j.n and 0 < len(j.counts) <= JITTER_BINS
+    assert r.loop_jitter_ms_p99 == j.percentile(99) and j.max_ms is not None
+    assert 0.0 < r.loop_jitter_ms_p99 <= j.max_ms
