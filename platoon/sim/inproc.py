@@ -123,8 +123,10 @@ def _run(
     every = max(1, round(PROGRESS_PERIOD_S / dt))
     total_s = world.steps * dt
     pacer = Pacer(pace)
+    report, command, radar = world.report, world.command, world.radar
     for k in range(world.steps + 1):
-        pacer.wait(k * dt)
+        if pace is not None:
+            pacer.wait(k * dt)
         if progress is not None and k % every == 0:
             progress(k * dt, total_s)
         t = k * dt
@@ -139,14 +141,14 @@ def _run(
         scan = k % radar_period == 0
         bsms: list[tuple[int, bytes]] = []
         for i in range(n):
-            if i in dead:
+            if dead and i in dead:
                 if i > 0:
-                    world.report(i, k, 0.0, "safe-stop")
+                    report(i, k, 0.0, "safe-stop")
                 continue
             core = agents[i]
             if i > 0 and scan:
                 if sur is None:
-                    track = radar_q(world.radar(i, k))
+                    track = radar_q(radar(i, k))
                     core.on_radar(t, [] if track is None else [track])
                 else:  # in the order a car's bus brings them: gyro, camera, radar
                     core.on_yaw_rate(yaw_q(sur.yaw_rate[i]))
@@ -159,17 +161,17 @@ def _run(
                 speed_q(meas_v[i]),
                 accel_q(meas_a[i]),
                 pos_q(meas_x[i]),
-                predecessor_present=(i - 1) not in dead,
+                predecessor_present=not dead or (i - 1) not in dead,
             )
             if out.bsm is not None:
                 bsms.append((i, core.sign(out.bsm)))
             if i == 0:
                 continue
             if out.send_command:
-                world.command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
-            if out.targets is not None:
+                command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
+            if sur is not None and out.targets is not None:
                 world.perceived(i, k, *out.targets)
-            world.report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
+            report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
         if listen:
             for sender, raw in bsms:
                 world.heard_bsm(sender, raw, t)

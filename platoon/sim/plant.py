@@ -93,10 +93,14 @@ class Plant:
     __slots__ = (
         "_c_drag",
         "_eb_coef",
+        "_eb_h",
         "_ep_coef",
+        "_ep_h",
         "_f_trac",
+        "_h_dt",
         "_m",
         "_m_eff",
+        "_max_brake",
         "_p",
         "_p_max",
         "_roll",
@@ -126,16 +130,24 @@ class Plant:
         self._roll = params.rolling_coeff * params.mass_kg * G_MPS2
         self._ep_coef = -0.5 / params.powertrain_lag_s
         self._eb_coef = -0.5 / params.brake_lag_s
+        self._max_brake = params.max_brake_decel_mps2
+        # The lags' half-step factors for the last dt (the control step never changes in a
+        # run: two exp() a step saved; the same numbers).
+        self._h_dt = math.nan
+        self._ep_h = self._eb_h = 1.0
 
     def step(self, throttle: float, brake_mps2: float, dt_s: float, grade_rad: float = 0.0) -> None:
         """Advance by dt_s holding throttle (0..1) and brake command (m/s^2 >= 0) constant."""
-        p = self._p
         throttle = 0.0 if throttle < 0.0 else (1.0 if throttle > 1.0 else throttle)
-        brake = 0.0 if brake_mps2 < 0.0 else min(brake_mps2, p.max_brake_decel_mps2)
+        max_brake = self._max_brake
+        brake = 0.0 if brake_mps2 < 0.0 else (max_brake if brake_mps2 > max_brake else brake_mps2)
         phi0, beta0 = self.phi, self.beta_mps2
         # Exact solution of the linear lags at t, t + dt/2, t + dt.
-        ep_h = math.exp(self._ep_coef * dt_s)
-        eb_h = math.exp(self._eb_coef * dt_s)
+        if dt_s != self._h_dt:
+            self._h_dt = dt_s
+            self._ep_h = math.exp(self._ep_coef * dt_s)
+            self._eb_h = math.exp(self._eb_coef * dt_s)
+        ep_h, eb_h = self._ep_h, self._eb_h
         phi_h = throttle + (phi0 - throttle) * ep_h
         beta_h = brake + (beta0 - brake) * eb_h
         phi1 = throttle + (phi_h - throttle) * ep_h
@@ -153,10 +165,12 @@ class Plant:
         else:
             # At rest: it moves off only if the drive beats static friction by the end of the step
             # (the lags are monotonic over a step, so the end state decides).
-            d = breakaway_direction(phi1, beta1, grade_rad, p)
-            if d == 0.0:
+            # (``breakaway_direction`` written out with the step's constants: the same sums)
+            drive = phi1 * self._f_trac - grade_force
+            if abs(drive) <= roll + self._m_eff * beta1:
                 self.phi, self.beta_mps2, self.accel_mps2 = phi1, beta1, 0.0
                 return
+            d = 1.0 if drive > 0.0 else -1.0
         m_eff, c, f_trac, p_max = self._m_eff, self._c_drag, self._f_trac, self._p_max
         # RK4 with the friction direction fixed over the step (no sign flips inside the stages).
         # Each stage is the force balance (phi F_max(v) - grade - d (roll + m_eff beta)

@@ -114,6 +114,11 @@ class NoiseStream:
             self._block = block
         return self._values[k & _IN_BLOCK]
 
+    def block(self, k: int) -> list[float]:
+        """The block of normals that holds n(k): n(k) is ``block(k)[k & 1023]``."""
+        self(k)
+        return self._values
+
 
 class CarSensors:
     """What one car's sensors report at step k (physical units, before the DBC)."""
@@ -122,12 +127,26 @@ class CarSensors:
         "_accel",
         "_accel_bias",
         "_angle",
+        "_block",
+        "_coarse_below",
+        "_coarse_step",
         "_gnss",
         "_gnss_bias",
+        "_n_accel",
+        "_n_angle",
+        "_n_gnss",
+        "_n_range",
+        "_n_rate",
+        "_n_speed",
         "_noisy",
         "_p",
+        "_radar_block",
         "_range",
         "_rate",
+        "_sigma_a",
+        "_sigma_min",
+        "_sigma_rel",
+        "_sigma_x",
         "_speed",
     )
 
@@ -148,10 +167,52 @@ class CarSensors:
             if noisy
             else 0.0
         )
+        # ``read``'s copies: the parameters, and the current block of each stream's normals.
+        self._sigma_rel = params.wheel_speed_sigma_rel
+        self._sigma_min = params.wheel_speed_sigma_min_mps
+        self._coarse_below = params.wheel_speed_coarse_below_mps
+        self._coarse_step = params.wheel_speed_coarse_step_mps
+        self._sigma_a = params.accel_noise_sigma_mps2
+        self._sigma_x = params.gnss_noise_sigma_m
+        self._block = -1
+        self._n_speed: list[float] = []
+        self._n_accel: list[float] = []
+        self._n_gnss: list[float] = []
+        self._radar_block = -1  # (``radar``'s, likewise)
+        self._n_range: list[float] = []
+        self._n_angle: list[float] = []
+        self._n_rate: list[float] = []
 
     @property
     def accel_bias_mps2(self) -> float:
         return self._accel_bias
+
+    def read(
+        self, k: int, v_mps: float, a_mps2: float, grade_rad: float, x_m: float
+    ) -> tuple[float, float, float]:
+        """(``speed_mps``, ``accel_mps2``, ``position_m``) at step k in one call, the same
+        numbers (the world reads all three of every car at every step)."""
+        if not self._noisy:
+            return v_mps, a_mps2, x_m
+        j = k & _IN_BLOCK
+        if k >> _BLOCK_BITS != self._block:
+            self._block = k >> _BLOCK_BITS
+            self._n_speed = self._speed.block(k)
+            self._n_accel = self._accel.block(k)
+            self._n_gnss = self._gnss.block(k)
+        sigma = self._sigma_rel * abs(v_mps)
+        if sigma < self._sigma_min:
+            sigma = self._sigma_min
+        v = v_mps + sigma * self._n_speed[j]
+        if v < self._coarse_below:
+            step = self._coarse_step
+            v = round(v / step) * step if v > 0.5 * step else 0.0
+        grade = G_MPS2 * math.sin(grade_rad) if grade_rad else 0.0
+        return (
+            v if v > 0.0 else 0.0,
+            a_mps2 + grade + self._accel_bias + self._sigma_a * self._n_accel[j],
+            x_m + self._gnss_bias + self._sigma_x * self._n_gnss[j],
+        )
 
     def speed_mps(self, k: int, v_mps: float) -> float:
         if not self._noisy:
@@ -186,14 +247,21 @@ class CarSensors:
         if not self._noisy:
             return RadarTrack(gap_m, 0.0, range_rate_mps, TRACK_UPDATED)
         p = self._p
+        j = k & _IN_BLOCK
+        if k >> _BLOCK_BITS != self._radar_block:
+            self._radar_block = k >> _BLOCK_BITS
+            self._n_range = self._range.block(k)
+            self._n_angle = self._angle.block(k)
+            self._n_rate = self._rate.block(k)
         mid = gap_m <= p.radar_mid_range_m
-        r = gap_m + (
-            p.radar_range_sigma_mid_m if mid else p.radar_range_sigma_long_m
-        ) * self._range(k)
+        r = (
+            gap_m
+            + (p.radar_range_sigma_mid_m if mid else p.radar_range_sigma_long_m) * self._n_range[j]
+        )
         angle = (
             p.radar_angle_sigma_mid_deg if mid else p.radar_angle_sigma_long_deg
-        ) * self._angle(k)
-        rate = range_rate_mps + p.radar_range_rate_sigma_mps * self._rate(k)
+        ) * self._n_angle[j]
+        rate = range_rate_mps + p.radar_range_rate_sigma_mps * self._n_rate[j]
         return RadarTrack(max(r, 0.0), angle, rate, TRACK_UPDATED)
 
 

@@ -28,6 +28,7 @@ from platoon.sim.trace import Trace
 
 DBW_WATCHDOG_S = 0.1  # the kit disables after 100 ms without a command (facts.md)
 DBW_FALLBACK_DECEL_MPS2 = 3.0  # ... and the car brakes to a stop
+_LEADER_CODE = MODE_CODES["leader"]
 
 
 def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
@@ -162,26 +163,28 @@ class World:
         stop)."""
         n = self.n
         base = (k - self.rec.base) * n
-        if k > self.watchdog_steps:
+        last = self.last_cmd
+        # (min first: one call, where a command came within the window for every car)
+        if k > self.watchdog_steps and n > 1 and min(last[1:]) < k - self.watchdog_steps:
             for i in range(1, n):
-                if k - self.last_cmd[i] > self.watchdog_steps:
+                if k - last[i] > self.watchdog_steps:
                     self.cmd_thr[i], self.cmd_brk[i] = 0.0, DBW_FALLBACK_DECEL_MPS2
-        for i, cs in enumerate(self.car_sensors):
-            self.meas_v[i] = cs.speed_mps(k, self.v[i])
-            self.meas_a[i] = cs.accel_mps2(k, self.a[i], self._grade(i))
-            self.meas_x[i] = cs.position_m(k, self.x[i])
-            j = base + i
-            self._X[j] = self.x[i]
-            self._V[j] = self.v[i]
-            self._A[j] = self.a[i]
-            if i > 0:
-                gap = gap_m(self.x[i - 1], self.x[i], self.length)
-                self._G[j] = gap
-                # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
-                if gap <= 0.0 and self.surround is None:
-                    self.collision = True
-        self._M[base] = MODE_CODES["leader"]
+        x, v, a = self.x, self.v, self.a
+        meas_v, meas_a, meas_x = self.meas_v, self.meas_a, self.meas_x
         sur = self.surround
+        for i, cs in enumerate(self.car_sensors):
+            grade = 0.0 if sur is None else self._grade(i)
+            meas_v[i], meas_a[i], meas_x[i] = cs.read(k, v[i], a[i], grade, x[i])
+        self._X[base : base + n] = x
+        self._V[base : base + n] = v
+        self._A[base : base + n] = a
+        G, length = self._G, self.length
+        for i in range(1, n):
+            gap = G[base + i] = gap_m(x[i - 1], x[i], length)
+            # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
+            if gap <= 0.0 and sur is None:
+                self.collision = True
+        self._M[base] = _LEADER_CODE
         if sur is not None and k % self.radar_period == 0:
             sur.scan(k, self.x, self.v, self.a)
             if sur.collision and not self.collision:
@@ -279,10 +282,10 @@ class World:
 
     def _record_commands(self, k: int) -> None:
         """The commands the cars hold over step k (what the actuators get)."""
-        base = (k - self.rec.base) * self.n
-        for i in range(1, self.n):
-            self._TH[base + i] = self.cmd_thr[i]
-            self._BR[base + i] = self.cmd_brk[i]
+        n = self.n
+        base = (k - self.rec.base) * n
+        self._TH[base + 1 : base + n] = self.cmd_thr[1:]
+        self._BR[base + 1 : base + n] = self.cmd_brk[1:]
 
     # -- time ---------------------------------------------------------------------------------
     def advance(self, k: int) -> None:
@@ -291,14 +294,15 @@ class World:
         t = k * dt
         lead = self.leader
         lead.step(t, dt)
-        self.x[0], self.v[0], self.a[0] = lead.x_m, lead.v_mps, lead.accel_mps2
+        x, v, a = self.x, self.v, self.a
+        x[0], v[0], a[0] = lead.x_m, lead.v_mps, lead.accel_mps2
         road = None if self.surround is None else self.surround.road
-        for i in range(1, self.n):
-            plant = self.plants[i - 1]
+        thr, brk = self.cmd_thr, self.cmd_brk
+        for i, plant in enumerate(self.plants, 1):
             # A road's grade, rise over run, as the plant's angle (on the flat: none).
-            grade = 0.0 if road is None else math.atan(road.grade(self.x[i]))
-            plant.step(self.cmd_thr[i], self.cmd_brk[i], dt, grade)
-            self.x[i], self.v[i], self.a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
+            grade = 0.0 if road is None else math.atan(road.grade(x[i]))
+            plant.step(thr[i], brk[i], dt, grade)
+            x[i], v[i], a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
 
     def finish(self) -> None:
         """The run is over (at ``k_done``): the record's last chunk, and its files closed."""

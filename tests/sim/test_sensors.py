@@ -74,3 +74,18 @@ def test_gnss_errors_are_mostly_common_to_the_platoons_cars() -> None:
     x = np.array(pairs)
     assert np.std(x[:, 0]) == pytest.approx(np.hypot(1.5, 0.3), rel=0.2)
     assert np.std(x[:, 1] - x[:, 0]) == pytest.approx(0.3 * np.sqrt(2), rel=0.2)
+
+
+@pytest.mark.parametrize("noisy", [True, False])
+def test_read_gives_each_sensors_own_numbers(noisy: bool) -> None:
+    """``read`` (the world's one call per car and step) is the three sensors' readings, bit for
+    bit, across block boundaries, below the coarse speed, and on a grade."""
+    a, b = CarSensors(P, 3, 2, noisy), CarSensors(P, 3, 2, noisy)
+    rng = np.random.default_rng(1)
+    for k in [*range(0, 3000, 7), 1023, 1024, 2047, 5000, 17]:
+        v, acc, x = rng.uniform(0.0, 40.0), rng.normal(0.0, 1.0), rng.uniform(-100.0, 1e4)
+        grade = 0.0 if k % 2 else rng.normal(0.0, 0.05)
+        if k % 5 == 0:
+            v = rng.uniform(0.0, 1.2)  # the coarse wheel speed
+        got = a.read(k, v, acc, grade, x)
+        assert got == (b.speed_mps(k, v), b.accel_mps2(k, acc, grade), b.position_m(k, x))
