@@ -22,6 +22,7 @@ sensors in analysis runs, where a filter could only add lag.
 from __future__ import annotations
 
 import math
+from math import isfinite
 from typing import Annotated
 
 import msgspec
@@ -61,6 +62,7 @@ class EgoMotion:
         "_coarse_below",
         "_coarse_var",
         "_dt",
+        "_dt_sq",
         "_lp",
         "_p00",
         "_p01",
@@ -70,6 +72,7 @@ class EgoMotion:
         "_r_min",
         "_r_rel",
         "_raw",
+        "_two_dt",
         "a_mps2",
         "a_smooth_mps2",
         "bias_mps2",
@@ -79,6 +82,8 @@ class EgoMotion:
     def __init__(self, params: SensingParams, dt_s: float, raw: bool = False) -> None:
         self._raw = raw
         self._dt = dt_s
+        self._two_dt = 2.0 * dt_s  # (the prediction's constants: the same products)
+        self._dt_sq = dt_s * dt_s
         self._q0 = (params.accel_noise_sigma_mps2 * dt_s) ** 2
         self._q1 = params.accel_bias_walk_mps2_per_sqrt_s**2 * dt_s
         self._r_min = params.wheel_speed_sigma_min_mps**2
@@ -101,30 +106,32 @@ class EgoMotion:
         self.a_mps2 = self.a_smooth_mps2 = a_mps2
         self._p00 = max(self._r_min, self._r_rel * v_mps * v_mps)
 
-    def _reading(self, a_meas_mps2: float) -> float:
-        """The accelerometer's reading, or for a missing one the last acceleration's."""
-        return a_meas_mps2 if math.isfinite(a_meas_mps2) else self.a_mps2 + self.bias_mps2
-
     def predicted_speed_mps(self, a_meas_mps2: float) -> float:
-        """The speed this cycle's prediction gives, before the wheel speed is folded in."""
-        return self.v_mps + (self._reading(a_meas_mps2) - self.bias_mps2) * self._dt
+        """The speed this cycle's prediction gives, before the wheel speed is folded in (a
+        missing accelerometer reading: the last acceleration's)."""
+        if not isfinite(a_meas_mps2):
+            a_meas_mps2 = self.a_mps2 + self.bias_mps2
+        return self.v_mps + (a_meas_mps2 - self.bias_mps2) * self._dt
 
     def step(self, v_meas_mps: float, a_meas_mps2: float) -> None:
         """One cycle's readings. A non-finite one is skipped (the accelerometer's: the last
         acceleration is used; the wheel speed's: no update), never taken into the state."""
-        a_meas_mps2 = self._reading(a_meas_mps2)
+        # (``predicted_speed_mps`` written out: this runs every cycle)
+        if not isfinite(a_meas_mps2):
+            a_meas_mps2 = self.a_mps2 + self.bias_mps2
         if self._raw:
-            if math.isfinite(v_meas_mps):
+            if isfinite(v_meas_mps):
                 self.v_mps = v_meas_mps
             self.a_mps2 = self.a_smooth_mps2 = a_meas_mps2
             return
         dt = self._dt
         # Predict: v += (a_m - b) dt; P = F P F' + Q with F = [[1, -dt], [0, 1]].
-        v = self.predicted_speed_mps(a_meas_mps2)
-        p00 = self._p00 - 2.0 * dt * self._p01 + dt * dt * self._p11 + self._q0
-        p01 = self._p01 - dt * self._p11
-        p11 = self._p11 + self._q1
-        if math.isfinite(v_meas_mps):  # update with the wheel speed (none this cycle: no update)
+        v = self.v_mps + (a_meas_mps2 - self.bias_mps2) * dt
+        p01, p11 = self._p01, self._p11
+        p00 = self._p00 - self._two_dt * p01 + self._dt_sq * p11 + self._q0
+        p01 = p01 - dt * p11
+        p11 = p11 + self._q1
+        if isfinite(v_meas_mps):  # update with the wheel speed (none this cycle: no update)
             if v_meas_mps < self._coarse_below:
                 r = self._coarse_var
             else:

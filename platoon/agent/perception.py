@@ -492,7 +492,8 @@ class TargetTracker:
     """
 
     __slots__ = (
-        "_dt", "_m", "_mu0", "_n", "_r0", "_r1", "_raw", "_since_scan_s", "restarts", "valid",
+        "_dt", "_half", "_m", "_mu0", "_n", "_r0", "_r1", "_raw", "_since_scan_s", "restarts",
+        "valid",
     )  # fmt: skip
 
     GATE_M = 3.0  # a scan farther than this (and 5 sigma) from the prediction: another object
@@ -511,6 +512,7 @@ class TargetTracker:
     ) -> None:
         self._raw = raw
         self._dt = dt_s
+        self._half = 0.5 * dt_s * dt_s  # (predict's, for the usual dt: the same product)
         self._m = (
             _Model(_white_jerk_q(dt_s, jerk_low_mps3, accel_sigma_mps2)),
             _Model(_white_jerk_q(dt_s, jerk_high_mps3, accel_sigma_mps2)),
@@ -557,7 +559,7 @@ class TargetTracker:
         self._since_scan_s += dt_s
         if self._raw:
             return
-        half = 0.5 * dt_s * dt_s
+        half = self._half if dt_s == self._dt else 0.5 * dt_s * dt_s
         a, b = self._m
         rel = a.at - a_own_mps2
         a.r += a.rd * dt_s + rel * half
