@@ -57,13 +57,13 @@ class LinkChannel(Generic[T]):
         "_latency",
         "_loss",
         "_p_gb",
-        "_queue",
         "_r_bg",
         "_range",
         "_reorder",
         "_seq",
         "_slot",
         "_slot_hz",
+        "in_flight",
         "latencies_s",
         "lost",
         "sent",
@@ -99,7 +99,8 @@ class LinkChannel(Generic[T]):
         self._key = link_key(*seed)
         self._bad = False
         self._slot: int | None = None  # last slot the Gilbert-Elliott chain was advanced to
-        self._queue: list[tuple[float, int, float, T]] = []
+        # Messages sent and not yet delivered, in delivery order: (due, seq, sent, message).
+        self.in_flight: list[tuple[float, int, float, T]] = []
         self._seq = 0
         self._last_send = float("-inf")
         self._last_due = float("-inf")
@@ -165,13 +166,13 @@ class LinkChannel(Generic[T]):
             self._last_send = t_send_s
             self._last_due = due
         self._seq += 1
-        bisect.insort(self._queue, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
+        bisect.insort(self.in_flight, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
 
     def deliver(self, t_s: float) -> list[T]:
         """Everything due by t_s, in delivery order. A message is never heard at the instant it
         was generated (a control step cannot use its own step's broadcast): with zero latency it
         arrives at the next step, in every backend alike."""
-        q = self._queue
+        q = self.in_flight
         if not q:
             return []
         eps = 1e-9  # due times are float sums: "now" is now

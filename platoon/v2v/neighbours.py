@@ -209,21 +209,24 @@ class NeighbourTable:
     def poll(self, now_s: float) -> None:
         """Deliver what the emulated radio has due, verify it, keep the newest per sender."""
         inbox = self.inbox
-        later = []
-        while inbox:
-            item = inbox.popleft()
-            if item[2] >= now_s - 1e-9:
-                # Generated at this very step (a peer ran ahead of us within the tick): it enters
-                # the radio at the next poll, as in the in-process backend.
-                later.append(item)
-                continue
-            sender_id, raw, t_send, t_arrival = item
-            self.channel(sender_id).send(t_send, raw, None, t_arrival)
-        if later:
-            inbox.extendleft(reversed(later))
+        if inbox:
+            later = []
+            while inbox:
+                item = inbox.popleft()
+                if item[2] >= now_s - 1e-9:
+                    # Generated at this very step (a peer ran ahead of us within the tick): it
+                    # enters the radio at the next poll, as in the in-process backend.
+                    later.append(item)
+                    continue
+                sender_id, raw, t_send, t_arrival = item
+                self.channel(sender_id).send(t_send, raw, None, t_arrival)
+            if later:
+                inbox.extendleft(reversed(later))
         now_us = round(now_s * 1e6)
         accept = self.verifier.accept
         for sender_id, ch in self._channels.items():
+            if not ch.in_flight:  # (most cycles: nothing on the air; no call)
+                continue
             for raw in ch.deliver(now_s):
                 bsm = accept(raw, now_us)
                 if bsm is None:
