@@ -150,7 +150,11 @@ class LinkChannel(Generic[T]):
         brought it (wall time); the emulated delivery is never earlier than that."""
         self.sent += 1
         slot = round(t_send_s * self._slot_hz)
-        if self._dropped(slot, distance_m) or any(a <= t_send_s < b for a, b in self._blackouts):
+        # (a lossless link in range with no blackout, the usual case, skips the calls)
+        if (
+            (self._loss > 0.0 or (self._range is not None and distance_m is not None))
+            and self._dropped(slot, distance_m)
+        ) or (self._blackouts and any(a <= t_send_s < b for a, b in self._blackouts)):
             self.lost += 1
             return
         delay = self._latency
@@ -166,7 +170,12 @@ class LinkChannel(Generic[T]):
             self._last_send = t_send_s
             self._last_due = due
         self._seq += 1
-        bisect.insort(self.in_flight, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
+        q = self.in_flight
+        # In (due, seq) order; seq only grows, so one due no earlier than the last's goes last.
+        if not q or q[-1][0] <= due:
+            q.append((due, self._seq, t_send_s, msg))
+        else:
+            bisect.insort(q, (due, self._seq, t_send_s, msg), key=lambda e: (e[0], e[1]))
 
     def deliver(self, t_s: float) -> list[T]:
         """Everything due by t_s, in delivery order. A message is never heard at the instant it

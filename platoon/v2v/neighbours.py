@@ -222,11 +222,11 @@ class NeighbourTable:
                 self.channel(sender_id).send(t_send, raw, None, t_arrival)
             if later:
                 inbox.extendleft(reversed(later))
-        now_us = round(now_s * 1e6)
         accept = self.verifier.accept
         for sender_id, ch in self._channels.items():
             if not ch.in_flight:  # (most cycles: nothing on the air; no call)
                 continue
+            now_us = round(now_s * 1e6)
             for raw in ch.deliver(now_s):
                 bsm = accept(raw, now_us)
                 if bsm is None:

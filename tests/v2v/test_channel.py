@@ -41,6 +41,9 @@ def test_reorder_when_asked() -> None:
         ch.send(k * 0.01, k)
         seen += ch.deliver(k * 0.01)
     assert seen != sorted(seen)
+    # ... and still in the order of their due times (send + latency), a queue kept in order.
+    due = np.asarray(seen) * 0.01 + np.asarray(ch.latencies_s)
+    assert np.all(np.diff(due) >= -1e-12)
 
 
 def loss_pattern(ch: LinkChannel[int], n: int, period_s: float = 0.1) -> np.ndarray:
@@ -108,3 +111,11 @@ def test_total_loss() -> None:
     for k in range(100):
         ch.send(float(k), k)
     assert ch.lost == 100 and ch.deliver(1e9) == []
+
+
+def test_a_blackout_loses_what_is_sent_inside_it_only() -> None:
+    ch: LinkChannel[int] = LinkChannel(seed=(1, 0, 1), bsm_hz=10.0, blackouts=((1.0, 2.0),))
+    for k in range(40):
+        ch.send(k * 0.1, k)
+    got = ch.deliver(10.0)
+    assert got == [k for k in range(40) if not 1.0 <= k * 0.1 < 2.0] and ch.lost == 10
