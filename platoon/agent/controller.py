@@ -429,7 +429,10 @@ class UpperController:
             and (gap_m is None or math.isfinite(gap_m))
             and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
             and (a_est_mps2 is None or math.isfinite(a_est_mps2))
-            and all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
+            and (
+                not ahead
+                or all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
+            )
         ):
             # Never accelerate on garbage: hold a braking command, drop a pushing one (as fast
             # as the braking jerk allows).
