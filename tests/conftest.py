@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,14 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 # suite on two workers a scheduler stall alone exceeds it. What the properties assert stays.
 settings.register_profile("platoon", deadline=None)
 settings.load_profile("platoon")
+
+# A run of the tests started in the background by a shell without job control (`cmd &` in a
+# script, a CI runner) ignores SIGINT, and an ignored signal stays ignored across exec: every
+# process a test stops with SIGINT as a user's Ctrl-C (can.logger, platoon-agent, platoon-sim)
+# would ignore it and the test time out. With Python's handler here the children start with
+# SIGINT's default again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def sim_config(**kw: Any) -> SimConfig:
