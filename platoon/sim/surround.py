@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -37,10 +37,14 @@ from platoon.sim.radar import KIND_CAR, KIND_POST, KIND_SIGN, EsrParams, EsrRada
 from platoon.sim.sensors import NoiseStream, SensorParams
 from platoon.sim.traffic import Scene, SceneSpec
 
+T = TypeVar("T")
+
 GYRO_SIGMA_RADPS = 0.003
 _GYRO_STREAM = 0x4759  # "GY"
 TRUTH_RANGE_M = 174.0
-FIGURE_EVERY_SCANS = 10  # the bird's-eye record: every 0.5 s
+FIGURE_EVERY_SCANS = 10  # the bird's-eye record: every 0.5 s ...
+FIGURE_FRAMES = 1000  # ... at most this many frames (then every 1 s, 2 s, ...: past 500 s)
+LATERAL_SAMPLES = 5000  # Figure 10's record per follower: every scan up to 250 s, then fewer
 TRUTH_RECENT_S = 2.0  # a switch this soon after the truth changed is its answer
 
 
@@ -79,6 +83,36 @@ class _Follower:
     early: tuple[int | None, float, dict[str, object]] | None = None
     min_gap_ahead_m: float = math.inf
     lines_gone: int = 0  # scans without either lane line
+
+
+class Thinned(Generic[T]):
+    """A record of every ``stride``-th item offered, at most ``cap`` kept: past it every second
+    kept item goes and the stride doubles, so a figure's record does not grow with the run's
+    length (a run of any length keeps between cap / 2 and cap evenly spaced items)."""
+
+    __slots__ = ("_offered", "cap", "items", "stride")
+
+    def __init__(self, cap: int) -> None:
+        self.cap = cap
+        self.stride = 1
+        self.items: list[T] = []
+        self._offered = 0
+
+    def due(self) -> bool:
+        """Whether the next item offered is kept (so that one not kept need not be made)."""
+        return self._offered % self.stride == 0
+
+    def offer(self, item: T) -> None:
+        if self.due():
+            self.items.append(item)
+            if len(self.items) > self.cap:
+                del self.items[1::2]
+                self.stride *= 2
+        self._offered += 1
+
+    def skip(self) -> None:
+        """An item not made because it was not ``due``."""
+        self._offered += 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,9 +169,9 @@ class Surroundings:
         self._static_ids = [Scene.STATIC_ID0 + j for j in range(len(sc.static_s))]
         self._static_lists = (sc.static_s.tolist(), sx.tolist(), sy.tolist())
         self._static_kinds = [KIND_SIGN if k == 1 else KIND_POST for k in sc.static_kind]
-        self.figure: list[dict[str, Any]] = []
+        self.figure: Thinned[dict[str, Any]] = Thinned(FIGURE_FRAMES)
         self._scan_no = 0
-        self._lateral: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+        self._lateral = [Thinned[tuple[float, float]](LATERAL_SAMPLES) for _ in range(n)]
 
     # -- one scan ----------------------------------------------------------------------------
     def scan(self, k: int, x: list[float], v: list[float], a: list[float]) -> None:
@@ -254,26 +288,30 @@ class Surroundings:
             if len(fol.pending) > 64:  # reports that never came (a dead agent)
                 fol.pending.pop(next(iter(fol.pending)))
         if scan_no % FIGURE_EVERY_SCANS == 0:
-            self.figure.append({
-                "t_s": t, "x": X[:m].tolist(), "y": Y[:m].tolist(), "ids": ids,
-                "s": [s_pt[j] + (L if j < n else 0.0) for j in range(m)], "d": list(d_pt),
-                "chosen": [f.last_chosen for f in self.followers],
-            })  # fmt: skip
+            if self.figure.due():
+                self.figure.offer({
+                    "t_s": t, "x": X[:m].tolist(), "y": Y[:m].tolist(), "ids": ids,
+                    "s": [s_pt[j] + (L if j < n else 0.0) for j in range(m)], "d": list(d_pt),
+                    "chosen": [f.last_chosen for f in self.followers],
+                })  # fmt: skip
+            else:
+                self.figure.skip()
         # Figure 10's record: each follower's chosen target, laterally, against its lane.
         for i in range(1, n):
             ego_lane = lanes[i]
             chosen = self.followers[i].last_chosen
             if ego_lane is not None and chosen is not None and chosen in ids:
                 centre = road.spec.lane_center_m(ego_lane)
-                self._lateral[i].append((t, d_pt[ids.index(chosen)] - centre))
+                self._lateral[i].offer((t, d_pt[ids.index(chosen)] - centre))
 
     def birdseye(self) -> dict[str, Any]:
         """What the bird's-eye figure draws: the lane lines over the stretch the platoon
         drove, the vehicles every 0.5 s, follower 1's targets against its lane."""
-        if not self.figure:
+        frames = self.figure.items
+        if not frames:
             return {}
         spec = self.road.spec
-        xs = [x for f in self.figure for x in f["x"]]
+        xs = [x for f in frames for x in f["x"]]
         s0 = min(-200.0, min(xs) - 50.0)
         s1 = self.scene.t_s * 40.0 + 300.0
         s = np.arange(s0, s1, 5.0)
@@ -284,9 +322,9 @@ class Surroundings:
         return {
             "lanes": lines,
             "lane_width_m": spec.lane_width_m,
-            "frames": self.figure,
+            "frames": frames,
             "platoon": self.n,
-            "lateral": [[list(r) for r in rows] for rows in self._lateral],
+            "lateral": [[list(r) for r in rows.items] for rows in self._lateral],
             "lanes_d": [-j * spec.lane_width_m for j in range(spec.lanes + 1)],
         }
 
