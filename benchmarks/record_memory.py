@@ -1,11 +1,27 @@
 """Peak memory of the world against the run's length: lockstep runs of 8 vehicles (in-process:
 the world and the agents in one process), 10 and 60 simulated minutes, each in a fresh
-subprocess that reports its peak resident set (VmHWM from /proc/self/status).
+subprocess that reports its peak resident set (VmHWM from /proc/self/status), at the end and
+after the run before its figure is drawn (``peak_rss_run_mb``).
 
 The record streams to disk in chunks (``platoon.sim.record``), so the peak should not grow with
 the duration: the goal is the 60-minute run within 10 % of the 10-minute one. Two ways a run is
 recorded: ``summary`` (``platoon-sim`` without ``--out``: the summary's accumulators only) and
 ``out`` (with a run folder: run.mcap, timeseries.csv.gz and the figure's copy).
+
+Measured on this VM (2 cores shared with other sessions, load 5-15), twice each, at 70ea3d0
+and after the figure's copy became a fixed-size envelope (``platoon.sim.record._Envelope``):
+
+    out, 10 / 60 min peak     70ea3d0: 134.9 / 147.1 (1.090), 135.6 / 148.9 (1.098) MB
+                              after:   122.4 / 122.5 (1.001), 122.6 / 124.3 (1.013) MB
+    out, the run alone        70ea3d0: - , 104.3 / 108.6 (1.041); after: 1.016, 1.016
+    summary, 10 / 60 min      70ea3d0: 1.058, 1.059; after: 1.048, 1.054
+
+What grew was the figure: its copy kept every k-th step, k doubling, so it drew between
+half and all of its cap (15 000 rows at 10 min, 22 500 at 60) and matplotlib's peak grows
+with its points. ``MALLOC_ARENA_MAX=1`` (one malloc arena, the writer thread's included)
+took 3-5 MB off the run's peak before (the copy's concatenations on the writer thread) and
+nothing after. Of the summary's remaining 4 MB, the V2V latencies kept per delivered BSM
+(8 B each, ``platoon.v2v.neighbours``) are about 2 MB an hour; the rest was not found.
 
 ``--code DIR`` runs another checkout's code the same way (e.g. a worktree of main before the
 streaming record, whose world kept every sample in memory), for contrast.
@@ -69,6 +85,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
             kw["record"] = RecordOptions(folder=folder, keep_trace=False)
         t0 = time.perf_counter()
         result = run_inproc(cfg, **kw)
+        peak_run_kb = _status_kb("VmHWM")  # the run's, before the figure is drawn
         summary = summarize(result)
         if streaming and mode == "out":  # as platoon-sim --out ends: the figure, the summary
             from platoon.sim.artifacts import write_run_folder
@@ -84,6 +101,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
         "wall_s": wall,
         "rss_before_run_mb": rss_before_kb / 1024,
         "peak_rss_mb": _status_kb("VmHWM") / 1024,
+        "peak_rss_run_mb": peak_run_kb / 1024,
         "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "files_bytes": files,
         "bytes_per_vehicle_step": (
@@ -145,6 +163,7 @@ def main() -> int:
     lo, hi = min(args.minutes), max(args.minutes)
     for mode in {r["mode"] for r in runs}:
         peak = {r["minutes"]: r["peak_rss_mb"] for r in runs if r["mode"] == mode}
+        run_peak = {r["minutes"]: r.get("peak_rss_run_mb") for r in runs if r["mode"] == mode}
         if lo in peak and hi in peak and lo != hi:
             ratio = peak[hi] / peak[lo]
             report["ratios"][mode] = {
@@ -152,6 +171,9 @@ def main() -> int:
                 "goal": GOAL_RATIO,
                 "met": ratio <= GOAL_RATIO,
             }
+            if run_peak[lo] and run_peak[hi]:  # (the run alone, before the figure)
+                report["ratios"][mode]["run_only"] = run_peak[hi] / run_peak[lo]
+    report["loadavg_1min"] = os.getloadavg()[0]
     print(json.dumps(report, indent=2))
     return 0
 

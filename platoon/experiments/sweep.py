@@ -374,7 +374,11 @@ def combinations(base: SimConfig, axes: Sequence[Axis]) -> list[Combination]:
         config = set_fields(base, changes)
         faults(config)
         key = (
-            config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
+            config.scenario,
+            config.seed,
+            config.control.dt_s,
+            config.leader_profile,
+            config.road,
         )
         if key not in made:
             scenario = make_scenario(*key)

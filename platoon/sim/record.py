@@ -161,7 +161,9 @@ class _Envelope:
     value the run had (a min/max decimation, the plotted picture of the whole record at the
     figure's resolution), and the figure draws as many points however long the run was
     (matplotlib's memory grows with its points: a copy that kept every k-th step drew
-    between half and all of its cap, 36 MB more at its cap than at half of it).
+    between half and all of its cap, and drawing 25 000 rows of 8 vehicles peaked 20 MB
+    above drawing 12 000; with 4096 rows a 60-minute run peaks within 1.3 % of a 10-minute
+    one, ``benchmarks/record_memory.py``).
 
     Internally an empty bucket (every value NaN) has lo = +inf and hi = -inf."""
 
