@@ -363,7 +363,8 @@ class AgentCore:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
         if up.headway_floor:  # rounded up: a delay estimate that creeps moves it seldom
-            h = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9) * FLOOR_STEP_S
+            steps = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9)
+            h = round(steps * FLOOR_STEP_S, 9)  # (24 x 0.025 is 0.6000000000000001)
         self.ctl.upper.set_floor(h if up.headway_floor else 0.0)
         return reason
 

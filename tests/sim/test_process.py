@@ -197,7 +197,8 @@ def test_world_counts_only_its_own_runs_reports() -> None:
         def report(vehicle: int, run_id: str) -> bytes:
             return REPORT_ENCODER.encode(
                 AgentReport(
-                    vehicle, run_id, 10, 1, 1, 0, LinkStats(1, 0, [0.0], 1, {}), 0, None, []
+                    vehicle, run_id, 10, 1, 1, 0, LinkStats(1, 0, [0.0], 1, {}), 0, None,
+                    LoopJitter(),
                 )
             )
 
