@@ -182,7 +182,7 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
 def test_world_counts_only_its_own_runs_reports() -> None:
     """A report from another run (same platoon name on a shared network), or one without an
     agent report's fields, is not counted; the run's own is."""
-    from platoon.agent.protocol import REPORT_ENCODER, AgentReport, report_key
+    from platoon.agent.protocol import REPORT_ENCODER, AgentReport, LoopJitter, report_key
     from platoon.sim.process import _Reports
     from platoon.v2v.neighbours import LinkStats
 
@@ -197,7 +197,15 @@ def test_world_counts_only_its_own_runs_reports() -> None:
         def report(vehicle: int, run_id: str) -> bytes:
             return REPORT_ENCODER.encode(
                 AgentReport(
-                    vehicle, run_id, 10, 1, 1, 0, LinkStats(1, 0, [0.0], 1, {}), 0, None,
+                    vehicle,
+                    run_id,
+                    10,
+                    1,
+                    1,
+                    0,
+                    LinkStats(1, 0, [0.0], 1, {}),
+                    0,
+                    None,
                     LoopJitter(),
                 )
             )
