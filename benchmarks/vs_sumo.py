@@ -38,9 +38,18 @@ after ours in turn), so that old and new are read against the same SUMO runs.
 
 Measured here (2026-12-16, five pairs, noisy and signed): ours / SUMO 1.44 (0.97-2.04) before
 the frame checks and the radio's screening landed, 1.14 (1.07-1.51) after, SUMO at 6,700-12,600
-vehicle-steps/s; ECDSA signing and verifying are 29 % of our loop. L2: Plexe Ploeg 0.98935 in
-every run; ours 0.9954 (0.9937-0.9980) noisy, 0.98857 noise-free (``--sensors ideal``).
-Neither goal (2x; below the peer by more than the spread, with noise) is met.
+vehicle-steps/s. 2026-12-17, after the step's overheads were cut (every summary the same to the
+digit), ten pairs with ``--baseline`` at load average 7-9 on this 2-core VM: ours / SUMO 1.24
+(0.90-2.22), the old code's 1.09 (0.91-2.34) in the same pairs, SUMO at 5,800-9,500
+vehicle-steps/s; ours / old 1.07 (0.86-1.40) in wall time, 1.15 (0.93-1.41) in the loop's CPU
+time (eight more interleaved pairs, the machine's load moving it less). Where our loop's time
+goes (py-spy): ECDSA P-256 verification 16 % and signing 10 % (OpenSSL's own work, 74 and 28 us
+apiece here: 8,400 checks and 9,608 signatures a run; a quarter of the loop, 38 % of its
+instructions), the agent's cycle and controllers (``core``, ``controller``, ``lowlevel``) about
+17 %, its perception 15 %, sensing and the DBC's quantisation 9 %, the plants and the leader 7 %.
+L2: Plexe Ploeg 0.98935 in every run; ours 0.9954 (0.9937-0.9980) noisy, 0.98857 noise-free
+(``--sensors ideal``). Neither goal (2x; below the peer by more than the spread, with noise) is
+met.
 
 SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
 ``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
