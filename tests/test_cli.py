@@ -296,11 +296,18 @@ def _start_long_run(out: Path) -> subprocess.Popen[str]:
         text=True,
     )  # fmt: skip
     heard = threading.Event()
+    count = [0]
+
+    def on_bsm(_: object) -> None:
+        # Five BSMs (0.4 s simulated, at 10 Hz): the first alone comes at step 0, and a signal
+        # then could stop the run before it has a step to keep (sim_s 0, seen on a loaded VM).
+        count[0] += 1
+        if count[0] >= 5:
+            heard.set()
+
     try:
         with open_session(ZenohOptions(connect=[endpoint])) as s:
-            s.declare_subscriber(
-                bsm_key("p1", 2), lambda _: heard.set(), allowed_origin=zenoh.Locality.REMOTE
-            )
+            s.declare_subscriber(bsm_key("p1", 2), on_bsm, allowed_origin=zenoh.Locality.REMOTE)
             heard.wait(90)
     except BaseException:
         _reap(p, out)
