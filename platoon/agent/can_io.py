@@ -104,7 +104,11 @@ def quantizer(frame_id: int, signal: str, unit: float = 1.0) -> Callable[[float]
         v = lo if v < lo else (hi if v > hi else v)
         return (round((v - off) / scale) * scale + off) / unit
 
-    return quantized
+    def quantized_si(value: float) -> float:  # unit 1: the same numbers, two operations fewer
+        v = lo if value < lo else (hi if value > hi else value)
+        return round((v - off) / scale) * scale + off
+
+    return quantized_si if unit == 1.0 else quantized
 
 
 @dataclass(frozen=True)

@@ -234,7 +234,9 @@ class AgentCore:
         # first-order lag of accel_smoothing_s, as old again as it is at the frequencies that
         # matter; the predecessor's is taken to be the own (one platoon, one software).
         self._smoothing_s = 0.0 if raw else sens.accel_smoothing_s
-        self._reported: LinkReport | None = None
+        self._reported: tuple[float, int, int, bool, int] | None = None  # the last LinkReport's
+        self._h_raw, self._h_ms = math.nan, math.nan  # the held headway, and to the millisecond
+        self._held_floor: dict[float, float] = {}  # floor -> the floor held (rounded up)
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
         """Start at speed v_mps (the first reading, or the simulator's start), in equilibrium.
@@ -362,25 +364,33 @@ class AgentCore:
             else:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
-        if up.headway_floor:  # rounded up: a delay estimate that creeps moves it seldom
-            steps = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9)
-            h = round(steps * FLOOR_STEP_S, 9)  # (24 x 0.025 is 0.6000000000000001)
-        self.ctl.upper.set_floor(h if up.headway_floor else 0.0)
+        if up.headway_floor:
+            held = self._held_floor.get(h)
+            if held is None:  # rounded up: a delay estimate that creeps moves it seldom
+                steps = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9)
+                held = self._held_floor[h] = round(steps * FLOOR_STEP_S, 9)  # (24 x 0.025 is
+                # 0.6000000000000001); a handful of floors a run, one per 10 ms of delay
+            self.ctl.upper.set_floor(held)
+        else:
+            self.ctl.upper.set_floor(0.0)
         return reason
 
     def _link_report(self, reason: int) -> LinkReport | None:
         """This cycle's link report if it differs from the last one sent (the headway to 1 ms,
-        the delay to 10 ms)."""
+        the delay to 10 ms, as its frame carries them)."""
         up = self.ctl.upper
+        h = up.headway_s
+        if h != self._h_raw:  # (round to digits costs a float-to-string trip: once a change)
+            self._h_raw, self._h_ms = h, round(h, 3)
         d = self.link.delay_s
-        rep = LinkReport(
-            round(up.headway_s, 3), 0.0 if d is None else round(d, 2), reason, up.emergency,
+        key = (
+            self._h_ms, 0 if d is None else round(d * 100.0), reason, up.emergency,
             up.headway_move,
         )  # fmt: skip
-        if rep == self._reported:
+        if key == self._reported:  # (a tuple: a record built every cycle cost 5 % of the loop)
             return None
-        self._reported = rep
-        return rep
+        self._reported = key
+        return LinkReport(key[0], key[1] / 100.0, reason, key[3], key[4])
 
     def _perceive(self) -> tuple[float | None, float]:
         """(gap, range rate) of the in-lane target now, (None, 0) without one."""

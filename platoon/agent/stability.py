@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -135,6 +136,13 @@ def min_headway_s(loop: Loop, lo_s: float = 0.01, hi_s: float = 3.0, tol_s: floa
     return hi_s
 
 
+@lru_cache(maxsize=1024)
+def _floor_s(loop: Loop) -> float:
+    """``min_headway_s``, once per loop in a process (the in-process simulator's cars share the
+    gains: each would otherwise search the same floors again)."""
+    return min_headway_s(loop)
+
+
 def _with_headway(loop: Loop, h: float) -> Loop:
     return replace(loop, headway_s=h)
 
@@ -158,7 +166,7 @@ class HeadwayFloor:
         k = max(0, math.ceil(delay_s / _DELAY_STEP_S - 1e-9))
         got = self._cache.get(k)
         if got is None:
-            got = self._cache[k] = min_headway_s(replace(self._loop, delay_s=k * _DELAY_STEP_S))
+            got = self._cache[k] = _floor_s(replace(self._loop, delay_s=k * _DELAY_STEP_S))
         return got
 
     def dcacc_s(self) -> float:
@@ -168,5 +176,5 @@ class HeadwayFloor:
     def acc_s(self) -> float:
         """Without it (ACC)."""
         if self._acc is None:
-            self._acc = min_headway_s(replace(self._loop, cacc=False))
+            self._acc = _floor_s(replace(self._loop, cacc=False))
         return self._acc
