@@ -71,6 +71,8 @@ def max_drive_force_n(v_mps: float, params: VehicleParams) -> float:
 def road_load_n(v_mps: float, grade_rad: float, params: VehicleParams) -> float:
     """Aerodynamic drag + rolling resistance + grade force for a car moving forward (N)."""
     m = params.mass_kg
+    if grade_rad == 0.0:  # (the same sums without the trigonometry: cos 0 = 1, sin 0 = 0)
+        return params.drag_coeff_npm2s2 * v_mps * abs(v_mps) + params.rolling_coeff * m * G_MPS2
     return (
         params.drag_coeff_npm2s2 * v_mps * abs(v_mps)
         + params.rolling_coeff * m * G_MPS2 * math.cos(grade_rad)

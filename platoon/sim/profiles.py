@@ -421,7 +421,8 @@ class TraceLeader(Leader):
         k = bisect.bisect_right(self._t, t_s) - 1
         k = min(max(k, 0), len(self._t) - 1)
         tau = t_s - self._t[k]
-        c0, c1, c2, c3 = (col[k] for col in self._c)
+        c = self._c
+        c0, c1, c2, c3 = c[0][k], c[1][k], c[2][k], c[3][k]
         x = self._x[k] + tau * (c3 + tau * (c2 / 2.0 + tau * (c1 / 3.0 + tau * c0 / 4.0)))
         v = c3 + tau * (c2 + tau * (c1 + tau * c0))
         a = c2 + tau * (2.0 * c1 + tau * 3.0 * c0)
