@@ -213,9 +213,19 @@ def main() -> None:
     ap.add_argument(
         "--floor-only", action="store_true", help="only the lockstep rate against its floor"
     )
+    ap.add_argument(
+        "--floor-vehicles",
+        type=int,
+        default=8,
+        help="platoon size of the runs against the floor (default 8; smaller platoons put the "
+        "floor above 15x on a slow machine, where the 10x goal applies)",
+    )
     args = ap.parse_args()
+    if args.floor_vehicles < 2:
+        ap.error("--floor-vehicles must be at least 2")
     if args.floor_only:
-        print(json.dumps(against_floor(8, args.lockstep_s, args.repeat), indent=2))
+        floor = against_floor(args.floor_vehicles, args.lockstep_s, args.repeat)
+        print(json.dumps(floor, indent=2))
         return
     calibration_before = calibration_ms()
     cpu = [lockstep_cpu(8, 10.0, 40.0) for _ in range(args.repeat)]
@@ -231,7 +241,7 @@ def main() -> None:
             )
         )
         return
-    floor = against_floor(8, args.lockstep_s, args.repeat)
+    floor = against_floor(args.floor_vehicles, args.lockstep_s, args.repeat)
     out: dict[str, object] = {
         "benchmark": "process_sim",
         "lockstep_realtime_factor_median": floor["realtime_factor_median"],

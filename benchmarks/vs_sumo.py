@@ -66,7 +66,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,7 +105,16 @@ def peer_rms_accel(timeseries_csv: Path, vehicles: int) -> list[float]:
     return [math.sqrt(s / c) for s, c in zip(sums, counts, strict=True)]
 
 
-def run_peer(peer: Path, out_dir: Path, env: dict[str, str]) -> dict[str, Any]:
+def _pinned(cpu: int | None) -> Callable[[], None] | None:
+    """A child's start-up that pins it (and what it starts: SUMO under TraCI) to one CPU."""
+    if cpu is None:
+        return None
+    return lambda: os.sched_setaffinity(0, {cpu})
+
+
+def run_peer(
+    peer: Path, out_dir: Path, env: dict[str, str], cpu: int | None = None
+) -> dict[str, Any]:
     cmd = [
         sys.executable,
         str(peer),
@@ -122,7 +131,7 @@ def run_peer(peer: Path, out_dir: Path, env: dict[str, str]) -> dict[str, Any]:
         "--out-dir",
         str(out_dir),
     ]
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, preexec_fn=_pinned(cpu))
     if p.returncode != 0:
         last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise BenchError(f"the SUMO peer failed (exit {p.returncode}): {last}")
@@ -152,7 +161,13 @@ def leader_profile(peer_csv: Path, ours: Path) -> None:
 
 
 def run_ours(
-    profile: Path, seed: int, sensors: str, work: Path, env: dict[str, str], tree: Path = HERE
+    profile: Path,
+    seed: int,
+    sensors: str,
+    work: Path,
+    env: dict[str, str],
+    tree: Path = HERE,
+    cpu: int | None = None,
 ) -> dict[str, Any]:
     """One run of ``tree``'s in-process simulator (this checkout's, or a baseline's)."""
     env = dict(env, PYTHONPATH=str(tree))
@@ -178,7 +193,9 @@ def run_ours(
         toml = work / f"sensors-{sensors}.toml"
         toml.write_text(f'sensors = "{sensors}"\n')
         cmd += ["--config", str(toml)]
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree)
+    p = subprocess.run(
+        cmd, capture_output=True, text=True, env=env, cwd=tree, preexec_fn=_pinned(cpu)
+    )
     if p.returncode != 0:
         last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise BenchError(f"platoon-sim failed (exit {p.returncode}): {last}")
@@ -211,7 +228,9 @@ def spread(xs: Sequence[float]) -> dict[str, float]:
     }
 
 
-def compare(runs: int, sensors: str, peer: Path, baseline: Path | None = None) -> dict[str, Any]:
+def compare(
+    runs: int, sensors: str, peer: Path, baseline: Path | None = None, cpu: int | None = None
+) -> dict[str, Any]:
     if not peer.is_file():
         raise BenchError(f"no SUMO peer at {peer} (give --peer PATH)")
     if baseline is not None and not (baseline / "platoon" / "sim" / "inproc.py").is_file():
@@ -225,25 +244,27 @@ def compare(runs: int, sensors: str, peer: Path, baseline: Path | None = None) -
     with tempfile.TemporaryDirectory(prefix="vs_sumo-") as d:
         work = Path(d)
         profile = work / "leader_profile.csv"
-        for i in range(runs):
-            # Strictly alternating, SUMO, ours, SUMO, ours, ...: the first SUMO run writes the
-            # trace that ours replays (the same every run: the peer is deterministic).
-            peer_dir = work / f"sumo-{i}"
-            sumo = run_peer(peer, peer_dir, env)
-            if i == 0:
+        trace = b""
+
+        def one(i: int, cpu: int | None) -> dict[str, Any]:
+            """SUMO, then ours (and the baseline, first every other run), on ``cpu`` or free."""
+            nonlocal trace
+            peer_dir = work / f"sumo-{i}-{'free' if cpu is None else cpu}"
+            sumo = run_peer(peer, peer_dir, env, cpu)
+            if not trace:
                 leader_profile(peer_dir / "leader_profile.csv", profile)
                 trace = (peer_dir / "leader_profile.csv").read_bytes()
             elif (peer_dir / "leader_profile.csv").read_bytes() != trace:
                 raise BenchError("the SUMO peer wrote a different leader trace this run")
             base = None
-            if baseline is not None and i % 2 == 1:  # the baseline goes first every other run
-                base = run_ours(profile, i, sensors, work, env, baseline)
-            ours = run_ours(profile, i, sensors, work, env)
+            if baseline is not None and i % 2 == 1:
+                base = run_ours(profile, i, sensors, work, env, baseline, cpu)
+            ours = run_ours(profile, i, sensors, work, env, HERE, cpu)
             if baseline is not None and base is None:
-                base = run_ours(profile, i, sensors, work, env, baseline)
+                base = run_ours(profile, i, sensors, work, env, baseline, cpu)
             if ours["steps"] != sumo["steps"]:
                 raise BenchError(f"step counts differ: ours {ours['steps']}, SUMO {sumo['steps']}")
-            pair = {
+            pair: dict[str, Any] = {
                 "ours": ours,
                 "sumo": sumo,
                 "speed_ratio": ours["vehicle_steps_per_s"] / sumo["vehicle_steps_per_s"],
@@ -256,6 +277,19 @@ def compare(runs: int, sensors: str, peer: Path, baseline: Path | None = None) -
                 pair["ours_over_baseline"] = (
                     ours["vehicle_steps_per_s"] / base["vehicle_steps_per_s"]
                 )
+            return pair
+
+        for i in range(runs):
+            # Strictly alternating, SUMO, ours, SUMO, ours, ...: the first SUMO run writes the
+            # trace that ours replays (the same every run: the peer is deterministic). Each
+            # pair runs free (as a user runs either), then both sides pinned to one CPU.
+            pair = one(i, None)
+            if cpu is not None:
+                pinned = one(i, cpu)
+                for side in ("ours", "sumo", "baseline"):
+                    if side in pair and pinned[side]["l2_ratio"] != pair[side]["l2_ratio"]:
+                        raise BenchError(f"{side}: a different run on one CPU")
+                pair["one_cpu"] = pinned
             pairs.append(pair)
     ours_l2 = [p["ours"]["l2_ratio"] for p in pairs]
     sumo_l2 = [p["sumo"]["l2_ratio"] for p in pairs]
@@ -275,6 +309,19 @@ def compare(runs: int, sensors: str, peer: Path, baseline: Path | None = None) -
         },
         "speed_ratio": spread([p["speed_ratio"] for p in pairs]),
         "speed_goal_met": statistics.median(p["speed_ratio"] for p in pairs) >= 2.0,
+        "one_cpu": None
+        if cpu is None
+        else {
+            "cpu": cpu,
+            "speed_ratio": spread([p["one_cpu"]["speed_ratio"] for p in pairs]),
+            "vehicle_steps_per_s": {
+                "ours": spread([p["one_cpu"]["ours"]["vehicle_steps_per_s"] for p in pairs]),
+                "sumo": spread([p["one_cpu"]["sumo"]["vehicle_steps_per_s"] for p in pairs]),
+            },
+            "ours_over_baseline": None
+            if baseline is None
+            else spread([p["one_cpu"]["ours_over_baseline"] for p in pairs]),
+        },
         "vehicle_steps_per_s": {
             "ours": spread([p["ours"]["vehicle_steps_per_s"] for p in pairs]),
             "sumo": spread([p["sumo"]["vehicle_steps_per_s"] for p in pairs]),
@@ -313,11 +360,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="DIR",
         help="also run another checkout's simulator in every pair (old against new, same runs)",
     )
+    ap.add_argument(
+        "--cpu",
+        type=int,
+        default=max(os.sched_getaffinity(0)),
+        help="the CPU of each pair's pinned runs (default: the highest this process may use)",
+    )
+    ap.add_argument("--free-only", action="store_true", help="no pinned runs")
     args = ap.parse_args(argv)
     if args.runs < 1:
         ap.error("--runs must be at least 1")
+    if args.cpu not in os.sched_getaffinity(0):
+        ap.error(f"--cpu {args.cpu}: not one of this process's CPUs")
+    cpu = None if args.free_only else args.cpu
     try:
-        result = compare(args.runs, args.sensors, args.peer, args.baseline)
+        result = compare(args.runs, args.sensors, args.peer, args.baseline, cpu)
     except BenchError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
