@@ -87,3 +87,38 @@ def test_raw_extrapolates_the_newest_scan_with_its_range_rate() -> None:
     for _ in range(3):
         tr.predict(0.0, DT)
     assert tr.extrapolated() == pytest.approx((20.0 - 2.0 * 3 * DT, -2.0))
+
+
+def standstill_gap_errors(seconds: float, v2v: bool, trials: int = 200) -> tuple[float, float]:
+    """Both cars stand 2 m apart, the radar scans every 50 ms and (``v2v``) the predecessor's
+    BSM says every 100 ms that the relative speed is 0. The spread over ``trials`` runs of
+    the tracker's gap error after ``seconds``, and of the mean of the same scans' ranges."""
+    rng = np.random.default_rng(7)
+    trk, avg = [], []
+    for _ in range(trials):
+        tr = tracker()
+        ranges = []
+        for k in range(round(seconds / DT)):
+            tr.predict(0.0, DT)
+            if k % 5 == 0:
+                ranges.append(2.0 + SIG_R * rng.standard_normal())
+                tr.update(ranges[-1], SIG_RR * rng.standard_normal(), 0.0)
+            if v2v and k % 10 == 3:
+                tr.update_range_rate(0.0, 0.013)  # (core's sigma for a 0.2 s old BSM)
+        trk.append(tr.extrapolated()[0] - 2.0)
+        avg.append(float(np.mean(ranges)) - 2.0)
+    return float(np.std(trk)), float(np.std(avg))
+
+
+def test_at_a_standstill_the_v2v_speed_makes_the_gap_the_mean_of_every_scan() -> None:
+    """Standing behind a standing car, the best estimate of a constant gap from white range
+    noise is the mean of every scan so far, sigma / sqrt(N) (N = 60 scans in 3 s: 0.016 m).
+    With the V2V relative speed (exactly 0: the cruise model's rate pinned) the tracker is that
+    mean; on the radar's range rate alone it forgets old scans and is some 40 % worse. (This
+    error, 2-4 cm when the cars of benchmarks/vs_sumo.py's trace start one after another, is
+    what their noisy L2 ratio's excess over the noise-free one comes from.)"""
+    trk, avg = standstill_gap_errors(3.0, v2v=True)
+    assert avg == pytest.approx(SIG_R / math.sqrt(60), rel=0.15)  # (200 trials: 5 % per sigma)
+    assert trk < 1.05 * avg
+    trk_radar, avg_radar = standstill_gap_errors(3.0, v2v=False)
+    assert trk_radar > 1.2 * avg_radar
