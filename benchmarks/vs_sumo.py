@@ -51,6 +51,27 @@ L2: Plexe Ploeg 0.98935 in every run; ours 0.9954 (0.9937-0.9980) noisy, 0.98857
 (``--sensors ideal``). Neither goal (2x; below the peer by more than the spread, with noise) is
 met.
 
+Where the noisy L2 comes from (2026-12-17, 5f44f1b, seeds 0-4 in process, median (min-max)):
+noisy 0.99537 (0.99370-0.99805); ideal 0.98896 (every seed); ``sensors = "can"``
+(quantisation only, the filters and the 20 Hz radar kept) 0.99025. One sensor's noise off at a
+time: the radar's range 0.99047 (0.98984-0.99121), all of the radar's 0.99064; its range rate,
+the accelerometer's noise or bias, the wheel speed, GNSS: 0.9949-0.9957, none outside the
+noisy spread. One path of the agent fed the truth instead (a scratch patch of the in-process
+run): the gap the controller uses 0.99051 (0.98942-0.99062), the same only while the own
+speed is below 0.5 m/s 0.99080 (0.98965-0.99150), only above it 0.99447; the range rate, the
+BSM's acceleration in the feedforward, the own acceleration (low-level loop, h a term), the own
+speed, the tracker's own-acceleration input: 0.9939-0.9962, no gain. So the excess is the
+standing start, not the cruise: the platoon starts from standstill at t = 0 and each car waits
+for the gap estimate (``gap >= s0`` to leave the hold, the spacing law's kP e against the
+0.3 m/s^2 start threshold); that estimate is the mean of the radar's scans so far (the tracker
+is at sigma / sqrt(N) there, ``tests/agent/test_perception.py``), 2-4 cm off when the cars start
+0.1-3.2 s in, and a car that starts 0.1-0.5 s late launches harder (1.1-1.4 m/s^2 against 0.7).
+In the cruise the tracker's gap error is 3-7 mm and adds nothing measurable. The BSM's
+acceleration folded into the tracker's cruise model (as a measurement, or as its known target
+acceleration) changed nothing (0.99560, 0.99569); starting on the gap's estimate less strictly
+(leaving the hold and the no-creep rule when the car ahead departs) 0.99648 (0.99187-0.99695),
+a conservative room in the approach envelope 1.00148: neither kept.
+
 SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
 ``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
 """
