@@ -66,7 +66,9 @@ for the gap estimate (``gap >= s0`` to leave the hold, the spacing law's kP e ag
 0.3 m/s^2 start threshold); that estimate is the mean of the radar's scans so far (the tracker
 is at sigma / sqrt(N) there, ``tests/agent/test_perception.py``), 2-4 cm off when the cars start
 0.1-3.2 s in, and a car that starts 0.1-0.5 s late launches harder (1.1-1.4 m/s^2 against 0.7).
-In the cruise the tracker's gap error is 3-7 mm and adds nothing measurable. The BSM's
+In the cruise the tracker's gap error is 3-7 mm and adds nothing measurable. The same trace
+after 5 s more of standing (100 more scans to average): noisy 0.99065 (0.99011-0.99453),
+ideal 0.98865. The BSM's
 acceleration folded into the tracker's cruise model (as a measurement, or as its known target
 acceleration) changed nothing (0.99560, 0.99569); starting on the gap's estimate less strictly
 (leaving the hold and the no-creep rule when the car ahead departs) 0.99648 (0.99187-0.99695),
