@@ -7,3 +7,7 @@ PI low-level controller that turns desired acceleration into throttle and brake.
 """
 
 __version__ = "0.1.0"
+
+from platoon import native as _native
+
+_native.install_guard()  # before any compiled module is imported (platoon/native.py)

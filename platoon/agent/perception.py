@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 LANE_HALF_WIDTH_M = 1.75  # a 3.5 m lane
 
@@ -89,12 +90,12 @@ class TrackTable:
 
     __slots__ = ("_formed", "_period_s", "_slots", "jumps")
 
-    RANGE_GATE_M = 2.0  # 16 sigma of the ESR's range noise (0.125 m)
+    RANGE_GATE_M: Final = 2.0  # 16 sigma of the ESR's range noise (0.125 m)
     # A slot's object stays the same one across a missed (or rejected) scan: beyond this many
     # scan periods unseen, what comes next in the slot is new.
-    FRESH_SCANS = 2.5
+    FRESH_SCANS: Final = 2.5
     # 10 m/s^2 (more than a car can brake) over a 50 ms scan, plus 20 sigma of range-rate noise
-    RATE_GATE_MPS = 2.0
+    RATE_GATE_MPS: Final = 2.0
 
     def __init__(self, scan_period_s: float, formed: bool = False) -> None:
         self._period_s = scan_period_s
@@ -295,8 +296,10 @@ class LateralFilter:
 
     __slots__ = ("_period", "_state")
 
-    ALPHA, BETA = 0.5, 0.2  # noise to about 0.6 sigma; a 1.6 m/s lane change followed
-    GATE_M = 1.5
+    # noise to about 0.6 sigma; a 1.6 m/s lane change followed
+    ALPHA: Final = 0.5
+    BETA: Final = 0.2
+    GATE_M: Final = 1.5
 
     def __init__(self, scan_period_s: float) -> None:
         self._period = scan_period_s
@@ -496,9 +499,10 @@ class TargetTracker:
         "valid",
     )  # fmt: skip
 
-    GATE_M = 3.0  # a scan farther than this (and 5 sigma) from the prediction: another object
+    # a scan farther than this (and 5 sigma) from the prediction: another object
+    GATE_M: Final = 3.0
     # P(model j at the next scan | model i now), i, j = cruise, manoeuvre (per 50 ms scan).
-    SWITCH = ((0.9995, 0.0005), (0.02, 0.98))
+    SWITCH: Final = ((0.9995, 0.0005), (0.02, 0.98))
 
     def __init__(
         self,
