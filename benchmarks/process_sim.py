@@ -34,6 +34,15 @@ floor at 3.8-6.2x real time; the real agents' CPU 1.07x the floor's (median of 1
 Per agent cycle (thread CPU) the real agent spent 145 us and the floor 108 us, the difference
 all in ``AgentCore.step`` (50 us against the floor's 16 us); the rest of a cycle, and the Zenoh
 threads, are the protocol both run.
+
+2026-12-17, five 30 s pairs each (calibration 21-41 ms, load average 1-3), with four modules
+compiled (``platoon/native.py``): 8 agents, ratio 0.81 (0.65-1.03), real 4.0-5.2x real time,
+floor 5.1-6.7x, agents' CPU 1.10x the floor's; the same code uncompiled an hour earlier, beside
+a helper's runs: 0.80 (0.63-0.98), floor 3.3-5.7x. The floor is never above 15x with 8 agents
+here, so ``--floor-vehicles 2``: floor 18.2-25.1x (above 15x in every pair), real 14.5-20.4x
+(at least 10x in every pair), ratio 0.81 (0.80-0.93); uncompiled 0.90 (0.76-0.96), real
+18.6-22.9x, floor 20.7-25.6x. The ratio's spread is wider than its margin over 0.75 with 8
+agents: read it with the CPU ratio, which moves less.
 """
 
 from __future__ import annotations

@@ -51,6 +51,18 @@ L2: Plexe Ploeg 0.98935 in every run; ours 0.9954 (0.9937-0.9980) noisy, 0.98857
 (``--sensors ideal``). Neither goal (2x; below the peer by more than the spread, with noise) is
 met.
 
+Each pair also runs both sides pinned to one CPU (``--cpu``; ``--free-only`` skips it): SUMO +
+TraCI is two processes in ping-pong over a socket, and its rate moves with where the scheduler
+puts them far more than ours (one process) does: 5,500-8,200 vehicle-steps/s on an idle VM,
+12,300-13,500 beside a niced job, 13,400-18,500 pinned, minutes apart on 2026-12-17. 2026-12-17
+later, after the floor search was shared, the link report made cheap and four modules compiled
+by mypyc (``platoon/native.py``; callgrind: 2.143 M instructions per step before, 1.694 M
+after, every summary the same to the digit), five pairs with ``--baseline`` (the session's
+starting code) at load average 1-2: ours / SUMO 1.47 (1.40-1.90) free and 1.52 (1.31-2.01) on
+one CPU; the old code's 1.30 (1.12-1.48) free in the same pairs; ours / old 1.24 (1.12-1.31)
+free, 1.30 (1.15-1.70) on one CPU; SUMO at 11,600-15,700 free, 12,500-19,600 on one CPU. Still
+short of 2x.
+
 Where the noisy L2 comes from (2026-12-17, 5f44f1b, seeds 0-4 in process, median (min-max)):
 noisy 0.99537 (0.99370-0.99805); ideal 0.98896 (every seed); ``sensors = "can"``
 (quantisation only, the filters and the 20 Hz radar kept) 0.99025. One sensor's noise off at a
@@ -72,7 +84,8 @@ ideal 0.98865. The BSM's
 acceleration folded into the tracker's cruise model (as a measurement, or as its known target
 acceleration) changed nothing (0.99560, 0.99569); starting on the gap's estimate less strictly
 (leaving the hold and the no-creep rule when the car ahead departs) 0.99648 (0.99187-0.99695),
-a conservative room in the approach envelope 1.00148: neither kept.
+a conservative room in the approach envelope 1.00148: neither kept. The goal cannot be met on
+this trace with the sensors' noise: quantisation alone (``can``) is 0.99025, above Plexe's.
 
 SUMO and netconvert are found in this interpreter's ``bin`` (PyPI ``eclipse-sumo``: the
 ``bench`` extra) or on PATH. A missing peer or SUMO is one line and exit status 2.
