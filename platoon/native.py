@@ -26,11 +26,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 
-# Compiled together; none imports another, and none is subclassed or patched from outside.
+# Compiled together, as one group (calls between them are native: so when one is stale, all
+# run from source); none is subclassed or patched from outside. Their msgspec Structs live in
+# platoon/agent/params.py (a compiled class loses its keyword arguments, frozen=True).
 COMPILED = (
     "platoon.agent.perception",
     "platoon.agent.plausibility",
+    "platoon.agent.estimation",
     "platoon.agent.feedforward",
+    "platoon.agent.controller",
+    "platoon.agent.lowlevel",
+    "platoon.agent.longitudinal",
     "platoon.sim.plant",
 )
 ROOT = Path(__file__).resolve().parent.parent  # the folder that holds the package

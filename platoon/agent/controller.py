@@ -91,75 +91,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated, Literal
-
-import msgspec
 
 from platoon.agent.feedforward import LeadLagFilter, LowPass
-from platoon.agent.lowlevel import LOW_LEVEL_TAU_S
+from platoon.agent.params import UpperParams as UpperParams
 from platoon.agent.spacing import spacing_error_m, spacing_error_rate_mps
-
-Pos = Annotated[float, msgspec.Meta(gt=0.0)]
-NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
-Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 CACC = "cacc"
 DCACC = "dcacc"  # degraded CACC: the predecessor's acceleration estimated on board
 ACC = "acc"
 MOVE_HOLD, MOVE_WIDEN, MOVE_NARROW = 0, 1, 2  # what the held headway does (AgentLink's MOVE)
-
-
-class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    controller: Literal["acc", "cacc"] = "cacc"
-    headway_s: Pos = 0.6
-    standstill_m: NonNeg = 2.0
-    # wK near the low-level bandwidth 1/tau = 3.8 rad/s (paper): 2.5 rad/s gives kP = 6.25 1/s^2,
-    # kD = 2.5 1/s, tau wK = 0.65 (below the 1.21 where the ACC condition kP h^2 >= 2 is exact).
-    wk_radps: Pos = 2.5
-    tau_ff_s: NonNeg = LOW_LEVEL_TAU_S
-    set_speed_mps: Pos = 36.0  # 130 km/h
-    cruise_gain_per_s: Pos = 0.5
-    accel_max_low_mps2: Pos = 4.0  # ISO 15622 below 5 m/s
-    accel_max_high_mps2: Pos = 2.0  # ISO 15622 above 20 m/s
-    decel_max_mps2: Pos = 9.0
-    jerk_up_mps3: Pos = 5.0
-    jerk_down_mps3: Pos = 30.0
-    stop_speed_mps: Pos = 0.1
-    start_accel_mps2: Pos = 0.3
-    ff_fade_s: Pos = 1.0
-    ff_decay_s: Pos = 0.2
-    # Low-speed envelope behind a stopped car (module docstring).
-    target_stopped_mps: Pos = 0.2
-    creep_speed_mps: Pos = 1.5  # 5.4 km/h
-    creep_accel_mps2: Pos = 1.0
-    creep_gain_per_s: Pos = 2.0
-    creep_excess_m: NonNeg = 3.0
-    creep_stop_s: Pos = 1.0
-    # Approach envelope (module docstring): ISO 15622's ACC deceleration is up to 3.5 m/s^2.
-    approach_decel_mps2: Pos = 3.0
-    approach_gain_per_s: Pos = 2.0
-    # A cut-in's gap opened at this rate (module docstring): 11 m of shortfall in about 7 s.
-    gap_open_rate_mps: Pos = 1.5
-    relief_min_m: NonNeg = 1.0
-    # Multi-vehicle look-ahead (platoon.agent.feedforward's docstring): the far vehicles' share
-    # of the spacing error, of its rate and of the fed-forward acceleration, and the low pass on
-    # a far vehicle's acceleration.
-    lookahead_position_weight: Weight = 0.9
-    lookahead_speed_weight: Weight = 0.1
-    lookahead_accel_weight: Weight = 0.65
-    lookahead_filter_s: NonNeg = 0.05
-    # Degraded CACC and the held headway (module docstring; the floor: ``platoon.agent.core``).
-    # headway_floor False: a research run that studies a headway below the link's floor.
-    dcacc: bool = True
-    headway_floor: bool = True
-    floor_margin: NonNeg = 0.05
-    widen_rate_mps: Pos = 1.0
-    narrow_after_s: NonNeg = 3.0
-    # The time-to-collision emergency layer (module docstring): AEB's full-braking stage acts
-    # at a TTC of about 1 s (Euro NCAP's AEB tests); a normal hard stop behind the ``braking``
-    # leader reaches 1.03 s at h = 0.6 s, where the law alone suffices.
-    ttc_emergency_s: Pos = 1.0
-    emergency_margin_m: NonNeg = 0.5
 
 
 @dataclass(frozen=True, slots=True)

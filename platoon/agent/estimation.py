@@ -23,36 +23,8 @@ from __future__ import annotations
 
 import math
 from math import isfinite
-from typing import Annotated
 
-import msgspec
-
-NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
-Pos = Annotated[float, msgspec.Meta(gt=0.0)]
-
-
-class SensingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The agent's calibration of its car's sensors (what the filters assume; the car's own
-    numbers, as a production ECU carries them). Defaults: the simulated car's
-    (``platoon.sim.sensors.SensorParams``), which cites its sources."""
-
-    wheel_speed_sigma_rel: Pos = 0.001
-    wheel_speed_sigma_min_mps: Pos = 0.003
-    wheel_speed_coarse_below_mps: NonNeg = 1.0
-    wheel_speed_coarse_step_mps: NonNeg = 0.1
-    accel_noise_sigma_mps2: Pos = 0.03
-    # How fast the accelerometer's apparent bias may wander (its drift and the road's grade,
-    # which it reads as g sin(theta)): a 1 % grade change over 10 s is 0.03 m/s^2 per sqrt(s).
-    accel_bias_walk_mps2_per_sqrt_s: Pos = 0.03
-    accel_bias_sigma_mps2: Pos = 0.1  # prior: what a car's bias may be at start
-    accel_smoothing_s: NonNeg = 0.1
-    radar_scan_period_s: Pos = 0.05  # the ESR's scan
-    radar_range_sigma_m: Pos = 0.125
-    radar_range_rate_sigma_mps: Pos = 0.06
-    # How hard the target may change its acceleration (the tracker's process noise, white jerk
-    # of this spectral density, m/s^3 per sqrt(Hz)): cruising, and in a manoeuvre.
-    target_jerk_cruise_mps3: Pos = 0.02
-    target_jerk_manoeuvre_mps3: Pos = 1.5
+from platoon.agent.params import SensingParams as SensingParams
 
 
 class EgoMotion:

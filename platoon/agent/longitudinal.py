@@ -7,18 +7,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import msgspec
-
-from platoon.agent.controller import AheadTerm, UpperController, UpperParams
-from platoon.agent.lowlevel import LowLevelController, LowLevelParams
+from platoon.agent.controller import AheadTerm, UpperController
+from platoon.agent.lowlevel import LowLevelController
+from platoon.agent.params import ControlParams as ControlParams
 
 SAFE_STOP_DECEL_MPS2 = 3.0  # controlled braking when the agent leaves (not an emergency stop)
-
-
-class ControlParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    upper: UpperParams = UpperParams()
-    lowlevel: LowLevelParams = LowLevelParams()
-    dt_s: float = 0.01  # 100 Hz, as the paper's MicroAutoBox loop
 
 
 class LongitudinalController:

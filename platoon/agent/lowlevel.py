@@ -32,36 +32,17 @@ brake) and the integrator is frozen, so the actuators never chatter around F = 0
 Anti-windup: the integrator is clamped, and it does not integrate while the actuator in use is
 saturated in the direction of the error, while coasting, or during a standstill hold.
 
-LOW_LEVEL_TAU_S is the identified closed-loop lag, a/a_des ~ 1/(tau s + 1); see its comment.
+LOW_LEVEL_TAU_S is the identified closed-loop lag, a/a_des ~ 1/(tau s + 1); see its comment in
+``platoon/agent/params.py``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated
 
-import msgspec
-
-from platoon.vehicle import FUSION, VehicleParams, max_drive_force_n, road_load_n
-
-# Identified closed-loop lag of this controller on the default Fusion plant: least-squares fit of
-# a(t) = a_step (1 - exp(-t/tau)) to the first 2 s of step responses of a_des (+0.5 m/s^2 on the
-# throttle, -0.5 m/s^2 on the brake) from steady cruising at 5, 10, 20 and 30 m/s, 100 Hz control
-# (``python -m platoon.sim.identification``): 0.2356, 0.2313, 0.2359, 0.2315, 0.2397, 0.2323,
-# 0.2398, 0.2327 s; mean 0.2348 s, spread 3.6 %. The design target was 0.25 s: the measured
-# acceleration at the end of each step and the zero-order hold make the loop a little faster.
-# tests/agent/test_lowlevel.py re-identifies it and holds this constant to 3 %.
-LOW_LEVEL_TAU_S = 0.235
-
-
-class LowLevelParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    vehicle: VehicleParams = FUSION
-    tau_target_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.25
-    ki_per_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.2
-    integrator_limit_mps2: Annotated[float, msgspec.Meta(ge=0.0)] = 1.5
-    switch_band_mps2: Annotated[float, msgspec.Meta(ge=0.0)] = 0.06
-    hold_brake_mps2: Annotated[float, msgspec.Meta(gt=0.0)] = 1.5
-
+from platoon.agent.params import LOW_LEVEL_TAU_S as LOW_LEVEL_TAU_S
+from platoon.agent.params import LowLevelParams as LowLevelParams
+from platoon.vehicle import max_drive_force_n, road_load_n
 
 THROTTLE = 0
 BRAKE = 1
