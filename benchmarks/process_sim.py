@@ -42,7 +42,9 @@ a helper's runs: 0.80 (0.63-0.98), floor 3.3-5.7x. The floor is never above 15x 
 here, so ``--floor-vehicles 2``: floor 18.2-25.1x (above 15x in every pair), real 14.5-20.4x
 (at least 10x in every pair), ratio 0.81 (0.80-0.93); uncompiled 0.90 (0.76-0.96), real
 18.6-22.9x, floor 20.7-25.6x. The ratio's spread is wider than its margin over 0.75 with 8
-agents: read it with the CPU ratio, which moves less.
+agents: read it with the CPU ratio, which moves less. With eight modules compiled, half an hour
+later: 8 agents 0.79 (0.73-0.98), real 4.6-5.9x, floor 5.9-6.9x; 2 agents 1.03 (0.91-1.16),
+real 21.6-30.7x, floor 19.9-26.5x.
 """
 
 from __future__ import annotations

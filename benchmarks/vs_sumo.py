@@ -60,8 +60,11 @@ by mypyc (``platoon/native.py``; callgrind: 2.143 M instructions per step before
 after, every summary the same to the digit), five pairs with ``--baseline`` (the session's
 starting code) at load average 1-2: ours / SUMO 1.47 (1.40-1.90) free and 1.52 (1.31-2.01) on
 one CPU; the old code's 1.30 (1.12-1.48) free in the same pairs; ours / old 1.24 (1.12-1.31)
-free, 1.30 (1.15-1.70) on one CPU; SUMO at 11,600-15,700 free, 12,500-19,600 on one CPU. Still
-short of 2x.
+free, 1.30 (1.15-1.70) on one CPU; SUMO at 11,600-15,700 free, 12,500-19,600 on one CPU. With
+eight modules compiled (1.614 M instructions per step), five more pairs half an hour later:
+1.58 (1.18-2.16) free, 1.24 (1.22-1.25) on one CPU; ours / old 1.53 (1.33-2.04) free, 1.44
+(1.16-1.85) on one CPU; SUMO at 11,400-16,000 free, 14,000-19,800 on one CPU. Still short of
+2x.
 
 Where the noisy L2 comes from (2026-12-17, 5f44f1b, seeds 0-4 in process, median (min-max)):
 noisy 0.99537 (0.99370-0.99805); ideal 0.98896 (every seed); ``sensors = "can"``
