@@ -78,19 +78,18 @@ class EgoMotion:
         self.a_mps2 = self.a_smooth_mps2 = a_mps2
         self._p00 = max(self._r_min, self._r_rel * v_mps * v_mps)
 
+    def _reading(self, a_meas_mps2: float) -> float:
+        """The accelerometer's reading, or for a missing one the last acceleration's."""
+        return a_meas_mps2 if isfinite(a_meas_mps2) else self.a_mps2 + self.bias_mps2
+
     def predicted_speed_mps(self, a_meas_mps2: float) -> float:
-        """The speed this cycle's prediction gives, before the wheel speed is folded in (a
-        missing accelerometer reading: the last acceleration's)."""
-        if not isfinite(a_meas_mps2):
-            a_meas_mps2 = self.a_mps2 + self.bias_mps2
-        return self.v_mps + (a_meas_mps2 - self.bias_mps2) * self._dt
+        """The speed this cycle's prediction gives, before the wheel speed is folded in."""
+        return self.v_mps + (self._reading(a_meas_mps2) - self.bias_mps2) * self._dt
 
     def step(self, v_meas_mps: float, a_meas_mps2: float) -> None:
         """One cycle's readings. A non-finite one is skipped (the accelerometer's: the last
         acceleration is used; the wheel speed's: no update), never taken into the state."""
-        # (``predicted_speed_mps`` written out: this runs every cycle)
-        if not isfinite(a_meas_mps2):
-            a_meas_mps2 = self.a_mps2 + self.bias_mps2
+        a_meas_mps2 = self._reading(a_meas_mps2)
         if self._raw:
             if isfinite(v_meas_mps):
                 self.v_mps = v_meas_mps
@@ -98,7 +97,7 @@ class EgoMotion:
             return
         dt = self._dt
         # Predict: v += (a_m - b) dt; P = F P F' + Q with F = [[1, -dt], [0, 1]].
-        v = self.v_mps + (a_meas_mps2 - self.bias_mps2) * dt
+        v = self.predicted_speed_mps(a_meas_mps2)
         p01, p11 = self._p01, self._p11
         p00 = self._p00 - self._two_dt * p01 + self._dt_sq * p11 + self._q0
         p01 = p01 - dt * p11

@@ -48,14 +48,14 @@ FAULT_NAMES = {v: k for k, v in FAULT_CODES.items()}
 class _Share:
     """The share of rejected readings, low-pass filtered with time constant ``window_s``."""
 
-    __slots__ = ("lp", "value")
+    __slots__ = ("_lp", "value")
 
     def __init__(self, period_s: float, window_s: float) -> None:
-        self.lp = 1.0 - math.exp(-period_s / window_s)  # the low-pass's gain per reading
+        self._lp = 1.0 - math.exp(-period_s / window_s)  # the low-pass's gain per reading
         self.value = 0.0
 
     def add(self, rejected: bool) -> float:
-        self.value += self.lp * ((1.0 if rejected else 0.0) - self.value)
+        self.value += self._lp * ((1.0 if rejected else 0.0) - self.value)
         return self.value
 
 
@@ -84,21 +84,15 @@ class InputChecks:
         if share > FAULT_SHARE and self.fault is None:
             self.fault = name
 
-    # (``speed`` and ``accel`` run every cycle: ``_Share.add`` and ``_latch`` written out)
     def speed(self, v_mps: float, v_predicted_mps: float) -> float:
         """The wheel speed to use this cycle (NaN: none)."""
         if not isfinite(v_mps):
             return v_mps
         prev, self._v_prev = self._v_prev, v_mps
         ok = abs(v_mps - v_predicted_mps) <= SPEED_GATE_MPS or abs(v_mps - prev) <= SPEED_GATE_MPS
-        share = self._speed
-        if ok:
-            share.value += share.lp * (0.0 - share.value)
-        else:
+        if not ok:
             self.rejected["speed_jump"] += 1
-            share.value += share.lp * (1.0 - share.value)
-        if share.value > FAULT_SHARE and self.fault is None:
-            self.fault = "wheel-speed"
+        self._latch(self._speed.add(not ok), "wheel-speed")
         return v_mps if ok else math.nan
 
     def accel(self, a_mps2: float) -> float:
@@ -114,15 +108,11 @@ class InputChecks:
             # a car that has just stopped: its deceleration ends at once
             or (self._v_prev < STOPPED_MPS and abs(a_mps2) <= ACCEL_GATE_MPS2)
         )
-        share = self._accel
         if ok:
             self._a_ok = a_mps2
-            share.value += share.lp * (0.0 - share.value)
         else:
             self.rejected["accel_jump"] += 1
-            share.value += share.lp * (1.0 - share.value)
-        if share.value > FAULT_SHARE and self.fault is None:
-            self.fault = "accelerometer"
+        self._latch(self._accel.add(not ok), "accelerometer")
         return a_mps2 if ok else math.nan
 
     def position(self, x_m: float, v_mps: float) -> float:
@@ -132,7 +122,7 @@ class InputChecks:
         if not isfinite(predicted) or not isfinite(x_m):
             if isfinite(x_m):
                 self._x_ok = x_m
-            return x_m if math.isfinite(x_m) else predicted
+            return x_m if isfinite(x_m) else predicted
         if abs(x_m - predicted) <= POSITION_GATE_M or abs(x_m - prev) <= POSITION_GATE_M:
             self._x_ok = x_m
             return x_m

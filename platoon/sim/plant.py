@@ -165,12 +165,10 @@ class Plant:
         else:
             # At rest: it moves off only if the drive beats static friction by the end of the step
             # (the lags are monotonic over a step, so the end state decides).
-            # (``breakaway_direction`` written out with the step's constants: the same sums)
-            drive = phi1 * self._f_trac - grade_force
-            if abs(drive) <= roll + self._m_eff * beta1:
+            d = breakaway_direction(phi1, beta1, grade_rad, self._p)
+            if d == 0.0:
                 self.phi, self.beta_mps2, self.accel_mps2 = phi1, beta1, 0.0
                 return
-            d = 1.0 if drive > 0.0 else -1.0
         m_eff, c, f_trac, p_max = self._m_eff, self._c_drag, self._f_trac, self._p_max
         # RK4 with the friction direction fixed over the step (no sign flips inside the stages).
         # Each stage is the force balance (phi F_max(v) - grade - d (roll + m_eff beta)
