@@ -47,7 +47,7 @@ from platoon.v2v.messages import ControlMode
 from platoon.v2v.pki import Identity
 
 if TYPE_CHECKING:  # (the agent process imports nothing of the simulator's)
-    from platoon.sim.trace import Trace
+    from platoon.sim.outputs.result import Trace
 
 HERE = Path(__file__).resolve()
 

@@ -135,8 +135,8 @@ def core_cycles(reps: int) -> dict[str, Any]:
 def _rate(scenario: str, vehicles: int, duration_s: float) -> float:
     import msgspec
 
+    from platoon.sim.backends.inproc import run_inproc
     from platoon.sim.config import SimConfig
-    from platoon.sim.inproc import run_inproc
 
     cfg = msgspec.structs.replace(
         SimConfig(), vehicles=vehicles, scenario=scenario, duration_s=duration_s,

@@ -63,10 +63,10 @@ import msgspec
 import numpy as np
 from floor_agent import floor_command, write_replays
 
+from platoon.sim.backends.process import run_process
 from platoon.sim.config import SimConfig
-from platoon.sim.metrics import summarize
-from platoon.sim.process import run_process
-from platoon.sim.trace import RunResult
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.result import RunResult
 
 TRACE_FIELDS = ("x_m", "v_mps", "a_mps2", "throttle", "brake_mps2", "a_des_mps2", "mode")
 FLOOR_GOAL_RATIO = 0.75

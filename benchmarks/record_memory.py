@@ -3,13 +3,14 @@ the world and the agents in one process), 10 and 60 simulated minutes, each in a
 subprocess that reports its peak resident set (VmHWM from /proc/self/status), at the end and
 after the run before its figure is drawn (``peak_rss_run_mb``).
 
-The record streams to disk in chunks (``platoon.sim.record``), so the peak should not grow with
-the duration: the goal is the 60-minute run within 10 % of the 10-minute one. Two ways a run is
-recorded: ``summary`` (``platoon-sim`` without ``--out``: the summary's accumulators only) and
-``out`` (with a run folder: run.mcap, timeseries.csv.gz and the figure's copy).
+The record streams to disk in chunks (``platoon.sim.outputs.step_record``), so the peak should not
+grow with the duration: the goal is the 60-minute run within 10 % of the 10-minute one. Two ways a
+run is recorded: ``summary`` (``platoon-sim`` without ``--out``: the summary's accumulators only)
+and ``out`` (with a run folder: run.mcap, timeseries.csv.gz and the figure's copy).
 
 Measured on this VM (2 cores shared with other sessions, load 5-15), twice each, at 70ea3d0
-and after the figure's copy became a fixed-size envelope (``platoon.sim.record._Envelope``):
+and after the figure's copy became a fixed-size envelope
+(``platoon.sim.outputs.step_record._Envelope``):
 
     out, 10 / 60 min peak     70ea3d0: 134.9 / 147.1 (1.090), 135.6 / 148.9 (1.098) MB
                               after:   122.4 / 122.5 (1.001), 122.6 / 124.3 (1.013) MB
@@ -68,9 +69,9 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
     """In this process: one run, and what it cost."""
     import msgspec
 
+    from platoon.sim.backends.inproc import run_inproc
     from platoon.sim.config import SimConfig
-    from platoon.sim.inproc import run_inproc
-    from platoon.sim.metrics import summarize
+    from platoon.sim.outputs.metrics import summarize
 
     cfg = msgspec.structs.replace(
         SimConfig(), vehicles=8, backend="inproc", duration_s=minutes * 60.0, scenario="urban"
@@ -80,7 +81,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         kw: dict[str, Any] = {}
         if streaming:
-            from platoon.sim.record import RecordOptions
+            from platoon.sim.outputs.step_record import RecordOptions
 
             folder = Path(d) if mode == "out" else None
             kw["record"] = RecordOptions(folder=folder, keep_trace=False)
@@ -89,7 +90,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
         peak_run_kb = _status_kb("VmHWM")  # the run's, before the figure is drawn
         summary = summarize(result)
         if streaming and mode == "out":  # as platoon-sim --out ends: the figure, the summary
-            from platoon.sim.artifacts import write_run_folder
+            from platoon.sim.outputs.artifacts import write_run_folder
 
             write_run_folder(Path(d), result, summary)
         wall = time.perf_counter() - t0

@@ -31,8 +31,8 @@ HERE = Path(__file__).resolve().parents[1]
 def measure(vehicles: int, scenario: str, duration_s: float, repeat: int) -> dict[str, object]:
     import msgspec
 
+    from platoon.sim.backends.inproc import run_inproc
     from platoon.sim.config import SimConfig
-    from platoon.sim.inproc import run_inproc
 
     cfg = msgspec.structs.replace(
         SimConfig(), vehicles=vehicles, scenario=scenario, duration_s=duration_s
@@ -64,7 +64,7 @@ def one_rate(tree: Path, vehicles: int, duration_s: float) -> float:
         # an older tree without this script's measure(): time its run_inproc directly
         code = (
             "import json, sys, time, msgspec; sys.path.insert(0, sys.argv[1]);"
-            "from platoon.sim.inproc import run_inproc\n"
+            "from platoon.sim.backends.inproc import run_inproc\n"
             "try:\n from platoon.sim.config import SimConfig\n"
             "except ImportError:\n from platoon.config import SimConfig\n"
             "cfg = msgspec.structs.replace(SimConfig(), vehicles=int(sys.argv[2]),"

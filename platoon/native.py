@@ -37,7 +37,7 @@ COMPILED = (
     "platoon.agent.controller",
     "platoon.agent.lowlevel",
     "platoon.agent.longitudinal",
-    "platoon.sim.plant",
+    "platoon.sim.car.plant",
 )
 ROOT = Path(__file__).resolve().parent.parent  # the folder that holds the package
 MANIFEST = Path(__file__).resolve().with_name("_compiled.json")

@@ -1,6 +1,6 @@
 """Vehicle parameters shared by the simulator's plant and the agent's nominal model.
 
-The plant (``platoon.sim.plant``) is the car; the agent's low-level controller carries its own
+The plant (``platoon.sim.car.plant``) is the car; the agent's low-level controller carries its own
 copy of these numbers as a calibration (road-load feedforward, actuator lags), as a real
 controller does. Both default to the same D-class sedan: the paper's 2017 Ford Fusion.
 Sources are in ``shared/reference/facts.md``, section "Driver and vehicle models".

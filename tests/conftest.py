@@ -12,9 +12,9 @@ import pytest
 from hypothesis import settings
 
 from platoon.agent.controller import UpperParams
+from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig
-from platoon.sim.inproc import run_inproc
-from platoon.sim.metrics import summarize
+from platoon.sim.outputs.metrics import summarize
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

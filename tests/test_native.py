@@ -65,8 +65,8 @@ def test_an_edited_source_runs_from_source_with_one_warning(tmp_path: Path) -> N
     compiled_install()
     manifest = json.loads(native.MANIFEST.read_text())
     assert native.stale(manifest) == []
-    manifest["platoon.sim.plant"] = "0" * 64
-    assert native.stale(manifest) == ["platoon.sim.plant"]
+    manifest["platoon.sim.car.plant"] = "0" * 64
+    assert native.stale(manifest) == ["platoon.sim.car.plant"]
     fake = tmp_path / "_compiled.json"
     fake.write_text(json.dumps(manifest))
     code = (
@@ -79,7 +79,7 @@ def test_an_edited_source_runs_from_source_with_one_warning(tmp_path: Path) -> N
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == str([False] * len(native.COMPILED))
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "platoon.sim.plant changed since it was compiled" in lines[0]
+    assert len(lines) == 1 and "platoon.sim.car.plant changed since it was compiled" in lines[0]
     # Without the stale entry, the extensions are what is imported.
     fake.write_text(json.dumps(json.loads(native.MANIFEST.read_text())))
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)

@@ -27,10 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from platoon.sim.inproc import run_inproc
-from platoon.sim.metrics import l2_norms, summarize
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.outputs.metrics import l2_norms, summarize
 from tests.conftest import sim_config
-from tests.test_paper_results import idm_leader_csv
+from tests.system.test_paper_results import idm_leader_csv
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -88,8 +88,8 @@ def one_seed(seed: int, sensors: str, folder: Path) -> dict[str, Any]:
             out["braking_max_accel_after_stop_mps2"] = float(np.max(tr.a_mps2[after, 1:]))
             out["braking_final_gap_m"] = [round(float(g), 3) for g in tr.gap_m[-1, 1:]]
     try:  # a constant-speed leader (today's code; the scenario API is the same before)
-        from platoon.sim.profiles import BrakingLeader
-        from platoon.sim.scenarios import Scenario
+        from platoon.sim.scene.profiles import BrakingLeader
+        from platoon.sim.scene.scenarios import Scenario
 
         for c in ("cacc", "acc"):
             sc = Scenario("steady", BrakingLeader(27.8, 8.0, 1e9), 40.0, 27.8)

@@ -4,7 +4,7 @@
 # frames with the simulated time); in a car each agent gets --can socketcan:can0 instead.
 # ./run/certs is `platoon-keys init run/certs --platoon p1 --vehicles 0,1,2,3`. The router
 # enforces mutual TLS and the per-vehicle ACL; start the world beside it as CN "sim" (what
-# tests/sim/test_multihost.py runs across network namespaces):
+# tests/system/test_multihost.py runs across network namespaces):
 #   platoon-sim --vehicles 4 --external-agents --certs run/certs --out run \
 #     --zenoh-mode client --zenoh-connect tls/127.0.0.1:7447
 # Each agent joins with its id and keys alone: the world hands it its run configuration over

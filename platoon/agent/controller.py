@@ -8,7 +8,7 @@ e is the spacing error of eqs. (1-3) and de/dt = (v_pred - v_own) - h a_own. Wit
 look-ahead the vehicles beyond the predecessor add their own spacing errors, speeds and
 accelerations (weights and topologies: ``platoon.agent.feedforward``). With the low-level
 loop a/a_des = 1/(tau s + 1) the CACC's string transfer function is exactly
-Gamma(s) = 1/(h s + 1) (see ``platoon.sim.analysis``).
+Gamma(s) = 1/(h s + 1) (see ``platoon.sim.analysis.frequency``).
 
 Around the control law sit the safety layers:
 - a set-speed cruise law a = k_v (v_set - v) bounds the following law from above (the usual

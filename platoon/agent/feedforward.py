@@ -31,8 +31,8 @@ moved on to now by the BSM's age as ``AgentCore`` does for the predecessor) ente
 (e_j is the average spacing error over the j gaps up to vehicle i-j; all terms equal the
 predecessor's ones in steady following.) The weights (``UpperParams.lookahead_*``): w_x = 0.9,
 w_v = 0.1, w_a = 0.65, tau_L = 0.05 s, chosen by minimising the analytic smallest string-stable
-headway of ``platoon.sim.analysis.platoon_responses`` at 100 ms V2V latency with R = 2 (with
-the low-level loop as ``platoon-experiment string-stability`` models it: 0.31 s with the
+headway of ``platoon.sim.analysis.frequency.platoon_responses`` at 100 ms V2V latency with R = 2
+(with the low-level loop as ``platoon-experiment string-stability`` models it: 0.31 s with the
 predecessor only, 0.23 s so). The same weights do worse elsewhere: R = 3 and pred+leader are
 above R = 1, and at large headways (about 1.5 s at 100 ms) the loop with look-ahead is string
 unstable again; they are parameters, not a general optimum. The far terms act only while CACC

@@ -19,10 +19,10 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
-# The simulated Fusion's calibration, identified by ``python -m platoon.sim.identification``
-# (``Calibration`` says how): ``Calibration``'s defaults. Code that drives a car reads the car's
-# ``AgentConfig.calibration``; these name the simulated car's numbers for the analyses and tests
-# that study it.
+# The simulated Fusion's calibration, identified by ``python -m
+# platoon.sim.analysis.identification`` (``Calibration`` says how): ``Calibration``'s defaults. Code
+# that drives a car reads the car's ``AgentConfig.calibration``; these name the simulated car's
+# numbers for the analyses and tests that study it.
 LOW_LEVEL_TAU_S: Final = 0.235
 ACTUATOR_TAU_S: Final = 0.243
 ACTUATOR_DEAD_TIME_S: Final = 0.0125
@@ -42,8 +42,8 @@ class Calibration(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     They belong to the car, not to the control law: the same software on a car with a slower
     powertrain or brake, or another radar tracker, has a slower loop and needs a wider floor;
     a car's configuration carries its own, identified on that car (``python -m
-    platoon.sim.identification --vehicle-model NAME`` prints them for a simulated model as an
-    ``[agent.calibration]`` table). Defaults: the simulated Fusion's, identified with the
+    platoon.sim.analysis.identification --vehicle-model NAME`` prints them for a simulated model as
+    an ``[agent.calibration]`` table). Defaults: the simulated Fusion's, identified with the
     agent's own low-level controller and tracker.
 
     - ``actuator_tau_s``, ``actuator_dead_time_s``: the low-level loop a/a_des =
@@ -80,7 +80,7 @@ class Calibration(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class SensingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The agent's calibration of its car's sensors (what the filters assume; the car's own
     numbers, as a production ECU carries them). Defaults: the simulated car's
-    (``platoon.sim.sensors.SensorParams``), which cites its sources."""
+    (``platoon.sim.car.sensors.SensorParams``), which cites its sources."""
 
     wheel_speed_sigma_rel: Pos = 0.001
     wheel_speed_sigma_min_mps: Pos = 0.003

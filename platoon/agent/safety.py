@@ -39,7 +39,7 @@ equivalent dead time (the radar's scan and tracker or the BSM's period and the s
 timeout, the control law and its emergency layer, the drive-by-wire command period, the
 brake's lag): ``Calibration.brake_response_s``, identified on the car by the smallest headway
 that survives a predecessor's full-braking step with either path lost at its onset
-(``platoon.sim.identification``).
+(``platoon.sim.analysis.identification``).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The linearised platoon loop and the smallest string-stable headway for a link: what the agent
 needs to know which headway it may hold (issue 13, "a headway that can never collide").
 
-The loop (``platoon.sim.analysis`` derives it and checks it against scipy; the symbols are its
-module docstring's): the low-level loop G(s) = e^(-delta s)/(tau s + 1), the PD K(s) = kD s + kP,
-the spacing policy e = gap - s0 - h v and the feedforward F(s) = (tau_ff s + 1)/(h s + 1) on the
+The loop (``platoon.sim.analysis.frequency`` derives it and checks it against scipy; the symbols are
+its module docstring's): the low-level loop G(s) = e^(-delta s)/(tau s + 1), the PD K(s) = kD s +
+kP, the spacing policy e = gap - s0 - h v and the feedforward F(s) = (tau_ff s + 1)/(h s + 1) on the
 predecessor's acceleration received theta seconds late,
 
     Gamma(s) = A_i/A_(i-1) = G (K + F e^(-theta s) s^2) / (s^2 + G K (1 + h s)),

@@ -22,7 +22,7 @@ from typing import Any
 
 import msgspec
 
-from platoon.sim.recording import VehicleStateBase
+from platoon.sim.outputs.run_mcap import VehicleStateBase
 
 STABILITY_WINDOW_S = 20.0
 EVENTS_PER_FRAME = 50  # the newest events ride along every frame (a dropped frame loses none)

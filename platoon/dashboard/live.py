@@ -4,7 +4,7 @@ the newest of everything it hears.
 Subscriptions (DESIGN.md keys): every agent's telemetry ``platoon/<p>/veh/*/state``
 (``platoon.agent.protocol.Telemetry``; an agent builds it only while somebody subscribes),
 the members' liveliness ``platoon/<p>/member/*``, the simulator's liveliness token, and the
-simulator's events and run settings (``platoon.sim.runinfo``). It never publishes anything and
+simulator's events and run settings (``platoon.sim.outputs.watch``). It never publishes anything and
 declares no token: a read-only watcher, which the router's ACL admits as CN ``dashboard``.
 
 The callbacks only decode and store (the newest telemetry per vehicle, its acceleration into
@@ -28,8 +28,8 @@ import zenoh
 from platoon.agent.protocol import TELEMETRY_DECODER, Telemetry, state_key
 from platoon.agent.spacing import time_to_collision_s
 from platoon.dashboard.frame import AccelWindow, Snapshot, VehicleRow
-from platoon.sim.can_transport import world_key
-from platoon.sim.runinfo import events_key, run_key
+from platoon.sim.backends.can_transport import world_key
+from platoon.sim.outputs.watch import events_key, run_key
 from platoon.v2v.link import member_key
 
 EVENT_LOG = 500  # events kept (the page shows the newest; memory stays flat)

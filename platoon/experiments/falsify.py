@@ -29,7 +29,7 @@ The parameter vector (``Space``; bounds in the constants below, each with its re
   follower is taken) from ``fault_at`` for ``fault_len_s``; ``kill-agent`` of vehicle
   ``fault_vehicle`` (an integer; 0 is the leader's agent: its BSMs end, its car drives on) at
   ``fault_at``; a killed follower's car is its driver's and its own AEB's
-  (``platoon.sim.takeover``), which a headway below about 0.6 s does not save behind a hard
+  (``platoon.sim.car.takeover``), which a headway below about 0.6 s does not save behind a hard
   brake (``--faults none,v2v-blackout,radar-dropout`` searches the agent's own promise). A
   cut-in's moment is not searched: the simulator's cut-in is a scenario of its own on a road
   with lanes, not something that goes with a replayed leader;
@@ -328,9 +328,9 @@ def run_sim_args(sim_args: Sequence[str]) -> dict[str, Any]:
     """The summary of platoon-sim's run of ``sim_args`` (its options), without a run folder:
     ``run_sim``'s configuration, scenario, simulation and summary."""
     from platoon.sim.main import build_sim_config, sim_parser, simulate
-    from platoon.sim.metrics import summarize
-    from platoon.sim.record import RecordOptions
-    from platoon.sim.scenarios import make_scenario
+    from platoon.sim.outputs.metrics import summarize
+    from platoon.sim.outputs.step_record import RecordOptions
+    from platoon.sim.scene.scenarios import make_scenario
 
     c = build_sim_config(sim_parser().parse_args(list(sim_args)))
     scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile, c.road)
@@ -593,7 +593,7 @@ def run(args: argparse.Namespace) -> int:
     space = space_from_args(args)
     out: Path | None = args.out
     if out is not None:
-        from platoon.sim.artifacts import prepare_run_folder
+        from platoon.sim.outputs.artifacts import prepare_run_folder
 
         prepare_run_folder(out)
     size, generations = population_plan(args.budget, len(space.dims))
@@ -672,7 +672,7 @@ def result_summary(result: Search) -> dict[str, Any]:
 def write_out(out: Path, result: Search, summary: dict[str, Any]) -> int:
     """``--out``'s files (module docstring); the worst case replayed from them. 1 if the
     replay does not give the search's value exactly, else 0."""
-    from platoon.sim.artifacts import write_atomically
+    from platoon.sim.outputs.artifacts import write_atomically
 
     space = result.space
     worst = result.worst
@@ -708,7 +708,7 @@ def write_out(out: Path, result: Search, summary: dict[str, Any]) -> int:
 
 
 def write_evaluations(path: Path, result: Search) -> None:
-    from platoon.sim.artifacts import write_atomically
+    from platoon.sim.outputs.artifacts import write_atomically
 
     space = result.space
     names = [d.name for d in space.dims]

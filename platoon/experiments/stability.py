@@ -14,12 +14,12 @@ BSMs at 100 Hz, which the frequency response does not depend on):
 - per follower i and frequency w_k, |Gamma_i(jw_k)| = |A_i(w_k)/A_(i-1)(w_k)|, from a
   least-squares fit of sin, cos (every component at once) and an offset to each vehicle's
   acceleration after the transient;
-- the analysis: ``platoon.sim.analysis.platoon_responses`` with the implemented gains, the
+- the analysis: ``platoon.sim.analysis.frequency.platoon_responses`` with the implemented gains, the
   feedforward's tau and the look-ahead's weights, the BSM's age theta = latency + one control
   step (a BSM made at step k is used at step k + 1), and the low-level loop as identified in
   the frequency domain, a/a_des = e^(-delta s)/(tau s + 1) with tau = ``FREQ_TAU_S`` and delta =
-  ``FREQ_DEAD_TIME_S`` (``platoon.sim.identification.identify_lowlevel``: a least-squares fit
-  of the followers' a/a_des over 0.5-12.5 rad/s in runs like these; the step-response tau of
+  ``FREQ_DEAD_TIME_S`` (``platoon.sim.analysis.identification.identify_lowlevel``: a least-squares
+  fit of the followers' a/a_des over 0.5-12.5 rad/s in runs like these; the step-response tau of
   0.235 s without the dead time misses 0.14 rad of phase at 10 rad/s, enough to put CACC's
   h_min at 0 ms 60 % off). Loss is not in the linear model: with ``--loss`` only the
   measurement sees it;
@@ -50,19 +50,19 @@ from platoon.agent.params import ACTUATOR_DEAD_TIME_S, ACTUATOR_TAU_S
 from platoon.cmdline import finite
 from platoon.config import V2VParams
 from platoon.errors import ConfigError
-from platoon.sim.analysis import Loop, follower_gammas, platoon_min_headway
-from platoon.sim.config import SimConfig
-from platoon.sim.identification import (
+from platoon.sim.analysis.frequency import Loop, follower_gammas, platoon_min_headway
+from platoon.sim.analysis.identification import (
     ACCEL_AMP_MPS2,
     SPEED_MPS,
     multisine_durations_s,
     phasors,
 )
-from platoon.sim.inproc import run_inproc
-from platoon.sim.profiles import MultiSineLeader
-from platoon.sim.scenarios import Scenario
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.config import SimConfig
+from platoon.sim.scene.profiles import MultiSineLeader
+from platoon.sim.scene.scenarios import Scenario
 
-# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), as ``platoon.sim.identification``
+# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), as ``platoon.sim.analysis.identification``
 # fits it: the simulated car's calibration, which its agents' floors use (``Calibration``).
 FREQ_TAU_S = ACTUATOR_TAU_S
 FREQ_DEAD_TIME_S = ACTUATOR_DEAD_TIME_S

@@ -72,7 +72,9 @@ from platoon.sim.config import SimConfig, faults
 RUNS = "runs"
 SWEEP_CSV = "sweep.csv"
 HEATMAP_PNG = "heatmap.png"
-SUMMARY = "summary.json"  # platoon.sim.artifacts.SUMMARY (not imported here: numpy, matplotlib)
+SUMMARY = (
+    "summary.json"  # platoon.sim.outputs.artifacts.SUMMARY (not imported here: numpy, matplotlib)
+)
 CONFIG = "config.toml"
 DEFAULT_METRIC = "min_gap_m"
 # platoon-sim's option names whose configuration field is named otherwise.
@@ -175,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--workers is for the local cluster; not with --scheduler")
     combos = combinations(base, axes)
     out: Path = args.out
-    from platoon.sim.artifacts import prepare_run_folder
+    from platoon.sim.outputs.artifacts import prepare_run_folder
 
     prepare_run_folder(out)
     (out / RUNS).mkdir(exist_ok=True)
@@ -349,7 +351,7 @@ def run_name(axes: Sequence[Axis], params: Sequence[Any]) -> str:
 def combinations(base: SimConfig, axes: Sequence[Axis]) -> list[Combination]:
     """Every combination, in sorted order, each checked as platoon-sim checks a run before it
     starts (its faults, its scenario or leader trace)."""
-    from platoon.sim.scenarios import make_scenario
+    from platoon.sim.scene.scenarios import make_scenario
 
     combos = []
     made: set[tuple[str, int, float, str | None, str | None]] = set()
@@ -397,11 +399,11 @@ def finished_summary(folder: Path, config: SimConfig) -> dict[str, Any] | None:
 def run_one(config: SimConfig, folder: str, figure: bool) -> dict[str, Any]:
     """One combination, on a worker: the run, its folder (as platoon-sim --out writes it,
     summary.json last and whole; platoon.png if ``figure``), and its summary for the sweep."""
-    from platoon.sim.artifacts import prepare_run_folder, write_run_folder
     from platoon.sim.main import simulate
-    from platoon.sim.metrics import summarize
-    from platoon.sim.record import RecordOptions
-    from platoon.sim.scenarios import make_scenario
+    from platoon.sim.outputs.artifacts import prepare_run_folder, write_run_folder
+    from platoon.sim.outputs.metrics import summarize
+    from platoon.sim.outputs.step_record import RecordOptions
+    from platoon.sim.scene.scenarios import make_scenario
 
     out = Path(folder)
     prepare_run_folder(out)
@@ -537,7 +539,7 @@ def _cell(v: Scalar) -> str:
 
 def write_csv(path: Path, rows: Sequence[dict[str, Scalar]]) -> None:
     """The rows as CSV, columns in the order they first appear; written whole or not at all."""
-    from platoon.sim.artifacts import write_atomically
+    from platoon.sim.outputs.artifacts import write_atomically
 
     columns = list(dict.fromkeys(k for row in rows for k in row))
     buf = io.StringIO()

@@ -12,8 +12,8 @@ import msgspec
 from platoon.agent.longitudinal import ControlParams
 from platoon.config import V2VParams, load_toml
 from platoon.errors import ConfigError
-from platoon.sim.sensors import SensorParams
-from platoon.sim.takeover import TakeoverParams
+from platoon.sim.car.sensors import SensorParams
+from platoon.sim.car.takeover import TakeoverParams
 from platoon.vehicle import FUSION, VehicleParams
 
 
@@ -21,7 +21,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vehicles: Annotated[int, msgspec.Meta(ge=2, le=1024)] = 8
     scenario: str = "paper-idm"
     leader_profile: str | None = None
-    # A road with lanes (a built-in name or a TOML file, platoon.sim.road): the scenario's
+    # A road with lanes (a built-in name or a TOML file, platoon.sim.scene.road): the scenario's
     # platoon on it (with the scenario's traffic, if it has a road of its own).
     road: str | None = None
     duration_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
@@ -37,9 +37,9 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lookahead_topology: Literal["preds", "pred+leader"] = "preds"
     # The leader: "kinematic" moves exactly as the scenario's profile says; "driven" is one of
     # the platoon's cars (same plant and low-level loop) whose driver tracks the profile's speed
-    # (platoon.sim.profiles.DrivenLeader).
+    # (platoon.sim.scene.profiles.DrivenLeader).
     leader: Literal["kinematic", "driven"] = "kinematic"
-    # What the cars' sensors report (platoon.sim.sensors): "noisy" (noise, bias and the DBC's
+    # What the cars' sensors report (platoon.sim.car.sensors): "noisy" (noise, bias and the DBC's
     # quantisation, as a real car's bus carries them), "can" (quantisation only), "ideal"
     # (in-process only: exact ground truth every step, to study the control law apart from the
     # sensors; the agents then use their measurements as they come, unfiltered).
@@ -49,7 +49,7 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     control: ControlParams = ControlParams()
     v2v: V2VParams = V2VParams()
     # What a car does once its drive-by-wire kit has timed out (a dead agent): its driver and
-    # its own AEB (platoon.sim.takeover, with the sources).
+    # its own AEB (platoon.sim.car.takeover, with the sources).
     takeover: TakeoverParams = TakeoverParams()
 
 

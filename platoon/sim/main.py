@@ -25,9 +25,9 @@ from platoon.sim.config import SimConfig, load_config, parse_fault
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
 
 if TYPE_CHECKING:
-    from platoon.sim.record import RecordOptions
-    from platoon.sim.scenarios import Scenario
-    from platoon.sim.trace import RunResult
+    from platoon.sim.outputs.result import RunResult
+    from platoon.sim.outputs.step_record import RecordOptions
+    from platoon.sim.scene.scenarios import Scenario
     from platoon.v2v.zenoh_io import ZenohOptions
 
 
@@ -45,7 +45,7 @@ def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_sim_config(args: argparse.Namespace) -> SimConfig:
-    from platoon.sim.scenarios import SCENARIOS
+    from platoon.sim.scene.scenarios import SCENARIOS
 
     cfg = load_config(args.config) if args.config else SimConfig()
     if args.vehicles is not None and args.vehicles < 2:
@@ -140,7 +140,7 @@ def sim_parser() -> argparse.ArgumentParser:
         "--road",
         metavar="NAME|TOML",
         help="a road with lanes: s-curves, straight (three lanes) or a road file "
-        "(platoon/sim/road.py says its format); default: the scenario's",
+        "(platoon/sim/scene/road.py says its format); default: the scenario's",
     )
     p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
     p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
@@ -375,10 +375,10 @@ def simulate(
     endpoint where the dashboard joins, once its Zenoh session is open). ``record``: where
     the record streams (default: the whole trace back in the result, no run folder)."""
     if config.backend == "inproc":
-        from platoon.sim.inproc import run_inproc
+        from platoon.sim.backends.inproc import run_inproc
 
         return run_inproc(config, scenario=scenario, progress=progress, pace=pace, record=record)
-    from platoon.sim.process import run_process
+    from platoon.sim.backends.process import run_process
 
     return run_process(
         config,
@@ -396,22 +396,22 @@ def simulate(
 
 
 def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
-    from platoon.sim.metrics import summarize
+    from platoon.sim.outputs.metrics import summarize
 
     if out is not None:
-        from platoon.sim.artifacts import prepare_run_folder
+        from platoon.sim.outputs.artifacts import prepare_run_folder
 
         prepare_run_folder(out)  # before the run: a folder that cannot be written loses nothing
     # The scenario first, once: a leader trace that cannot be used ends before the run, and
     # what was repaired in one that can is said before it starts.
-    from platoon.sim.scenarios import make_scenario
+    from platoon.sim.scene.scenarios import make_scenario
 
     scenario = make_scenario(
         config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
     )
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
-    from platoon.sim.record import RecordOptions, check_disk
+    from platoon.sim.outputs.step_record import RecordOptions, check_disk
 
     # The record streams as the run goes (memory stays flat however long it runs): with --out
     # into the run folder (run.mcap, timeseries.csv.gz), without it only into the summary.
@@ -448,7 +448,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     with signals_deferred() as signals:  # the run is over: what it made is kept whole
         summary = summarize(result)
         if out is not None:
-            from platoon.sim.artifacts import write_run_folder
+            from platoon.sim.outputs.artifacts import write_run_folder
 
             write_run_folder(out, result, summary)
         print(json.dumps(summary) if as_json else _human_summary(summary))
@@ -482,8 +482,8 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def run() -> int:
-        from platoon.sim.artifacts import TIMESERIES, read_timeseries
-        from platoon.sim.plots import plot_runs
+        from platoon.sim.outputs.artifacts import TIMESERIES, read_timeseries
+        from platoon.sim.outputs.plots import plot_runs
 
         runs = []
         for d in args.runs:

@@ -272,7 +272,7 @@ def test_a_car_standing_far_ahead_is_approached_and_stopped_behind(
     law alone accelerated at 4 m/s^2 on the large spacing error and braked too late: from
     3.1 m/s it hit a car 40 m ahead at 3.8 m/s, one 200 m ahead at 22 m/s."""
     from platoon.agent.longitudinal import ControlParams, LongitudinalController
-    from platoon.sim.plant import Plant
+    from platoon.sim.car.plant import Plant
     from platoon.vehicle import FUSION
 
     up = UpperParams(controller=controller)

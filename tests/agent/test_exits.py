@@ -27,7 +27,7 @@ from platoon.agent.protocol import (
 from platoon.agent.runconfig import nonce_of, sign_run_config
 from platoon.config import V2VParams, to_toml
 from platoon.histogram import BINS
-from platoon.sim.can_transport import can_key, encode_batch, world_key
+from platoon.sim.backends.can_transport import can_key, encode_batch, world_key
 from platoon.v2v.link import member_key
 from platoon.v2v.pki import make_platoon_pki, write_pki
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session

@@ -12,7 +12,7 @@ import pytest
 from platoon.agent.controller import AheadTerm, UpperController, UpperParams
 from platoon.agent.core import bsm_sources
 from platoon.sim.config import SimConfig
-from platoon.sim.world import agent_config, listeners
+from platoon.sim.world.world import agent_config, listeners
 from platoon.v2v.link import V2VLink, bsm_key
 from platoon.v2v.neighbours import NeighbourTable
 from platoon.v2v.pki import make_platoon_pki

@@ -9,8 +9,8 @@ from platoon.agent.lowlevel import (
     LowLevelController,
     LowLevelParams,
 )
-from platoon.sim.identification import identify_tau, step_response, summary_tau
-from platoon.sim.plant import Plant
+from platoon.sim.analysis.identification import identify_tau, step_response, summary_tau
+from platoon.sim.car.plant import Plant
 from platoon.vehicle import FUSION
 
 

@@ -24,7 +24,7 @@ import pytest
 from platoon.agent import can_io
 from platoon.agent.offline import main as perception_main
 from platoon.agent.protocol import READY_TICK
-from platoon.sim.process import ProcessRun
+from platoon.sim.backends.process import ProcessRun
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
 from tests.conftest import sim_config
 

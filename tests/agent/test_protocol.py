@@ -76,7 +76,7 @@ def test_the_report_carries_it_through_json() -> None:
 def test_a_cars_calibration_round_trips_through_its_run_configurations_toml() -> None:
     """Every field of the calibration off its default, written as the TOML a car's file and a
     run folder hold, and read back: the same configuration, the calibration under
-    [agent.calibration] (the table ``python -m platoon.sim.identification`` prints)."""
+    [agent.calibration] (the table ``python -m platoon.sim.analysis.identification`` prints)."""
     cal = Calibration(
         actuator_tau_s=0.35, actuator_dead_time_s=0.05, low_level_tau_s=0.3, tracker_delay_s=0.45
     )

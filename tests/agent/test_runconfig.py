@@ -146,7 +146,7 @@ def test_an_agent_handed_an_impostors_configuration_exits_2_with_one_line(
 
 def test_a_joined_agent_runs_on_the_worlds_configuration(tmp_path: Path) -> None:
     """The process backend's agents get nothing but --id, --certs and the endpoint."""
-    from platoon.sim.process import ProcessRun
+    from platoon.sim.backends.process import ProcessRun
     from tests.conftest import sim_config
 
     run = ProcessRun(sim_config(vehicles=2, duration_s=1.0), workdir=tmp_path)

@@ -11,7 +11,7 @@ import pytest
 
 from platoon.agent.params import Calibration, UpperParams
 from platoon.agent.safety import rss_distance_m, single_fault_s
-from platoon.sim.identification import survives_full_brake
+from platoon.sim.analysis.identification import survives_full_brake
 
 
 def consumed_m(v: float, rho: float, a_acc: float, b_own: float, b_ahead: float) -> float:

@@ -73,8 +73,8 @@ def test_time_gaps_are_not_counted_below_2_mps() -> None:
 
 def test_run_folder_time_headway_uses_the_runs_standstill_distance() -> None:
     """artifacts.trace_series: a follower exactly on the policy with s0 = 3.5 m plots h."""
-    from platoon.sim.artifacts import trace_series
-    from platoon.sim.trace import Trace
+    from platoon.sim.outputs.artifacts import trace_series
+    from platoon.sim.outputs.result import Trace
 
     v = np.full((3, 2), 20.0)
     x = np.zeros((3, 2))

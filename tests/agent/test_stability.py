@@ -1,6 +1,6 @@
 """The agent's floor: the smallest string-stable headway for what it knows of its predecessor
 (``platoon.agent.stability``), against the simulator's precise analysis, and the dCACC estimate's
-delay identified from the radar tracker itself (``platoon.sim.identification``)."""
+delay identified from the radar tracker itself (``platoon.sim.analysis.identification``)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from platoon.agent.controller import UpperParams
 from platoon.agent.feedforward import LeadLagFilter
 from platoon.agent.params import TRACKER_DELAY_S, Calibration
 from platoon.agent.stability import HeadwayFloor, Loop
-from platoon.sim.analysis import platoon_min_headway
-from platoon.sim.identification import tracker_delay_s
+from platoon.sim.analysis.frequency import platoon_min_headway
+from platoon.sim.analysis.identification import tracker_delay_s
 
 UP = UpperParams()
 DT = 0.01

@@ -17,10 +17,10 @@ from typing import Any
 
 import pytest
 
-from platoon.sim.artifacts import trace_series, write_run_folder
-from platoon.sim.inproc import run_inproc
-from platoon.sim.metrics import summarize
-from platoon.sim.runinfo import run_settings
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.outputs.artifacts import trace_series, write_run_folder
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.watch import run_settings
 from tests.conftest import sim_config
 from tests.dashboard.recording import write_run_mcap
 

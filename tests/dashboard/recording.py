@@ -66,7 +66,7 @@ def write_run_mcap(
     standstill_m: float,
     bsm_every: int = 10,
 ) -> dict[int, int]:
-    """Write ``series`` (``platoon.sim.artifacts.trace_series``) as run.mcap; returns the
+    """Write ``series`` (``platoon.sim.outputs.artifacts.trace_series``) as run.mcap; returns the
     number of state messages per vehicle."""
     steps, n = series["x_m"].shape
     h = float(run["headway_s"])

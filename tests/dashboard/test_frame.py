@@ -7,7 +7,7 @@ import math
 import msgspec
 
 from platoon.dashboard.frame import _ATTR, COLUMNS, Snapshot, VehicleRow, build_frame, state_view
-from platoon.sim.recording import STATE_SCHEMA, VehicleState, VehicleStateBase
+from platoon.sim.outputs.run_mcap import STATE_SCHEMA, VehicleState, VehicleStateBase
 
 SHARED = VehicleStateBase.__struct_fields__
 

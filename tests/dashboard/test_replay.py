@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from platoon.dashboard.replay import read_recording
-from platoon.sim.artifacts import TIMESERIES, read_timeseries
+from platoon.sim.outputs.artifacts import TIMESERIES, read_timeseries
 from tests.dashboard.conftest import dashboard_cmd, env, free_port, keep_artifact, stop, wait_http
 from tests.dashboard.pagecheck import (
     PageRun,

@@ -28,11 +28,11 @@ from platoon.experiments.falsify import (
     leader_motion,
     population_plan,
 )
+from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import KillFault, RadarDropout, parse_fault
-from platoon.sim.inproc import run_inproc
 from platoon.sim.main import build_sim_config, sim_parser
-from platoon.sim.metrics import summarize
-from platoon.sim.profiles import read_speed_profile
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.scene.profiles import read_speed_profile
 
 # The floor off at h = 0.2 s on 4 cars: a hard stop with the radio out, or a car whose agent
 # died while the one ahead brakes, collides; the search has to find one in a small budget.

@@ -31,11 +31,11 @@ from platoon.experiments.sweep import (
     parse_axis,
     resolve_name,
 )
+from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig, load_config
-from platoon.sim.inproc import run_inproc
 from platoon.sim.main import build_sim_config, sim_parser
-from platoon.sim.metrics import summarize
-from platoon.sim.recording import RECORDING, read_recording, state_topic
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.run_mcap import RECORDING, read_recording, state_topic
 
 # 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
 BASE = ["--scenario", "sinusoid", "--vehicles", "3", "--duration", "6"]

@@ -10,7 +10,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from platoon.sim.inproc import run_inproc
+from platoon.sim.backends.inproc import run_inproc
 from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, SignedBsm, encode
 from platoon.v2v.neighbours import BsmSender
 from platoon.v2v.pki import (

@@ -1,0 +1,396 @@
+"""The platoon's surroundings on a road with lanes: what each follower's radar, camera and gyro
+report every scan, which vehicle truly is its in-lane target, and how the agents' choices score.
+
+Used by the world (``platoon.sim.world.world``) when the scenario has a scene (a road with lanes and
+traffic); without one the world keeps its single-lane road, where the radar's only object is
+the predecessor.
+
+Per scan (every 50 ms), for each follower i:
+
+- the traffic advances to the scan's time (IDM at the scan period), every vehicle's lateral
+  offset is set (``platoon.sim.scene.traffic``);
+- the radar (``platoon.sim.world.radar.EsrRadar``) reports the snapshot of every object; the camera
+  (``platoon.sim.world.camera.LaneCamera``) the own lane's lines; the gyro the yaw rate
+  v kappa(s) + the heading's rate, with 0.003 rad/s of noise (an automotive MEMS gyro's 0.1-0.2
+  deg/s; assumed);
+- the truth: the nearest vehicle going the same way whose rear bumper's centre lies in i's lane
+  and ahead of i, within the radar's long range (174 m), or none;
+- the agent's report of the scan (the slots it chose, and its baselines') is mapped to objects
+  through the radar's slots at that scan and scored: right (the true target, or correctly
+  none), wrong, or missed (none where there is one). A change of the chosen object is a
+  ``target`` event; its ``latency_s`` is the time since the truth changed to that object.
+- a collision with any vehicle (the platoon's or traffic) ends the run: a car overlapping i
+  laterally (|d - d_i| below the half widths' sum) with its rear at or behind i's front.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from platoon.agent.perception import LaneLine, RadarTrack
+from platoon.sim.car.sensors import NoiseStream, SensorParams
+from platoon.sim.scene.traffic import Scene, SceneSpec
+from platoon.sim.world.camera import CameraParams, LaneCamera
+from platoon.sim.world.radar import KIND_CAR, KIND_POST, KIND_SIGN, EsrParams, EsrRadar, Snapshot
+
+T = TypeVar("T")
+
+GYRO_SIGMA_RADPS = 0.003
+_GYRO_STREAM = 0x4759  # "GY"
+TRUTH_RANGE_M = 174.0
+FIGURE_EVERY_SCANS = 10  # the bird's-eye record: every 0.5 s ...
+FIGURE_FRAMES = 1000  # ... at most this many frames (then every 1 s, 2 s, ...: past 500 s)
+LATERAL_SAMPLES = 5000  # Figure 10's record per follower: every scan up to 250 s, then fewer
+TRUTH_RECENT_S = 2.0  # a switch this soon after the truth changed is its answer
+
+
+@dataclass
+class Score:
+    frames: int = 0
+    right: int = 0
+    wrong: int = 0
+    missed: int = 0
+
+    def add(self, chosen: int | None, truth: int | None) -> bool:
+        self.frames += 1
+        if chosen == truth:
+            self.right += 1
+            return True
+        if chosen is None:
+            self.missed += 1
+        else:
+            self.wrong += 1
+        return False
+
+    def accuracy(self) -> float | None:
+        return self.right / self.frames if self.frames else None
+
+
+@dataclass
+class _Follower:
+    chosen: Score = field(default_factory=Score)
+    naive: Score = field(default_factory=Score)
+    path: Score = field(default_factory=Score)
+    last_chosen: int | None = -1  # -1: no report yet
+    truth: int | None = None
+    truth_since_s: float = 0.0
+    pending: dict[int, tuple[int | None, list[int | None]]] = field(default_factory=dict)
+    # A switch made before the truth changed: (its object, its time, its event).
+    early: tuple[int | None, float, dict[str, object]] | None = None
+    min_gap_ahead_m: float = math.inf
+    lines_gone: int = 0  # scans without either lane line
+
+
+class Thinned(Generic[T]):
+    """A record of every ``stride``-th item offered, at most ``cap`` kept: past it every second
+    kept item goes and the stride doubles, so a figure's record does not grow with the run's
+    length (a run of any length keeps between cap / 2 and cap evenly spaced items)."""
+
+    __slots__ = ("_offered", "cap", "items", "stride")
+
+    def __init__(self, cap: int) -> None:
+        self.cap = cap
+        self.stride = 1
+        self.items: list[T] = []
+        self._offered = 0
+
+    def due(self) -> bool:
+        """Whether the next item offered is kept (so that one not kept need not be made)."""
+        return self._offered % self.stride == 0
+
+    def offer(self, item: T) -> None:
+        if self.due():
+            self.items.append(item)
+            if len(self.items) > self.cap:
+                del self.items[1::2]
+                self.stride *= 2
+        self._offered += 1
+
+    def skip(self) -> None:
+        """An item not made because it was not ``due``."""
+        self._offered += 1
+
+
+@dataclass(frozen=True, slots=True)
+class TargetSwitch:
+    """A follower's chosen object changed: ``detail`` (from -> to), ``latency_s`` since the
+    truth changed to it (None: it has not, or not lately), ``t_s`` the time of the scan."""
+
+    detail: str
+    latency_s: float | None
+    t_s: float
+
+
+def describe(obj: int | None) -> str:
+    if obj is None:
+        return "none"
+    if obj < Scene.TRAFFIC_ID0:
+        return f"vehicle {obj}"
+    if obj < Scene.STATIC_ID0:
+        return f"car {obj}"
+    return f"object {obj}"
+
+
+class Surroundings:
+    def __init__(
+        self,
+        spec: SceneSpec,
+        n: int,
+        length_m: float,
+        width_m: float,
+        duration_s: float,
+        seed: int,
+        noisy: bool,
+        sensors: SensorParams,
+        dt_s: float,
+    ) -> None:
+        self.n = n
+        self.length = length_m
+        self.width = width_m
+        self.dt = dt_s
+        self.scene = Scene(spec, 45.0 * duration_s + 1000.0, n, seed)
+        self.road = self.scene.road
+        self.radars = [EsrRadar(EsrParams(), sensors, seed, i, noisy) for i in range(n)]
+        self.cameras = [LaneCamera(CameraParams(), seed, i, noisy) for i in range(n)]
+        self._gyro = [NoiseStream(seed, i, _GYRO_STREAM) for i in range(n)]
+        self._noisy = noisy
+        self.tracks: list[list[RadarTrack]] = [[] for _ in range(n)]
+        self.lanes: list[tuple[LaneLine, LaneLine] | None] = [None] * n
+        self.yaw_rate = [0.0] * n
+        self.followers = [_Follower() for _ in range(n)]
+        self.collision = False
+        self.collision_detail = ""
+        self.collision_speed_mps: float | None = None  # the closing speed when it was seen
+        # Per follower at the last scan: the gap to the vehicle truly ahead in its lane and
+        # that vehicle's speed, or None (what its own AEB radar sees: platoon.sim.car.takeover).
+        self.ahead: list[tuple[float, float] | None] = [None] * n
+        sc = self.scene
+        sx, sy, _ = self.road.points(sc.static_s, sc.static_d)
+        self._static_ids = [Scene.STATIC_ID0 + j for j in range(len(sc.static_s))]
+        self._static_lists = (sc.static_s.tolist(), sx.tolist(), sy.tolist())
+        self._static_kinds = [KIND_SIGN if k == 1 else KIND_POST for k in sc.static_kind]
+        self.figure: Thinned[dict[str, Any]] = Thinned(FIGURE_FRAMES)
+        self._scan_no = 0
+        self._lateral = [Thinned[tuple[float, float]](LATERAL_SAMPLES) for _ in range(n)]
+
+    # -- one scan ----------------------------------------------------------------------------
+    def scan(self, k: int, x: list[float], v: list[float], a: list[float]) -> None:
+        """Everything the followers' sensors report at scan step k (platoon at front-bumper
+        arc lengths x, speeds v, accelerations a)."""
+        t = k * self.dt
+        sc = self.scene
+        if t > sc.t_s:
+            sc.step(sc.t_s, t - sc.t_s, x, v, self.length)
+        sc.lateral(t)
+        road = self.road
+        n = self.n
+        L = self.length
+        # Every vehicle: id, rear s, lateral d, heading, speed, accel, half width, direction.
+        ids: list[int] = []
+        s_pt: list[float] = []
+        d_pt: list[float] = []
+        vel: list[float] = []
+        acc: list[float] = []
+        hw: list[float] = []
+        head: list[float] = []
+        poses = []
+        for i in range(n):
+            px, py, psi = road.pose(x[i], sc.platoon_d[i])
+            h = psi + math.atan2(sc.platoon_d_rate[i], max(v[i], 1.0))
+            poses.append((px, py, h))
+            ids.append(i)
+            s_pt.append(x[i] - L)
+            d_pt.append(sc.platoon_d[i])
+            vel.append(v[i])
+            acc.append(a[i])
+            hw.append(0.5 * self.width)
+            head.append(h)
+        for car in sc.cars:
+            ids.append(car.id)
+            onc = car.spec.oncoming
+            s_pt.append(car.s_m if onc else car.s_m - car.spec.length_m)
+            d_pt.append(car.d_m)
+            vel.append(-car.v_mps if onc else car.v_mps)
+            acc.append(-car.a_mps2 if onc else car.a_mps2)
+            hw.append(0.5 * car.spec.width_m)
+            head.append(math.nan)
+        s_arr = np.asarray(s_pt)
+        X, Y, road_psi = road.points(s_arr, np.asarray(d_pt))
+        hd = np.asarray(head)
+        hd = np.where(np.isnan(hd), road_psi, hd)
+        va, aa = np.asarray(vel), np.asarray(acc)
+        st_s = self._static_lists[0]
+        m = len(ids)
+        zeros = [0.0] * len(st_s)
+        cos_h, sin_h = np.cos(hd), np.sin(hd)
+        snap = Snapshot(
+            ids=ids + self._static_ids,
+            s=s_pt + self._static_lists[0],
+            x=X.tolist() + self._static_lists[1],
+            y=Y.tolist() + self._static_lists[2],
+            vx=(va * cos_h).tolist() + zeros,
+            vy=(va * sin_h).tolist() + zeros,
+            ax=(aa * cos_h).tolist() + zeros,
+            ay=(aa * sin_h).tolist() + zeros,
+            half_width=hw + [0.1] * len(st_s),
+            kind=[KIND_CAR] * m + self._static_kinds,
+        )
+        scan_no = self._scan_no
+        self._scan_no += 1
+        lanes = sc.lanes()  # (indexed as ids: the platoon, then the traffic)
+        lane_w = sc.lane_width_m
+        same_dir = [j for j in range(m) if j < n or not sc.cars[j - n].spec.oncoming]
+        for i in range(1, n):
+            ex, ey, h = poses[i]
+            c, s = math.cos(h), math.sin(h)
+            self.tracks[i] = self.radars[i].scan(
+                scan_no, snap, i, (ex, ey, h), (v[i] * c, v[i] * s), (a[i] * c, a[i] * s), x[i]
+            )
+            d_i = sc.platoon_d[i]
+            lane = lanes[i]
+            if lane is None:
+                self.lanes[i] = None
+            else:
+                left_d = road.spec.lane_center_m(lane) + 0.5 * lane_w
+                missing = sc.lines_missing(x[i])
+                self.lanes[i] = self.cameras[i].frame(
+                    scan_no, road, x[i], d_i, h, (left_d, left_d - lane_w), missing
+                )
+                if missing[0] and missing[1]:
+                    self.followers[i].lines_gone += 1
+            yaw = v[i] * road.curvature(x[i])
+            if self._noisy:
+                yaw += GYRO_SIGMA_RADPS * self._gyro[i](scan_no)
+            self.yaw_rate[i] = yaw
+            # Truth, and collisions with anything overlapping the car.
+            truth, best, best_v = None, math.inf, 0.0
+            fol = self.followers[i]
+            for j in same_dir:
+                if j == i:
+                    continue
+                gap = s_pt[j] - x[i]
+                if gap < -L - 5.0 or gap > TRUTH_RANGE_M:
+                    continue
+                overlap = abs(d_pt[j] - d_i) < hw[j] + 0.5 * self.width and -L < gap <= 0.0
+                if overlap and not self.collision:  # (the first one seen is the run's)
+                    self.collision = True
+                    self.collision_detail = f"vehicle {i} hit {describe(ids[j])}"
+                    self.collision_speed_mps = v[i] - vel[j]
+                if gap > 0.0 and lane is not None and lanes[j] == lane and gap < best:
+                    truth, best, best_v = ids[j], gap, vel[j]
+            self.ahead[i] = None if truth is None else (best, best_v)
+            if best < fol.min_gap_ahead_m:
+                fol.min_gap_ahead_m = best
+            if truth != fol.truth:
+                fol.truth, fol.truth_since_s = truth, t
+                early = fol.early
+                if early is not None and early[0] == truth and t - early[1] <= 1.0:
+                    early[2]["latency_s"] = round(early[1] - t, 4)  # negative: ahead of it
+                fol.early = None
+            fol.pending[k] = (truth, self.radars[i].slot_objects())
+            if len(fol.pending) > 64:  # reports that never came (a dead agent)
+                fol.pending.pop(next(iter(fol.pending)))
+        if scan_no % FIGURE_EVERY_SCANS == 0:
+            if self.figure.due():
+                self.figure.offer({
+                    "t_s": t, "x": X[:m].tolist(), "y": Y[:m].tolist(), "ids": ids,
+                    "s": [s_pt[j] + (L if j < n else 0.0) for j in range(m)], "d": list(d_pt),
+                    "chosen": [f.last_chosen for f in self.followers],
+                })  # fmt: skip
+            else:
+                self.figure.skip()
+        # Figure 10's record: each follower's chosen target, laterally, against its lane.
+        for i in range(1, n):
+            ego_lane = lanes[i]
+            chosen = self.followers[i].last_chosen
+            if ego_lane is not None and chosen is not None and chosen in ids:
+                centre = road.spec.lane_center_m(ego_lane)
+                self._lateral[i].offer((t, d_pt[ids.index(chosen)] - centre))
+
+    def birdseye(self) -> dict[str, Any]:
+        """What the bird's-eye figure draws: the lane lines over the stretch the platoon
+        drove, the vehicles every 0.5 s, follower 1's targets against its lane."""
+        frames = self.figure.items
+        if not frames:
+            return {}
+        spec = self.road.spec
+        xs = [x for f in frames for x in f["x"]]
+        s0 = min(-200.0, min(xs) - 50.0)
+        s1 = self.scene.t_s * 40.0 + 300.0
+        s = np.arange(s0, s1, 5.0)
+        lines = []
+        for j in range(spec.lanes + 1):
+            X, Y, _ = self.road.points(s, -j * spec.lane_width_m)
+            lines.append([X.round(2).tolist(), Y.round(2).tolist()])
+        return {
+            "lanes": lines,
+            "lane_width_m": spec.lane_width_m,
+            "frames": frames,
+            "platoon": self.n,
+            "lateral": [[list(r) for r in rows.items] for rows in self._lateral],
+            "lanes_d": [-j * spec.lane_width_m for j in range(spec.lanes + 1)],
+        }
+
+    # -- the agents' answers -----------------------------------------------------------------
+    def report(self, i: int, k: int, chosen: int, naive: int, path: int) -> TargetSwitch | None:
+        """Follower i's report for its scan at (or, in real time, last before) tick k; returns
+        a target switch when its chosen object changed."""
+        fol = self.followers[i]
+        if not fol.pending:
+            return None
+        key = k if k in fol.pending else max((t for t in fol.pending if t <= k), default=None)
+        if key is None:
+            return None
+        truth, slots = fol.pending.pop(key)
+        for old in [t for t in fol.pending if t < key]:
+            del fol.pending[old]
+
+        def obj(slot: int) -> int | None:
+            return slots[slot] if 0 <= slot < len(slots) else None
+
+        c = obj(chosen)
+        fol.chosen.add(c, truth)
+        fol.naive.add(obj(naive), truth)
+        fol.path.add(obj(path), truth)
+        if c != fol.last_chosen:
+            first = fol.last_chosen == -1
+            prev = fol.last_chosen
+            fol.last_chosen = c
+            if first:
+                return None
+            since = key * self.dt - fol.truth_since_s
+            # (A switch back to a truth that did not change, after a wrong scan: no latency.)
+            latency = round(since, 4) if c == truth and since <= TRUTH_RECENT_S else None
+            return TargetSwitch(f"{describe(prev)} -> {describe(c)}", latency, key * self.dt)
+        return None
+
+    def early_switch(self, i: int, t_s: float, event: dict[str, object]) -> None:
+        """Follower i switched (``event``, at its scan's time ``t_s``: ``TargetSwitch.t_s``)
+        to an object the truth has not yet changed to."""
+        fol = self.followers[i]
+        fol.early = (fol.last_chosen, t_s, event)
+
+    def summary(self) -> list[dict[str, Any]]:
+        out = []
+        for i in range(1, self.n):
+            f = self.followers[i]
+            out.append({
+                "index": i,
+                "frames": f.chosen.frames,
+                "accuracy": f.chosen.accuracy(),
+                "wrong": f.chosen.wrong,
+                "missed": f.chosen.missed,
+                "baseline_accuracy": f.naive.accuracy(),
+                "baseline_wrong": f.naive.wrong,
+                "baseline_missed": f.naive.missed,
+                "yaw_rate_accuracy": f.path.accuracy(),
+                "yaw_rate_wrong": f.path.wrong,
+                "yaw_rate_missed": f.path.missed,
+                "min_gap_ahead_m": None if math.isinf(f.min_gap_ahead_m) else f.min_gap_ahead_m,
+                "both_lines_missing_ratio": f.lines_gone / max(1, self._scan_no),
+            })  # fmt: skip
+        return out

@@ -1,0 +1,453 @@
+"""The simulated world both backends share: plants, the leader's target, the drive-by-wire
+kit's time-out (the car then is its driver's and its own AEB's, ``platoon.sim.car.takeover``), what
+each car's sensors read, and the per-step record.
+
+The in-process backend hands the sensor readings to agent cores in the same process; the
+process backend puts them on each car's CAN bus (``platoon.sim.backends.process``). Either way the
+world steps the same physics with the same held commands, so the traces are the same.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from platoon.agent.can_io import LINK_REASONS, MODE_CODES
+from platoon.agent.controller import MOVE_HOLD, MOVE_WIDEN
+from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport
+from platoon.agent.perception import RadarTrack
+from platoon.agent.plausibility import FAULT_NAMES
+from platoon.agent.spacing import desired_gap_m, gap_m, time_to_collision_s
+from platoon.sim.car import sensors
+from platoon.sim.car.plant import Plant
+from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
+from platoon.sim.config import SimConfig, faults
+from platoon.sim.outputs.result import Trace
+from platoon.sim.outputs.run_mcap import RunSettings
+from platoon.sim.outputs.step_record import Record, RecordOptions
+from platoon.sim.scene.profiles import DrivenLeader
+from platoon.sim.scene.scenarios import Scenario
+from platoon.sim.world.surround import Surroundings
+
+_LEADER_CODE = MODE_CODES["leader"]
+
+
+def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
+    """The platoon starts formed: every follower at the policy's gap for the start speed."""
+    up = config.control.upper
+    return desired_gap_m(speed_mps, up.headway_s, up.standstill_m)
+
+
+def lookahead_vehicles(config: SimConfig, vehicle_id: int) -> list[AheadVehicle]:
+    """The vehicles beyond the predecessor that vehicle ``vehicle_id`` listens to (vehicle i
+    follows i - 1; ``SimConfig.lookahead`` and ``lookahead_topology``)."""
+    r = config.lookahead
+    if r < 2 or vehicle_id < 2:
+        return []
+    if config.lookahead_topology == "pred+leader":
+        return [AheadVehicle(0, vehicle_id)]
+    return [AheadVehicle(vehicle_id - j, j) for j in range(2, min(r, vehicle_id) + 1)]
+
+
+def listeners(config: SimConfig) -> list[list[int]]:
+    """For every sender, the vehicles that listen to its BSMs (its follower and the look-ahead
+    of those behind)."""
+    out: list[list[int]] = [[] for _ in range(config.vehicles)]
+    for i in range(1, config.vehicles):
+        out[i - 1].append(i)
+        for av in lookahead_vehicles(config, i):
+            out[av.vehicle_id].append(i)
+    return out
+
+
+def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
+    return AgentConfig(
+        vehicle_id=vehicle_id,
+        platoon=config.platoon,
+        predecessor=None if vehicle_id == 0 else vehicle_id - 1,
+        lookahead=lookahead_vehicles(config, vehicle_id),
+        control=config.control,
+        bsm_hz=config.v2v.bsm_hz,
+        stale_after_s=config.v2v.stale_after_s,
+        length_m=config.vehicle.length_m,
+        width_m=config.vehicle.width_m,
+        estimation="raw" if config.sensors == "ideal" else "filtered",
+        formed_start=True,
+        temp_id_seed=config.seed,  # (repeatable runs)
+        baselines=True,  # (platoon.sim.world.surround scores them)
+    )
+
+
+def run_settings(config: SimConfig, scenario: Scenario, duration_s: float) -> RunSettings:
+    """The run's settings as its recording carries them (``/run``)."""
+    up, v2v = config.control.upper, config.v2v
+    return RunSettings(
+        scenario=scenario.name, controller=up.controller, headway_s=up.headway_s,
+        standstill_m=up.standstill_m, vehicles=config.vehicles, latency_ms=v2v.latency_ms,
+        jitter_ms=v2v.jitter_ms, loss=v2v.loss, bsm_hz=v2v.bsm_hz, seed=config.seed,
+        platoon=config.platoon, backend=config.backend, dt_s=config.control.dt_s,
+        duration_s=duration_s,
+    )  # fmt: skip
+
+
+class World:
+    def __init__(
+        self, config: SimConfig, scenario: Scenario, record: RecordOptions | None = None
+    ) -> None:
+        """``record``: where the per-step record streams (default: only the summary's
+        accumulators and the trace's temporary chunk files, ``RecordOptions()``)."""
+        self.config = config
+        self.scenario = scenario
+        self.dt = config.control.dt_s
+        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        self.steps = round(duration / self.dt)
+        n = self.n = config.vehicles
+        veh = config.vehicle
+        self.length = veh.length_m
+        self.leader = scenario.leader
+        if config.leader == "driven":  # one of the platoon's own cars, tracking the profile
+            self.leader = DrivenLeader(scenario.leader, veh, self.dt, limits=config.control.upper)
+        v_init = self.v_init = scenario.initial_speed_mps
+        gap0 = initial_gap_m(config, v_init)
+        # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.
+        self.plants = [Plant(veh, x_m=-(gap0 + self.length) * i, v_mps=v_init) for i in range(1, n)]
+        self.leader.x_m = 0.0
+        self.radar_period = max(1, round(sensors.RADAR_PERIOD_S / self.dt))
+        noisy = config.sensors == "noisy"
+        self.car_sensors = [
+            sensors.CarSensors(config.sensor_model, config.seed, i, noisy) for i in range(n)
+        ]
+        # What each car's sensors read at the last sensed step (physical units, before the DBC).
+        self.meas_v = [0.0] * n
+        self.meas_a = [0.0] * n
+        self.meas_x = [0.0] * n
+        # The drive-by-wire kit's time-out, in steps, and the cars it has handed back.
+        self.takeover = config.takeover
+        self.kit_timeout_steps = round(self.takeover.kit_timeout_s / self.dt)
+        self.takeovers: dict[int, Takeover] = {}
+        self._tyre_limit = veh.max_brake_decel_mps2
+        self.radar_dropouts = faults(config).radar_dropouts
+        self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
+        self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
+        self.a = [self.leader.accel_mps2] + [p.accel_mps2 for p in self.plants]
+        self.cmd_thr = [0.0] * n
+        self.cmd_brk = [0.0] * n
+        self.last_cmd = [0] * n
+        # The platoon starts formed: each follower holds the pedal that keeps it in equilibrium.
+        for i in range(1, n):
+            self.cmd_thr[i] = self.plants[i - 1].phi
+        up = config.control.upper
+        # The record streams in chunks (platoon.sim.outputs.step_record): its lists hold one chunk
+        # and a little slack, whatever the run's length; step k of vehicle i is at
+        # (k - rec.base) * n + i.
+        self.rec = rec = Record(
+            n, self.dt, self.length, up.headway_s, up.standstill_m,
+            record or RecordOptions(), run_settings(config, scenario, duration),
+        )  # fmt: skip
+        self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
+        self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
+        self.events: list[dict[str, object]] = []
+        # Told of each event as it happens (the process backend publishes it on Zenoh).
+        self.on_event: Callable[[dict[str, object]], None] | None = None
+        self.modes: list[str] = ["leader"] + [""] * (n - 1)
+        self.faults = [0] * n
+        self._reported: list[str | None] = [None] * n  # each agent's last reported mode
+        self._reported_code = [0] * n  # ... and its code
+        # What each agent reported of its link (``LinkReport``), and the headway held: its
+        # least, greatest and time integral (the summary's ``headway_held_s``).
+        self.links: list[LinkReport | None] = [None] * n
+        self._held = [up.headway_s] * n
+        self._held_min = [up.headway_s] * n
+        self._held_max = [up.headway_s] * n
+        self._held_sum = [0.0] * n
+        self._held_steps = [0] * n
+        self._emergency_steps = [0] * n
+        self._widened_steps = [0] * n
+        self._asked = up.headway_s
+        self.collision = False
+        self.collision_detail = "gap <= 0"
+        # The closing speed when the world first sees the bumpers touch (at most a step after
+        # the contact): the impact speed.
+        self.collision_speed_mps: float | None = None
+        self.k_done = self.steps
+        # A road with lanes and traffic: the followers' radar, camera and gyro come from it.
+        self.surround: Surroundings | None = None
+        if scenario.scene is not None:
+            self.surround = Surroundings(
+                scenario.scene, n, self.length, veh.width_m, duration, config.seed, noisy,
+                config.sensor_model, self.dt,
+            )  # fmt: skip
+
+    # -- sensing and recording ---------------------------------------------------------------
+    def sense(self, k: int) -> None:
+        """Record the state at step k (before the agents act) and what the sensors read of it;
+        flags a collision; the drive-by-wire kit's time-out (no command for 100 ms: the car is
+        handed back to its driver, with its own AEB)."""
+        n = self.n
+        base = (k - self.rec.base) * n
+        x, v, a = self.x, self.v, self.a
+        meas_v, meas_a, meas_x = self.meas_v, self.meas_a, self.meas_x
+        sur = self.surround
+        for i, cs in enumerate(self.car_sensors):
+            grade = 0.0 if sur is None else self._grade(i)
+            meas_v[i], meas_a[i], meas_x[i] = cs.read(k, v[i], a[i], grade, x[i])
+        self._X[base : base + n] = x
+        self._V[base : base + n] = v
+        self._A[base : base + n] = a
+        G, length = self._G, self.length
+        for i in range(1, n):
+            gap = G[base + i] = gap_m(x[i - 1], x[i], length)
+            # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
+            if gap <= 0.0 and sur is None and not self.collision:
+                self.collision = True
+                self.collision_speed_mps = v[i] - v[i - 1]
+                self.collision_detail = (
+                    f"vehicle {i} hit vehicle {i - 1} at {self.collision_speed_mps:.2f} m/s"
+                )
+        self._M[base] = _LEADER_CODE
+        if sur is not None and k % self.radar_period == 0:
+            sur.scan(k, self.x, self.v, self.a)
+            if sur.collision and not self.collision:
+                self.collision = True
+                self.collision_detail = sur.collision_detail
+                self.collision_speed_mps = sur.collision_speed_mps
+        last, wait = self.last_cmd, self.kit_timeout_steps
+        # (min first: one call, where a command came within the time-out for every car)
+        if k > wait and n > 1 and min(last[1:]) < k - wait:
+            self._kit_timeouts(k)
+
+    def _kit_timeouts(self, k: int) -> None:
+        """The kits that time out at step k hand their cars back (a ``takeover`` event); every
+        car handed back gets its driver's and its AEB's brake, and no throttle (the driver's
+        foot is off the pedal): a ``takeover`` event when the driver brakes, an ``aeb`` event
+        (with its ``ttc_s``) at each change of the AEB's stage."""
+        last, wait = self.last_cmd, self.kit_timeout_steps
+        for i in range(1, self.n):
+            if k - last[i] > wait and i not in self.takeovers:
+                self.takeovers[i] = Takeover(k, self.takeover, self._tyre_limit)
+                self.event(
+                    k, i, "takeover",
+                    f"drive-by-wire timed out ({(k - last[i]) * self.dt * 1e3:.0f} ms without a "
+                    "command): the car is its driver's and its AEB's",
+                )  # fmt: skip
+        scan = k % self.radar_period == 0
+        for i, tk in self.takeovers.items():
+            if scan:
+                ttc = self._aeb_ttc(i)
+                if tk.scan(ttc, self.v[i]):
+                    what = AEB_STAGE_NAMES[tk.stage]
+                    brake = aeb_brake_mps2(tk.stage, self.takeover.aeb, self._tyre_limit)
+                    ev = self._event(k, i, "aeb", f"{what} ({brake:.1f} m/s^2)" if brake else what)
+                    ev["ttc_s"] = None if math.isinf(ttc) else round(ttc, 4)
+                    self._emit(ev)
+            since = (k - tk.k0) * self.dt
+            brake = tk.brake_mps2(since)
+            if not tk.driver_braking and since >= self.takeover.driver.reaction_s:
+                tk.driver_braking = True
+                self.event(
+                    k, i, "takeover", f"the driver brakes, {since:.2f} s after the hand-back"
+                )
+            self.cmd_thr[i], self.cmd_brk[i] = 0.0, brake
+
+    def _aeb_ttc(self, i: int) -> float:
+        """What vehicle i's own AEB radar reads at this step: the time to collision with the
+        vehicle truly ahead in its lane within the radar's range (inf: none, or not closing)."""
+        sur, rng = self.surround, self.takeover.aeb.range_m
+        if sur is None:
+            gap, v_ahead = self.gap(i), self.v[i - 1]
+        else:
+            ahead = sur.ahead[i]
+            if ahead is None:
+                return math.inf
+            gap, v_ahead = ahead
+        ttc = time_to_collision_s(gap, self.v[i], v_ahead) if gap <= rng else None
+        return math.inf if ttc is None else ttc
+
+    def _grade(self, i: int) -> float:
+        """The road's grade under vehicle i (rad; the accelerometer reads g sin of it)."""
+        return 0.0 if self.surround is None else math.atan(self.surround.road.grade(self.x[i]))
+
+    def gap(self, i: int) -> float:
+        return gap_m(self.x[i - 1], self.x[i], self.length)
+
+    def radar_due(self, k: int) -> bool:
+        return k % self.radar_period == 0
+
+    def radar_silent(self, i: int, k: int) -> bool:
+        """Whether vehicle i's radar has dropped out at step k (``--fault radar-dropout``)."""
+        if not self.radar_dropouts:  # (the usual run: no generator per car and scan)
+            return False
+        t = k * self.dt
+        return any(d.silent(i, t) for d in self.radar_dropouts)
+
+    def radar(self, i: int, k: int) -> RadarTrack | None:
+        """Vehicle i's radar scan at step k (physical units, before the DBC's quantisation)."""
+        return self.car_sensors[i].radar(k, self.gap(i), self.v[i - 1] - self.v[i])
+
+    def perceived(self, i: int, k: int, chosen: int, naive: int, path: int) -> None:
+        """Vehicle i's agent reported the target slots it chose for its scan at tick k (and
+        its baselines'): scored against the truth; a change of target is a ``target`` event."""
+        if self.surround is None:
+            return
+        switch = self.surround.report(i, k, chosen, naive, path)
+        if switch is not None:
+            event: dict[str, object] = {
+                "t_s": round(k * self.dt, 4), "vehicle": i, "kind": "target",
+                "detail": switch.detail, "latency_s": switch.latency_s,
+            }  # fmt: skip
+            self._emit(event)
+            if switch.latency_s is None:  # maybe before the truth changed: its latency then
+                self.surround.early_switch(i, switch.t_s, event)
+
+    def command(self, i: int, k: int, throttle: float, brake_mps2: float) -> None:
+        """A drive-by-wire command arrived (already as the DBC carries it). A kit that has
+        timed out stays disabled (re-enabling it is the driver's act): the command is ignored."""
+        if i in self.takeovers:
+            return
+        self.cmd_thr[i] = throttle
+        self.cmd_brk[i] = brake_mps2
+        self.last_cmd[i] = k
+
+    def link(self, i: int, k: int, rep: LinkReport) -> None:
+        """Vehicle i's agent reported a change of its link at step k (before its heartbeat):
+        ``headway`` events when the headway it holds starts to widen or to narrow, and when it
+        holds still again; ``emergency`` events when its TTC layer takes over and gives back."""
+        prev = self.links[i]
+        self.links[i] = rep
+        h = rep.headway_s
+        self._held[i] = h
+        self._held_min[i] = min(self._held_min[i], h)
+        self._held_max[i] = max(self._held_max[i], h)
+        why = LINK_REASONS[rep.reason] if rep.reason < len(LINK_REASONS) else str(rep.reason)
+        move = rep.move
+        if move != (MOVE_HOLD if prev is None else prev.move):
+            if move == MOVE_HOLD:
+                self.event(k, i, "headway", f"holding {h:.3f} s ({why})")
+            else:
+                what = "widening" if move == MOVE_WIDEN else "narrowing"
+                self.event(
+                    k, i, "headway",
+                    f"{what} from {h:.3f} s ({why}, measured delay {rep.delay_s:.2f} s)",
+                )  # fmt: skip
+        if rep.emergency != (prev is not None and prev.emergency):
+            self.event(k, i, "emergency", "TTC braking" if rep.emergency else "TTC braking over")
+
+    def link_summary(self) -> list[dict[str, object]]:
+        """Per follower: the headway it held (least, mean, greatest), and for how long it was
+        widened and how long its TTC layer acted."""
+        out: list[dict[str, object]] = []
+        for i in range(1, self.n):
+            steps = self._held_steps[i]
+            out.append({
+                "vehicle": i,
+                "headway_held_s": {
+                    "min": self._held_min[i],
+                    "mean": self._held_sum[i] / steps if steps else self._held[i],
+                    "max": self._held_max[i],
+                },
+                "widened_s": round(self._widened_steps[i] * self.dt, 4),
+                "emergency_s": round(self._emergency_steps[i] * self.dt, 4),
+            })  # fmt: skip
+        return out
+
+    def report(self, i: int, k: int, a_des_mps2: float, mode: str, fault: int = 0) -> None:
+        """What vehicle i's agent reported for step k (its heartbeat): record, mode events,
+        and a ``fault`` event when its agent latches a sensor fault (``fault``: its code)."""
+        self._held_sum[i] += self._held[i]
+        self._held_steps[i] += 1
+        lk = self.links[i]
+        if lk is not None:
+            if lk.headway_s > self._asked + 5e-4:
+                self._widened_steps[i] += 1
+            if lk.emergency:
+                self._emergency_steps[i] += 1
+        if fault != self.faults[i]:
+            self.faults[i] = fault
+            if fault:
+                name = FAULT_NAMES.get(fault, f"fault {fault}")
+                if name.endswith("-silent"):
+                    detail = f"{name.removesuffix('-silent')}: silent, controlled stop"
+                else:
+                    detail = f"{name}: persistently implausible, controlled stop"
+                self.event(k, i, "fault", detail)
+        j = (k - self.rec.base) * self.n + i
+        self._AD[j] = a_des_mps2
+        if mode == self._reported[i]:  # the same as its last report: the same code, no event
+            self._M[j] = self._reported_code[i]
+            return
+        code = MODE_CODES.get(mode, MODE_CODES["safe-stop"])
+        self._M[j] = code
+        self._reported[i], self._reported_code[i] = mode, code
+        base_mode = "acc" if mode == "hold" else mode
+        if base_mode != self.modes[i] and mode != "hold":
+            if self.modes[i]:
+                ev = self._event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
+                if lk is not None and lk.reason < len(LINK_REASONS):
+                    ev["reason"] = LINK_REASONS[lk.reason]
+                self._emit(ev)
+            self.modes[i] = base_mode
+
+    def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
+        self._emit(self._event(k, vehicle, kind, detail))
+
+    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> dict[str, object]:
+        return {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
+
+    def _emit(self, ev: dict[str, object]) -> None:
+        """An event into the run's list, its recording and whoever watches (the dashboard)."""
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+        self.rec.event(ev)
+
+    def heard_bsm(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
+        """A BSM on the air under ``sender``'s key, heard at ``now_s`` on the BSMs' clock, which
+        read ``epoch_s`` at simulated time 0 (the recording's listener: ``Record.bsm``)."""
+        self.rec.bsm(sender, raw, now_s, epoch_s)
+
+    def end_of_step(self, k: int) -> bool:
+        """True when the run ends at step k: a collision (recorded as an event) or the end."""
+        if self.collision:
+            self.event(k, -1, "collision", self.collision_detail)
+            self.k_done = k
+            self._record_commands(k)
+            return True
+        if k == self.steps:
+            self._record_commands(k)
+            return True
+        self.rec.commit(k)  # every step before k is whole: its chunk can go
+        return False
+
+    def _record_commands(self, k: int) -> None:
+        """The commands the cars hold over step k (what the actuators get)."""
+        n = self.n
+        base = (k - self.rec.base) * n
+        self._TH[base + 1 : base + n] = self.cmd_thr[1:]
+        self._BR[base + 1 : base + n] = self.cmd_brk[1:]
+
+    # -- time ---------------------------------------------------------------------------------
+    def advance(self, k: int) -> None:
+        self._record_commands(k)
+        dt = self.dt
+        t = k * dt
+        lead = self.leader
+        lead.step(t, dt)
+        x, v, a = self.x, self.v, self.a
+        x[0], v[0], a[0] = lead.x_m, lead.v_mps, lead.accel_mps2
+        road = None if self.surround is None else self.surround.road
+        thr, brk = self.cmd_thr, self.cmd_brk
+        for i, plant in enumerate(self.plants, 1):
+            # A road's grade, rise over run, as the plant's angle (on the flat: none).
+            grade = 0.0 if road is None else math.atan(road.grade(x[i]))
+            plant.step(thr[i], brk[i], dt, grade)
+            x[i], v[i], a[i] = plant.x_m, plant.v_mps, plant.accel_mps2
+
+    def finish(self) -> None:
+        """The run is over (at ``k_done``): the record's last chunk, and its files closed."""
+        self.rec.finish(self.k_done)
+
+    def trace(self) -> Trace | None:
+        """The whole record, read back from its chunk files (``RecordOptions.keep_trace``;
+        None without), after ``finish``."""
+        self.finish()
+        return self.rec.trace()

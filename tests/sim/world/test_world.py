@@ -1,0 +1,30 @@
+"""The world's own bookkeeping: what it records of a collision."""
+
+from __future__ import annotations
+
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.scene.profiles import BrakingLeader
+from platoon.sim.scene.scenarios import Scenario
+from tests.conftest import sim_config
+
+
+def test_a_collision_has_its_pair_and_its_impact_speed() -> None:
+    """A kinematic leader that stops at 15 m/s^2, more than any tyre allows, 6.5 m ahead of its
+    follower at 15 m/s: the follower hits it. The summary's impact speed is the closing speed
+    at the step the world saw the bumpers meet, and the event names the pair."""
+    sc = Scenario("too-hard", BrakingLeader(15.0, 15.0, 1.0), 5.0, 15.0)
+    r = run_inproc(sim_config(vehicles=2, headway_s=0.3, backend="inproc"), scenario=sc)
+    s = summarize(r)
+    assert r.trace is not None and s["collision"]
+    closing = r.trace.v_mps[-1, 1] - r.trace.v_mps[-1, 0]
+    assert r.trace.gap_m[-1, 1] <= 0.0 < r.trace.gap_m[-2, 1]
+    assert s["collision_speed_mps"] == closing > 1.0
+    (event,) = [e for e in s["events"] if e["kind"] == "collision"]
+    assert event["detail"] == f"vehicle 1 hit vehicle 0 at {closing:.2f} m/s"
+
+
+def test_no_collision_no_impact_speed() -> None:
+    sc = Scenario("cruise", BrakingLeader(15.0, 8.0, 1e9), 2.0, 15.0)
+    s = summarize(run_inproc(sim_config(vehicles=2, backend="inproc"), scenario=sc))
+    assert not s["collision"] and s["collision_speed_mps"] is None

@@ -1,0 +1,106 @@
+"""Graceful degradation and a headway that never collides (issue 13, items 3 and 4): a V2V
+blackout degrades CACC to dCACC on the radar's estimate and recovers, V2V lost as the leader
+brakes hard, and a headway asked for below what the link allows is widened to its floor."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+
+from platoon.agent.controller import UpperParams
+from platoon.agent.core import FLOOR_STEP_S
+from platoon.agent.estimation import SensingParams
+from platoon.agent.params import Calibration
+from platoon.agent.safety import single_fault_s
+from platoon.agent.stability import HeadwayFloor
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.outputs.metrics import spacing_errors_m, summarize
+from tests.conftest import run_summary, sim_config
+
+UP = UpperParams()
+
+
+def mode_events(s: dict[str, Any], vehicle: int) -> list[tuple[float, str, str]]:
+    return [
+        (e["t_s"], e["detail"], e.get("reason", ""))
+        for e in s["events"]
+        if e["kind"] == "mode" and e["vehicle"] == vehicle and e["t_s"] > 1.0
+    ]
+
+
+def test_a_blackout_degrades_to_dcacc_and_recovers() -> None:
+    """10 s without V2V (12-22 s) behind the sinusoid, h = 0.6 s: every follower leaves CACC for
+    dCACC when the BSMs go stale (0.5 s after the last one; the reason says so) and returns with
+    the first BSM after the blackout; no collision, string stable, and in the blackout the
+    followers behind the first (the first saturates behind this leader either way) keep their
+    spacing errors well below those of falling back to ACC (dCACC switched off)."""
+    cfg = sim_config(
+        vehicles=6, duration_s=30.0, backend="inproc", scenario="sinusoid",
+        faults=["v2v-blackout:12-22"],
+    )  # fmt: skip
+    worst = []
+    for dcacc in (True, False):
+        cfg = msgspec.structs.replace(
+            cfg, control=msgspec.structs.replace(
+                cfg.control, upper=msgspec.structs.replace(cfg.control.upper, dcacc=dcacc)
+            ),
+        )  # fmt: skip
+        r = run_inproc(cfg)
+        s = summarize(r)
+        assert not s["collision"] and s["string_stable"]
+        down, up = ("cacc -> dcacc", "dcacc -> cacc") if dcacc else ("cacc -> acc", "acc -> cacc")
+        for i in range(1, 6):
+            (t0, d0, why0), (t1, d1, why1) = mode_events(s, i)
+            assert (d0, why0, d1, why1) == (down, "bsm stale", up, "v2v")
+            assert 12.3 <= t0 <= 12.5 and 22.0 <= t1 <= 22.2
+        assert r.trace is not None
+        e = spacing_errors_m(r.trace, UP.headway_s, UP.standstill_m)
+        t = r.trace.t_s
+        worst.append(float(np.max(np.abs(e[(t >= 12.0) & (t <= 23.0), 1:]))))
+        assert s["headway_held_max_s"] == UP.headway_s  # dCACC's floor (0.46 s) is below it
+    assert worst[0] < 0.8 * worst[1]
+
+
+@pytest.mark.parametrize("h", [0.2, 0.6])
+def test_v2v_lost_as_the_leader_brakes_hard_never_collides(h: float) -> None:
+    """The leader brakes at 8 m/s^2 from 100 km/h at 10 s and the radio goes silent at that
+    moment (10-20 s): the followers brake on their radar (dCACC) and none collides, also at
+    the smallest headway the project accepts (widened to its floor)."""
+    s = run_summary(
+        vehicles=8, backend="inproc", scenario="braking", headway_s=h,
+        faults=["v2v-blackout:10-20"],
+    )  # fmt: skip
+    assert not s["collision"] and s["min_gap_m"] > 1.0
+    for i in range(1, 8):
+        assert ("cacc -> dcacc", "bsm stale") in [(d, w) for _, d, w in mode_events(s, i)]
+
+
+def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it() -> None:
+    """h = 0.2 s at 200 ms latency: the agents measure the BSMs' age (200 ms + half the 10 Hz
+    period + a control step), add the sender's acceleration smoothing, and hold 1.05 x the
+    larger of the smallest string-stable headway for that (0.463 s) and the single-fault
+    headway (0.490 s, ``platoon.agent.safety``), rounded up to 25 ms (0.525 s), with
+    ``headway`` events; no collision.
+    With the floor switched off (a research run) they hold 0.2 s, and the platoon, string
+    unstable there, collides: the floor is what keeps it apart."""
+    kw: dict[str, Any] = dict(
+        vehicles=8, duration_s=15.0, backend="inproc", scenario="sinusoid", headway_s=0.2,
+        latency_ms=200,
+    )  # fmt: skip
+    s = run_summary(**kw)
+    delay = 0.2 + 0.05 + 0.01 + SensingParams().accel_smoothing_s
+    floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s, Calibration()).cacc_s(delay)
+    floor = max(floor, single_fault_s(Calibration(), UP)) * (1.0 + UP.floor_margin)
+    floor = math.ceil(floor / FLOOR_STEP_S) * FLOOR_STEP_S  # 0.515 s, rounded up: 0.525 s
+    assert not s["collision"]
+    for lk in s["links"]:
+        assert lk["headway_held_s"]["max"] == pytest.approx(floor, abs=0.01)
+        assert lk["headway_held_s"]["min"] == 0.2
+    widen = [e for e in s["events"] if e["kind"] == "headway"]
+    assert {e["vehicle"] for e in widen} == set(range(1, 8))
+    research = run_summary(**kw, headway_floor=False)
+    assert research["headway_held_max_s"] == 0.2 and research["collision"]
