@@ -24,7 +24,8 @@ import pytest
 from platoon.agent import can_io
 from platoon.agent.offline import main as perception_main
 from platoon.agent.protocol import READY_TICK
-from platoon.sim.backends.process import ProcessRun
+from platoon.sim.backends.driver import run_rounds
+from platoon.sim.backends.process import ProcessHost
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
 from tests.conftest import sim_config
 
@@ -54,7 +55,7 @@ def logged(tmp_path_factory: pytest.TempPathFactory) -> Logged:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     blf = work / "run.blf"
     cfg = sim_config(scenario="curve", vehicles=3, duration_s=DURATION_S)
-    run = ProcessRun(cfg, ZenohOptions(listen=[endpoint]), workdir=work / "run")
+    run = ProcessHost(cfg, ZenohOptions(listen=[endpoint]), workdir=work / "run")
     logger = subprocess.Popen(
         [sys.executable, "-m", "can.logger", "-i", "platoon-sim", "-c", f"p1/{VEHICLE}",
          "--bus-kwargs", f"connect={endpoint}", "-f", str(blf)],
@@ -67,10 +68,9 @@ def logged(tmp_path_factory: pytest.TempPathFactory) -> Logged:
             assert logger.poll() is None, logger.communicate()[0]
             assert time.monotonic() < deadline, "the logger never joined"
             time.sleep(0.02)
-        run.start()
-        run.rounds()
+        run_rounds(run.world, run)
     finally:
-        run.stop()
+        run.stop()  # (if it never started: run_rounds stops it otherwise)
         logger.send_signal(signal.SIGINT)  # how a user ends can.logger; it writes the file
         out, _ = logger.communicate(timeout=30)
     assert logger.returncode == 0, out

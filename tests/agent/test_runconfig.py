@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -146,20 +145,14 @@ def test_an_agent_handed_an_impostors_configuration_exits_2_with_one_line(
 
 def test_a_joined_agent_runs_on_the_worlds_configuration(tmp_path: Path) -> None:
     """The process backend's agents get nothing but --id, --certs and the endpoint."""
-    from platoon.sim.backends.process import ProcessRun
+    from platoon.sim.backends.driver import run_rounds
+    from platoon.sim.backends.process import ProcessHost
     from tests.conftest import sim_config
 
-    run = ProcessRun(sim_config(vehicles=2, duration_s=1.0), workdir=tmp_path)
+    run = ProcessHost(sim_config(vehicles=2, duration_s=1.0), workdir=tmp_path)
     argv = run.argv(1)
     assert "--config" not in argv and "--lockstep" not in argv
     assert argv[argv.index("--id") + 1] == "1"
-    done = threading.Event()
-    try:
-        run.start()
-        run.rounds()
-        done.set()
-    finally:
-        run.stop()
-    result = run.result()
-    assert done.is_set() and not result.collision and result.steps == 100
+    result = run_rounds(run.world, run)
+    assert not result.collision and result.steps == 100
     assert set(run.reports.received) >= {1}  # (the leader reports too)

@@ -121,6 +121,6 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         {"t_s": 2.0, "vehicle": 3, "kind": "mode", "detail": "cacc -> acc"},
         {"t_s": 4.0, "vehicle": 3, "kind": "mode", "detail": "acc -> cacc"},
     ]
-    write_run_mcap(out / "run.mcap", series, run_settings(cfg, "inproc", 12.0), events,
-                   up.standstill_m)  # fmt: skip
+    settings = run_settings(cfg, result.scenario, "inproc")
+    write_run_mcap(out / "run.mcap", series, settings, events, up.standstill_m)
     return out

@@ -1,9 +1,11 @@
-"""In-process simulator: N vehicles on a straight single-lane road, lockstep at the control rate.
+"""The in-process backend: every vehicle's agent core stepped in this process, lockstep at the
+control rate, by the driver both backends share (``platoon.sim.backends.driver``).
 
-Per control step k (t = k dt), the same sequence as the process backend, with the same numbers:
+Per control step k (t = k dt), the driver's round of one tick, with the process backend's
+numbers:
 1. the world records the state and the cars' sensors read it as their CAN bus carries it
-   (``platoon.sim.car.sensors``: speed, acceleration, position quantised as the DBC does; a radar
-   scan every 50 ms with the predecessor's range and range rate);
+   (``platoon.sim.car.sensors``: speed, acceleration, position quantised as the DBC does; a
+   radar scan every 50 ms with the predecessor's range and range rate);
 2. every vehicle's :class:`~platoon.agent.core.AgentCore` (the agent's own object) polls its
    neighbour table (the radio, then verification), picks its target, runs the controllers,
    and on every 2nd step sends its drive-by-wire commands (50 Hz; quantised as the DBC does);
@@ -19,26 +21,23 @@ A collision (gap <= 0) ends the run at that step.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from platoon.agent.core import AgentCore, LinkReport, build_agent_core
 from platoon.agent.perception import LaneLine, RadarTrack
-from platoon.sim.backends.pacing import Pacer
+from platoon.sim.backends.driver import run_rounds
 from platoon.sim.car import sensors
-from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.config import SimConfig, radio
 from platoon.sim.outputs.result import RunResult
 from platoon.sim.outputs.step_record import RecordOptions
+from platoon.sim.outputs.watch import run_settings
 from platoon.sim.scene.scenarios import Scenario, make_scenario
 from platoon.sim.world.world import World, agent_config, listeners
 from platoon.v2v.messages import Bsm
 from platoon.v2v.neighbours import v2v_summary
 from platoon.v2v.pki import Pki, make_platoon_pki
 from platoon.v2v.security import Verifier
-
-PROGRESS_PERIOD_S = 0.5
-
 
 T = TypeVar("T")
 
@@ -59,110 +58,108 @@ def run_inproc(
 ) -> RunResult:
     """Run ``config``; ``scenario``: one already made from it, or another (analysis, tests).
     ``progress(sim_s, total_s)`` is called every simulated half second; ``pace``: simulated
-    time kept at most pace x wall time (``platoon.sim.backends.pacing``; None: as fast as it goes).
-    ``record``: where the record streams (default: the whole trace back in the result, no run
-    folder).
+    time kept at most pace x wall time (``platoon.sim.backends.pacing``; None: as fast as it
+    goes). ``record``: where the record streams (default: the whole trace back in the result,
+    no run folder).
 
     ``inject(t)`` returns extra traffic (receiver, claimed sender, bytes) that arrives at step t
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
     the platoon's keys (default: a fresh in-memory CA and a key pair per vehicle)."""
-    dt = config.control.dt_s
     if scenario is None:
         scenario = make_scenario(
-            config.scenario, config.seed, dt, config.leader_profile, config.road
+            config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
         )
-    world = World(config, scenario, record)
-    try:
-        return _run(world, config, scenario, inject, pki, progress, pace)
-    except BaseException:
-        world.rec.close()
-        world.rec.discard()
-        raise
+    world = World(config, scenario, record, run_settings(config, scenario, "inproc", pace=pace))
+    return run_rounds(world, InprocHost(world, inject, pki), progress, pace)
 
 
-def _run(
-    world: World,
-    config: SimConfig,
-    scenario: Scenario,
-    inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None,
-    pki: Pki | None,
-    progress: Callable[[float, float], None] | None,
-    pace: float | None,
-) -> RunResult:
-    dt = config.control.dt_s
-    n = world.n
-    pki = pki or make_platoon_pki(config.platoon, list(range(n)))
-    if world.rec.records_mcap:
-        # The recording hears every BSM on the air as a listener of the platoon does.
-        world.rec.verifier = Verifier(
-            pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
-            check_signatures=config.v2v.sign,
-        )  # fmt: skip
-    listen = world.rec.records_bsms
-    agents = [make_agent_core(config, i, pki) for i in range(n)]
-    tables = [core.table for core in agents]
-    ideal = config.sensors == "ideal"
-    speed_q: Callable[[float], float] = sensors.speed_mps
-    accel_q: Callable[[float], float] = sensors.accel_mps2
-    pos_q: Callable[[float], float] = sensors.position_m
-    thr_q: Callable[[float], float] = sensors.throttle_cmd
-    brk_q: Callable[[float], float] = sensors.brake_cmd
-    ad_q: Callable[[float], float] = sensors.a_des_report
-    radar_q: Callable[[RadarTrack | None], RadarTrack | None] = sensors.radar_track
-    lane_q: Callable[[LaneLine], LaneLine] = sensors.lane_line
-    yaw_q: Callable[[float], float] = sensors.yaw_rate
-    link_q: Callable[[LinkReport], LinkReport] = sensors.link_report
-    sur = world.surround
-    radar_period = world.radar_period
-    if ideal:
-        speed_q = accel_q = pos_q = thr_q = brk_q = ad_q = _exact
-        radar_q = lane_q = yaw_q = link_q = _exact
-        if sur is None:
-            radar_period = 1
-    meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
-    listening = listeners(config)
-    kill_at = {round(f.t_s / dt): f.vehicle for f in faults(config).kills}
-    dead: set[int] = set()
-    wall0 = time.perf_counter()
-    every = max(1, round(PROGRESS_PERIOD_S / dt))
-    total_s = world.steps * dt
-    pacer = Pacer(pace)
-    report, command, radar = world.report, world.command, world.radar
-    for k in range(world.steps + 1):
-        if pace is not None:
-            pacer.wait(k * dt)
-        if progress is not None and k % every == 0:
-            progress(k * dt, total_s)
-        t = k * dt
-        world.sense(k)
+class InprocHost:
+    """The agents of an in-process run: each vehicle's :class:`~platoon.agent.core.AgentCore`,
+    stepped in this process every tick (``platoon.sim.backends.driver.Host``: rounds of one
+    tick), its sensor readings quantised as its CAN bus would carry them, its BSMs signed and
+    offered to the radios of the vehicles that listen to it."""
+
+    period = 1
+
+    def __init__(
+        self,
+        world: World,
+        inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
+        pki: Pki | None = None,
+    ) -> None:
+        config = self.config = world.config
+        self.world = world
+        self.inject = inject
+        n = world.n
+        pki = pki or make_platoon_pki(config.platoon, list(range(n)))
+        if world.rec.records_mcap:
+            # The recording hears every BSM on the air as a listener of the platoon does.
+            world.rec.verifier = Verifier(
+                pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
+                check_signatures=config.v2v.sign,
+            )  # fmt: skip
+        self.agents = [make_agent_core(config, i, pki) for i in range(n)]
+        self.tables = [core.table for core in self.agents]
+        self.listening = listeners(config)
+        self.dead: set[int] = set()
+        self.bsms: list[tuple[int, bytes]] = []  # the round's, signed
+        self._quantizers(config.sensors == "ideal")
+
+    def _quantizers(self, ideal: bool) -> None:
+        """What the cars' buses do to each reading: the DBC's quantisation, or (``sensors =
+        "ideal"``) nothing, with a radar scan every step on a single-lane road."""
+        q = sensors
+        self.speed_q: Callable[[float], float] = q.speed_mps
+        self.accel_q: Callable[[float], float] = q.accel_mps2
+        self.pos_q: Callable[[float], float] = q.position_m
+        self.thr_q: Callable[[float], float] = q.throttle_cmd
+        self.brk_q: Callable[[float], float] = q.brake_cmd
+        self.ad_q: Callable[[float], float] = q.a_des_report
+        self.radar_q: Callable[[RadarTrack | None], RadarTrack | None] = q.radar_track
+        self.lane_q: Callable[[LaneLine], LaneLine] = q.lane_line
+        self.yaw_q: Callable[[float], float] = q.yaw_rate
+        self.link_q: Callable[[LinkReport], LinkReport] = q.link_report
+        self.radar_period = self.world.radar_period
+        if ideal:
+            self.speed_q = self.accel_q = self.pos_q = _exact
+            self.thr_q = self.brk_q = self.ad_q = self.yaw_q = _exact
+            self.radar_q = self.lane_q = self.link_q = _exact
+            if self.world.surround is None:
+                self.radar_period = 1
+
+    # -- the driver's questions ----------------------------------------------------------
+    def start(self) -> None:
+        """(The cores are built: each starts from its first reading, in ``answer``.)"""
+
+    def kill(self, vehicle: int, k: int) -> None:
+        """The agent stops dead: no more commands or BSMs; its liveliness token is gone."""
+        self.dead.add(vehicle)
+
+    def sensed(self, k: int) -> None:
+        """(The cores read the world's readings directly, in ``answer``.)"""
+
+    def answer(self, ticks: list[int]) -> None:
+        """Every live agent's cycle at the round's one tick, in vehicle order: its radar,
+        camera and gyro if a scan is due, then its step; its answers into the world."""
+        (k,) = ticks
+        world, dead, sur = self.world, self.dead, self.world.surround
+        t = k * world.dt
+        meas_v, meas_a, meas_x = world.meas_v, world.meas_a, world.meas_x
+        speed_q, accel_q, pos_q = self.speed_q, self.accel_q, self.pos_q
+        thr_q, brk_q, ad_q, link_q = self.thr_q, self.brk_q, self.ad_q, self.link_q
+        report, command = world.report, world.command
         if k == 0:  # each agent starts from its first reading, as an agent process does
-            for i, core in enumerate(agents):
+            for i, core in enumerate(self.agents):
                 core.start_moving(speed_q(meas_v[i]), 0.0)
-        if k in kill_at:
-            # The agent stops dead: no more commands or BSMs; its liveliness token is gone.
-            dead.add(kill_at[k])
-            world.event(k, kill_at[k], "fault", f"kill-agent {kill_at[k]}")
-        scan = k % radar_period == 0
+        scan = k % self.radar_period == 0
         unsigned: list[tuple[int, AgentCore, Bsm]] = []
-        for i in range(n):
+        for i, core in enumerate(self.agents):
             if dead and i in dead:
                 if i > 0:
                     report(i, k, 0.0, "safe-stop")
                 continue
-            core = agents[i]
             if i > 0 and scan:
-                blind = world.radar_silent(i, k)
-                if sur is None:
-                    if not blind:
-                        track = radar_q(radar(i, k))
-                        core.on_radar(t, [] if track is None else [track])
-                else:  # in the order a car's bus brings them: gyro, camera, radar
-                    core.on_yaw_rate(yaw_q(sur.yaw_rate[i]))
-                    lanes = sur.lanes[i]
-                    if lanes is not None:
-                        core.on_camera(lane_q(lanes[0]), lane_q(lanes[1]))
-                    if not blind:
-                        core.on_radar(t, [radar_q(tr) for tr in sur.tracks[i]])  # type: ignore[misc]
+                self._scan(core, i, k, t)
             out = core.step(
                 k,
                 speed_q(meas_v[i]),
@@ -184,42 +181,60 @@ def _run(
         # The step's BSMs are signed together once every car has acted (as each agent signs
         # after its cycle's commands), then verified together by their receivers: OpenSSL's
         # P-256 tables stay in the CPU's cache across the run of signatures and checks (the
-        # loop 3-4 % faster than one signature between every two cars' steps); the same
-        # messages, nothing in a step reads a signature before its end.
-        bsms = [(i, core.sign(bsm)) for i, core, bsm in unsigned]
-        if listen:
-            for sender, raw in bsms:
+        # same messages: nothing in a step reads a signature before its end).
+        self.bsms = [(i, core.sign(bsm)) for i, core, bsm in unsigned]
+
+    def _scan(self, core: AgentCore, i: int, k: int, t: float) -> None:
+        """Vehicle i's scan at tick k, in the order a car's bus brings it: gyro, camera, radar
+        (on a single-lane road, the radar's one track of the predecessor); none from a radar
+        that has dropped out."""
+        world, radar_q = self.world, self.radar_q
+        blind = world.radar_silent(i, k)
+        sur = world.surround
+        if sur is None:
+            if not blind:
+                track = radar_q(world.radar(i, k))
+                core.on_radar(t, [] if track is None else [track])
+            return
+        core.on_yaw_rate(self.yaw_q(sur.yaw_rate[i]))
+        lanes = sur.lanes[i]
+        if lanes is not None:
+            core.on_camera(self.lane_q(lanes[0]), self.lane_q(lanes[1]))
+        if not blind:
+            core.on_radar(t, [radar_q(tr) for tr in sur.tracks[i]])  # type: ignore[misc]
+
+    def heard(self, k: int) -> None:
+        """The recording hears the round's BSMs as they go on the air."""
+        world = self.world
+        if world.rec.records_bsms:
+            t = k * world.dt
+            for sender, raw in self.bsms:
                 world.heard_bsm(sender, raw, t)
-        if world.end_of_step(k):
-            break
-        # Every BSM sent at this step reaches the radios of the vehicles listening to its
-        # sender (its follower, and those whose look-ahead names it).
-        for sender, raw in bsms:
+
+    def deliver(self, k: int) -> None:
+        """Every BSM sent at tick k reaches the radios of the vehicles listening to its sender
+        (its follower, and those whose look-ahead names it), and with it the injected traffic
+        (``inject``); with zero latency a receiver uses one at tick k + 1."""
+        t = k * self.world.dt
+        tables, listening = self.tables, self.listening
+        for sender, raw in self.bsms:
             for receiver in listening[sender]:
                 tables[receiver].offer(sender, raw, t)
-        if inject is not None:
-            for receiver, sender, raw in inject(t):
+        self.bsms = []
+        if self.inject is not None:
+            for receiver, sender, raw in self.inject(t):
                 tables[receiver].offer(sender, raw, t)
-        world.advance(k)
-    wall = time.perf_counter() - wall0
-    world.finish()
-    return RunResult(
-        config,
-        scenario,
-        world.trace(),
-        world.collision,
-        world.events,
-        v2v_summary(tables[1:]),
-        wall,
-        world.k_done,
-        world.rec.stats,
-        inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, n)},
-        perception=[] if sur is None else sur.summary(),
-        links=world.link_summary(),
-        birdseye={} if sur is None else sur.birdseye(),
-        figure=world.rec.plot_series(),
-        collision_speed_mps=world.collision_speed_mps,
-    )
+
+    def stop(self) -> None:
+        """(Nothing runs beside the world.)"""
+
+    def result(self, wall_s: float) -> RunResult:
+        world, agents = self.world, self.agents
+        return world.result(
+            v2v_summary(self.tables[1:]),
+            wall_s,
+            inputs_rejected={i: dict(agents[i].checks.rejected) for i in range(1, world.n)},
+        )
 
 
 def make_agent_core(config: SimConfig, vehicle_id: int, pki: Pki) -> AgentCore:

@@ -52,7 +52,6 @@ from platoon.agent.protocol import (
     report_key,
 )
 from platoon.agent.runconfig import nonce_of, sign_run_config
-from platoon.cmdline import signals_deferred
 from platoon.config import to_toml
 from platoon.errors import ConfigError, PlatoonError
 from platoon.sim.backends.can_transport import (
@@ -64,8 +63,8 @@ from platoon.sim.backends.can_transport import (
     can_key,
     world_key,
 )
-from platoon.sim.backends.pacing import Pacer
-from platoon.sim.config import SimConfig, faults, radio
+from platoon.sim.backends.driver import run_rounds
+from platoon.sim.config import SimConfig, radio
 from platoon.sim.outputs.result import RunResult
 from platoon.sim.outputs.step_record import RecordOptions
 from platoon.sim.outputs.watch import (
@@ -353,8 +352,12 @@ class _AgentFrames:
 
 
 # -- the run ---------------------------------------------------------------------------------
-class ProcessRun:
-    """One process-backend run: set up in ``__init__``, then ``start``, ``rounds``, ``stop``."""
+class ProcessHost:
+    """The agents of a process-backend run (``platoon.sim.backends.driver.Host``): set up in
+    ``__init__`` (world, keys, Zenoh, the agents' configurations), then driven by
+    ``platoon.sim.backends.driver.run_rounds``: ``start`` spawns them and waits until each is
+    ready, every round's frames go out in one message and their answers come back, ``stop``
+    ends them and keeps their reports."""
 
     def __init__(
         self,
@@ -364,7 +367,6 @@ class ProcessRun:
         external_agents: bool = False,
         workdir: Path | None = None,
         certs: Path | None = None,
-        progress: Callable[[float, float], None] | None = None,
         agent_command: list[str] | None = None,
         scenario: Scenario | None = None,
         pace: float | None = None,
@@ -373,15 +375,12 @@ class ProcessRun:
         """``record``: where the world's record streams (default: the whole trace back in the
         result, no run folder). ``certs``: a platoon-keys folder to use (vehicles 0..N-1 and
         ``sim``), as a router across hosts requires; by default the run makes its own in
-        ``<workdir>/certs``.
-        ``progress(sim_s, total_s)`` is called about every simulated half second.
-        ``agent_command``: what starts a spawned agent, before its options (``agent_argv``);
-        a benchmark's stand-in agent (``benchmarks/floor_agent.py``). ``scenario``: one
-        already made from the configuration (default: made here). ``pace``: a lockstep run
-        keeps simulated time at most pace x wall time (``platoon.sim.backends.pacing``; None: as
-        fast as it goes)."""
-        self.progress = progress
-        self.agent_command = agent_command
+        ``<workdir>/certs``. ``agent_command``: what starts a spawned agent, before its options
+        (``agent_argv``); a benchmark's stand-in agent (``benchmarks/floor_agent.py``).
+        ``scenario``: one already made from the configuration (default: made here). ``pace``:
+        a lockstep run keeps simulated time at most pace x wall time
+        (``platoon.sim.backends.pacing``; None: as fast as it goes); a real-time run is paced
+        at 1.0."""
         if config.sensors == "ideal":
             raise ConfigError(
                 'sensors = "ideal" needs --backend inproc (over CAN every reading is quantised)'
@@ -389,95 +388,113 @@ class ProcessRun:
         self.config = config
         self.realtime = realtime
         self.external = external_agents
-        self.dt = dt = config.control.dt_s
+        self.agent_command = agent_command
+        self.pace = 1.0 if realtime else pace
+        # Lockstep rounds end at a command tick (the agents' 50 Hz): the ticks before it need
+        # no answer, so a round's frames travel in one message and its answers in one batch
+        # per agent. Real time: every tick.
+        self.period = 1 if realtime else agent_config(config, 0).command_period_cycles
+        self.dt = config.control.dt_s
         self.scenario = scenario or make_scenario(
-            config.scenario, config.seed, dt, config.leader_profile, config.road
+            config.scenario, config.seed, self.dt, config.leader_profile, config.road
         )
-        self.world = World(config, self.scenario, record)
-        self.n = n = self.world.n
-        # The configuration's kill-agent faults, read as the in-process backend reads them.
-        self.kill_at = {round(k.t_s / dt): k.vehicle for k in faults(config).kills}
+        self.run_id = secrets.token_hex(8)
+        # The run's settings, one record for its recording and its watchers (a dashboard).
+        self.settings = run_settings(
+            config, self.scenario, "process", realtime, self.pace, self.run_id
+        )
+        self.world = World(config, self.scenario, record, self.settings)
+        self.n = self.world.n
         self.work = Path(workdir or tempfile.mkdtemp(prefix="platoon-run-"))
         self.work.mkdir(parents=True, exist_ok=True)
+        self.certs = self._keys(certs)
+        self.identity = load_identity(self.certs, SIMULATOR_CN)  # signs the agents' configurations
+        self.agent_runs = self._agent_runs()
+        self.session = self._open_session(zenoh_opts or ZenohOptions())
+        self._declare()
+        codec = Codec()
+        self.car_frames = _CarFrames(codec)
+        self.agent_frames = _AgentFrames(codec)
+        self.per_car: list[list[Run]] = [[] for _ in range(self.n)]  # the round's frames
+        self.counts = [-1] * self.n  # each car's last command counter taken
+        self.procs: dict[int, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self.dead: set[int] = set()
+        self.started = False
+        self.stopped = False
+        self.t_sent_s = 0.0  # the time stamp of the newest frames sent to the cars
+        self.epoch_s = 0.0  # the wall clock at tick 0 (real time)
+        self._next_settings = 0.0  # when a watcher is told the settings again
+
+    # -- set-up steps ---------------------------------------------------------------------
+    def _keys(self, certs: Path | None) -> Path:
+        """The platoon's keys: the folder given (it must hold every vehicle's certificate), or
+        a fresh platoon made in the work folder."""
         if certs is None:
             certs = self.work / "certs"
-            write_pki(certs, make_platoon_pki(config.platoon, list(range(n))))
-        else:
-            missing = sorted(set(range(n)) - set(load_vehicle_certs(certs)))
-            if missing:
-                raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
-        self.certs = certs
-        self.identity = load_identity(certs, SIMULATOR_CN)  # signs the agents' configurations
-        self.run_id = secrets.token_hex(8)
-        self.agent_runs = self._agent_runs()
-        opts = zenoh_opts or ZenohOptions()
+            write_pki(certs, make_platoon_pki(self.config.platoon, list(range(self.n))))
+            return certs
+        missing = sorted(set(range(self.n)) - set(load_vehicle_certs(certs)))
+        if missing:
+            raise ConfigError(f"--certs {certs}: no certificate for vehicles {missing}")
+        return certs
+
+    def _open_session(self, opts: ZenohOptions) -> zenoh.Session:
+        """The world's Zenoh session, and ``self.endpoint``, where the agents connect: across
+        hosts, the first router of ``--zenoh-connect`` (world and agents are its clients);
+        else the world is a peer on loopback, listening on its first ``--zenoh-listen``
+        endpoint or a free port."""
         self.mode = opts.mode
         if opts.mode == "client":
-            # Across hosts: the world and the agents are clients of the routers in --zenoh-connect.
             if not opts.connect:
                 raise ConfigError("--zenoh-mode client needs --zenoh-connect (a router's endpoint)")
             listen: list[str] = []
             self.endpoint = opts.connect[0]
         else:
-            # A peer on loopback: agents connect to its first --zenoh-listen endpoint, or a free
-            # port.
             listen = list(opts.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
             self.endpoint = listen[0]
-        self.session = open_session(
+        return open_session(
             ZenohOptions(
                 mode=opts.mode,
                 connect=opts.connect,
                 listen=listen,
                 config_file=opts.config_file,
-                tls=tls_files(certs, SIMULATOR_CN, [*opts.connect, *listen]),
+                tls=tls_files(self.certs, SIMULATOR_CN, [*opts.connect, *listen]),
             )
         )
-        platoon = config.platoon
-        self.inbox = _Inbox(n)
+
+    def _declare(self) -> None:
+        """The world's liveliness token, its subscriptions (the agents' frames and reports,
+        the BSMs when the run is recorded), the queryable that hands out the agents' run
+        configurations, and its publishers (the cars' frames, events and settings)."""
+        platoon, session, world = self.config.platoon, self.session, self.world
+        self.inbox = _Inbox(self.n)
         self.reports = _Reports(self.run_id)
         self._declared: list[Any] = [
-            self.session.liveliness().declare_token(world_key(platoon)),
-            self.session.declare_subscriber(report_key(platoon, "*"), self.reports.on_report),
-            self.session.declare_subscriber(can_key(platoon, "*", "tx"), self.inbox.on_batch),
-            self.session.declare_queryable(config_key(platoon, "*"), self._on_config_query),
+            session.liveliness().declare_token(world_key(platoon)),
+            session.declare_subscriber(report_key(platoon, "*"), self.reports.on_report),
+            session.declare_subscriber(can_key(platoon, "*", "tx"), self.inbox.on_batch),
+            session.declare_queryable(config_key(platoon, "*"), self._on_config_query),
         ]
         # The recording hears the BSMs on the air as any listener of the platoon would: its
         # callback only hands the bytes over; the loop verifies and records them.
         self.bsms: deque[tuple[int, bytes]] = deque()
-        if self.world.rec.records_mcap:
-            self.world.rec.verifier = Verifier(
-                load_ca(certs), platoon, list(load_vehicle_certs(certs).values()),
-                check_signatures=config.v2v.sign,
+        if world.rec.records_mcap:
+            world.rec.verifier = Verifier(
+                load_ca(self.certs), platoon, list(load_vehicle_certs(self.certs).values()),
+                check_signatures=self.config.v2v.sign,
             )  # fmt: skip
-            self._declared.append(
-                self.session.declare_subscriber(bsm_key(platoon, "*"), self._on_bsm)
-            )
-        self.broadcast = self.session.declare_publisher(
+            self._declared.append(session.declare_subscriber(bsm_key(platoon, "*"), self._on_bsm))
+        self.broadcast = session.declare_publisher(
             broadcast_key(platoon),
             express=True,
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
         # For a watcher (a dashboard): the world's events as they happen, the run's settings.
-        self.events_pub = self.session.declare_publisher(events_key(platoon))
-        self.run_pub = self.session.declare_publisher(run_key(platoon))
-        self.settings = EVENT_ENCODER.encode(
-            run_settings(
-                config, "process", self.world.steps * dt, realtime=realtime, pace=pace,
-                run_id=self.run_id,
-            )
-        )  # fmt: skip
-        self.world.on_event = lambda ev: self.events_pub.put(EVENT_ENCODER.encode(ev))
-        self.pacer = Pacer(None if realtime else pace)
-        codec = Codec()
-        self.car_frames = _CarFrames(codec)
-        self.agent_frames = _AgentFrames(codec)
-        self.procs: dict[int, subprocess.Popen[bytes]] = {}
-        self._logs: list[IO[bytes]] = []
-        self.dead: set[int] = set()
-        self.started = False
-        self.wall_s = 0.0
-        self.t_sent_s = 0.0  # the time stamp of the newest frames sent to the cars
-        self.epoch_s = 0.0  # the wall clock at tick 0 (real time)
+        self.events_pub = session.declare_publisher(events_key(platoon))
+        self.run_pub = session.declare_publisher(run_key(platoon))
+        self.settings_json = EVENT_ENCODER.encode(self.settings)
+        world.on_event = lambda ev: self.events_pub.put(EVENT_ENCODER.encode(ev))
 
     def _on_bsm(self, sample: zenoh.Sample) -> None:
         try:
@@ -485,16 +502,6 @@ class ProcessRun:
         except (ValueError, IndexError):
             return
         self.bsms.append((vid, sample.payload.to_bytes()))
-
-    def _hear_bsms(self, k: int) -> None:
-        """The BSMs that arrived since the last round (tick k), into the recording. Lockstep
-        agents stamp them with simulated time; real-time ones with the wall clock, which read
-        ``self.epoch_s`` at tick 0."""
-        bsms, world = self.bsms, self.world
-        now_s, epoch_s = (time.time(), self.epoch_s) if self.realtime else (k * self.dt, 0.0)
-        while bsms:
-            sender, raw = bsms.popleft()
-            world.heard_bsm(sender, raw, now_s, epoch_s)
 
     def _agent_runs(self) -> list[AgentRunConfig]:
         """Each vehicle's run configuration; also written to the work folder (``--config`` for
@@ -533,7 +540,7 @@ class ProcessRun:
             self.agent_command, lockstep=not self.realtime,
         )  # fmt: skip
 
-    # -- phases ---------------------------------------------------------------------------
+    # -- the driver's questions -----------------------------------------------------------
     def start(self) -> None:
         """Spawn the agents (or print the command lines to start them by hand), and wait
         until every one of them says it is ready."""
@@ -546,94 +553,57 @@ class ProcessRun:
                 self._logs.append(log)
                 argv = [*self.argv(i), "--report", str(self.work / f"agent-{i}.json")]
                 self.procs[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
-        self.run_pub.put(self.settings)
+        self.run_pub.put(self.settings_json)
         self._wait_ready()
         time.sleep(0.5)  # let the agents' V2V subscriptions settle
         self.started = True
 
-    def rounds(self) -> None:
-        """The world's loop until the end of the run, a collision or Ctrl-C.
+    def kill(self, vehicle: int, k: int) -> None:
+        """SIGKILL: the agent stops dead (its car's kit times out, ``platoon.sim.car.takeover``)."""
+        proc = self.procs.get(vehicle)
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        self.dead.add(vehicle)
 
-        Lockstep runs in rounds that end at a command tick (every 2nd tick: the agents' 50 Hz):
-        the ticks before it need no answer (the cars hold their commands), so a round's frames
-        travel in one message and its answers in one batch per agent. Real time: every tick.
-        """
-        world = self.world
-        period = 1 if self.realtime else agent_config(self.config, 0).command_period_cycles
-        counts = [-1] * self.n
-        wall0 = time.perf_counter()
-        self.epoch_s = time.time()
-        next_ns = time.monotonic_ns()
-        period_ns = round(self.dt * 1e9)
-        every = max(1, round(0.5 / self.dt))  # progress every simulated half second
-        shown = 0
-        k = 0
-        done = -1  # the last tick recorded whole (state, reports, commands)
-        next_settings = time.monotonic()
-        try:
-            while True:
-                if time.monotonic() >= next_settings:  # a watcher that joined late learns them
-                    self.run_pub.put(self.settings)
-                    next_settings = time.monotonic() + RUN_REPUBLISH_S
-                self.pacer.wait(k * self.dt)
-                last = k if k % period == 0 else min(world.steps, k + period - k % period)
-                # A kill ends the round before its tick: the agent must have run every tick
-                # before it, and none after.
-                last = min([last] + [t - 1 for t in self.kill_at if k < t <= last])
-                ticks = self._send_round(k, last)
-                t_end = ticks[-1]
-                answers = self._drain() if self.realtime else self._collect(t_end)
-                self._apply(answers, ticks, t_end, counts)
-                self._hear_bsms(t_end)
-                if world.end_of_step(t_end):
-                    done = t_end
-                    break
-                world.advance(t_end)
-                done = t_end
-                k = t_end + 1
-                if self.progress is not None and k // every > shown:
-                    shown = k // every
-                    self.progress(k * self.dt, world.steps * self.dt)
-                if self.realtime:
-                    next_ns += period_ns
-                    delay = next_ns - time.monotonic_ns()
-                    if delay > 0:
-                        time.sleep(delay / 1e9)
-        except KeyboardInterrupt:
-            # Ctrl-C: keep what ran (the run folder is still written), end at the last whole tick.
-            world.event(max(done, 0), -1, "interrupted", "the run was stopped by the user")
-            world.k_done = max(done, 0)
-        self.wall_s = time.perf_counter() - wall0
+    def sensed(self, k: int) -> None:
+        """Tick k's frames of every car, stamped with simulated time in lockstep and the wall
+        clock's in real time (which reads ``epoch_s`` at tick 0)."""
+        if self.realtime:
+            self.t_sent_s = time.time()
+            if k == 0:
+                self.epoch_s = self.t_sent_s
+        else:
+            self.t_sent_s = k * self.dt
+        self.car_frames.tick(self.world, k, self.per_car, self.t_sent_s, clocked=not self.realtime)
 
-    def _send_round(self, k: int, last: int) -> list[int]:
-        """Sense and frame ticks k..last (fewer at a collision), apply kills, send one message."""
-        world = self.world
-        ticks: list[int] = []
-        per_car: list[list[Run]] = [[] for _ in range(self.n)]
-        for t in range(k, last + 1):
-            world.sense(t)
-            if t in self.kill_at:
-                vid = self.kill_at[t]
-                proc = self.procs.get(vid)
-                if proc is not None and proc.poll() is None:
-                    proc.send_signal(signal.SIGKILL)
-                self.dead.add(vid)
-                world.event(t, vid, "fault", f"kill-agent {vid} (SIGKILL)")
-            # The frames' time on the cars' buses: simulated in lockstep, the wall clock's else.
-            self.t_sent_s = time.time() if self.realtime else t * self.dt
-            self.car_frames.tick(world, t, per_car, self.t_sent_s, clocked=not self.realtime)
-            ticks.append(t)
-            if world.collision or t == last:
-                break
-            world.advance(t)
-        self.broadcast.put(BATCH_ENCODER.encode(per_car))
-        return ticks
+    def answer(self, ticks: list[int]) -> None:
+        """The round's frames go out in one message; the answers come back: in lockstep every
+        live agent's heartbeat for the round's last tick, in real time whatever they sent."""
+        if time.monotonic() >= self._next_settings:  # a watcher that joined late learns them
+            self.run_pub.put(self.settings_json)
+            self._next_settings = time.monotonic() + RUN_REPUBLISH_S
+        self.broadcast.put(BATCH_ENCODER.encode(self.per_car))
+        self.per_car = [[] for _ in range(self.n)]
+        t_end = ticks[-1]
+        answers = self._drain() if self.realtime else self._collect(t_end)
+        self._apply(answers, ticks, t_end)
 
-    def _apply(
-        self, answers: list[Answer], ticks: list[int], t_end: int, counts: list[int]
-    ) -> None:
+    def heard(self, k: int) -> None:
+        """The BSMs that arrived since the last round (tick k), into the recording. Lockstep
+        agents stamp them with simulated time; real-time ones with the wall clock."""
+        bsms, world = self.bsms, self.world
+        now_s, epoch_s = (time.time(), self.epoch_s) if self.realtime else (k * self.dt, 0.0)
+        while bsms:
+            sender, raw = bsms.popleft()
+            world.heard_bsm(sender, raw, now_s, epoch_s)
+
+    def deliver(self, k: int) -> None:
+        """(The agents' BSMs travel between them over Zenoh, not through the world.)"""
+
+    # -- a round's answers ----------------------------------------------------------------
+    def _apply(self, answers: list[Answer], ticks: list[int], t_end: int) -> None:
         """Commands into the cars (a new counter value only), heartbeats into the record."""
-        world = self.world
+        world, counts = self.world, self.counts
         for i in range(1, self.n):
             ans = answers[i]
             # Lockstep: each scan's report beside its tick's heartbeat, as the in-process
@@ -722,7 +692,10 @@ class ProcessRun:
     def stop(self) -> None:
         """The end of the run, for every agent (spawned or external): a clock frame with the
         READY tick means "stop" (they leave their safe state and exit); then their reports,
-        and the Zenoh session closes."""
+        and the Zenoh session closes. Once: a second call does nothing."""
+        if self.stopped:
+            return
+        self.stopped = True
         if self.realtime:
             # A real-time agent runs as in a car, until it is switched off: a signal for those
             # spawned here; the world's token withdrawn for those on other hosts (their buses
@@ -769,25 +742,10 @@ class ProcessRun:
             # The run is over and recorded; a session that will not close must not lose it.
             sys.stderr.write(f"platoon-sim: the Zenoh session did not close cleanly ({exc})\n")
 
-    def finish(self) -> None:
-        """The record's last chunk, after the last round (and the BSMs still on their way)."""
-        self._hear_bsms(self.world.k_done)
-        self.world.finish()
-
-    def result(self) -> RunResult:
+    def result(self, wall_s: float) -> RunResult:
         v2v, timing = _summarize_reports(self.reports.received, self.n)
-        w = self.world
         rejected = {i: r.inputs_rejected for i, r in self.reports.received.items() if i > 0}
-        sur = w.surround
-        return RunResult(
-            self.config, self.scenario, w.trace(), w.collision, w.events, v2v, self.wall_s,
-            w.k_done, w.rec.stats, timing, rejected,
-            figure=w.rec.plot_series(),
-            perception=[] if sur is None else sur.summary(),
-            links=w.link_summary(),
-            birdseye={} if sur is None else sur.birdseye(),
-            collision_speed_mps=w.collision_speed_mps,
-        )  # fmt: skip
+        return self.world.result(v2v, wall_s, timing, rejected)
 
 
 def run_process(
@@ -804,29 +762,23 @@ def run_process(
     on_open: Callable[[str], None] | None = None,
     record: RecordOptions | None = None,
 ) -> RunResult:
-    """``on_open(endpoint)``: called once the world's Zenoh session is open, before any agent
-    starts, with the endpoint the agents connect to (``--dashboard`` starts its watcher)."""
-    run = ProcessRun(
-        config, zenoh_opts, realtime, external_agents, workdir, certs, progress, agent_command,
-        scenario, pace, record,
+    """Run ``config`` with one agent process per car (``ProcessHost``'s arguments).
+    ``progress(sim_s, total_s)`` is called every simulated half second. ``on_open(endpoint)``:
+    called once the world's Zenoh session is open, before any agent starts, with the endpoint
+    the agents connect to (``--dashboard`` starts its watcher)."""
+    host = ProcessHost(
+        config, zenoh_opts, realtime, external_agents, workdir, certs, agent_command, scenario,
+        pace, record,
     )  # fmt: skip
-    try:
-        if on_open is not None:
-            on_open(run.endpoint)
-        run.start()
-        run.rounds()
-    except BaseException:
-        with signals_deferred():
-            run.stop()
-            run.world.rec.close()  # what was written stays readable
-            run.world.rec.discard()
-        raise
-    # A signal after the last tick (a second Ctrl-C, a scheduler's repeated SIGTERM) waits:
-    # the agents are stopped and their reports kept, the run is whole.
-    with signals_deferred():
-        run.stop()
-        run.finish()
-    return run.result()
+    if on_open is not None:
+        try:
+            on_open(host.endpoint)
+        except BaseException:
+            host.stop()
+            host.world.rec.close()
+            host.world.rec.discard()
+            raise
+    return run_rounds(host.world, host, progress, host.pace)
 
 
 def agent_argv(

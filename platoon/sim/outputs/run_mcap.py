@@ -170,6 +170,16 @@ RUN_SCHEMA = _schema(
         "backend": {"type": "string", "enum": ["process", "inproc"]},
         "dt_s": _num("control step (s)"),
         "duration_s": _num("planned simulated duration (s)"),
+        "realtime": {"type": "boolean", "description": "on the wall clock (else lockstep)"},
+        "pace": {
+            "type": ["number", "null"],
+            "description": "a lockstep run's simulated time at most pace x wall time (null: as "
+            "fast as it goes)",
+        },
+        "run_id": {
+            "type": ["string", "null"],
+            "description": "the process backend's run id (a watcher tells runs apart by it)",
+        },
     },
 )
 
@@ -210,7 +220,10 @@ class VehicleState(VehicleStateBase, frozen=True):
 
 
 class RunSettings(msgspec.Struct, frozen=True):
-    """``platoon.Run``."""
+    """``platoon.Run``: the run's settings, the one record of them that the recording, the
+    live watchers (``platoon.sim.outputs.watch``) and both backends share (made by
+    ``watch.run_settings``). A recording made before ``realtime``, ``pace`` and ``run_id``
+    reads with their defaults."""
 
     scenario: str
     controller: str
@@ -226,6 +239,9 @@ class RunSettings(msgspec.Struct, frozen=True):
     backend: str
     dt_s: float
     duration_s: float
+    realtime: bool = False
+    pace: float | None = None
+    run_id: str | None = None
 
 
 _ENCODER = msgspec.json.Encoder()

@@ -2,18 +2,21 @@
 telemetry: the run's settings and the world's events, on Zenoh keys under the simulator's
 ``platoon/<p>/sim/**`` (which the router's ACL lets only the simulator write).
 
-``run_key``: the settings (JSON object, :func:`run_settings`), published at the start and
-again every second, so that a watcher that joins late learns them too. ``events_key``: each
-world event as it happens (JSON ``{t_s, vehicle, kind, detail, ...}``, the summary's events).
+``run_key``: the settings (JSON object, :func:`run_settings`, the recording's ``/run`` too),
+published at the start and again every second, so that a watcher that joins late learns them.
+``events_key``: each world event as it happens (JSON ``{t_s, vehicle, kind, detail, ...}``, the
+summary's events).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Literal
 
 import msgspec
 
 from platoon.sim.config import SimConfig
+from platoon.sim.outputs.run_mcap import RunSettings
+from platoon.sim.scene.scenarios import Scenario
 
 EVENT_ENCODER = msgspec.json.Encoder()
 RUN_REPUBLISH_S = 1.0
@@ -27,23 +30,27 @@ def events_key(platoon: str) -> str:
     return f"platoon/{platoon}/sim/events"
 
 
+def run_duration_s(config: SimConfig, scenario: Scenario) -> float:
+    """The run's planned simulated duration: the configuration's, else the scenario's."""
+    return config.duration_s if config.duration_s is not None else scenario.duration_s
+
+
 def run_settings(
-    config: SimConfig, backend: str, duration_s: float, **extra: Any
-) -> dict[str, Any]:
-    """The run's settings as a watcher shows them (SI units)."""
-    up = config.control.upper
-    return {
-        "scenario": config.scenario,
-        "controller": up.controller,
-        "headway_s": up.headway_s,
-        "standstill_m": up.standstill_m,
-        "vehicles": config.vehicles,
-        "latency_ms": config.v2v.latency_ms,
-        "loss": config.v2v.loss,
-        "seed": config.seed,
-        "platoon": config.platoon,
-        "backend": backend,
-        "dt_s": config.control.dt_s,
-        "duration_s": duration_s,
-        **extra,
-    }
+    config: SimConfig,
+    scenario: Scenario,
+    backend: Literal["process", "inproc"],
+    realtime: bool = False,
+    pace: float | None = None,
+    run_id: str | None = None,
+) -> RunSettings:
+    """The run's settings as its recording and its watchers show them (SI units); the
+    scenario is the one run (a replayed leader profile's own name)."""
+    up, v2v = config.control.upper, config.v2v
+    return RunSettings(
+        scenario=scenario.name, controller=up.controller, headway_s=up.headway_s,
+        standstill_m=up.standstill_m, vehicles=config.vehicles, latency_ms=v2v.latency_ms,
+        jitter_ms=v2v.jitter_ms, loss=v2v.loss, bsm_hz=v2v.bsm_hz, seed=config.seed,
+        platoon=config.platoon, backend=backend, dt_s=config.control.dt_s,
+        duration_s=run_duration_s(config, scenario), realtime=realtime, pace=pace,
+        run_id=run_id,
+    )  # fmt: skip

@@ -22,9 +22,10 @@ from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
 from platoon.sim.config import SimConfig, faults
-from platoon.sim.outputs.result import Trace
+from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
+from platoon.sim.outputs.watch import run_duration_s, run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.surround import Surroundings
@@ -78,28 +79,22 @@ def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
     )
 
 
-def run_settings(config: SimConfig, scenario: Scenario, duration_s: float) -> RunSettings:
-    """The run's settings as its recording carries them (``/run``)."""
-    up, v2v = config.control.upper, config.v2v
-    return RunSettings(
-        scenario=scenario.name, controller=up.controller, headway_s=up.headway_s,
-        standstill_m=up.standstill_m, vehicles=config.vehicles, latency_ms=v2v.latency_ms,
-        jitter_ms=v2v.jitter_ms, loss=v2v.loss, bsm_hz=v2v.bsm_hz, seed=config.seed,
-        platoon=config.platoon, backend=config.backend, dt_s=config.control.dt_s,
-        duration_s=duration_s,
-    )  # fmt: skip
-
-
 class World:
     def __init__(
-        self, config: SimConfig, scenario: Scenario, record: RecordOptions | None = None
+        self,
+        config: SimConfig,
+        scenario: Scenario,
+        record: RecordOptions | None = None,
+        settings: RunSettings | None = None,
     ) -> None:
         """``record``: where the per-step record streams (default: only the summary's
-        accumulators and the trace's temporary chunk files, ``RecordOptions()``)."""
+        accumulators and the trace's temporary chunk files, ``RecordOptions()``);
+        ``settings``: the run's, as its recording carries them (default: an in-process
+        run's, ``watch.run_settings``)."""
         self.config = config
         self.scenario = scenario
         self.dt = config.control.dt_s
-        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        duration = run_duration_s(config, scenario)
         self.steps = round(duration / self.dt)
         n = self.n = config.vehicles
         veh = config.vehicle
@@ -142,7 +137,7 @@ class World:
         # (k - rec.base) * n + i.
         self.rec = rec = Record(
             n, self.dt, self.length, up.headway_s, up.standstill_m,
-            record or RecordOptions(), run_settings(config, scenario, duration),
+            record or RecordOptions(), settings or run_settings(config, scenario, "inproc"),
         )  # fmt: skip
         self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
         self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
@@ -445,6 +440,27 @@ class World:
     def finish(self) -> None:
         """The run is over (at ``k_done``): the record's last chunk, and its files closed."""
         self.rec.finish(self.k_done)
+
+    def result(
+        self,
+        v2v: dict[str, object],
+        wall_s: float,
+        timing: dict[str, object] | None = None,
+        inputs_rejected: dict[int, dict[str, int]] | None = None,
+    ) -> RunResult:
+        """The run's result, after the last round: the world's own parts (trace, collision,
+        events, the record's statistics, perception, links) with the host's (V2V, timing, the
+        input the agents rejected)."""
+        sur = self.surround
+        return RunResult(
+            self.config, self.scenario, self.trace(), self.collision, self.events, v2v, wall_s,
+            self.k_done, self.rec.stats, timing or {}, inputs_rejected or {},
+            perception=[] if sur is None else sur.summary(),
+            links=self.link_summary(),
+            birdseye={} if sur is None else sur.birdseye(),
+            figure=self.rec.plot_series(),
+            collision_speed_mps=self.collision_speed_mps,
+        )  # fmt: skip
 
     def trace(self) -> Trace | None:
         """The whole record, read back from its chunk files (``RecordOptions.keep_trace``;
