@@ -41,6 +41,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocketDisconnect
 
 from platoon.dashboard.frame import FRAME_ENCODER, Snapshot, build_frame, state_view
+from platoon.dashboard.replay import ReplayClock
 
 STATIC = Path(__file__).resolve().parent / "static"
 COOKIE = "platoon_dashboard_token"
@@ -150,22 +151,38 @@ def create_app(
     app = FastAPI(title="platoon dashboard", lifespan=lifespan, docs_url=None, redoc_url=None,
                   openapi_url=None)  # fmt: skip
     app.state.hub = hub
-
     if token is not None:
-        secret = token
+        _require_token(app, token)
+    _page_routes(app, hub, source, kind)
+    _frames_socket(app, hub, token)
+    _runs_routes(app, runs_dir)
+    replay = getattr(source, "clock", None)
+    if replay is not None:
+        _replay_routes(app, replay)
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    return app
 
-        @app.middleware("http")
-        async def require_token(
-            request: Request, call_next: Callable[[Request], Awaitable[Response]]
-        ) -> Response:
-            given = _token_of(request.headers, request.query_params, dict(request.cookies))
-            if not _good(given, secret):
-                return JSONResponse({"detail": "a token is required"}, status_code=401,
-                                    headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
-            response = await call_next(request)
-            if request.query_params.get("token") == secret:
-                response.set_cookie(COOKIE, secret, httponly=True, samesite="strict")
-            return response
+
+def _require_token(app: FastAPI, secret: str) -> None:
+    """Every HTTP request carries the token (header, query or cookie) or gets a 401; a page
+    opened with ``?token=`` gets it as a cookie for the requests that follow."""
+
+    @app.middleware("http")
+    async def require_token(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        given = _token_of(request.headers, request.query_params, dict(request.cookies))
+        if not _good(given, secret):
+            return JSONResponse({"detail": "a token is required"}, status_code=401,
+                                headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
+        response = await call_next(request)
+        if request.query_params.get("token") == secret:
+            response.set_cookie(COOKIE, secret, httponly=True, samesite="strict")
+        return response
+
+
+def _page_routes(app: FastAPI, hub: Hub, source: Source, kind: str) -> None:
+    """The page, and the newest frame by HTTP (``/api/state``) for a client without a socket."""
 
     @app.get("/")
     async def index() -> FileResponse:
@@ -175,6 +192,12 @@ def create_app(
     async def api_state() -> dict[str, Any]:
         frame = hub.frame or build_frame(source.snapshot(), 0, time.time_ns(), kind)
         return state_view(frame)
+
+
+def _frames_socket(app: FastAPI, hub: Hub, token: str | None) -> None:
+    """``/ws``: the hub's frames as they come, newest only (``LatestQueue``: a slow client
+    skips frames, it never holds the hub back). With a token, a socket without it is closed
+    before the handshake completes."""
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
@@ -212,6 +235,10 @@ def create_app(
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
 
+
+def _runs_routes(app: FastAPI, runs_dir: Path | None) -> None:
+    """The finished runs of ``--runs-dir`` and their figures (only files inside it)."""
+
     @app.get("/api/runs")
     async def api_runs() -> dict[str, Any]:
         shown = None if runs_dir is None else str(runs_dir)
@@ -226,33 +253,31 @@ def create_app(
             raise HTTPException(404)
         return FileResponse(path, media_type="image/png")
 
-    replay = getattr(source, "clock", None)
-    if replay is not None:
 
-        @app.get("/api/replay")
-        async def replay_status() -> dict[str, Any]:
-            return dict(replay.status())
+def _replay_routes(app: FastAPI, replay: ReplayClock) -> None:
+    """A replay's clock: its status, and play, pause, speed and seek (400 for anything else)."""
 
-        @app.post("/api/replay/{action}")
-        async def replay_control(action: str, x: float | None = None,
-                                 t_s: float | None = None) -> dict[str, Any]:  # fmt: skip
-            try:
-                if action == "play":
-                    replay.play()
-                elif action == "pause":
-                    replay.pause()
-                elif action == "speed" and x is not None:
-                    replay.set_speed(x)
-                elif action == "seek" and t_s is not None:
-                    replay.seek(t_s)
-                else:
-                    raise HTTPException(400, f"unknown replay action {action!r}")
-            except ValueError as exc:
-                raise HTTPException(400, str(exc)) from None
-            return dict(replay.status())
+    @app.get("/api/replay")
+    async def replay_status() -> dict[str, Any]:
+        return dict(replay.status())
 
-    app.mount("/static", StaticFiles(directory=STATIC), name="static")
-    return app
+    @app.post("/api/replay/{action}")
+    async def replay_control(action: str, x: float | None = None,
+                             t_s: float | None = None) -> dict[str, Any]:  # fmt: skip
+        try:
+            if action == "play":
+                replay.play()
+            elif action == "pause":
+                replay.pause()
+            elif action == "speed" and x is not None:
+                replay.set_speed(x)
+            elif action == "seek" and t_s is not None:
+                replay.seek(t_s)
+            else:
+                raise HTTPException(400, f"unknown replay action {action!r}")
+        except ValueError as exc:
+            raise HTTPException(400, str(exc)) from None
+        return dict(replay.status())
 
 
 def _inside(root: Path, *parts: str) -> Path | None:

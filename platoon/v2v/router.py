@@ -32,101 +32,51 @@ def vehicle_ids_in(certs: Path) -> list[int]:
     return ids
 
 
+_CONFIG_KEYS = ["platoon/*/sim/config/**"]
+_WRITE = ["put", "delete", "liveliness_token", "declare_queryable"]
+
+
+def _allow(rule_id: str, flows: list[str], messages: list[str], keys: list[str]) -> dict[str, Any]:
+    """One rule of zenoh's ACL: allow ``messages`` on ``keys`` in ``flows``."""
+    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": keys}  # fmt: skip
+
+
 def access_control(
     vehicle_ids: list[int], extra_readers: list[str] | None = None
 ) -> dict[str, Any]:
-    """The ACL: default deny; vehicle k writes only its own keys; the platoon reads all."""
+    """The ACL: default deny; vehicle k writes only its own keys; the platoon reads all.
+
+    An agent asks the world for its run configuration and gets the answer (``join-ask``,
+    ``join-hear``), which only the simulator is asked for and answers, signed (``join-answer``,
+    ``join-reply``). The simulator (CN "sim") owns the simulated cars' side of the CAN
+    transport and its clock; a vehicle writes only its own agent's side of it."""
     readers = [f"veh-{k}" for k in vehicle_ids] + list(extra_readers or [])
-    rules: list[dict[str, Any]] = [
-        {
-            "id": "platoon-read",
-            "permission": "allow",
-            "flows": ["ingress", "egress"],
-            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-            "key_exprs": ["platoon/**"],
-        },
-        {
-            "id": "platoon-deliver",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["put", "delete", "liveliness_token", "declare_queryable"],
-            "key_exprs": ["platoon/**"],
-        },
-        {
-            # An agent asks the world for its run configuration and gets the answer ...
-            "id": "join-ask",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["query"],
-            "key_exprs": ["platoon/*/sim/config/**"],
-        },
-        {
-            "id": "join-hear",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["reply"],
-            "key_exprs": ["platoon/*/sim/config/**"],
-        },
-        {
-            # ... which only the simulator is asked for and answers (signed).
-            "id": "join-answer",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["query"],
-            "key_exprs": ["platoon/*/sim/config/**"],
-        },
-        {
-            "id": "join-reply",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["reply"],
-            "key_exprs": ["platoon/*/sim/config/**"],
-        },
+    subscribe = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+    rules = [
+        _allow("platoon-read", ["ingress", "egress"], subscribe, ["platoon/**"]),
+        _allow("platoon-deliver", ["egress"], _WRITE, ["platoon/**"]),
+        _allow("join-ask", ["ingress"], ["query"], _CONFIG_KEYS),
+        _allow("join-hear", ["egress"], ["reply"], _CONFIG_KEYS),
+        _allow("join-answer", ["egress"], ["query"], _CONFIG_KEYS),
+        _allow("join-reply", ["ingress"], ["reply"], _CONFIG_KEYS),
+        _allow("sim-write", ["ingress"], _WRITE, ["platoon/*/sim/**"]),
     ]
-    subjects: list[dict[str, Any]] = [{"id": "platoon", "cert_common_names": readers}]
+    subjects: list[dict[str, Any]] = [
+        {"id": "platoon", "cert_common_names": readers},
+        {"id": "sim", "cert_common_names": [SIMULATOR_CN]},
+    ]
     policies: list[dict[str, Any]] = [
-        {
-            "rules": ["platoon-read", "platoon-deliver", "join-ask", "join-hear"],
-            "subjects": ["platoon"],
-        }
-    ]
-    # The simulator (CN "sim") owns the simulated cars' side of the CAN transport and its
-    # clock; a vehicle writes only its own agent's side of it.
-    rules.append(
-        {
-            "id": "sim-write",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["put", "delete", "liveliness_token", "declare_queryable"],
-            "key_exprs": ["platoon/*/sim/**"],
-        }
-    )
-    subjects.append({"id": "sim", "cert_common_names": [SIMULATOR_CN]})
-    policies.append(
-        {
-            "rules": ["platoon-read", "platoon-deliver", "join-answer", "join-reply", "sim-write"],
-            "subjects": ["sim"],
-        }
-    )
+        {"rules": ["platoon-read", "platoon-deliver", "join-ask", "join-hear"],
+         "subjects": ["platoon"]},
+        {"rules": ["platoon-read", "platoon-deliver", "join-answer", "join-reply", "sim-write"],
+         "subjects": ["sim"]},
+    ]  # fmt: skip
     for k in vehicle_ids:
-        rules.append(
-            {
-                "id": f"veh-{k}-write",
-                "permission": "allow",
-                "flows": ["ingress"],
-                "messages": ["put", "delete"],
-                "key_exprs": [f"platoon/*/veh/{k}/**", f"platoon/*/sim/veh/{k}/**"],
-            }
-        )
-        rules.append(
-            {
-                "id": f"veh-{k}-member",
-                "permission": "allow",
-                "flows": ["ingress"],
-                "messages": ["liveliness_token"],
-                "key_exprs": [f"platoon/*/member/{k}"],
-            }
-        )
+        own = [f"platoon/*/veh/{k}/**", f"platoon/*/sim/veh/{k}/**"]
+        rules.append(_allow(f"veh-{k}-write", ["ingress"], ["put", "delete"], own))
+        member = [f"platoon/*/member/{k}"]
+        rules.append(_allow(f"veh-{k}-member", ["ingress"], ["liveliness_token"], member))
         subjects.append({"id": f"veh-{k}", "cert_common_names": [f"veh-{k}"]})
         policies.append({"rules": [f"veh-{k}-write", f"veh-{k}-member"], "subjects": [f"veh-{k}"]})
     return {

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 
 from platoon.sim.backends.inproc import run_inproc
@@ -121,6 +122,6 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         {"t_s": 2.0, "vehicle": 3, "kind": "mode", "detail": "cacc -> acc"},
         {"t_s": 4.0, "vehicle": 3, "kind": "mode", "detail": "acc -> cacc"},
     ]
-    settings = run_settings(cfg, result.scenario, "inproc")
+    settings = msgspec.to_builtins(run_settings(cfg, result.scenario, "inproc"))
     write_run_mcap(out / "run.mcap", series, settings, events, up.standstill_m)
     return out
