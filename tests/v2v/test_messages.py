@@ -47,11 +47,51 @@ def test_round_trip(count: int, t: int, v: float, a: float, mode: str) -> None:
     assert BSM_DECODER.decode(encode(m)) == m
 
 
+# The msgpack specification's encodings (github.com/msgpack/msgpack/blob/master/spec.md), as
+# the field's type and value select them: (format, bytes on the wire).
+MSGPACK_SIZE = {
+    "array 16": 3,  # 0xdc + a 16-bit count: an array of 16..65535 items (fixarray holds 15)
+    "positive fixint": 1,  # 0..127 in the type byte
+    "uint 32": 5,  # 0xce + 4 bytes: 2^16..2^32 - 1
+    "float 64": 9,  # 0xcb + 8 bytes: msgspec writes every Python float as float 64
+    "true": 1,  # 0xc3
+    "fixstr": 1,  # 0xa0 | length, then the UTF-8 bytes: up to 31 of them
+}
+
+
 def test_encoded_size() -> None:
-    """msgpack array of the 18 fields: 103 bytes for a typical BSM (J2735 UPER Part I: ~39 B;
-    the 1609.2-signed BSM about 180 B, facts.md)."""
-    size = len(encode(bsm()))
-    assert 80 <= size <= 120, size
+    """msgpack array of the 18 fields (no names, ``array_like``): 107 bytes for the BSM above,
+    field by field from the msgpack specification. It is every BSM's size while its
+    temporary id (random 32 bits) is at least 2^16 and its time from 65.536 ms to 71 min
+    (uint 32), its mode "cacc" and its platoon "p1": 106 for "acc", 109 for "leader". (J2735
+    UPER Part I: about 39 B; the 1609.2-signed BSM about 180 B, facts.md.)"""
+    m = bsm()
+    fields = [
+        ("array 16", None),
+        ("positive fixint", m.version), ("positive fixint", m.msg_count),
+        ("uint 32", m.temp_id), ("positive fixint", m.vehicle_id),
+        ("uint 32", m.generation_time_us),
+        *[("float 64", getattr(m, f)) for f in (
+            "x_m", "y_m", "speed_mps", "heading_rad", "accel_mps2", "yaw_rate_radps"
+        )],
+        ("true", m.brake_applied),
+        ("float 64", m.length_m), ("float 64", m.width_m),
+        ("fixstr", m.platoon_id), ("positive fixint", m.platoon_index),
+        ("float 64", m.commanded_accel_mps2), ("fixstr", m.control_mode),
+    ]  # fmt: skip
+    assert len(fields) == 1 + len(Bsm.__struct_fields__) == 19
+    # (each value is inside its format's range, so the format is the one msgpack must use)
+    assert all(0 <= v <= 127 for f, v in fields if f == "positive fixint")
+    assert all(2**16 <= v < 2**32 for f, v in fields if f == "uint 32")
+    expected = sum(MSGPACK_SIZE[f] + (len(v.encode()) if f == "fixstr" else 0) for f, v in fields)
+    assert expected == 107
+    raw = encode(m)
+    assert len(raw) == expected
+    # The reference implementation (msgpack-python, distributed's own wire format) writes the
+    # same bytes for the same list of values.
+    import msgpack
+
+    assert raw == msgpack.packb([getattr(m, f) for f in Bsm.__struct_fields__])
 
 
 @pytest.mark.parametrize(
