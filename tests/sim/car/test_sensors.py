@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from platoon.sim.car.sensors import CarSensors, SensorParams
 
@@ -25,10 +26,31 @@ def test_noise_has_the_documented_statistics() -> None:
 
 
 def test_biases_differ_by_car_and_seed_and_repeat_exactly() -> None:
-    biases = {(s, v): CarSensors(P, s, v, True).accel_bias_mps2 for s in (0, 1) for v in range(4)}
-    assert len(set(biases.values())) == 8
-    assert np.std(list(biases.values())) < 3 * P.accel_bias_sigma_mps2
+    """One accelerometer bias per (seed, car), N(0, sigma_b^2) with sigma_b =
+    ``accel_bias_sigma_mps2`` (0.05 m/s^2, facts.md), checked on 100 seeds x 20 cars
+    (n = 2000 draws, about 0.3 s): the sample variance two-sided against its chi-square
+    interval, (n - 1) s^2 / sigma_b^2 ~ chi2(n - 1), the mean against N(0, sigma_b^2 / n), and
+    the shape by Kolmogorov-Smirnov against N(0, sigma_b^2), each at alpha = 1e-6. The streams
+    are deterministic, so the test passes or fails for good; correct draws fail it for these
+    seeds with probability at most 3e-6 (the three checks' sum). The bounds are s / sigma_b
+    within [0.923, 1.078] and |mean| below 0.0055 m/s^2: biases scaled by 0.9 or 1.08, offset
+    by 0.007 m/s^2, or uniform with the right variance fail."""
+    alpha = 1e-6
+    sigma_b = P.accel_bias_sigma_mps2
+    assert sigma_b == 0.05
+    biases = {
+        (s, v): CarSensors(P, s, v, True).accel_bias_mps2 for s in range(100) for v in range(20)
+    }
+    b = np.array(list(biases.values()))
+    n = b.size
+    assert len(set(b.tolist())) == n  # every car and seed its own
+    chi2 = (n - 1) * np.var(b, ddof=1) / sigma_b**2
+    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n - 1)
+    assert lo < chi2 < hi, (lo, chi2, hi)
+    assert abs(b.mean()) < stats.norm.isf(alpha / 2) * sigma_b / np.sqrt(n)
+    assert stats.kstest(b, stats.norm(0.0, sigma_b).cdf).pvalue > alpha
     assert CarSensors(P, 1, 2, True).accel_bias_mps2 == biases[(1, 2)]
+    assert CarSensors(P, 1, 2, False).accel_bias_mps2 == 0.0
 
 
 def test_readings_do_not_depend_on_the_order_they_are_read_in() -> None:
