@@ -21,9 +21,27 @@ def targets(s: dict[str, Any], vehicle: int) -> list[dict[str, Any]]:
     return [e for e in s["events"] if e["kind"] == "target" and e["vehicle"] == vehicle]
 
 
+STEP_S = 0.01  # the agents' and the world's 100 Hz step (the paper's MicroAutoBox loop)
+SCAN_S = 0.05  # the Delphi ESR's scan period (facts.md)
+
+
+def scans(duration_s: float) -> int:
+    """How many scans a follower's agent is scored on in a run of ``duration_s``: the world
+    steps k = 0 .. duration / STEP_S (both ends: a run of T s has T / STEP_S + 1 steps), the
+    radar scans at every (SCAN_S / STEP_S)-th of them from k = 0, and the agent reports its
+    choice for a scan in the step the scan comes (``platoon.sim.world.surround``): one
+    frame per scan, the first at 0 s and the last at the run's end."""
+    steps = round(duration_s / STEP_S)
+    per_scan = round(SCAN_S / STEP_S)
+    return steps // per_scan + 1
+
+
+CUT_IN_S = 31.0
+
+
 @pytest.fixture(scope="module")
 def cut_in() -> dict[str, Any]:
-    return summarize(run_inproc(sim_config(scenario="cut-in", vehicles=4, duration_s=31.0)))
+    return summarize(run_inproc(sim_config(scenario="cut-in", vehicles=4, duration_s=CUT_IN_S)))
 
 
 def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
@@ -52,7 +70,8 @@ def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
         ("dcacc -> cacc", "v2v"),
     ]
     p3 = s["perception"][2]
-    assert p3["accuracy"] >= 0.99 and p3["frames"] == 621
+    assert p3["accuracy"] >= 0.99
+    assert [p["frames"] for p in s["perception"]] == [scans(CUT_IN_S)] * 3 == [621] * 3
     # Nobody else was disturbed in their choice.
     assert all(p["accuracy"] == 1.0 for i, p in enumerate(s["perception"]) if i != 2)
     assert [p["both_lines_missing_ratio"] for p in s["perception"]] == [0.0] * 3
@@ -88,4 +107,5 @@ def test_curve_in_both_backends_is_the_same_run(tmp_path: Path) -> None:
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     for f in TRACE_FIELDS:
         assert np.array_equal(getattr(proc.trace, f), getattr(inproc.trace, f)), f
-    assert proc.perception == inproc.perception and proc.perception[0]["frames"] == 121
+    assert proc.perception == inproc.perception
+    assert [p["frames"] for p in proc.perception] == [scans(cfg.duration_s)] * 2 == [121] * 2
