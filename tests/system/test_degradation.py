@@ -10,18 +10,62 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
+from scipy import optimize
 
 from platoon.agent.controller import UpperParams
 from platoon.agent.core import FLOOR_STEP_S
 from platoon.agent.estimation import SensingParams
 from platoon.agent.params import Calibration
-from platoon.agent.safety import single_fault_s
 from platoon.agent.stability import HeadwayFloor
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.outputs.metrics import spacing_errors_m, summarize
 from tests.conftest import run_summary, sim_config
 
 UP = UpperParams()
+CAL = Calibration()
+
+
+def gamma_peak(headway_s: float, delay_s: float) -> float:
+    """sup_w |Gamma(jw)| of the predecessor-only CACC loop, evaluated here from its closed
+    form (``platoon.sim.analysis.frequency``'s docstring; Ploeg et al. 2014), not from the
+    agent's recursion: G = e^(-delta s)/(tau s + 1) (the car's identified low-level loop),
+    K = kD s + kP with kP = wK^2, kD = wK (paper), F = (tau_ff s + 1)/(h s + 1) (paper eq. 4),
+    the predecessor's acceleration delay_s old:
+
+        Gamma(s) = G (K + F e^(-theta s) s^2) / (s^2 + G K (1 + h s)),
+
+    on a log grid over 0.01-100 rad/s refined by a bounded search around its largest value."""
+    tau, delta, wk, tau_ff = CAL.actuator_tau_s, CAL.actuator_dead_time_s, UP.wk_radps, UP.tau_ff_s
+
+    def mag(w: np.ndarray) -> np.ndarray:
+        s = 1j * w
+        g = np.exp(-delta * s) / (tau * s + 1.0)
+        k = wk * s + wk * wk
+        f = (tau_ff * s + 1.0) / (headway_s * s + 1.0)
+        e = np.exp(-delay_s * s)
+        return np.abs(g * (k + f * e * s * s) / (s * s + g * k * (1.0 + headway_s * s)))
+
+    w = np.logspace(-2.0, 2.0, 4000)
+    m = mag(w)
+    i = int(np.argmax(m))
+    res = optimize.minimize_scalar(
+        lambda x: -float(mag(np.array([x]))[0]),
+        bounds=(w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]),
+        method="bounded",
+    )
+    return max(float(m[i]), -float(res.fun))
+
+
+def cacc_floor_s(delay_s: float) -> float:
+    """The smallest headway with sup_w |Gamma(jw)| <= 1, by bisection to 0.1 ms (below it the
+    loop amplifies, above it not: a half-line of stable headways for the predecessor-only
+    loop)."""
+    lo, hi = 0.05, 2.0
+    assert gamma_peak(lo, delay_s) > 1.0 >= gamma_peak(hi, delay_s)
+    while hi - lo > 1e-4:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if gamma_peak(mid, delay_s) > 1.0 + 1e-9 else (lo, mid)
+    return hi
 
 
 def mode_events(s: dict[str, Any], vehicle: int) -> list[tuple[float, str, str]]:
@@ -82,7 +126,7 @@ def test_v2v_lost_as_the_leader_brakes_hard_never_collides(h: float) -> None:
 def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it() -> None:
     """h = 0.2 s at 200 ms latency: the agents measure the BSMs' age (200 ms + half the 10 Hz
     period + a control step), add the sender's acceleration smoothing, and hold 1.05 x the
-    larger of the smallest string-stable headway for that (0.463 s) and the single-fault
+    larger of the smallest string-stable headway for that (0.462 s) and the single-fault
     headway (0.490 s, ``platoon.agent.safety``), rounded up to 25 ms (0.525 s), with
     ``headway`` events; no collision.
     With the floor switched off (a research run) they hold 0.2 s, and the platoon, string
@@ -92,13 +136,37 @@ def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it(
         latency_ms=200,
     )  # fmt: skip
     s = run_summary(**kw)
-    delay = 0.2 + 0.05 + 0.01 + SensingParams().accel_smoothing_s
-    floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s, Calibration()).cacc_s(delay)
-    floor = max(floor, single_fault_s(Calibration(), UP)) * (1.0 + UP.floor_margin)
-    floor = math.ceil(floor / FLOOR_STEP_S) * FLOOR_STEP_S  # 0.515 s, rounded up: 0.525 s
+    delay = 0.2 + 0.05 + 0.01 + SensingParams().accel_smoothing_s  # 0.36 s
+    # The string-stable floor at that delay, from the closed form (above): 0.462 s. The
+    # agent's own (``HeadwayFloor``: a coarse grid, a bisection to 2 ms, rounding up) agrees
+    # within its 2 ms and its grid's miss of the peak.
+    h_cacc = cacc_floor_s(delay)
+    assert h_cacc == pytest.approx(0.462, abs=0.001)
+    assert HeadwayFloor(UP.wk_radps, UP.tau_ff_s, CAL).cacc_s(delay) == pytest.approx(
+        h_cacc, abs=0.003
+    )
+    # The single-fault headway (``platoon.agent.safety``'s RSS distance) written out: at the set
+    # speed v = 36 m/s, the car responds rho = 0.43 s late (``Calibration.brake_response_s``)
+    # accelerating at a = 2 m/s^2 meanwhile (ISO 15622 above 20 m/s), then brakes at b = 9
+    # m/s^2 as the car ahead does; s0 = 2 m, the emergency margin 0.5 m:
+    #   d = v rho + a rho^2 / 2 + (v + a rho)^2 / (2 b) - v^2 / (2 b)
+    #     = 15.48 + 0.1849 + 36.86^2 / 18 - 72 = 19.146 m
+    #   h_sf = (d + 0.5 - s0) / v = 17.646 / 36 = 0.4902 s
+    v, rho, a, b = UP.set_speed_mps, CAL.brake_response_s, UP.accel_max_high_mps2, UP.decel_max_mps2
+    assert (v, rho, a, b) == (36.0, 0.43, 2.0, 9.0)
+    assert (UP.standstill_m, UP.emergency_margin_m) == (2.0, 0.5)
+    d = v * rho + a * rho**2 / 2 + (v + a * rho) ** 2 / (2 * b) - v**2 / (2 * b)
+    h_sf = (d + UP.emergency_margin_m - UP.standstill_m) / v
+    assert h_sf == pytest.approx(0.4902, abs=1e-4)
+    # The larger, with the 5 % margin (0.5147 s), rounded up to the agent's 25 ms: 0.525 s. (It
+    # stays 0.525 s while the larger lies within 0.476-0.500 s: the held headway does not lean
+    # on the last digits of either floor.)
+    floor = math.ceil(max(h_cacc, h_sf) * (1.0 + UP.floor_margin) / FLOOR_STEP_S) * FLOOR_STEP_S
+    assert floor == pytest.approx(0.525)
     assert not s["collision"]
     for lk in s["links"]:
-        assert lk["headway_held_s"]["max"] == pytest.approx(floor, abs=0.01)
+        # (the agent holds the rounded floor itself, a multiple of 25 ms)
+        assert lk["headway_held_s"]["max"] == pytest.approx(floor, abs=1e-9)
         assert lk["headway_held_s"]["min"] == 0.2
     widen = [e for e in s["events"] if e["kind"] == "headway"]
     assert {e["vehicle"] for e in widen} == set(range(1, 8))
