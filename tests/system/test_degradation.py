@@ -10,7 +10,6 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
-from scipy import optimize
 
 from platoon.agent.controller import UpperParams
 from platoon.agent.core import FLOOR_STEP_S
@@ -20,52 +19,10 @@ from platoon.agent.stability import HeadwayFloor
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.outputs.metrics import spacing_errors_m, summarize
 from tests.conftest import run_summary, sim_config
+from tests.oracles import cacc_floor_s
 
 UP = UpperParams()
 CAL = Calibration()
-
-
-def gamma_peak(headway_s: float, delay_s: float) -> float:
-    """sup_w |Gamma(jw)| of the predecessor-only CACC loop, evaluated here from its closed
-    form (``platoon.sim.analysis.frequency``'s docstring; Ploeg et al. 2014), not from the
-    agent's recursion: G = e^(-delta s)/(tau s + 1) (the car's identified low-level loop),
-    K = kD s + kP with kP = wK^2, kD = wK (paper), F = (tau_ff s + 1)/(h s + 1) (paper eq. 4),
-    the predecessor's acceleration delay_s old:
-
-        Gamma(s) = G (K + F e^(-theta s) s^2) / (s^2 + G K (1 + h s)),
-
-    on a log grid over 0.01-100 rad/s refined by a bounded search around its largest value."""
-    tau, delta, wk, tau_ff = CAL.actuator_tau_s, CAL.actuator_dead_time_s, UP.wk_radps, UP.tau_ff_s
-
-    def mag(w: np.ndarray) -> np.ndarray:
-        s = 1j * w
-        g = np.exp(-delta * s) / (tau * s + 1.0)
-        k = wk * s + wk * wk
-        f = (tau_ff * s + 1.0) / (headway_s * s + 1.0)
-        e = np.exp(-delay_s * s)
-        return np.abs(g * (k + f * e * s * s) / (s * s + g * k * (1.0 + headway_s * s)))
-
-    w = np.logspace(-2.0, 2.0, 4000)
-    m = mag(w)
-    i = int(np.argmax(m))
-    res = optimize.minimize_scalar(
-        lambda x: -float(mag(np.array([x]))[0]),
-        bounds=(w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]),
-        method="bounded",
-    )
-    return max(float(m[i]), -float(res.fun))
-
-
-def cacc_floor_s(delay_s: float) -> float:
-    """The smallest headway with sup_w |Gamma(jw)| <= 1, by bisection to 0.1 ms (below it the
-    loop amplifies, above it not: a half-line of stable headways for the predecessor-only
-    loop)."""
-    lo, hi = 0.05, 2.0
-    assert gamma_peak(lo, delay_s) > 1.0 >= gamma_peak(hi, delay_s)
-    while hi - lo > 1e-4:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if gamma_peak(mid, delay_s) > 1.0 + 1e-9 else (lo, mid)
-    return hi
 
 
 def mode_events(s: dict[str, Any], vehicle: int) -> list[tuple[float, str, str]]:
@@ -137,9 +94,10 @@ def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it(
     )  # fmt: skip
     s = run_summary(**kw)
     delay = 0.2 + 0.05 + 0.01 + SensingParams().accel_smoothing_s  # 0.36 s
-    # The string-stable floor at that delay, from the closed form (above): 0.462 s. The
-    # agent's own (``HeadwayFloor``: a coarse grid, a bisection to 2 ms, rounding up) agrees
-    # within its 2 ms and its grid's miss of the peak.
+    # The string-stable floor at that delay, by bisection on sup_w |Gamma(jw)| <= 1 from the
+    # closed form (``tests.oracles``): 0.462 s. The agent's own (``HeadwayFloor``: a coarse
+    # grid, a bisection to 2 ms, rounding up) agrees within its 2 ms and its grid's miss of
+    # the peak.
     h_cacc = cacc_floor_s(delay)
     assert h_cacc == pytest.approx(0.462, abs=0.001)
     assert HeadwayFloor(UP.wk_radps, UP.tau_ff_s, CAL).cacc_s(delay) == pytest.approx(
