@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from platoon.experiments.main import main
-from platoon.experiments.stability import TOL, Setup, analytic_gammas
+from platoon.experiments.stability import TOL
+from tests.oracles import cacc_floor_s, gamma_abs, smallest_headway_s
 
 
 @pytest.fixture(scope="module")
@@ -29,32 +30,56 @@ def record(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Pa
     return json.loads((out / "stability.json").read_text()), out
 
 
-def grid_min_headway(setup: Setup) -> float:
-    """The analysis on the same grid as the measurement: smallest h whose follower 2 gain at
-    2.2 and 3.0 rad/s is at most 1 + TOL (fine bisection)."""
-    lo, hi = 0.1, 0.6
-    w = np.asarray(setup.freqs)
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        worst = float(np.max(analytic_gammas(setup, mid, w)[1:]))
-        lo, hi = (mid, hi) if worst > 1.0 + TOL else (lo, mid)
-    return hi
+# Measured |Gamma| against the closed form: 0.6-1.0 % low in these runs (the low-level loop as
+# identified, e^(-delta s)/(tau s + 1), against the simulated car's; the 100 Hz discrete loop);
+# twice the largest allowed.
+EPS = 0.02
 
 
 def test_bisection_finds_the_analytic_headway(record) -> None:  # type: ignore[no-untyped-def]
+    """Each run of the bisection judged by the analysis, not by where the bisection ended: its
+    measured peak against the closed-form |Gamma(jw)| at its headway (``tests.oracles``), its
+    verdict against the closed form's wherever a measurement within EPS of it cannot flip the
+    verdict; the final bracket around the headway where the closed form crosses 1 + TOL."""
     rec, _ = record
-    setup = Setup("cacc", 100.0, vehicles=3, w_radps=(2.2, 3.0))
-    h_grid = grid_min_headway(setup)
-    assert rec["h_min_measured_s"] == pytest.approx(h_grid, rel=0.10)
-    # The sup over all w is above the grid's (the grid can only miss the peak) and the record
-    # carries it as computed.
-    assert rec["h_min_analytic_s"] >= h_grid - 1e-3
-    assert rec["h_min_measured_s"] == pytest.approx(rec["h_min_analytic_s"], rel=0.10)
-    # Every step of the bisection agrees with where it ended: unstable below, stable above.
-    for step in rec["bisection"]:
-        assert step["unstable"] == (step["headway_s"] < rec["h_min_measured_s"])
+    theta = rec["delay_s"]
+    assert theta == pytest.approx(0.11)  # the 100 ms latency and a control step (10 ms)
+    w = np.asarray(rec["frequencies_radps"])
+
+    def grid_peak(h: float) -> float:
+        return float(np.max(gamma_abs(w, h, theta)))
+
+    # The record's analytic h_min (sup over all w, strictly <= 1) is the closed form's (both
+    # bisect to 0.1 ms).
+    assert rec["h_min_analytic_s"] == pytest.approx(cacc_floor_s(theta), abs=2e-4)
+    # Headways below h_sure_unstable amplify more than 1 + TOL even measured EPS low; above
+    # h_sure_stable they stay below it even measured EPS high (0.294 and 0.322 s).
+    h_sure_unstable = smallest_headway_s(grid_peak, (1.0 + TOL) / (1.0 - EPS))
+    h_sure_stable = smallest_headway_s(grid_peak, (1.0 + TOL) / (1.0 + EPS))
+    steps = rec["bisection"]
+    for step in steps:
+        h = step["headway_s"]
+        assert step["peak_gamma"] == pytest.approx(grid_peak(h), rel=EPS), h
+        # The verdict is the run summary's (no collision at these amplitudes): its own
+        # measured peak above 1 + TOL.
+        assert step["unstable"] == (step["peak_gamma"] > 1.0 + TOL), h
+        if h < h_sure_unstable:
+            assert step["unstable"], h
+        if h >= h_sure_stable:
+            assert not step["unstable"], h
         assert step["limits_inactive"]
-    assert {s["unstable"] for s in rec["bisection"]} == {True, False}
+    unstable = [s["headway_s"] for s in steps if s["unstable"]]
+    stable = [s["headway_s"] for s in steps if not s["unstable"]]
+    # Every unstable run below every stable one; both sides tried, judged by the analysis.
+    assert unstable and stable and max(unstable) < min(stable)
+    assert min(unstable) < h_sure_unstable and max(stable) >= h_sure_stable
+    # The final bracket: the last unstable and the first stable headway, around the
+    # crossing (within the band a measurement EPS off leaves), no wider than --tolerance;
+    # its midpoint is the measured h_min.
+    lo, hi = max(unstable), min(stable)
+    assert lo < h_sure_stable and hi > h_sure_unstable
+    assert rec["h_min_measured_s"] == pytest.approx(0.5 * (lo + hi), abs=1e-12)
+    assert hi - lo <= 0.1 * rec["h_min_measured_s"]
 
 
 def test_record_and_figures(record) -> None:  # type: ignore[no-untyped-def]
@@ -64,7 +89,10 @@ def test_record_and_figures(record) -> None:  # type: ignore[no-untyped-def]
     (sw,) = rec["sweeps"]
     meas, ana = np.asarray(sw["gamma_measured"]), np.asarray(sw["gamma_analytic"])
     assert meas.shape == ana.shape == (2, 2)  # followers x frequencies
-    assert meas == pytest.approx(ana, rel=0.06)
+    # Predecessor-only CACC: every follower's Gamma is the closed form's, at the record's delay.
+    closed = gamma_abs(np.asarray(rec["frequencies_radps"]), sw["headway_s"], rec["delay_s"])
+    assert ana == pytest.approx(np.vstack([closed, closed]), rel=1e-9)
+    assert meas == pytest.approx(np.vstack([closed, closed]), rel=EPS)
     assert sw["limits_inactive"] and sw["limits"]["brake_max_mps2"] == 0.0
     for name in ("gamma.png", "amplification.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
