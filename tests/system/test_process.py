@@ -52,11 +52,17 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
     assert sp["v2v"]["lost"] > 0 and sp["v2v"]["latency_ms_p50"] == pytest.approx(50.0)
     assert sp["v2v"]["lockstep_bsm_waits_timed_out"] == 0
     assert sp["headway_held_max_s"] > 0.3 and any(e["kind"] == "headway" for e in sp["events"])
+    # In lockstep no loop paces itself on the wall clock: no deadline, no jitter sample.
+    assert (
+        sp["timing"]["deadline_miss_ratio"] is None and sp["timing"]["loop_jitter_ms_p99"] is None
+    )
     # Every agent left its report and log in the work folder; at the end of a run it leaves
     # without a word (any other way out says why).
     for i in range(8):
         assert (tmp_path / f"agent-{i}.log").read_text() == ""
-        assert json.loads((tmp_path / f"agent-{i}.json").read_text())["cycles"] == 2001
+        report = json.loads((tmp_path / f"agent-{i}.json").read_text())
+        assert report["cycles"] == 2001  # 20 s at 100 Hz, both ends
+        assert report["deadline_misses"] == 0 and report["loop_jitter_ms"]["n"] == 0
 
 
 def test_killed_agent_car_is_its_drivers_and_aebs_the_same_in_both_backends(
@@ -159,13 +165,34 @@ def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Pa
 
 @pytest.mark.realtime
 def test_realtime_run_reports_timing(tmp_path: Path) -> None:
+    """The world's timing against the followers' own reports (the files beside their logs, not
+    what the world received over Zenoh), with what the loop (``platoon.agent.main``'s
+    ``run_realtime``) guarantees: each cycle either overruns its deadline (counted, no sleep)
+    or sleeps to it and measures how late it woke, so misses + jitter samples = cycles; a
+    sleep ends no earlier than its deadline (a monotonic-clock sleep, its timeout rounded up),
+    so no sample is negative; a percentile of the pooled samples lies between their smallest
+    and largest."""
     cfg = sim_config(vehicles=3, duration_s=3.0)
     r = run_process(cfg, realtime=True, workdir=tmp_path)
     s = summarize(r)
     assert not s["collision"]
-    assert s["timing"]["realtime_factor"] == pytest.approx(1.0, abs=0.1)
-    assert s["timing"]["deadline_miss_ratio"] is not None
-    assert s["timing"]["loop_jitter_ms_p99"] is not None
+    timing = s["timing"]
+    assert timing["realtime_factor"] == pytest.approx(1.0, abs=0.1)
+    reports = [json.loads((tmp_path / f"agent-{i}.json").read_text()) for i in (1, 2)]
+    for rep in reports:
+        jitter = rep["loop_jitter_ms"]
+        assert jitter["n"] + rep["deadline_misses"] == rep["cycles"] > 0
+        assert min(jitter["lo_ms"].values()) >= 0.0
+    misses = sum(rep["deadline_misses"] for rep in reports)
+    cycles = sum(rep["cycles"] for rep in reports)
+    assert timing["deadline_miss_ratio"] == misses / cycles
+    assert 0.0 <= timing["deadline_miss_ratio"] < 1.0  # (some cycle slept: there are samples)
+    smallest = min(min(rep["loop_jitter_ms"]["lo_ms"].values()) for rep in reports)
+    largest = max(rep["loop_jitter_ms"]["max_ms"] for rep in reports)
+    # A woken thread is late by the kernel's timer slack (50 us by default) and the
+    # scheduler's latency: at least 1 % of the wake-ups are late by more than nothing.
+    p99 = timing["loop_jitter_ms_p99"]
+    assert smallest <= p99 <= largest and p99 > 0.0
 
 
 def test_external_agents_join_and_run(tmp_path: Path) -> None:
