@@ -27,27 +27,31 @@ CAL = Calibration()
 UP = UpperParams()
 
 
-def gamma_abs(w_radps: np.ndarray, headway_s: float, delay_s: float) -> np.ndarray:
-    """|Gamma(jw)| of the module docstring with the simulated car's calibration and the
-    controller's default gains."""
-    tau, delta = CAL.actuator_tau_s, CAL.actuator_dead_time_s
+def gamma_abs(
+    w_radps: np.ndarray, headway_s: float, delay_s: float, cal: Calibration = CAL, cacc: bool = True
+) -> np.ndarray:
+    """|Gamma(jw)| of the module docstring for a car of calibration ``cal`` (default: the
+    simulated Fusion's) and the controller's default gains; ACC (``cacc`` False) is F = 0."""
+    tau, delta = cal.actuator_tau_s, cal.actuator_dead_time_s
     wk, tau_ff = UP.wk_radps, UP.tau_ff_s
     s = 1j * np.asarray(w_radps, dtype=float)
     g = np.exp(-delta * s) / (tau * s + 1.0)
     k = wk * s + wk * wk
-    f = (tau_ff * s + 1.0) / (headway_s * s + 1.0)
+    f = (tau_ff * s + 1.0) / (headway_s * s + 1.0) if cacc else 0.0 * s
     e = np.exp(-delay_s * s)
     return np.asarray(np.abs(g * (k + f * e * s * s) / (s * s + g * k * (1.0 + headway_s * s))))
 
 
-def gamma_peak(headway_s: float, delay_s: float) -> float:
+def gamma_peak(
+    headway_s: float, delay_s: float, cal: Calibration = CAL, cacc: bool = True
+) -> float:
     """sup_w |Gamma(jw)| on a log grid over 0.01-100 rad/s, refined by a bounded search
     around the grid's largest value."""
     w = np.logspace(-2.0, 2.0, 4000)
-    m = gamma_abs(w, headway_s, delay_s)
+    m = gamma_abs(w, headway_s, delay_s, cal, cacc)
     i = int(np.argmax(m))
     res = optimize.minimize_scalar(
-        lambda x: -float(gamma_abs(np.array([x]), headway_s, delay_s)[0]),
+        lambda x: -float(gamma_abs(np.array([x]), headway_s, delay_s, cal, cacc)[0]),
         bounds=(w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]),
         method="bounded",
     )
@@ -66,6 +70,11 @@ def smallest_headway_s(
     return hi_s
 
 
-def cacc_floor_s(delay_s: float) -> float:
+def cacc_floor_s(delay_s: float, cal: Calibration = CAL) -> float:
     """The smallest string-stable headway, sup_w |Gamma(jw)| <= 1, at the BSM delay delay_s."""
-    return smallest_headway_s(lambda h: gamma_peak(h, delay_s), 1.0 + 1e-9)
+    return smallest_headway_s(lambda h: gamma_peak(h, delay_s, cal), 1.0 + 1e-9)
+
+
+def acc_floor_s(cal: Calibration = CAL) -> float:
+    """ACC's (no feedforward)."""
+    return smallest_headway_s(lambda h: gamma_peak(h, 0.0, cal, cacc=False), 1.0 + 1e-9)

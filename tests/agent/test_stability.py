@@ -1,6 +1,8 @@
 """The agent's floor: the smallest string-stable headway for what it knows of its predecessor
-(``platoon.agent.stability``), against the simulator's precise analysis, and the dCACC estimate's
-delay identified from the radar tracker itself (``platoon.sim.analysis.identification``)."""
+(``platoon.agent.stability``), against the simulator's precise analysis, which is checked in turn
+against the closed-form |Gamma(jw)| evaluated apart (``tests.oracles``: the analysis and the
+agent share the loop's recursion), and the dCACC estimate's delay identified from the radar
+tracker itself (``platoon.sim.analysis.identification``)."""
 
 from __future__ import annotations
 
@@ -12,27 +14,33 @@ from platoon.agent.params import TRACKER_DELAY_S, Calibration
 from platoon.agent.stability import HeadwayFloor, Loop
 from platoon.sim.analysis.frequency import platoon_min_headway
 from platoon.sim.analysis.identification import tracker_delay_s
+from tests.oracles import acc_floor_s, cacc_floor_s
 
 UP = UpperParams()
 DT = 0.01
 
 
 def precise(delay_s: float, cacc: bool = True, calibration: Calibration | None = None) -> float:
-    """The simulator's scipy-refined h_min for the loop of a car with this calibration."""
+    """The simulator's scipy-refined h_min for the loop of a car with this calibration, and the
+    closed form's (both bisect to 0.1 ms: within 0.2 ms of each other)."""
     cal = calibration or Calibration()
     loop = Loop(
         tau_s=cal.actuator_tau_s, wk_radps=UP.wk_radps, headway_s=1.0, cacc=cacc,
         delay_s=delay_s, tau_ff_s=UP.tau_ff_s, actuator_delay_s=cal.actuator_dead_time_s,
     )  # fmt: skip
-    return platoon_min_headway(loop, 3, tol_s=1e-4, hi_s=3.0)
+    h = platoon_min_headway(loop, 3, tol_s=1e-4, hi_s=3.0)
+    assert h == pytest.approx(cacc_floor_s(delay_s, cal) if cacc else acc_floor_s(cal), abs=2e-4)
+    return h
 
 
 @pytest.mark.parametrize("delay_s", [0.01, 0.11, 0.21, 0.3])
 def test_the_floor_is_the_analysis_h_min_for_the_delay(delay_s: float) -> None:
     """The coarse grid and the 2 ms bisection against the scipy-refined search: within 1 %
-    (the facts.md table's 0.176 s at 0 ms and 0.312 s at 100 ms, with the control step)."""
+    (the README's table: 0.176 s at 0 ms and 0.312 s at 100 ms, with the control step)."""
     floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s, Calibration())
     assert floor.cacc_s(delay_s) == pytest.approx(precise(delay_s), rel=0.01)
+    if delay_s in (0.01, 0.11):
+        assert precise(delay_s) == pytest.approx({0.01: 0.176, 0.11: 0.312}[delay_s], abs=5e-4)
 
 
 def test_the_floor_orders_what_the_car_knows() -> None:
