@@ -419,4 +419,5 @@ def test_a_real_time_run_records_its_bsms_on_simulated_time(tmp_path: Path) -> N
         assert 0.0 <= t[0] < 0.5 and 1.5 < t[-1] < 2.5, (i, t[0], t[-1])
         assert np.median(np.diff(t)) == pytest.approx(0.1, abs=0.02)
         assert [m.data["t_s"] for m in msgs[bsm_topic(i)]] == pytest.approx(t.tolist())
-    assert len(msgs[state_topic(1)]) == 201
+    # The world's state of each car at every step, both ends, as in lockstep: 2 s / 10 ms + 1.
+    assert len(msgs[state_topic(1)]) == round(cfg.duration_s / cfg.control.dt_s) + 1 == 201
