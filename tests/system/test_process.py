@@ -81,12 +81,13 @@ def test_killed_agent_car_is_its_drivers_and_aebs_the_same_in_both_backends(
     for f in TRACE_FIELDS:
         assert np.array_equal(getattr(r.trace, f)[:, :4], getattr(inproc.trace, f)[:, :4]), f
     s, si = summarize(r), summarize(inproc)
-    kinds = ("takeover", "aeb", "collision")
+    # One driver for both backends: the kill, the kit's time-out, the AEB and the collision
+    # are the same events, word for word.
+    kinds = ("fault", "takeover", "aeb", "collision")
     took = [e for e in s["events"] if e["kind"] in kinds]
     assert took == [e for e in si["events"] if e["kind"] in kinds]
     assert s["collision"] and s["collision_speed_mps"] == si["collision_speed_mps"] > 0.0
-    kill = next(e for e in s["events"] if e["kind"] == "fault" and e["vehicle"] == 3)
-    assert kill["t_s"] == pytest.approx(9.95)
+    assert took[0] == {"t_s": 9.95, "vehicle": 3, "kind": "fault", "detail": "kill-agent 3"}
     # Its follower leaves CACC at once: degraded CACC on its radar (the car still drives on,
     # its driver's now), and says why.
     left = next(
@@ -95,9 +96,11 @@ def test_killed_agent_car_is_its_drivers_and_aebs_the_same_in_both_backends(
     assert left["detail"] == "cacc -> dcacc" and left["reason"] == "predecessor gone"
     assert 0.0 <= left["t_s"] - 9.95 <= 0.3
     assert {e["vehicle"] for e in took} == {3, -1}
-    assert [e["kind"] for e in took] == ["takeover", "takeover", "aeb", "aeb", "aeb", "collision"]
-    assert took[1]["t_s"] - took[0]["t_s"] == pytest.approx(1.5)
-    assert all(e["ttc_s"] <= t for e, t in zip(took[2:5], (2.6, 1.6, 0.6), strict=True))
+    assert [e["kind"] for e in took] == [
+        "fault", "takeover", "takeover", "aeb", "aeb", "aeb", "collision"
+    ]  # fmt: skip
+    assert took[2]["t_s"] - took[1]["t_s"] == pytest.approx(1.5)
+    assert all(e["ttc_s"] <= t for e, t in zip(took[3:6], (2.6, 1.6, 0.6), strict=True))
     assert r.trace.brake_mps2[-1, 3] == pytest.approx(FUSION.max_brake_decel_mps2)
 
 
