@@ -96,9 +96,34 @@ class World:
         self.dt = config.control.dt_s
         duration = run_duration_s(config, scenario)
         self.steps = round(duration / self.dt)
-        n = self.n = config.vehicles
+        self.n = config.vehicles
+        self.length = config.vehicle.length_m
+        self._place_cars()
+        self._sensors(duration)
+        # The record streams in chunks (platoon.sim.outputs.step_record): its lists hold one
+        # chunk and a little slack, whatever the run's length; step k of vehicle i is at
+        # (k - rec.base) * n + i.
+        up = config.control.upper
+        self.rec = rec = Record(
+            self.n, self.dt, self.length, up.headway_s, up.standstill_m,
+            record or RecordOptions(), settings or run_settings(config, scenario, "inproc"),
+        )  # fmt: skip
+        self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
+        self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
+        self._reports()
+        self.collision = False
+        self.collision_detail = "gap <= 0"
+        # The closing speed when the world first sees the bumpers touch (at most a step after
+        # the contact): the impact speed.
+        self.collision_speed_mps: float | None = None
+        self.k_done = self.steps
+
+    def _place_cars(self) -> None:
+        """The leader and the followers' plants, formed at the policy's gap for the start
+        speed; each follower holds the pedal that keeps it in equilibrium. The drive-by-wire
+        kits' time-out, in steps, and the cars handed back (none yet)."""
+        config, scenario, n = self.config, self.scenario, self.n
         veh = config.vehicle
-        self.length = veh.length_m
         self.leader = scenario.leader
         if config.leader == "driven":  # one of the platoon's own cars, tracking the profile
             self.leader = DrivenLeader(scenario.leader, veh, self.dt, limits=config.control.upper)
@@ -107,71 +132,61 @@ class World:
         # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.
         self.plants = [Plant(veh, x_m=-(gap0 + self.length) * i, v_mps=v_init) for i in range(1, n)]
         self.leader.x_m = 0.0
-        self.radar_period = max(1, round(sensors.RADAR_PERIOD_S / self.dt))
-        noisy = config.sensors == "noisy"
-        self.car_sensors = [
-            sensors.CarSensors(config.sensor_model, config.seed, i, noisy) for i in range(n)
-        ]
-        # What each car's sensors read at the last sensed step (physical units, before the DBC).
-        self.meas_v = [0.0] * n
-        self.meas_a = [0.0] * n
-        self.meas_x = [0.0] * n
-        # The drive-by-wire kit's time-out, in steps, and the cars it has handed back.
-        self.takeover = config.takeover
-        self.kit_timeout_steps = round(self.takeover.kit_timeout_s / self.dt)
-        self.takeovers: dict[int, Takeover] = {}
-        self._tyre_limit = veh.max_brake_decel_mps2
-        self.radar_dropouts = faults(config).radar_dropouts
         self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
         self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
         self.a = [self.leader.accel_mps2] + [p.accel_mps2 for p in self.plants]
         self.cmd_thr = [0.0] * n
         self.cmd_brk = [0.0] * n
         self.last_cmd = [0] * n
-        # The platoon starts formed: each follower holds the pedal that keeps it in equilibrium.
         for i in range(1, n):
             self.cmd_thr[i] = self.plants[i - 1].phi
-        up = config.control.upper
-        # The record streams in chunks (platoon.sim.outputs.step_record): its lists hold one chunk
-        # and a little slack, whatever the run's length; step k of vehicle i is at
-        # (k - rec.base) * n + i.
-        self.rec = rec = Record(
-            n, self.dt, self.length, up.headway_s, up.standstill_m,
-            record or RecordOptions(), settings or run_settings(config, scenario, "inproc"),
-        )  # fmt: skip
-        self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
-        self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
+        self.takeover = config.takeover
+        self.kit_timeout_steps = round(self.takeover.kit_timeout_s / self.dt)
+        self.takeovers: dict[int, Takeover] = {}
+        self._tyre_limit = veh.max_brake_decel_mps2
+
+    def _sensors(self, duration_s: float) -> None:
+        """Each car's own sensors, what they read at the last sensed step (physical units,
+        before the DBC), the radar's scan period and dropouts, and on a road with lanes and
+        traffic the surroundings the followers' radar, camera and gyro read."""
+        config, n = self.config, self.n
+        self.radar_period = max(1, round(sensors.RADAR_PERIOD_S / self.dt))
+        noisy = config.sensors == "noisy"
+        self.car_sensors = [
+            sensors.CarSensors(config.sensor_model, config.seed, i, noisy) for i in range(n)
+        ]
+        self.meas_v = [0.0] * n
+        self.meas_a = [0.0] * n
+        self.meas_x = [0.0] * n
+        self.radar_dropouts = faults(config).radar_dropouts
+        self.surround: Surroundings | None = None
+        if self.scenario.scene is not None:
+            self.surround = Surroundings(
+                self.scenario.scene, n, self.length, config.vehicle.width_m, duration_s,
+                config.seed, noisy, config.sensor_model, self.dt,
+            )  # fmt: skip
+
+    def _reports(self) -> None:
+        """What the agents have reported: modes and faults (for their events), links and the
+        headway held (its least, greatest and time integral: the summary's
+        ``headway_held_s``); the events so far, and who is told of each as it happens (the
+        process backend publishes it on Zenoh)."""
+        n, h = self.n, self.config.control.upper.headway_s
         self.events: list[dict[str, object]] = []
-        # Told of each event as it happens (the process backend publishes it on Zenoh).
         self.on_event: Callable[[dict[str, object]], None] | None = None
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
         self.faults = [0] * n
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
         self._reported_code = [0] * n  # ... and its code
-        # What each agent reported of its link (``LinkReport``), and the headway held: its
-        # least, greatest and time integral (the summary's ``headway_held_s``).
         self.links: list[LinkReport | None] = [None] * n
-        self._held = [up.headway_s] * n
-        self._held_min = [up.headway_s] * n
-        self._held_max = [up.headway_s] * n
+        self._held = [h] * n
+        self._held_min = [h] * n
+        self._held_max = [h] * n
         self._held_sum = [0.0] * n
         self._held_steps = [0] * n
         self._emergency_steps = [0] * n
         self._widened_steps = [0] * n
-        self._asked = up.headway_s
-        self.collision = False
-        self.collision_detail = "gap <= 0"
-        # The closing speed when the world first sees the bumpers touch (at most a step after
-        # the contact): the impact speed.
-        self.collision_speed_mps: float | None = None
-        self.k_done = self.steps
-        # A road with lanes and traffic: the followers' radar, camera and gyro come from it.
-        self.surround: Surroundings | None = None
-        if scenario.scene is not None:
-            self.surround = Surroundings(
-                scenario.scene, n, self.length, veh.width_m, duration, config.seed, noisy,
-                config.sensor_model, self.dt,
-            )  # fmt: skip
+        self._asked = h
 
     # -- sensing and recording ---------------------------------------------------------------
     def sense(self, k: int) -> None:
