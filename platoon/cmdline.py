@@ -59,6 +59,14 @@ def finite(text: str) -> float:
     return value
 
 
+def integer(text: str) -> int:
+    """An argparse type: a whole number (``8``; not ``8.0`` or ``eight``)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
 @contextlib.contextmanager
 def signals_deferred() -> Iterator[list[int]]:
     """SIGINT and SIGTERM wait until the block is done (a run folder being written is

@@ -8,6 +8,7 @@ helpers that read, write and change a configuration.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, TypeVar
 
@@ -102,11 +103,39 @@ def get_field(config: msgspec.Struct, path: str) -> object:
     return value
 
 
+class FieldError(ConfigError):
+    """A value a configuration does not take: the field's dotted path (``"v2v.loss"``; empty
+    when msgspec names none) and msgspec's reason, readable (``"expected <= 1.0"``)."""
+
+    def __init__(self, path: str, problem: str) -> None:
+        super().__init__(f"{path}: {problem}" if path else problem)
+        self.path = path
+        self.problem = problem
+
+
+def field_error(exc: msgspec.ValidationError, type: type[msgspec.Struct]) -> FieldError:
+    """msgspec's ``Expected `float` <= 1.0 - at `$.v2v.loss``` as a FieldError ``v2v.loss``,
+    ``expected <= 1.0``: the type left out of a range (the value had the type), an unknown
+    enum value as the values the field takes (``expected one of acc, cacc``)."""
+    body, sep, where = str(exc).rpartition(" - at `$")
+    if not sep:
+        body, where = str(exc), ""
+    path = where.rstrip("`").removeprefix(".")
+    field = field_paths(type).get(path.partition("[")[0])
+    if body.startswith("Invalid enum value") and isinstance(field, msgspec.inspect.LiteralType):
+        problem = "expected one of " + ", ".join(str(v) for v in field.values)
+    elif m := re.fullmatch(r"Expected `[^`]+`( [<>]=? .+)", body):
+        problem = "expected" + m.group(1)
+    else:
+        problem = (body[:1].lower() + body[1:]).replace("`", "")
+    return FieldError(path, problem)
+
+
 def set_fields(config: S, changes: dict[str, object]) -> S:
     """``config`` with the fields at dotted paths (``field_paths``) changed, and validated as a
     TOML file is (constraints included); a value may be text (``"0.1"``, ``"true"``), which
-    is converted to its field's type (msgspec's ``strict=False``). ConfigError naming the
-    field (``$.v2v.loss``) if a value does not fit."""
+    is converted to its field's type (msgspec's ``strict=False``). A :class:`FieldError`
+    naming the field if a value does not fit."""
     data = msgspec.to_builtins(config)
     for path, value in changes.items():
         *parents, leaf = path.split(".")
@@ -117,4 +146,4 @@ def set_fields(config: S, changes: dict[str, object]) -> S:
     try:
         return msgspec.convert(data, type=type(config), strict=False)
     except msgspec.ValidationError as exc:
-        raise ConfigError(str(exc)) from None
+        raise field_error(exc, type(config)) from None
