@@ -1,16 +1,31 @@
-"""The simulator's run configuration and its faults (typed, read from TOML, overridden from the
-command line; the resolved configuration goes into every run folder as ``config.toml``)."""
+"""The simulator's run configuration, its faults, and the command line's names for it (typed, read
+from TOML, overridden from the command line; the resolved configuration goes into every run
+folder as ``config.toml``).
+
+``OPTIONS`` is the one table from command-line names to configuration fields: each row names an
+option (``headway``), the :class:`SimConfig` field it sets (``control.upper.headway_s``) and
+how its text converts (``finite``: a finite float; ``integer``; ``str``; a flag sets a fixed
+value; a repeatable option adds one item to a list field). ``platoon-sim``'s options are made
+from it (``add_options``), and so are the sweep's ``--set`` names (``platoon-experiment sweep
+--set headway=0.4,0.8``: every row but the flags). A value goes into the configuration through
+msgspec's validating conversion (``with_options``), so the Structs' ``msgspec.Meta``
+constraints are the only range checks of the command line, as of a TOML file; an error names
+the option, msgspec's reason and the value (``--headway: expected > 0.0, got 0.0``).
+"""
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 import msgspec
 
 from platoon.agent.longitudinal import ControlParams
-from platoon.config import V2VParams, load_toml
+from platoon.cmdline import finite, integer
+from platoon.config import FieldError, V2VParams, field_paths, get_field, load_toml, set_fields
 from platoon.errors import ConfigError
 from platoon.sim.car.sensors import SensorParams
 from platoon.sim.car.takeover import TakeoverParams
@@ -138,3 +153,152 @@ def radio(config: SimConfig) -> V2VParams:
 
 def load_config(path: str | Path) -> SimConfig:
     return load_toml(path, SimConfig, "config")
+
+
+# --- the command line's names for the configuration (module docstring) --------------------
+
+
+@dataclass(frozen=True)
+class Option:
+    """A command-line option that sets one field of :class:`SimConfig`: platoon-sim's
+    ``--NAME`` and, unless it is a flag, the sweep's ``--set NAME=...``."""
+
+    name: str  # without the dashes: "headway"
+    path: str  # the field's dotted path: "control.upper.headway_s"
+    # How its text converts, before msgspec checks the value; None: a flag (no text), which
+    # sets ``flag``.
+    parse: Callable[[str], object] | None
+    help: str = ""
+    metavar: str | None = None
+    flag: object = None
+    repeat: bool = False  # repeatable: each use adds one item to the list field
+    group: str | None = None  # the title of its group in --help
+
+    @property
+    def dest(self) -> str:
+        return self.name.replace("-", "_")
+
+    def choices(self) -> tuple[object, ...]:
+        """The values its field takes, if they are a fixed few (a Literal), else ()."""
+        field = field_paths(SimConfig)[self.path]
+        return tuple(field.values) if isinstance(field, msgspec.inspect.LiteralType) else ()
+
+
+def _path(text: str) -> str:
+    """A file name, as pathlib writes it (``./a//b.csv`` -> ``a/b.csv``)."""
+    return str(Path(text))
+
+
+V2V_GROUP: Final = "V2V radio emulation (per sender -> receiver link)"
+OPTIONS: Final[tuple[Option, ...]] = (
+    Option("vehicles", "vehicles", integer,
+           help="platoon size including the leader (default 8)"),
+    Option("scenario", "scenario", str,
+           help="paper-idm (default), urban, sinusoid, braking; on roads with lanes and "
+           "traffic: curve, lane-loss, cut-in, cut-out"),
+    Option("leader-profile", "leader_profile", _path, metavar="CSV",
+           help="replay a time_s,speed_mps trace as the leader (replaces the scenario)"),
+    Option("road", "road", str, metavar="NAME|TOML",
+           help="a road with lanes: s-curves, straight (three lanes) or a road file "
+           "(platoon/sim/scene/road.py says its format); default: the scenario's"),
+    Option("controller", "control.upper.controller", str,
+           help="default cacc"),
+    Option("headway", "control.upper.headway_s", finite, metavar="S",
+           help="time headway h (default 0.6 s)"),
+    Option("no-headway-floor", "control.upper.headway_floor", None, flag=False,
+           help="research: hold the headway asked for even below the smallest string-stable "
+           "one for the link (by default the agents widen to it); the TTC emergency layer "
+           "stays on"),
+    Option("lookahead", "lookahead", integer, metavar="R",
+           help="vehicles ahead each car listens to (default 1: the predecessor only)"),
+    Option("lookahead-topology", "lookahead_topology", str,
+           help="with --lookahead R >= 2: the nearest R (preds, default) or predecessor and "
+           "leader"),
+    Option("leader", "leader", str,
+           help="kinematic (default: exactly the profile) or driven (a platoon car tracking "
+           "it)"),
+    Option("duration", "duration_s", finite, metavar="S",
+           help="default: the scenario's"),
+    Option("seed", "seed", integer,
+           help="random seed (default 0)"),
+    Option("backend", "backend", str,
+           help="process (default: one agent process per vehicle) or inproc"),
+    Option("fault", "faults", str, metavar="SPEC", repeat=True,
+           help=f"{FAULT_SPECS} (repeatable)"),
+    Option("platoon", "platoon", str,
+           help="platoon name (default p1)"),
+    Option("latency-ms", "v2v.latency_ms", finite, group=V2V_GROUP,
+           help="base one-way latency (default 0)"),
+    Option("jitter-ms", "v2v.jitter_ms", finite, group=V2V_GROUP,
+           help="uniform jitter +- around the latency"),
+    Option("loss", "v2v.loss", finite, group=V2V_GROUP,
+           help="message loss probability 0..1"),
+    Option("burst-len", "v2v.burst_len", finite, group=V2V_GROUP,
+           help="mean loss burst length in messages (Gilbert-Elliott); 1 = independent"),
+    Option("bsm-hz", "v2v.bsm_hz", finite, group=V2V_GROUP,
+           help="BSM rate (default 10 Hz)"),
+)  # fmt: skip
+OPTION: Final = {o.name: o for o in OPTIONS}
+
+
+def option_named(name: str) -> Option | None:
+    """The row of ``OPTIONS`` a name means: platoon-sim's (``latency-ms``), or written with
+    underscores as a field is (``latency_ms``)."""
+    return OPTION.get(name.replace("_", "-"))
+
+
+def add_options(parser: argparse.ArgumentParser, names: Iterable[str] | None = None) -> None:
+    """``OPTIONS`` (or the rows ``names``) as ``parser``'s options: ``--NAME``, each absent
+    one None (a repeatable one []), so that :func:`with_options` changes only what was given."""
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    rows = OPTIONS if names is None else tuple(OPTION[n] for n in names)
+    for o in rows:
+        where: argparse._ActionsContainer = parser
+        if o.group is not None:
+            if o.group not in groups:
+                groups[o.group] = parser.add_argument_group(o.group)
+            where = groups[o.group]
+        if o.parse is None:
+            where.add_argument(f"--{o.name}", action="store_const", const=o.flag, help=o.help)
+            continue
+        choices = o.choices()
+        metavar = o.metavar or ("{" + ",".join(map(str, choices)) + "}" if choices else None)
+        if o.repeat:
+            where.add_argument(
+                f"--{o.name}", type=o.parse, action="append", default=[], metavar=metavar,
+                help=o.help,
+            )  # fmt: skip
+        else:
+            where.add_argument(f"--{o.name}", type=o.parse, metavar=metavar, help=o.help)
+
+
+def _shown(value: object) -> str:
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def with_options(config: SimConfig, values: Mapping[str, object]) -> SimConfig:
+    """``config`` with the options ``values`` (by name; each as its ``parse`` made it, a list of
+    them for a repeatable one, which adds to the field's list; None or [] changes nothing),
+    validated as a TOML file is. A ConfigError naming the option, the problem and the value
+    otherwise (``--loss: expected <= 1.0, got 1.5``)."""
+    changes: dict[str, object] = {}
+    given: dict[str, tuple[Option, object]] = {}
+    for name, value in values.items():
+        o = OPTION[name]
+        if value is None or (o.repeat and not value):
+            continue
+        if o.repeat:
+            assert isinstance(value, list)
+            current = get_field(config, o.path)
+            assert isinstance(current, list)
+            value = [*current, *value]
+        changes[o.path] = value
+        given[o.path] = (o, value)
+    try:
+        return set_fields(config, changes)
+    except FieldError as exc:
+        path = exc.path.partition("[")[0]  # faults[0]: the list's field
+        if path not in given:
+            raise
+        o, value = given[path]
+        raise ConfigError(f"--{o.name}: {exc.problem}, got {_shown(value)}") from None

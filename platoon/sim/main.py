@@ -16,12 +16,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import msgspec
-
 from platoon.cmdline import Parser, StopOnce, finite, guarded, signals_deferred
-from platoon.config import replace
 from platoon.errors import ConfigError, InputError
-from platoon.sim.config import SimConfig, load_config, parse_fault
+from platoon.sim.config import OPTIONS, SimConfig, add_options, faults, load_config, with_options
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
 
 if TYPE_CHECKING:
@@ -31,166 +28,44 @@ if TYPE_CHECKING:
     from platoon.v2v.zenoh_io import ZenohOptions
 
 
-def add_v2v_arguments(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("V2V radio emulation (per sender -> receiver link)")
-    g.add_argument("--latency-ms", type=finite, help="base one-way latency (default 0)")
-    g.add_argument("--jitter-ms", type=finite, help="uniform jitter +- around the latency")
-    g.add_argument("--loss", type=finite, help="message loss probability 0..1")
-    g.add_argument(
-        "--burst-len",
-        type=finite,
-        help="mean loss burst length in messages (Gilbert-Elliott); 1 = independent",
-    )
-    g.add_argument("--bsm-hz", type=finite, help="BSM rate (default 10 Hz)")
-
-
 def build_sim_config(args: argparse.Namespace) -> SimConfig:
+    """The run's configuration: ``--config``'s (or the defaults) with the options of
+    ``platoon.sim.config.OPTIONS`` that were given, every value checked by the configuration's
+    own constraints; then what no single field says (a known scenario, faults that name
+    vehicles of this platoon, options that need the process backend)."""
     from platoon.sim.scene.scenarios import SCENARIOS
 
     cfg = load_config(args.config) if args.config else SimConfig()
-    if args.vehicles is not None and args.vehicles < 2:
-        raise ConfigError(f"--vehicles must be at least 2 (got {args.vehicles})")
-    if args.headway is not None and args.headway <= 0.0:
-        raise ConfigError(f"--headway must be > 0 s (got {args.headway})")
-    if args.duration is not None and args.duration <= 0.0:
-        raise ConfigError(f"--duration must be > 0 s (got {args.duration})")
-    if args.scenario is not None and args.scenario not in SCENARIOS:
+    config = with_options(cfg, {o.name: getattr(args, o.dest) for o in OPTIONS})
+    if args.scenario is not None and config.scenario not in SCENARIOS:
         known = ", ".join(sorted(SCENARIOS))
-        raise ConfigError(f"unknown scenario {args.scenario!r} (known: {known})")
-    if args.loss is not None and not 0.0 <= args.loss <= 1.0:
-        raise ConfigError(f"--loss must be within 0..1 (got {args.loss})")
-    if args.burst_len is not None and args.burst_len < 1.0:
-        raise ConfigError(f"--burst-len must be >= 1 message (got {args.burst_len})")
-    if args.bsm_hz is not None and not 0.0 < args.bsm_hz <= 100.0:
-        raise ConfigError(f"--bsm-hz must be within (0, 100] (got {args.bsm_hz})")
-    if args.lookahead is not None and args.lookahead < 1:
-        raise ConfigError(f"--lookahead must be at least 1 vehicle (got {args.lookahead})")
-    for name in ("latency_ms", "jitter_ms"):
-        value = getattr(args, name)
-        if value is not None and value < 0.0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0 (got {value})")
-    top: dict[str, Any] = {}
-    for key, attr in (
-        ("vehicles", "vehicles"),
-        ("scenario", "scenario"),
-        ("seed", "seed"),
-        ("duration_s", "duration"),
-        ("backend", "backend"),
-        ("platoon", "platoon"),
-        ("lookahead", "lookahead"),
-        ("lookahead_topology", "lookahead_topology"),
-        ("leader", "leader"),
-    ):
-        if getattr(args, attr) is not None:
-            top[key] = getattr(args, attr)
-    if args.leader_profile is not None:
-        top["leader_profile"] = str(args.leader_profile)
-    if args.road is not None:
-        top["road"] = str(args.road)
-    upper: dict[str, Any] = {}
-    if args.controller is not None:
-        upper["controller"] = args.controller
-    if args.headway is not None:
-        upper["headway_s"] = args.headway
-    if args.no_headway_floor:
-        upper["headway_floor"] = False
-    v2v = {
-        k: getattr(args, k)
-        for k in ("latency_ms", "jitter_ms", "loss", "burst_len", "bsm_hz")
-        if getattr(args, k) is not None
-    }
-    vehicles = args.vehicles if args.vehicles is not None else cfg.vehicles
-    faults = list(cfg.faults) + list(args.fault)
-    for spec in faults:
-        parse_fault(spec, vehicles)  # a bad one is a usage error before anything runs
-    if faults:
-        top["faults"] = faults
-    backend = top.get("backend", cfg.backend)
-    if backend == "inproc" and (args.realtime or args.external_agents or args.certs):
+        raise ConfigError(f"unknown scenario {config.scenario!r} (known: {known})")
+    faults(config)  # a bad one is a usage error before anything runs
+    if config.backend == "inproc" and (args.realtime or args.external_agents or args.certs):
         raise ConfigError("--realtime, --external-agents and --certs need --backend process")
-    if backend == "inproc" and args.dashboard:
+    if config.backend == "inproc" and args.dashboard:
         raise ConfigError("--dashboard needs --backend process (the agents' telemetry is Zenoh)")
+    # --pace is the run's, not the configuration's: no Struct holds it.
     if args.pace is not None and args.pace <= 0.0:
         raise ConfigError(f"--pace must be > 0 (got {args.pace})")
     if args.pace is not None and args.realtime:
         raise ConfigError("--pace paces a lockstep run; --realtime runs on the wall clock")
-    control = cfg.control
-    if upper:
-        control = msgspec.structs.replace(
-            control, upper=msgspec.structs.replace(control.upper, **upper)
-        )
-    return replace(cfg, control=control, v2v=msgspec.structs.replace(cfg.v2v, **v2v), **top)
+    return config
 
 
 def sim_parser() -> argparse.ArgumentParser:
     p = Parser(prog="platoon-sim", description="Run a CACC platoon scenario.")
-    p.add_argument("--vehicles", type=int, help="platoon size including the leader (default 8)")
-    p.add_argument(
-        "--scenario",
-        help="paper-idm (default), urban, sinusoid, braking; on roads with lanes and "
-        "traffic: curve, lane-loss, cut-in, cut-out",
-    )
-    p.add_argument(
-        "--leader-profile",
-        type=Path,
-        metavar="CSV",
-        help="replay a time_s,speed_mps trace as the leader (replaces the scenario)",
-    )
-    p.add_argument(
-        "--road",
-        metavar="NAME|TOML",
-        help="a road with lanes: s-curves, straight (three lanes) or a road file "
-        "(platoon/sim/scene/road.py says its format); default: the scenario's",
-    )
-    p.add_argument("--controller", choices=["acc", "cacc"], help="default cacc")
-    p.add_argument("--headway", type=finite, metavar="S", help="time headway h (default 0.6 s)")
-    p.add_argument(
-        "--no-headway-floor",
-        action="store_true",
-        help="research: hold the headway asked for even below the smallest string-stable one "
-        "for the link (by default the agents widen to it); the TTC emergency layer stays on",
-    )
-    p.add_argument(
-        "--lookahead",
-        type=int,
-        metavar="R",
-        help="vehicles ahead each car listens to (default 1: the predecessor only)",
-    )
-    p.add_argument(
-        "--lookahead-topology",
-        choices=["preds", "pred+leader"],
-        help="with --lookahead R >= 2: the nearest R (preds, default) or predecessor and leader",
-    )
-    p.add_argument(
-        "--leader",
-        choices=["kinematic", "driven"],
-        help="kinematic (default: exactly the profile) or driven (a platoon car tracking it)",
-    )
-    p.add_argument("--duration", type=finite, metavar="S", help="default: the scenario's")
-    p.add_argument("--seed", type=int, help="random seed (default 0)")
-    p.add_argument(
-        "--backend",
-        choices=["process", "inproc"],
-        help="process (default: one agent process per vehicle) or inproc",
-    )
+    add_options(p)  # every option that sets a field of the configuration
     p.add_argument(
         "--realtime",
         action="store_true",
         help="pace on the wall clock (process backend); default: lockstep",
     )
     p.add_argument(
-        "--fault",
-        action="append",
-        default=[],
-        metavar="SPEC",
-        help="kill-agent:ID@T, v2v-blackout:T0-T1 or radar-dropout:ID@T0-T1 (repeatable)",
-    )
-    p.add_argument(
         "--external-agents",
         action="store_true",
         help="spawn no agents; wait for N to join (process backend)",
     )
-    p.add_argument("--platoon", help="platoon name (default p1)")
     p.add_argument(
         "--certs",
         type=Path,
@@ -198,7 +73,6 @@ def sim_parser() -> argparse.ArgumentParser:
         help="platoon-keys folder (vehicles 0..N-1, sim) to use instead of fresh keys; "
         "tls/ endpoints then use its sim pair",
     )
-    add_v2v_arguments(p)
     add_zenoh_arguments(p)
     p.add_argument("--config", type=Path, metavar="TOML", help="a run configuration file")
     p.add_argument(

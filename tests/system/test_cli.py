@@ -164,6 +164,29 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str]) -> None:
     assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
 
 
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        # the run configuration's msgspec constraints (platoon.sim.config.OPTIONS)
+        (["--headway", "0.0"], "error: --headway: expected > 0.0, got 0.0"),
+        (["--loss", "1.5"], "error: --loss: expected <= 1.0, got 1.5"),
+        (["--vehicles", "1"], "error: --vehicles: expected >= 2, got 1"),
+        (["--burst-len", "0.5"], "error: --burst-len: expected >= 1.0, got 0.5"),
+        (["--controller", "pid"], "error: --controller: expected one of acc, cacc, got 'pid'"),
+        # the option's conversion of its text
+        (
+            ["--headway", "inf"],
+            "platoon-sim: error: argument --headway: not a finite number: 'inf'",
+        ),
+        (["--vehicles", "8.0"], "platoon-sim: error: argument --vehicles: not an integer: '8.0'"),
+    ],
+)
+def test_a_bad_value_is_one_line_naming_the_option(args: list[str], line: str) -> None:
+    p = run("platoon-sim", "--backend", "inproc", *args)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.splitlines() == [line]
+
+
 @pytest.mark.parametrize("kind", sorted(BAD_CSV))
 def test_bad_leader_profiles_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
     path = tmp_path / f"{kind}.csv"
