@@ -8,12 +8,21 @@ workers write the run folders themselves, so every worker must see ``--out`` at 
 (one machine, or a shared file system).
 
 ``--set NAME=V1,V2,...`` (repeatable) names any field of the run configuration
-(``platoon.sim.config.SimConfig`` and the Structs in it): a dotted path (``v2v.loss``,
-``control.upper.headway_s``), any unambiguous end of one (``loss``, ``upper.wk_radps``,
-``latency_ms``), or one of platoon-sim's option names that differ from their field's
-(``headway``, ``duration``, ``fault``). A value is converted and checked by the
-configuration's own validation, as in a TOML file; a list field takes a TOML array
-(``'v2v.blackouts=[[5, 15]]'``) or one string as a list of one (``fault=v2v-blackout:5-15``).
+(``platoon.sim.config.SimConfig`` and the Structs in it) by one of:
+
+- platoon-sim's option name, from the table both commands share (``platoon.sim.config.OPTIONS``):
+  ``headway``, ``duration``, ``loss``, ``latency-ms`` (or ``latency_ms``), ``controller``,
+  ``seed``, ``vehicles``, ``scenario``, ``fault``, ... - every option that sets a field, but
+  for the flag ``--no-headway-floor`` (sweep its field: ``headway_floor=true,false``); the
+  same name sets the same field with the same value as the option does;
+- a dotted path (``v2v.stale_after_s``, ``control.upper.wk_radps``) or any unambiguous end of
+  one (``upper.wk_radps``, ``stale_after_s``).
+
+A value's text converts as its option's does (``headway``: a finite number), and for a field no
+option sets, by msgspec from text as its type says; either way it is checked by the
+configuration's own constraints, as in a TOML file (``--set loss=2: expected <= 1.0``). A list
+field takes a TOML array (``'v2v.blackouts=[[5, 15]]'``) or one string as a list of one
+(``fault=v2v-blackout:5-15``: the run's faults are that one, those of ``--config`` replaced).
 
 What a sweep writes in ``--out``:
 
@@ -63,11 +72,11 @@ from typing import Any
 
 import msgspec
 
-from platoon.cmdline import Parser, finite
-from platoon.config import field_paths, get_field, set_fields, to_toml
+from platoon.cmdline import Parser
+from platoon.config import FieldError, field_paths, get_field, set_fields, to_toml
 from platoon.errors import ConfigError, InputError
 from platoon.experiments.cluster import add_cluster_arguments, dask_client
-from platoon.sim.config import SimConfig, faults
+from platoon.sim.config import OPTION, OPTIONS, Option, SimConfig, add_options, faults, option_named
 
 RUNS = "runs"
 SWEEP_CSV = "sweep.csv"
@@ -77,8 +86,8 @@ SUMMARY = (
 )
 CONFIG = "config.toml"
 DEFAULT_METRIC = "min_gap_m"
-# platoon-sim's option names whose configuration field is named otherwise.
-ALIASES = {"headway": "control.upper.headway_s", "duration": "duration_s", "fault": "faults"}
+# The option that sets a field (its text converts as the option's does).
+OPTION_OF_FIELD = {o.path: o for o in OPTIONS}
 # Columns for which the lowest value is the worst case (a margin); for any other, the highest.
 LOW_IS_WORST = ("gap_m", "ttc_s", "string_stable")
 MAX_RUN_NAME = 200  # a folder name stays well within the 255 bytes file systems allow
@@ -118,17 +127,15 @@ def add_parser(subparsers: argparse._SubParsersAction[Parser]) -> None:
         default=[],
         dest="sets",
         metavar="NAME=V1,V2,...",
-        help="a run-configuration field and its values (repeatable): headway, loss, "
-        "latency_ms, burst_len, controller, seed, v2v.loss, control.upper.wk_radps, ...",
+        help="a run-configuration field and its values (repeatable): one of platoon-sim's "
+        "options (headway, loss, latency-ms, burst-len, controller, seed, ...), a dotted path "
+        "(v2v.stale_after_s, control.upper.wk_radps) or an unambiguous end of one",
     )
-    p.add_argument("--scenario", help="paper-idm (default), urban, sinusoid, braking")
-    p.add_argument("--vehicles", type=int, help="platoon size including the leader (default 8)")
-    p.add_argument("--duration", type=finite, metavar="S", help="default: the scenario's")
-    p.add_argument("--seed", type=int, help="random seed (default 0)")
+    add_options(p, ("scenario", "vehicles", "duration", "seed"))  # platoon-sim's, for every run
     p.add_argument(
         "--backend",
-        choices=["inproc", "process"],
         default="inproc",
+        metavar="{" + ",".join(map(str, OPTION["backend"].choices())) + "}",
         help="inproc (default: each run in its worker) or process (agent processes per run)",
     )
     p.add_argument("--config", type=Path, metavar="TOML", help="a run configuration to start from")
@@ -263,8 +270,15 @@ def split_values(text: str) -> list[str]:
 
 def resolve_name(name: str, paths: Sequence[str]) -> str:
     """The configuration field a ``--set`` name means (module docstring)."""
-    if name in ALIASES:
-        return ALIASES[name]
+    option = option_named(name)
+    if option is not None and option.parse is None:
+        field = option.path.rpartition(".")[2]
+        raise ConfigError(
+            f"--set {name}: platoon-sim's flag, which takes no values; sweep its field "
+            f"instead ({field}=true,false)"
+        )
+    if option is not None:
+        return option.path
     if name in paths:
         return name
     matches = [p for p in paths if p.endswith("." + name)]
@@ -274,19 +288,26 @@ def resolve_name(name: str, paths: Sequence[str]) -> str:
         raise ConfigError(f"--set {name}: ambiguous, one of {', '.join(matches)}")
     groups = sorted({p.split(".")[0] for p in paths if "." in p})
     raise ConfigError(
-        f"--set {name}: no such run-configuration field (a field such as headway, loss, "
-        f"latency_ms, seed, or a dotted path under {', '.join(groups)})"
+        f"--set {name}: no such run-configuration field (one of platoon-sim's options such as "
+        f"headway, loss, latency-ms, seed, or a dotted path under {', '.join(groups)})"
     )
 
 
-def _value(text: str, field_type: msgspec.inspect.Type) -> object:
-    """A ``--set`` value as the configuration's conversion takes it: text, a TOML array or
-    table, or for a list field one string as a list of one."""
+def _value(text: str, field_type: msgspec.inspect.Type, option: Option | None) -> object:
+    """A ``--set`` value as the configuration's conversion takes it: a TOML array or table;
+    for a field an option sets, the option's conversion of the text (a repeatable one's as a
+    list of one); otherwise the text, or for a list field one string as a list of one."""
     if text[:1] in "[{":
         try:
             return tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"not a TOML value ({exc})") from None
+    if option is not None and option.parse is not None:
+        try:
+            value = option.parse(text)
+        except (ValueError, argparse.ArgumentTypeError) as exc:
+            raise ConfigError(str(exc)) from None
+        return [value] if option.repeat else value
     if isinstance(field_type, msgspec.inspect.ListType | msgspec.inspect.TupleType):
         return [text]
     return text
@@ -305,7 +326,11 @@ def parse_axis(base: SimConfig, text: str) -> Axis:
         if not item:
             raise ConfigError(f"--set {text!r}: an empty value")
         try:
-            config = set_fields(base, {path: _value(item, paths[path])})
+            value = _value(item, paths[path], OPTION_OF_FIELD.get(path))
+            config = set_fields(base, {path: value})
+        except FieldError as exc:  # the problem, with the field's path if another's
+            why = exc.problem if exc.path.partition("[")[0] == path else str(exc)
+            raise ConfigError(f"--set {name}={item}: {why}") from None
         except ConfigError as exc:
             raise ConfigError(f"--set {name}={item}: {exc}") from None
         value = get_field(config, path)

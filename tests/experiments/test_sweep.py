@@ -22,9 +22,9 @@ import msgspec
 import pytest
 
 from platoon.config import field_paths, set_fields
+from platoon.errors import ConfigError
 from platoon.experiments import main as experiment
 from platoon.experiments.sweep import (
-    ALIASES,
     RUNS,
     Axis,
     heatmap_grid,
@@ -32,10 +32,11 @@ from platoon.experiments.sweep import (
     resolve_name,
 )
 from platoon.sim.backends.inproc import run_inproc
-from platoon.sim.config import SimConfig, load_config
+from platoon.sim.config import OPTION, OPTIONS, SimConfig, load_config
 from platoon.sim.main import build_sim_config, sim_parser
 from platoon.sim.outputs.metrics import summarize
 from platoon.sim.outputs.run_mcap import RECORDING, read_recording, state_topic
+from tests.sim.test_config import SAMPLE
 
 # 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
 BASE = ["--scenario", "sinusoid", "--vehicles", "3", "--duration", "6"]
@@ -253,6 +254,12 @@ def test_a_killed_sweep_runs_only_what_is_missing(
         (["--set", "loss=0.1", "--vehicles", "1"], "--vehicles"),
         (["--set", "loss=0.1,0.2", "--axes", "loss,headway"], "--axes"),
         (["--set", "loss=0.1", "--workers", "0"], "--workers"),
+        (["--set", "burst-len=0.5"], "--set burst-len=0.5: expected >= 1.0"),
+        (["--set", "bsm_hz=1,200"], "--set bsm_hz=200: expected <= 100.0"),
+        (["--set", "headway=inf"], "--set headway=inf: not a finite number"),
+        (["--set", "vehicles=2,1"], "--set vehicles=1: expected >= 2"),
+        (["--set", "loss=0.1", "--duration", "0"], "--duration: expected > 0.0, got 0.0"),
+        (["--set", "loss=0.1", "--backend", "cloud"], "--backend: expected one of"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_before_anything_runs(
@@ -287,29 +294,57 @@ def test_bad_set_from_the_command_line_exits_2(tmp_path: Path) -> None:
     assert len(p.stderr.splitlines()) == 1 and "wheelbase_m" in p.stderr
 
 
+@pytest.mark.parametrize("option", [o.name for o in OPTIONS if o.parse is not None])
+def test_platoon_sim_option_names_set_what_the_option_sets(option: str) -> None:
+    """``--set OPTION=V`` runs the configuration ``platoon-sim --OPTION V`` runs, for every row
+    of the table but the flag, named with dashes as platoon-sim's or with underscores."""
+    value = SAMPLE[option]
+    expected = build_sim_config(sim_parser().parse_args([f"--{option}", value]))
+    assert expected != SimConfig()
+    for name in {option, option.replace("-", "_")}:
+        axis = parse_axis(SimConfig(), f"{name}={value}")
+        assert axis.path == OPTION[option].path and len(axis.values) == 1
+        assert set_fields(SimConfig(), {axis.path: msgspec.to_builtins(axis.values[0])}) == expected
+
+
 @pytest.mark.parametrize(
-    ("option", "value"),
+    ("option", "bad"),
     [
-        ("headway", "0.8"),
-        ("duration", "7"),
-        ("controller", "acc"),
-        ("latency_ms", "50"),
-        ("jitter_ms", "5"),
-        ("loss", "0.2"),
-        ("burst_len", "3"),
-        ("bsm_hz", "20"),
-        ("seed", "3"),
-        ("vehicles", "4"),
-        ("scenario", "urban"),
-        ("fault", "v2v-blackout:1-2"),
+        ("headway", "0"),
+        ("headway", "nan"),
+        ("duration", "-1"),
+        ("loss", "1.5"),
+        ("burst-len", "0.5"),
+        ("bsm-hz", "0"),
+        ("vehicles", "1"),
+        ("vehicles", "eight"),
+        ("lookahead", "0"),
+        ("controller", "pid"),
     ],
 )
-def test_platoon_sim_option_names_set_what_the_option_sets(option: str, value: str) -> None:
-    """``--set OPTION=V`` runs the configuration ``platoon-sim --OPTION V`` runs."""
-    expected = build_sim_config(sim_parser().parse_args(["--" + option.replace("_", "-"), value]))
-    axis = parse_axis(SimConfig(), f"{option}={value}")
-    assert len(axis.values) == 1
-    assert set_fields(SimConfig(), {axis.path: msgspec.to_builtins(axis.values[0])}) == expected
+def test_a_bad_value_is_refused_alike_by_platoon_sim_and_the_sweep(
+    option: str, bad: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The same problem, each command naming it its way: ``--headway: expected > 0.0, got 0.0``
+    and ``--set headway=0: expected > 0.0`` (msgspec's constraint); ``argument --headway: not
+    a finite number: 'nan'`` and ``--set headway=nan: not a finite number: 'nan'`` (the row's
+    conversion)."""
+    try:
+        build_sim_config(sim_parser().parse_args([f"--{option}", bad]))
+    except SystemExit as exc:  # the conversion's: a usage error from argparse
+        assert exc.code == 2
+        sim = (
+            capsys.readouterr()
+            .err.strip()
+            .removeprefix(f"platoon-sim: error: argument --{option}: ")
+        )
+    except ConfigError as exc:
+        sim = str(exc).removeprefix(f"--{option}: ").rpartition(", got ")[0]
+    else:
+        raise AssertionError(f"platoon-sim --{option} {bad} ran")
+    with pytest.raises(ConfigError) as sweep_exc:
+        parse_axis(SimConfig(), f"{option}={bad}")
+    assert str(sweep_exc.value) == f"--set {option}={bad}: {sim}"
 
 
 def test_names_resolve_to_fields() -> None:
@@ -318,7 +353,10 @@ def test_names_resolve_to_fields() -> None:
     assert resolve_name("upper.wk_radps", paths) == "control.upper.wk_radps"
     assert resolve_name("vehicle.mass_kg", paths) == "vehicle.mass_kg"  # exact beats an end
     assert resolve_name("lowlevel.vehicle.mass_kg", paths) == "control.lowlevel.vehicle.mass_kg"
-    assert set(ALIASES.values()) <= set(paths)
+    assert resolve_name("headway", paths) == "control.upper.headway_s"  # the table's row
+    assert resolve_name("latency-ms", paths) == resolve_name("latency_ms", paths)
+    with pytest.raises(ConfigError, match="headway_floor=true,false"):
+        resolve_name("no-headway-floor", paths)  # a flag takes no values: its field does
     axis = parse_axis(SimConfig(), "v2v.blackouts=[[5, 15]],[]")
     assert axis.values == ([(5.0, 15.0)], [])  # in the order of their JSON text
     assert parse_axis(SimConfig(), "fault=v2v-blackout:1-2").values == (["v2v-blackout:1-2"],)
