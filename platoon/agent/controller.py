@@ -100,6 +100,8 @@ CACC = "cacc"
 DCACC = "dcacc"  # degraded CACC: the predecessor's acceleration estimated on board
 ACC = "acc"
 MOVE_HOLD, MOVE_WIDEN, MOVE_NARROW = 0, 1, 2  # what the held headway does (AgentLink's MOVE)
+# The far terms (``UpperController._far``): mean e, mean de/dt, mean low-passed a; w_a, w_x, w_v.
+FarTerms = tuple[float, float, float, float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,12 +163,108 @@ def pd_accel_mps2(e_m: float, e_rate_mps: float, wk_radps: float) -> float:
     return wk_radps * (wk_radps * e_m + e_rate_mps)
 
 
+def inputs_finite(
+    gap_m: float | None,
+    range_rate_mps: float,
+    v_mps: float,
+    a_mps2: float,
+    a_pred_mps2: float | None,
+    a_est_mps2: float | None,
+    ahead: Sequence[AheadTerm],
+) -> bool:
+    """Whether every input of a step is a finite number (None is an input absent, not a fault):
+    the controller's guard against a sensor fault upstream."""
+    return (
+        math.isfinite(range_rate_mps)
+        and math.isfinite(v_mps)
+        and math.isfinite(a_mps2)
+        and (gap_m is None or math.isfinite(gap_m))
+        and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
+        and (a_est_mps2 is None or math.isfinite(a_est_mps2))
+        and (
+            not ahead
+            or all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
+        )
+    )
+
+
+def feedforward_input(
+    a_pred_mps2: float | None,
+    far: FarTerms | None,
+    a_est_mps2: float | None,
+    dcacc: bool,
+) -> tuple[float | None, str]:
+    """What the feedforward filter takes this step, and from where (CACC or DCACC).
+
+    ``a_pred_mps2``: the predecessor's acceleration from its BSM while it is the radar target
+    (None otherwise), blended with the far vehicles' mean low-passed acceleration at their
+    weight w_a: (1 - w_a) a_pred + w_a a_far (``far``: ``UpperController._far``). Without it,
+    in dCACC, the radar tracker's estimate ``a_est_mps2`` (None: none worth feeding forward)."""
+    a_in = a_pred_mps2
+    if far is not None and a_in is not None:
+        w_a = far[3]
+        a_in = (1.0 - w_a) * a_in + w_a * far[2]
+    if a_in is None and dcacc and a_est_mps2 is not None:
+        return a_est_mps2, DCACC
+    return a_in, CACC
+
+
+def approach_limit_mps2(v_t_mps: float, room_m: float, v_mps: float, params: UpperParams) -> float:
+    """The approach envelope: a <= k_a (sqrt(v_t^2 + 2 b room) - v), with v_t the target's
+    speed and room the gap beyond the standstill distance, both floored at 0.
+
+    The car is never faster than the speed from which it still stops, at b =
+    ``approach_decel_mps2``, at the standstill distance behind a target that keeps its speed:
+    the linear law alone accelerates on a large spacing error and brakes too late for a car
+    standing far ahead."""
+    v_t0 = v_t_mps if v_t_mps > 0.0 else 0.0
+    v_safe = math.sqrt(
+        v_t0 * v_t0 + 2.0 * params.approach_decel_mps2 * (room_m if room_m > 0.0 else 0.0)
+    )
+    return params.approach_gain_per_s * (v_safe - v_mps)
+
+
+def creep_limit_mps2(v_mps: float, leave_it: bool, params: UpperParams) -> float:
+    """The low-speed envelope behind a car that stands: with no more than ``creep_excess_m`` of
+    room beyond the standstill distance (``leave_it``) the car comes to rest where it is, a =
+    -v / ``creep_stop_s``; with more it creeps up, a = k_c (``creep_speed_mps`` - v), at most
+    ``creep_accel_mps2`` (stop and go judged by its jerk and speed, not a launch to close a
+    metre)."""
+    if leave_it:
+        return -v_mps / params.creep_stop_s
+    creep = params.creep_gain_per_s * (params.creep_speed_mps - v_mps)
+    return params.creep_accel_mps2 if creep > params.creep_accel_mps2 else creep
+
+
+def saturate_mps2(a_mps2: float, v_mps: float, params: UpperParams) -> float:
+    """a within [-``decel_max_mps2``, ``accel_limit_mps2``(v)]: the comfort envelope up, the
+    tyre limit down (a platoon member must be able to follow a leader's emergency stop)."""
+    amax = accel_limit_mps2(v_mps, params)
+    if a_mps2 > amax:
+        return amax
+    if a_mps2 < -params.decel_max_mps2:
+        return -params.decel_max_mps2
+    return a_mps2
+
+
+def rate_limit_mps2(a_mps2: float, prev_mps2: float, up_mps2: float, down_mps2: float) -> float:
+    """a within [prev - down, prev + up], the jerk limit over one step (``up_mps2``,
+    ``down_mps2``: the most the command may rise or fall in a step). Asymmetric in use, so that
+    braking is never held back by the comfort limit."""
+    if a_mps2 > prev_mps2 + up_mps2:
+        return prev_mps2 + up_mps2
+    if a_mps2 < prev_mps2 - down_mps2:
+        return prev_mps2 - down_mps2
+    return a_mps2
+
+
 class UpperController:
     """CACC / ACC upper controller for one vehicle at a fixed control period dt_s."""
 
     __slots__ = (
         "_below",
         "_cacc",
+        "_dcacc",
         "_decay",
         "_dt",
         "_fade_step",
@@ -204,6 +302,7 @@ class UpperController:
         self._s0 = params.standstill_m
         self._wk = params.wk_radps
         self._cacc = params.controller == CACC
+        self._dcacc = params.dcacc
         self._ff = LeadLagFilter(params.tau_ff_s, params.headway_s, dt_s)
         self._ff_out = 0.0  # F(s)'s output at the last step with an input
         self._tail = 0.0  # a braking feedforward decaying after its input went
@@ -302,9 +401,7 @@ class UpperController:
         self._tail *= self._decay
         return self._tail
 
-    def _far(
-        self, ahead: Sequence[AheadTerm], v_mps: float, a_mps2: float
-    ) -> tuple[float, float, float, float, float, float] | None:
+    def _far(self, ahead: Sequence[AheadTerm], v_mps: float, a_mps2: float) -> FarTerms | None:
         """The far terms' mean spacing error, its rate and the mean low-passed acceleration,
         with the weights (w_a, w_x, w_v) times the fade-in; None without far terms (the
         feedforward module's docstring)."""
@@ -360,110 +457,157 @@ class UpperController:
         that the look-ahead topology names (used only while CACC runs on the predecessor's).
         ``a_est_mps2``: the radar tracker's estimate of the target's acceleration, None while it
         has none worth feeding forward (dCACC uses it when there is no ``a_pred_mps2``).
+
+        The stages, in order (module docstring): the finite-input guard, the held headway, the
+        feedforward, the following law bounded by the cruise law, the approach and creep
+        limits (``_target_law``; the cruise law alone without a target), saturation, the
+        standstill hold, the rate limit, the TTC override.
         """
         p = self._p
-        if not (
-            math.isfinite(range_rate_mps)
-            and math.isfinite(v_mps)
-            and math.isfinite(a_mps2)
-            and (gap_m is None or math.isfinite(gap_m))
-            and (a_pred_mps2 is None or math.isfinite(a_pred_mps2))
-            and (a_est_mps2 is None or math.isfinite(a_est_mps2))
-            and (
-                not ahead
-                or all(math.isfinite(t.distance_m + t.speed_mps + t.accel_mps2) for t in ahead)
-            )
-        ):
-            # Never accelerate on garbage: hold a braking command, drop a pushing one (as fast
-            # as the braking jerk allows).
-            prev = self.a_des_mps2
-            self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
-            return self.a_des_mps2
+        if not inputs_finite(gap_m, range_rate_mps, v_mps, a_mps2, a_pred_mps2, a_est_mps2, ahead):
+            return self._safe_output()
         cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
         self._hold_headway(v_mps)
-        a_in = a_pred_mps2 if gap_m is not None else None
-        far = self._far(ahead if a_in is not None and self._cacc else (), v_mps, a_mps2)
-        if far is not None and a_in is not None:
-            w_a = far[3]
-            a_in = (1.0 - w_a) * a_in + w_a * far[2]
-        source = CACC
-        if a_in is None and gap_m is not None and p.dcacc and a_est_mps2 is not None:
-            a_in, source = a_est_mps2, DCACC
+        # Without a radar target neither its BSM nor its estimate is fed forward.
+        a_heard = a_pred_mps2 if gap_m is not None else None
+        a_guess = a_est_mps2 if gap_m is not None else None
+        far = self._far(ahead if a_heard is not None and self._cacc else (), v_mps, a_mps2)
+        a_in, source = feedforward_input(a_heard, far, a_guess, self._dcacc)
         ff = self._feedforward(a_in, source)
         self.ff_mps2 = ff
         leave_it = False  # behind a car that stands, with no more than a metre or two of room
         if gap_m is None:
             raw = cruise
         else:
-            e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
-            if self._relief > 0.0:
-                e += self._relief
-                self._relief = max(0.0, self._relief - p.gap_open_rate_mps * self._dt)
-            e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
-            if far is not None:
-                w_x, w_v = far[4], far[5]
-                e = (1.0 - w_x) * e + w_x * far[0]
-                e_rate = (1.0 - w_v) * e_rate + w_v * far[1]
-            raw = pd_accel_mps2(e, e_rate, self._wk) + ff
-            if cruise < raw:
-                raw = cruise
-            if gap_m < self._s0 and raw > 0.0 and v_mps < 2.0:
-                raw = 0.0  # never creep into the car ahead
-            # Approach envelope: never faster than what stops, at the approach deceleration,
-            # at the standstill distance behind the target if it kept its speed.
-            v_t = v_mps + range_rate_mps
-            room = gap_m - self._s0
-            v_t0 = v_t if v_t > 0.0 else 0.0
-            v_safe = math.sqrt(
-                v_t0 * v_t0 + 2.0 * p.approach_decel_mps2 * (room if room > 0.0 else 0.0)
+            raw, leave_it = self._target_law(
+                gap_m, range_rate_mps, v_mps, a_mps2, a_pred_mps2, far, ff, cruise
             )
-            approach = p.approach_gain_per_s * (v_safe - v_mps)
-            if raw > approach:
-                raw = approach
-            # It stands: no speed on the radar, and (CACC) no launch in its BSM either.
-            target_stopped = v_t < p.target_stopped_mps and not (
-                self.mode == CACC and a_pred_mps2 is not None and a_pred_mps2 > p.start_accel_mps2
-            )
-            leave_it = target_stopped and room <= p.creep_excess_m
-            if target_stopped and v_mps < 2.0 * p.creep_speed_mps:
-                if leave_it:  # come to rest where it is
-                    creep = -v_mps / p.creep_stop_s
-                else:  # a queue's worth of room: creep up
-                    creep = p.creep_gain_per_s * (p.creep_speed_mps - v_mps)
-                    creep = p.creep_accel_mps2 if creep > p.creep_accel_mps2 else creep
-                if raw > creep:
-                    raw = creep
-        # Saturation: comfort envelope up, tyre limit down.
-        amax = accel_limit_mps2(v_mps, p)
-        if raw > amax:
-            raw = amax
-        elif raw < -p.decel_max_mps2:
-            raw = -p.decel_max_mps2
-        # Standstill hold and clean start.
+        raw = saturate_mps2(raw, v_mps, p)
+        if self._standstill(raw, gap_m, v_mps, leave_it):
+            return 0.0
+        raw = rate_limit_mps2(raw, self.a_des_mps2, self._jup, self._jdn)
+        raw = self._ttc_override(raw, gap_m, range_rate_mps, v_mps, a_pred_mps2, a_est_mps2)
+        self.a_des_mps2 = raw
+        return raw
+
+    def _safe_output(self) -> float:
+        """A step on a non-finite input: never accelerate on garbage. A braking command is held,
+        a pushing one dropped as fast as the braking jerk allows."""
+        prev = self.a_des_mps2
+        self.a_des_mps2 = prev if prev <= 0.0 else max(0.0, prev - self._jdn)
+        return self.a_des_mps2
+
+    def _following_accel_mps2(
+        self,
+        gap_m: float,
+        range_rate_mps: float,
+        v_mps: float,
+        a_mps2: float,
+        far: FarTerms | None,
+        ff_mps2: float,
+    ) -> float:
+        """The following law: a = kP e + kD de/dt + a_ff (module docstring, eqs. 1-4).
+
+        e is the spacing error at the held headway plus what is still excused of a cut-in's
+        shortfall (which this step opens by ``gap_open_rate_mps`` dt), de/dt the true one: a
+        cut-in's gap is taken as the reference, its relative speed is not. With far terms both
+        are blended with the far vehicles' means at their weights w_x, w_v."""
+        e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
+        if self._relief > 0.0:
+            e += self._relief
+            self._relief = max(0.0, self._relief - self._p.gap_open_rate_mps * self._dt)
+        e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
+        if far is not None:
+            w_x, w_v = far[4], far[5]
+            e = (1.0 - w_x) * e + w_x * far[0]
+            e_rate = (1.0 - w_v) * e_rate + w_v * far[1]
+        return pd_accel_mps2(e, e_rate, self._wk) + ff_mps2
+
+    def _target_stopped(self, v_t_mps: float, a_pred_mps2: float | None) -> bool:
+        """The target stands: its speed v + range rate below ``target_stopped_mps`` and, in
+        CACC, its BSM announces no launch (an acceleration above ``start_accel_mps2``)."""
+        p = self._p
+        return v_t_mps < p.target_stopped_mps and not (
+            self.mode == CACC and a_pred_mps2 is not None and a_pred_mps2 > p.start_accel_mps2
+        )
+
+    def _target_law(
+        self,
+        gap_m: float,
+        range_rate_mps: float,
+        v_mps: float,
+        a_mps2: float,
+        a_pred_mps2: float | None,
+        far: FarTerms | None,
+        ff_mps2: float,
+        cruise_mps2: float,
+    ) -> tuple[float, bool]:
+        """Behind a target: the following law, bounded from above by the cruise law (the ACC
+        min-selection), by zero below 2 m/s inside the standstill distance (never creep into
+        the car ahead), by the approach envelope and, behind a car that stands below 2
+        ``creep_speed_mps``, by the creep limit. Returns the acceleration and whether the car
+        is to stay where it is (a car that stands, no more than ``creep_excess_m`` of room)."""
+        p = self._p
+        raw = self._following_accel_mps2(gap_m, range_rate_mps, v_mps, a_mps2, far, ff_mps2)
+        if cruise_mps2 < raw:
+            raw = cruise_mps2
+        if gap_m < self._s0 and raw > 0.0 and v_mps < 2.0:
+            raw = 0.0  # never creep into the car ahead
+        v_t = v_mps + range_rate_mps
+        room = gap_m - self._s0
+        approach = approach_limit_mps2(v_t, room, v_mps, p)
+        if raw > approach:
+            raw = approach
+        stopped = self._target_stopped(v_t, a_pred_mps2)
+        leave_it = stopped and room <= p.creep_excess_m
+        if stopped and v_mps < 2.0 * p.creep_speed_mps:
+            creep = creep_limit_mps2(v_mps, leave_it, p)
+            if raw > creep:
+                raw = creep
+        return raw, leave_it
+
+    def _standstill(self, raw: float, gap_m: float | None, v_mps: float, leave_it: bool) -> bool:
+        """The standstill hold and its clean start; True while the car holds its brake (this
+        step's a_des is 0 and no later stage runs).
+
+        Below ``stop_speed_mps``, unless the law asks for more than ``start_accel_mps2``, the
+        car holds. It leaves the hold only when the law asks for more than that, the gap is at
+        least the standstill distance and the car is not to stay where it is (``leave_it``);
+        the rate limit then restarts from zero. One threshold for entering and leaving, with the
+        speed condition, is the hysteresis that keeps it from chattering at a stop."""
+        p = self._p
         if self.holding:
             may_start = gap_m is None or (gap_m >= self._s0 and not leave_it)
+            self.a_des_mps2 = 0.0
             if raw > p.start_accel_mps2 and may_start:
                 self.holding = False
-                self.a_des_mps2 = 0.0
-            else:
-                self.a_des_mps2 = 0.0
-                return 0.0
-        elif v_mps < p.stop_speed_mps and raw < p.start_accel_mps2:
+                return False
+            return True
+        if v_mps < p.stop_speed_mps and raw < p.start_accel_mps2:
             self.holding = True
             self.a_des_mps2 = 0.0
-            return 0.0
-        # Rate limit (jerk), asymmetric so that braking is never held back.
-        prev = self.a_des_mps2
-        if raw > prev + self._jup:
-            raw = prev + self._jup
-        elif raw < prev - self._jdn:
-            raw = prev - self._jdn
+            return True
+        return False
+
+    def _ttc_override(
+        self,
+        raw: float,
+        gap_m: float | None,
+        range_rate_mps: float,
+        v_mps: float,
+        a_pred_mps2: float | None,
+        a_est_mps2: float | None,
+    ) -> float:
+        """The time-to-collision layer, last, over every limit above: when the law brakes less
+        than ``emergency_decel_mps2`` asks, the car brakes with that (``emergency`` says so),
+        past the comfort envelope and the jerk limit. The target's acceleration is its BSM's,
+        else the radar tracker's estimate."""
         self.emergency = False
-        if gap_m is not None:
-            a_t = a_pred_mps2 if a_pred_mps2 is not None else a_est_mps2
-            need = emergency_decel_mps2(gap_m, range_rate_mps, v_mps, a_t, p)
-            if need is not None and -raw < need:  # the law brakes too little: brake with that
-                raw = -need
-                self.emergency = True
-        self.a_des_mps2 = raw
+        if gap_m is None:
+            return raw
+        a_t = a_pred_mps2 if a_pred_mps2 is not None else a_est_mps2
+        need = emergency_decel_mps2(gap_m, range_rate_mps, v_mps, a_t, self._p)
+        if need is not None and -raw < need:  # the law brakes too little: brake with that
+            self.emergency = True
+            return -need
         return raw

@@ -1,5 +1,6 @@
 """Upper controller: the law against its closed forms, its limits, the standstill and low-speed
-logic, and the feedforward's hand-over when its input comes and goes."""
+logic, and the feedforward's hand-over when its input comes and goes; the step's stages one by
+one (at the end)."""
 
 import numpy as np
 import pytest
@@ -8,10 +9,19 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from platoon.agent.controller import (
+    CACC,
+    DCACC,
+    AheadTerm,
     UpperController,
     UpperParams,
     accel_limit_mps2,
+    approach_limit_mps2,
+    creep_limit_mps2,
     emergency_decel_mps2,
+    feedforward_input,
+    inputs_finite,
+    rate_limit_mps2,
+    saturate_mps2,
 )
 
 DT = 0.01
@@ -388,3 +398,64 @@ def test_the_ttc_layer_brakes_past_the_comfort_limits_when_the_law_brakes_too_li
     out = ctl.step(8.0, -10.0, 25.0, 0.0, None)
     assert ctl.emergency
     assert out == pytest.approx(-100.0 / 15.0)
+
+
+# -- the step's stages, one by one ---------------------------------------------------------------
+
+
+def test_the_approach_envelope_is_zero_at_the_speed_that_stops_in_the_room() -> None:
+    """k_a (sqrt(v_t^2 + 2 b room) - v): 0 at v = sqrt(v_t^2 + 2 b room), the speed from which
+    braking at b stops the car s0 behind a target at v_t (b = 3 m/s^2, k_a = 2 /s); the target's
+    speed and the room are floored at 0 (a car inside the standstill distance, a target backing
+    up: the envelope asks to stop)."""
+    p = UpperParams()
+    v_stop = (4.0**2 + 2.0 * 3.0 * 10.0) ** 0.5
+    assert approach_limit_mps2(4.0, 10.0, v_stop, p) == pytest.approx(0.0, abs=1e-12)
+    assert approach_limit_mps2(4.0, 10.0, 0.0, p) == pytest.approx(2.0 * v_stop)
+    assert approach_limit_mps2(-1.0, -0.5, 3.0, p) == -6.0
+
+
+def test_the_creep_limit_comes_to_rest_or_creeps_up() -> None:
+    """With no room to leave (``leave_it``): -v / creep_stop_s (1 s); with a queue's worth:
+    k_c (creep_speed - v) (2 /s, 1.5 m/s) at most creep_accel (1 m/s^2)."""
+    p = UpperParams()
+    assert creep_limit_mps2(0.5, True, p) == -0.5
+    assert creep_limit_mps2(0.5, False, p) == 1.0  # 2.0 asked, the creep's acceleration kept
+    assert creep_limit_mps2(1.2, False, p) == pytest.approx(0.6)
+    assert creep_limit_mps2(2.0, False, p) == pytest.approx(-1.0)  # above the creep speed
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    a=st.floats(-50.0, 50.0),
+    prev=st.floats(-10.0, 5.0),
+    v=st.floats(0.0, 45.0),
+)
+def test_saturation_and_rate_limit_clamp_and_leave_what_is_inside(a, prev, v) -> None:
+    p = UpperParams()
+    up, down = p.jerk_up_mps3 * DT, p.jerk_down_mps3 * DT
+    sat = saturate_mps2(a, v, p)
+    assert sat == min(max(a, -p.decel_max_mps2), accel_limit_mps2(v, p))
+    lim = rate_limit_mps2(a, prev, up, down)
+    assert lim == min(max(a, prev - down), prev + up)
+
+
+def test_the_feedforward_input_blends_the_far_terms_and_falls_back_on_the_estimate() -> None:
+    """(1 - w_a) a_pred + w_a a_far with the BSM; without one, dCACC's on-board estimate, and in
+    plain CACC nothing (the loop runs as ACC)."""
+    far = (0.0, 0.0, -1.0, 0.25, 0.0, 0.0)  # a_far = -1 m/s^2 at w_a = 0.25
+    assert feedforward_input(1.0, far, -2.0, True) == (0.5, CACC)
+    assert feedforward_input(1.0, None, -2.0, True) == (1.0, CACC)  # the BSM first
+    assert feedforward_input(None, None, -2.0, True) == (-2.0, DCACC)
+    assert feedforward_input(None, None, -2.0, False) == (None, CACC)
+    assert feedforward_input(None, None, None, True) == (None, CACC)
+
+
+@pytest.mark.parametrize("which", range(7))
+def test_one_non_finite_input_of_any_kind_fails_the_guard(which: int) -> None:
+    """Each of the step's inputs alone, also a far vehicle's; an absent one (None) is no fault."""
+    assert inputs_finite(None, 0.0, 10.0, 0.0, None, None, ())
+    args: list = [20.0, 0.0, 10.0, 0.0, 0.5, 0.2, (AheadTerm(9, 2, 40.0, 10.0, 0.0),)]
+    assert inputs_finite(*args)
+    args[which] = (AheadTerm(9, 2, 40.0, float("nan"), 0.0),) if which == 6 else float("inf")
+    assert not inputs_finite(*args)
