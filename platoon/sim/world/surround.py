@@ -125,6 +125,24 @@ class TargetSwitch:
     t_s: float
 
 
+@dataclass(slots=True)
+class _Vehicles:
+    """Every vehicle at one scan, indexed as ``Scene.lanes``: the platoon, then the traffic.
+    s_m: its rear bumper's arc length; d_m: its lateral offset; v_mps, a_mps2: along the road
+    (negative for an oncoming car); heading_rad: the platoon's own, NaN for traffic (which
+    takes the road's); x_m, y_m: the rear bumper's centre on the plane."""
+
+    ids: list[int] = field(default_factory=list)
+    s_m: list[float] = field(default_factory=list)
+    d_m: list[float] = field(default_factory=list)
+    v_mps: list[float] = field(default_factory=list)
+    a_mps2: list[float] = field(default_factory=list)
+    half_width_m: list[float] = field(default_factory=list)
+    heading_rad: list[float] = field(default_factory=list)
+    x_m: list[float] = field(default_factory=list)
+    y_m: list[float] = field(default_factory=list)
+
+
 def describe(obj: int | None) -> str:
     if obj is None:
         return "none"
@@ -180,136 +198,195 @@ class Surroundings:
     # -- one scan ----------------------------------------------------------------------------
     def scan(self, k: int, x: list[float], v: list[float], a: list[float]) -> None:
         """Everything the followers' sensors report at scan step k (platoon at front-bumper
-        arc lengths x, speeds v, accelerations a)."""
+        arc lengths x, speeds v, accelerations a), the truth they are scored against, and the
+        figures' records (module docstring). Follower by follower, in order: the first
+        collision seen is the run's."""
         t = k * self.dt
         sc = self.scene
         if t > sc.t_s:
             sc.step(sc.t_s, t - sc.t_s, x, v, self.length)
         sc.lateral(t)
-        road = self.road
+        poses, veh = self._vehicles(x, v, a)
+        snap = self._snapshot(veh)
+        scan_no = self._scan_no
+        self._scan_no += 1
+        lanes = sc.lanes()  # (indexed as the vehicles: the platoon, then the traffic)
         n = self.n
+        same_dir = [j for j in range(len(veh.ids)) if j < n or not sc.cars[j - n].spec.oncoming]
+        for i in range(1, n):
+            self._sense(i, scan_no, snap, poses[i], x[i], v[i], a[i], lanes[i])
+            truth, gap_m, speed_mps = self._truth(i, x[i], v[i], veh, same_dir, lanes)
+            self._note_truth(i, k, t, truth, gap_m, speed_mps)
+        if scan_no % FIGURE_EVERY_SCANS == 0:
+            self._record_frame(t, veh)
+        self._record_lateral(t, veh, lanes)
+
+    def _vehicles(
+        self, x: list[float], v: list[float], a: list[float]
+    ) -> tuple[list[tuple[float, float, float]], _Vehicles]:
+        """The platoon's poses (x, y, heading of each front bumper; the heading turned by the
+        lateral motion) and every vehicle's state at this scan (``_Vehicles``)."""
+        sc = self.scene
+        road = self.road
         L = self.length
-        # Every vehicle: id, rear s, lateral d, heading, speed, accel, half width, direction.
-        ids: list[int] = []
-        s_pt: list[float] = []
-        d_pt: list[float] = []
-        vel: list[float] = []
-        acc: list[float] = []
-        hw: list[float] = []
-        head: list[float] = []
+        veh = _Vehicles()
         poses = []
-        for i in range(n):
+        for i in range(self.n):
             px, py, psi = road.pose(x[i], sc.platoon_d[i])
             h = psi + math.atan2(sc.platoon_d_rate[i], max(v[i], 1.0))
             poses.append((px, py, h))
-            ids.append(i)
-            s_pt.append(x[i] - L)
-            d_pt.append(sc.platoon_d[i])
-            vel.append(v[i])
-            acc.append(a[i])
-            hw.append(0.5 * self.width)
-            head.append(h)
+            veh.ids.append(i)
+            veh.s_m.append(x[i] - L)
+            veh.d_m.append(sc.platoon_d[i])
+            veh.v_mps.append(v[i])
+            veh.a_mps2.append(a[i])
+            veh.half_width_m.append(0.5 * self.width)
+            veh.heading_rad.append(h)
         for car in sc.cars:
-            ids.append(car.id)
+            veh.ids.append(car.id)
             onc = car.spec.oncoming
-            s_pt.append(car.s_m if onc else car.s_m - car.spec.length_m)
-            d_pt.append(car.d_m)
-            vel.append(-car.v_mps if onc else car.v_mps)
-            acc.append(-car.a_mps2 if onc else car.a_mps2)
-            hw.append(0.5 * car.spec.width_m)
-            head.append(math.nan)
-        s_arr = np.asarray(s_pt)
-        X, Y, road_psi = road.points(s_arr, np.asarray(d_pt))
-        hd = np.asarray(head)
+            veh.s_m.append(car.s_m if onc else car.s_m - car.spec.length_m)
+            veh.d_m.append(car.d_m)
+            veh.v_mps.append(-car.v_mps if onc else car.v_mps)
+            veh.a_mps2.append(-car.a_mps2 if onc else car.a_mps2)
+            veh.half_width_m.append(0.5 * car.spec.width_m)
+            veh.heading_rad.append(math.nan)
+        return poses, veh
+
+    def _snapshot(self, veh: _Vehicles) -> Snapshot:
+        """What every radar sees at this scan: the vehicles (placed on the plane, which fills
+        ``veh.x_m``, ``veh.y_m``), then the static objects (signs and posts, at rest)."""
+        X, Y, road_psi = self.road.points(np.asarray(veh.s_m), np.asarray(veh.d_m))
+        hd = np.asarray(veh.heading_rad)
         hd = np.where(np.isnan(hd), road_psi, hd)
-        va, aa = np.asarray(vel), np.asarray(acc)
-        st_s = self._static_lists[0]
-        m = len(ids)
+        va, aa = np.asarray(veh.v_mps), np.asarray(veh.a_mps2)
+        st_s, st_x, st_y = self._static_lists
         zeros = [0.0] * len(st_s)
         cos_h, sin_h = np.cos(hd), np.sin(hd)
-        snap = Snapshot(
-            ids=ids + self._static_ids,
-            s=s_pt + self._static_lists[0],
-            x=X.tolist() + self._static_lists[1],
-            y=Y.tolist() + self._static_lists[2],
+        veh.x_m, veh.y_m = X.tolist(), Y.tolist()
+        return Snapshot(
+            ids=veh.ids + self._static_ids,
+            s=veh.s_m + st_s,
+            x=veh.x_m + st_x,
+            y=veh.y_m + st_y,
             vx=(va * cos_h).tolist() + zeros,
             vy=(va * sin_h).tolist() + zeros,
             ax=(aa * cos_h).tolist() + zeros,
             ay=(aa * sin_h).tolist() + zeros,
-            half_width=hw + [0.1] * len(st_s),
-            kind=[KIND_CAR] * m + self._static_kinds,
+            half_width=veh.half_width_m + [0.1] * len(st_s),
+            kind=[KIND_CAR] * len(veh.ids) + self._static_kinds,
         )
-        scan_no = self._scan_no
-        self._scan_no += 1
-        lanes = sc.lanes()  # (indexed as ids: the platoon, then the traffic)
-        lane_w = sc.lane_width_m
-        same_dir = [j for j in range(m) if j < n or not sc.cars[j - n].spec.oncoming]
-        for i in range(1, n):
-            ex, ey, h = poses[i]
-            c, s = math.cos(h), math.sin(h)
-            self.tracks[i] = self.radars[i].scan(
-                scan_no, snap, i, (ex, ey, h), (v[i] * c, v[i] * s), (a[i] * c, a[i] * s), x[i]
+
+    def _sense(
+        self,
+        i: int,
+        scan_no: int,
+        snap: Snapshot,
+        pose: tuple[float, float, float],
+        x_m: float,
+        v_mps: float,
+        a_mps2: float,
+        lane: int | None,
+    ) -> None:
+        """Follower i's radar tracks, lane lines (none outside a lane) and gyro yaw rate, v
+        kappa(s) with the gyro's noise."""
+        sc, road = self.scene, self.road
+        ex, ey, h = pose
+        c, s = math.cos(h), math.sin(h)
+        self.tracks[i] = self.radars[i].scan(
+            scan_no, snap, i, (ex, ey, h), (v_mps * c, v_mps * s), (a_mps2 * c, a_mps2 * s), x_m
+        )
+        if lane is None:
+            self.lanes[i] = None
+        else:
+            lane_w = sc.lane_width_m
+            left_d = road.spec.lane_center_m(lane) + 0.5 * lane_w
+            missing = sc.lines_missing(x_m)
+            self.lanes[i] = self.cameras[i].frame(
+                scan_no, road, x_m, sc.platoon_d[i], h, (left_d, left_d - lane_w), missing
             )
-            d_i = sc.platoon_d[i]
-            lane = lanes[i]
-            if lane is None:
-                self.lanes[i] = None
-            else:
-                left_d = road.spec.lane_center_m(lane) + 0.5 * lane_w
-                missing = sc.lines_missing(x[i])
-                self.lanes[i] = self.cameras[i].frame(
-                    scan_no, road, x[i], d_i, h, (left_d, left_d - lane_w), missing
-                )
-                if missing[0] and missing[1]:
-                    self.followers[i].lines_gone += 1
-            yaw = v[i] * road.curvature(x[i])
-            if self._noisy:
-                yaw += GYRO_SIGMA_RADPS * self._gyro[i](scan_no)
-            self.yaw_rate[i] = yaw
-            # Truth, and collisions with anything overlapping the car.
-            truth, best, best_v = None, math.inf, 0.0
-            fol = self.followers[i]
-            for j in same_dir:
-                if j == i:
-                    continue
-                gap = s_pt[j] - x[i]
-                if gap < -L - 5.0 or gap > TRUTH_RANGE_M:
-                    continue
-                overlap = abs(d_pt[j] - d_i) < hw[j] + 0.5 * self.width and -L < gap <= 0.0
-                if overlap and not self.collision:  # (the first one seen is the run's)
-                    self.collision = True
-                    self.collision_detail = f"vehicle {i} hit {describe(ids[j])}"
-                    self.collision_speed_mps = v[i] - vel[j]
-                if gap > 0.0 and lane is not None and lanes[j] == lane and gap < best:
-                    truth, best, best_v = ids[j], gap, vel[j]
-            self.ahead[i] = None if truth is None else (best, best_v)
-            if best < fol.min_gap_ahead_m:
-                fol.min_gap_ahead_m = best
-            if truth != fol.truth:
-                fol.truth, fol.truth_since_s = truth, t
-                early = fol.early
-                if early is not None and early[0] == truth and t - early[1] <= 1.0:
-                    early[2]["latency_s"] = round(early[1] - t, 4)  # negative: ahead of it
-                fol.early = None
-            fol.pending[k] = (truth, self.radars[i].slot_objects())
-            if len(fol.pending) > 64:  # reports that never came (a dead agent)
-                fol.pending.pop(next(iter(fol.pending)))
-        if scan_no % FIGURE_EVERY_SCANS == 0:
-            if self.figure.due():
-                self.figure.offer({
-                    "t_s": t, "x": X[:m].tolist(), "y": Y[:m].tolist(), "ids": ids,
-                    "s": [s_pt[j] + (L if j < n else 0.0) for j in range(m)], "d": list(d_pt),
-                    "chosen": [f.last_chosen for f in self.followers],
-                })  # fmt: skip
-            else:
-                self.figure.skip()
-        # Figure 10's record: each follower's chosen target, laterally, against its lane.
-        for i in range(1, n):
+            if missing[0] and missing[1]:
+                self.followers[i].lines_gone += 1
+        yaw = v_mps * road.curvature(x_m)
+        if self._noisy:
+            yaw += GYRO_SIGMA_RADPS * self._gyro[i](scan_no)
+        self.yaw_rate[i] = yaw
+
+    def _truth(
+        self,
+        i: int,
+        x_m: float,
+        v_mps: float,
+        veh: _Vehicles,
+        same_dir: list[int],
+        lanes: list[int | None],
+    ) -> tuple[int | None, float, float]:
+        """Follower i's true target (module docstring: the nearest vehicle going the same way
+        with its rear in i's lane, ahead within TRUTH_RANGE_M), its gap and speed: (None, inf,
+        0) without one. On the way, the first vehicle seen overlapping i is the run's
+        collision."""
+        L = self.length
+        d_i = veh.d_m[i]
+        lane = lanes[i]
+        truth, best, best_v = None, math.inf, 0.0
+        for j in same_dir:
+            if j == i:
+                continue
+            gap = veh.s_m[j] - x_m
+            if gap < -L - 5.0 or gap > TRUTH_RANGE_M:
+                continue
+            overlap = (
+                abs(veh.d_m[j] - d_i) < veh.half_width_m[j] + 0.5 * self.width and -L < gap <= 0.0
+            )
+            if overlap and not self.collision:  # (the first one seen is the run's)
+                self.collision = True
+                self.collision_detail = f"vehicle {i} hit {describe(veh.ids[j])}"
+                self.collision_speed_mps = v_mps - veh.v_mps[j]
+            if gap > 0.0 and lane is not None and lanes[j] == lane and gap < best:
+                truth, best, best_v = veh.ids[j], gap, veh.v_mps[j]
+        return truth, best, best_v
+
+    def _note_truth(
+        self, i: int, k: int, t_s: float, truth: int | None, gap_m: float, speed_mps: float
+    ) -> None:
+        """Keep follower i's truth at scan step k: what its own AEB radar sees (``ahead``), the
+        nearest gap, when the truth changed (an early switch to it gets its negative latency),
+        and the truth with the radar's slots, to score the agent's report when it comes."""
+        fol = self.followers[i]
+        self.ahead[i] = None if truth is None else (gap_m, speed_mps)
+        if gap_m < fol.min_gap_ahead_m:
+            fol.min_gap_ahead_m = gap_m
+        if truth != fol.truth:
+            fol.truth, fol.truth_since_s = truth, t_s
+            early = fol.early
+            if early is not None and early[0] == truth and t_s - early[1] <= 1.0:
+                early[2]["latency_s"] = round(early[1] - t_s, 4)  # negative: ahead of it
+            fol.early = None
+        fol.pending[k] = (truth, self.radars[i].slot_objects())
+        if len(fol.pending) > 64:  # reports that never came (a dead agent)
+            fol.pending.pop(next(iter(fol.pending)))
+
+    def _record_frame(self, t_s: float, veh: _Vehicles) -> None:
+        """The bird's-eye figure's frame: the vehicles' positions and each follower's choice."""
+        if not self.figure.due():
+            self.figure.skip()
+            return
+        n, L = self.n, self.length
+        m = len(veh.ids)
+        self.figure.offer({
+            "t_s": t_s, "x": veh.x_m[:m], "y": veh.y_m[:m], "ids": veh.ids,
+            "s": [veh.s_m[j] + (L if j < n else 0.0) for j in range(m)], "d": list(veh.d_m),
+            "chosen": [f.last_chosen for f in self.followers],
+        })  # fmt: skip
+
+    def _record_lateral(self, t_s: float, veh: _Vehicles, lanes: list[int | None]) -> None:
+        """Figure 10's record: each follower's chosen target, laterally, against its lane."""
+        for i in range(1, self.n):
             ego_lane = lanes[i]
             chosen = self.followers[i].last_chosen
-            if ego_lane is not None and chosen is not None and chosen in ids:
-                centre = road.spec.lane_center_m(ego_lane)
-                self._lateral[i].offer((t, d_pt[ids.index(chosen)] - centre))
+            if ego_lane is not None and chosen is not None and chosen in veh.ids:
+                centre = self.road.spec.lane_center_m(ego_lane)
+                self._lateral[i].offer((t_s, veh.d_m[veh.ids.index(chosen)] - centre))
 
     def birdseye(self) -> dict[str, Any]:
         """What the bird's-eye figure draws: the lane lines over the stretch the platoon
