@@ -274,6 +274,12 @@ def _number(text: str, where: str) -> float | None:
     return x
 
 
+# A sample as read: (line, time or None, speed or None); None is a missing or invalid value.
+_Sample = tuple[int, float | None, float | None]
+# A hole: the lines of the invalid samples in it, the valid time before it and after it.
+_Hole = tuple[list[int], float, float]
+
+
 def read_speed_profile(path: str | Path) -> SpeedProfile:
     """Read a ``time_s,speed_mps`` CSV (more columns allowed) as recordings come.
 
@@ -292,6 +298,16 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
     than two valid samples.
     """
     p = Path(path)
+    samples, repeated = _samples(_csv_rows(p), p)
+    t_list, v_list, holes = _valid_samples(samples, p)
+    longest = _longest_hole_s(holes, t_list, p)
+    filled = sum(len(lines) for lines, _, _ in holes)
+    return SpeedProfile(np.asarray(t_list), np.asarray(v_list), str(p), filled, longest, repeated)
+
+
+def _csv_rows(p: Path) -> list[list[str]]:
+    """The CSV's data rows, after a header that starts with time_s,speed_mps; InputError for a
+    missing or unreadable file, an empty one or another header."""
     try:
         text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -304,12 +320,21 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
     header = [h.strip() for h in rows[0]]
     if len(header) < 2 or header[0] != "time_s" or header[1] != "speed_mps":
         raise InputError(f"leader profile {p}: the header must start with time_s,speed_mps")
-    # (line, time or None, speed or None), a time stamp at most once.
-    samples: list[tuple[int, float | None, float | None]] = []
+    return rows[1:]
+
+
+def _samples(rows: list[list[str]], p: Path) -> tuple[list[_Sample], int]:
+    """One sample per time stamp, in order, and how many repeated time stamps were dropped.
+
+    Blank rows are skipped; of a repeated time stamp the first row is kept, unless its speed
+    is invalid and a later one's is valid (a logger writing a record twice). A speed down to
+    -SPEED_NOISE_FLOOR_MPS reads as 0. InputError for text that is not a number, an infinite
+    value, a negative speed below the floor, time going backwards."""
+    samples: list[_Sample] = []
     last_t: float | None = None  # the latest time stamp seen ...
     last_i = -1  # ... and its sample's index
     repeated = 0
-    for line_no, row in enumerate(rows[1:], start=2):
+    for line_no, row in enumerate(rows, start=2):
         if all(not c.strip() for c in row):
             continue
         where = f"leader profile {p}, line {line_no}"
@@ -331,10 +356,16 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
         if t is not None:
             last_t, last_i = t, len(samples)
         samples.append((line_no, t, v))
+    return samples, repeated
+
+
+def _valid_samples(samples: list[_Sample], p: Path) -> tuple[list[float], list[float], list[_Hole]]:
+    """The valid samples' times and speeds, and the holes between them (runs of samples
+    without a time or a speed). InputError for a hole at either end of the trace (nothing to
+    interpolate from) and for fewer than two valid samples."""
     t_list: list[float] = []
     v_list: list[float] = []
-    filled = 0
-    holes: list[tuple[list[int], float, float]] = []  # (lines, valid time before, after)
+    holes: list[_Hole] = []
     hole: list[int] = []  # lines of the invalid samples since the last valid one
     for line_no, t, v in samples:
         if t is None or v is None:
@@ -347,7 +378,6 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
                     "interpolate from"
                 )
             holes.append((hole, t_list[-1], t))
-            filled += len(hole)
             hole = []
         t_list.append(t)
         v_list.append(v)
@@ -357,8 +387,15 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
         )
     if len(t_list) < 2:
         raise InputError(f"leader profile {p}: needs at least two valid data rows")
-    # A hole's length is the time without a valid speed beyond the recording's own sampling
-    # (its shortest step): one missing sample of a 1 Hz drive cycle is 1 s missing, not 2.
+    return t_list, v_list, holes
+
+
+def _longest_hole_s(holes: list[_Hole], t_list: list[float], p: Path) -> float:
+    """The longest time without a valid speed in a hole the replay interpolates across (0 for
+    none); InputError for one longer than MAX_FILLED_GAP_S.
+
+    A hole's length is the time without a valid speed beyond the recording's own sampling (its
+    shortest step): one missing sample of a 1 Hz drive cycle is 1 s missing, not 2."""
     step = float(np.min(np.diff(t_list)))
     longest = 0.0
     for lines, t0, t1 in holes:
@@ -370,7 +407,7 @@ def read_speed_profile(path: str | Path) -> SpeedProfile:
                 f"{missing:.3g} s (from {t0} to {t1} s); up to {MAX_FILLED_GAP_S:g} s is filled"
             )
         longest = max(longest, missing)
-    return SpeedProfile(np.asarray(t_list), np.asarray(v_list), str(p), filled, longest, repeated)
+    return longest
 
 
 class TraceLeader(Leader):
