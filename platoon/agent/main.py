@@ -580,23 +580,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run_agent(args: argparse.Namespace) -> int:
+    """The agent's life: its keys, its run configuration (``--config``, else the world's over
+    Zenoh), its bus, the loop, then the safe exit and the report. Returns the exit status
+    (module docstring); bad input raises ConfigError or InputError (``guarded``: exit 2). The
+    session opened is closed on every way out, the bus once it is open."""
     keys = Keys.load(args.certs, args.id)  # first: a car without them has nothing to join with
-    run = None if args.config is None else load_run_config(args.config, args.id)
-    if run is not None and args.platoon is not None and args.platoon != run.agent.platoon:
-        run = msgspec.structs.replace(
-            run, agent=msgspec.structs.replace(run.agent, platoon=args.platoon)
-        )
+    run = _own_run_config(args)
     platoon = run.agent.platoon if run is not None else (args.platoon or "p1")
-    zopts = ZenohOptions(
-        mode=args.zenoh_mode,
-        connect=list(args.zenoh_connect),
-        listen=list(args.zenoh_listen),
-        config_file=args.zenoh_config,
-        # tls/ endpoints: mutual TLS with this vehicle's own certificate (a router's ACL keys on
-        # its common name, veh-<id>).
-        tls=tls_files(args.certs, f"veh-{args.id}", [*args.zenoh_connect, *args.zenoh_listen]),
-    )
-    session = open_session(zopts)
+    session = open_session(_zenoh_options(args))
     stop = Stop()
     signal.signal(signal.SIGTERM, stop.on_signal)
     signal.signal(signal.SIGINT, stop.on_signal)
@@ -617,6 +608,43 @@ def run_agent(args: argparse.Namespace) -> int:
     except ConfigError:
         session.close()  # type: ignore[no-untyped-call]
         raise
+    return _drive(run, keys, bus, session, stop, args)
+
+
+def _own_run_config(args: argparse.Namespace) -> AgentRunConfig | None:
+    """``--config``'s run configuration (``--platoon`` overriding its platoon), None without
+    one: the world hands it out."""
+    run = None if args.config is None else load_run_config(args.config, args.id)
+    if run is not None and args.platoon is not None and args.platoon != run.agent.platoon:
+        run = msgspec.structs.replace(
+            run, agent=msgspec.structs.replace(run.agent, platoon=args.platoon)
+        )
+    return run
+
+
+def _zenoh_options(args: argparse.Namespace) -> ZenohOptions:
+    """The session's options from the command line; tls/ endpoints use mutual TLS with this
+    vehicle's own certificate (a router's ACL keys on its common name, veh-<id>)."""
+    return ZenohOptions(
+        mode=args.zenoh_mode,
+        connect=list(args.zenoh_connect),
+        listen=list(args.zenoh_listen),
+        config_file=args.zenoh_config,
+        tls=tls_files(args.certs, f"veh-{args.id}", [*args.zenoh_connect, *args.zenoh_listen]),
+    )
+
+
+def _drive(
+    run: AgentRunConfig,
+    keys: Keys,
+    bus: can.BusABC,
+    session: zenoh.Session,
+    stop: Stop,
+    args: argparse.Namespace,
+) -> int:
+    """Drive the car until the agent leaves; however it leaves, the safe exit and the report,
+    then the bus and the session closed. Returns the loop's exit status, 1 for a bug (its
+    traceback on stderr: it helps, as bad input's would not)."""
     agent: Agent | None = None
     code = 0
     try:
@@ -635,22 +663,30 @@ def run_agent(args: argparse.Namespace) -> int:
             try:
                 agent.safe_exit()
             finally:
-                report = REPORT_ENCODER.encode(agent.report())
-                try:  # over Zenoh first (a world on another host), then the file beside the log
-                    session.put(
-                        report_key(run.agent.platoon, args.id),
-                        report,
-                        congestion_control=zenoh.CongestionControl.BLOCK,
-                    )
-                    if args.report is not None:
-                        args.report.write_bytes(report)
-                except (OSError, zenoh.ZError) as exc:
-                    sys.stderr.write(f"platoon-agent: could not leave the report: {exc}\n")
+                _leave_report(agent, session, run.agent.platoon, args.id, args.report)
                 agent.link.close()
         with contextlib.suppress(can.CanError, OSError):
             bus.shutdown()
         session.close()  # type: ignore[no-untyped-call]
     return code
+
+
+def _leave_report(
+    agent: Agent, session: zenoh.Session, platoon: str, vehicle_id: int, path: Path | None
+) -> None:
+    """The agent's report over Zenoh first (a world on another host), then in the file beside
+    the log (``--report``); one that cannot go says so on stderr."""
+    report = REPORT_ENCODER.encode(agent.report())
+    try:
+        session.put(
+            report_key(platoon, vehicle_id),
+            report,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        if path is not None:
+            path.write_bytes(report)
+    except (OSError, zenoh.ZError) as exc:
+        sys.stderr.write(f"platoon-agent: could not leave the report: {exc}\n")
 
 
 if __name__ == "__main__":
