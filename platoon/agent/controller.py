@@ -57,12 +57,11 @@ Around the control law sit the safety layers:
   same F(s). A switch between the two sources keeps the filter's state and weight: both
   describe the same car's acceleration, F's state is its recent history, and F lets go of it
   as it does in CACC when the predecessor stops pushing (with time constant h). Restarting F
-  at every switch, as a loss and a return, cost behind the sinusoid at 200 ms and 30 % bursty
-  loss (346 switches in 120 s) max spacing errors of 0.99 / 0.50 / 0.29 m for followers 2-4,
-  against 0.23 / 0.19 / 0.16 m kept; so did a reset only where the two sources differ by more
-  than 1 m/s^2 at the switch (0.99 / 0.48 / 0.30 m): behind this leader they differ by that
-  much at most switches, both being late copies of one fast signal;
-- the held headway (issue 13): the headway in use is the user's, or the floor the agent sets
+  at every switch, as a loss and a return, or only where the two sources differ much at the
+  switch, throws that history away where it matters most: behind a fast leader over a lossy
+  link the two differ at most switches, both being late copies of one fast signal, and the
+  spacing errors grow down the string;
+- the held headway: the headway in use is the user's, or the floor the agent sets
   for its link (``set_floor``: the smallest string-stable headway for what it knows of the
   predecessor, ``platoon.agent.stability``) when that is higher. It moves towards the larger of
   the two so that the desired gap opens or closes at most at ``widen_rate_mps``; it narrows
@@ -70,9 +69,8 @@ Around the control law sit the safety layers:
   keeps the wider headway). As with a cut-in's gap, the change enters the spacing error alone,
   never its rate (a planned dh/dt v in de/dt would step a_des by kD dh/dt v at once: 3.75
   m/s^2 at 1.5 m/s). Slower than a cut-in's gap: every car of the platoon widens at once and
-  their transients add up down the string (at 1.5 m/s, h = 0.2 s widened to 0.378 s, the
-  ``braking`` scenario's 8 m/s^2 stop at 10 s collided; at 1.0 m/s, as at 0.5, it keeps
-  2.55 m). F(s) follows h;
+  their transients add up down the string (a faster widening collided in the ``braking``
+  scenario's emergency stop). F(s) follows h;
 - a time-to-collision emergency layer, last, over everything above: when closing on the target
   (TTC = gap / closing speed below ``ttc_emergency_s``) and the law brakes less than what ends
   the closing ``emergency_margin_m`` short of the target (room = gap - margin, closing speed c,

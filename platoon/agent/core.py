@@ -472,7 +472,7 @@ class AgentCore:
             self._h_ms, 0 if d is None else round(d * 100.0), reason, up.emergency,
             up.headway_move,
         )  # fmt: skip
-        if key == self._reported:  # (a tuple: a record built every cycle cost 5 % of the loop)
+        if key == self._reported:  # (a tuple: cheaper than a record built every cycle)
             return None
         self._reported = key
         return LinkReport(key[0], key[1] / 100.0, reason, key[3], key[4])

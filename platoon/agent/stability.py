@@ -1,5 +1,5 @@
 """The linearised platoon loop and the smallest string-stable headway for a link: what the agent
-needs to know which headway it may hold (issue 13, "a headway that can never collide").
+needs to know which headway it may hold: one that can never collide.
 
 The loop (``platoon.sim.analysis.frequency`` derives it and checks it against scipy; the symbols are
 its module docstring's): the low-level loop G(s) = e^(-delta s)/(tau s + 1), the PD K(s) = kD s +

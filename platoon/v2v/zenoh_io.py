@@ -9,8 +9,8 @@ given certificate files.
 Threads: Zenoh runs its own thread pools (two threads each for rx, tx, accept, net and app by
 default); on a small machine running many agents their wake-ups and work stealing cost more
 than the work. ``open_session`` therefore runs all of Zenoh's work on one thread
-(``COMPACT_RUNTIME``: on this 2-core machine, 8 agent processes in lockstep, 9-22 % less CPU
-and 5-45 % faster in four interleaved pairs). A ``ZENOH_RUNTIME`` in the environment wins;
+(``COMPACT_RUNTIME``: less CPU and faster lockstep rounds with many agents on few cores; the
+commit that chose it has the numbers). A ``ZENOH_RUNTIME`` in the environment wins;
 ``platoon-router``, which carries many links, keeps Zenoh's pools.
 """
 
