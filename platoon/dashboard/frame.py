@@ -22,6 +22,7 @@ from typing import Any
 
 import msgspec
 
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.run_mcap import VehicleStateBase
 
 STABILITY_WINDOW_S = 20.0
@@ -38,6 +39,17 @@ class VehicleRow(VehicleStateBase, frozen=True):
     v2v_loss_ratio: float | None = None
     stamp_ns: int = 0  # the agent's wall clock when it sent this (0: not known, a recording)
     alive: bool = True  # its liveliness token is there (live) / it is in the recording
+
+
+class LoggedEvent(Event, kw_only=True):
+    """An event as the page's log holds it: the run's ``Event`` and its number in the log
+    (``seq``, rising; the page shows each once, and starts over when it falls)."""
+
+    seq: int
+
+    @classmethod
+    def of(cls, event: Event, seq: int) -> LoggedEvent:
+        return cls(**msgspec.structs.asdict(event), seq=seq)
 
 
 # The frame's per-vehicle columns, in this order; ``id`` is VehicleRow.vehicle, ``veh_t_s``
@@ -60,7 +72,7 @@ STATE_FIELDS = (
 class Snapshot:
     rows: list[VehicleRow]
     run: dict[str, Any] | None = None
-    events: list[dict[str, Any]] = field(default_factory=list)  # each with a "seq"
+    events: list[LoggedEvent] = field(default_factory=list)
     rms_accel_mps2: dict[int, float | None] = field(default_factory=dict)  # by vehicle id
     status: dict[str, Any] = field(default_factory=dict)
     epoch: int = 0  # changes when the timeline jumps (a replay's seek): the page starts over

@@ -27,9 +27,10 @@ import zenoh
 
 from platoon.agent.protocol import TELEMETRY_DECODER, Telemetry, state_key
 from platoon.agent.spacing import time_to_collision_s
-from platoon.dashboard.frame import AccelWindow, Snapshot, VehicleRow
+from platoon.dashboard.frame import AccelWindow, LoggedEvent, Snapshot, VehicleRow
 from platoon.sim.backends.can_transport import world_key
-from platoon.sim.outputs.watch import events_key, run_key
+from platoon.sim.outputs.records import Event
+from platoon.sim.outputs.watch import EVENT_DECODER, events_key, run_key
 from platoon.v2v.link import member_key
 
 EVENT_LOG = 500  # events kept (the page shows the newest; memory stays flat)
@@ -45,7 +46,7 @@ class LiveSource:
         self._accel: dict[int, AccelWindow] = {}
         self._members: set[int] = set()
         self._world = False
-        self._events: deque[dict[str, Any]] = deque(maxlen=EVENT_LOG)
+        self._events: deque[LoggedEvent] = deque(maxlen=EVENT_LOG)
         self._seq = 0
         self._rejected: dict[int, dict[str, int]] = {}
         self._run: dict[str, Any] | None = None
@@ -72,12 +73,11 @@ class LiveSource:
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         try:
-            ev = json.loads(sample.payload.to_bytes())
-        except ValueError:
+            ev = EVENT_DECODER.decode(sample.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        if isinstance(ev, dict):
-            with self._lock:
-                self._add_event(ev)
+        with self._lock:
+            self._add_event(ev)
 
     def _on_run(self, sample: zenoh.Sample) -> None:
         try:
@@ -105,9 +105,9 @@ class LiveSource:
         with self._lock:
             self._world = sample.kind == zenoh.SampleKind.PUT
 
-    def _add_event(self, ev: dict[str, Any]) -> None:
+    def _add_event(self, ev: Event) -> None:
         self._seq += 1
-        self._events.append({**ev, "seq": self._seq})
+        self._events.append(LoggedEvent.of(ev, self._seq))
 
     def _new_run(self) -> None:
         """Another run on the same platoon name: what was shown of the last one goes."""
@@ -170,10 +170,10 @@ class LiveSource:
             grew = count - old.get(reason, 0)
             if grew > 0:
                 self._add_event(
-                    {
-                        "t_s": round(tel.t_s, 3), "vehicle": tel.vehicle, "kind": "v2v-rejected",
-                        "detail": f"{reason}: {grew} more ({count} in all)",
-                    }
+                    Event(
+                        round(tel.t_s, 3), tel.vehicle, "v2v-rejected",
+                        f"{reason}: {grew} more ({count} in all)",
+                    )
                 )  # fmt: skip
         self._rejected[tel.vehicle] = dict(tel.v2v_rejected)
 

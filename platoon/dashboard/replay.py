@@ -31,8 +31,9 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from platoon.dashboard.frame import STABILITY_WINDOW_S, Snapshot, VehicleRow
+from platoon.dashboard.frame import STABILITY_WINDOW_S, LoggedEvent, Snapshot, VehicleRow
 from platoon.errors import InputError
+from platoon.sim.outputs.records import Event
 
 RUN_MCAP = "run.mcap"
 _DECODER = msgspec.json.Decoder(dict[str, Any])
@@ -59,7 +60,7 @@ class VehicleTrack:
 @dataclass
 class Recording:
     tracks: dict[int, VehicleTrack]
-    events: list[dict[str, Any]]
+    events: list[LoggedEvent]
     run: dict[str, Any] | None
     t0_s: float
     t1_s: float
@@ -75,7 +76,7 @@ def read_recording(path: Path) -> Recording:
     channels: dict[int, Channel] = {}
     states: dict[int, list[dict[str, Any]]] = {}
     bsms: dict[int, list[tuple[float, float]]] = {}
-    events: list[dict[str, Any]] = []
+    events: list[Event] = []
     run: dict[str, Any] | None = None
     truncated = False
     try:
@@ -105,7 +106,7 @@ def read_recording(path: Path) -> Recording:
                                 (record.log_time * 1e-9, float(gen))
                             )
                     elif topic == "/events":
-                        events.append(msg)
+                        events.append(msgspec.convert(msg, Event))
                     elif topic == "/run":
                         run = msg
         except McapError as exc:
@@ -114,7 +115,13 @@ def read_recording(path: Path) -> Recording:
             truncated = True
         except EOFError:
             truncated = True
-        except (ValueError, KeyError, TypeError, msgspec.DecodeError) as exc:
+        except (
+            ValueError,
+            KeyError,
+            TypeError,
+            msgspec.DecodeError,
+            msgspec.ValidationError,
+        ) as exc:
             raise InputError(f"{path}: a message is not the recording's JSON ({exc})") from None
     if not states:
         raise InputError(f"{path}: no /veh/<id>/state messages (not a platoon-sim recording?)")
@@ -131,12 +138,11 @@ def read_recording(path: Path) -> Recording:
             pairs.sort()
             arr = np.array(pairs)
             tracks[vid].bsm_t_s, tracks[vid].bsm_gen_s = arr[:, 0], arr[:, 1]
-    events.sort(key=lambda e: float(e.get("t_s", 0.0)))
-    for seq, ev in enumerate(events, start=1):
-        ev["seq"] = seq
+    events.sort(key=lambda e: e.t_s)
+    logged = [LoggedEvent.of(ev, seq) for seq, ev in enumerate(events, start=1)]
     t0 = min(float(tr.t_s[0]) for tr in tracks.values())
     t1 = max(float(tr.t_s[-1]) for tr in tracks.values())
-    return Recording(tracks, events, run, t0, t1, truncated)
+    return Recording(tracks, logged, run, t0, t1, truncated)
 
 
 class ReplayClock:
@@ -220,7 +226,7 @@ class ReplaySource:
         self.run_dir = run_dir
         self.recording = rec = read_recording(run_dir / RUN_MCAP)
         self.clock = ReplayClock(rec.t0_s, rec.t1_s, speed)
-        self._event_t = np.array([float(e.get("t_s", 0.0)) for e in rec.events])
+        self._event_t = np.array([e.t_s for e in rec.events])
         self._by_index = {tr.index: tr for tr in rec.tracks.values()}
 
     def snapshot(self) -> Snapshot:

@@ -20,6 +20,7 @@ import pytest
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.outputs.artifacts import trace_series, write_run_folder
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.watch import run_settings
 from tests.conftest import sim_config
 from tests.dashboard.recording import write_run_mcap
@@ -118,8 +119,8 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     series = trace_series(result.trace, up.headway_s, up.standstill_m)
     events = [
         *result.events,
-        {"t_s": 2.0, "vehicle": 3, "kind": "mode", "detail": "cacc -> acc"},
-        {"t_s": 4.0, "vehicle": 3, "kind": "mode", "detail": "acc -> cacc"},
+        Event(2.0, 3, "mode", "cacc -> acc"),
+        Event(4.0, 3, "mode", "acc -> cacc"),
     ]
     write_run_mcap(out / "run.mcap", series, run_settings(cfg, "inproc", 12.0), events,
                    up.standstill_m)  # fmt: skip

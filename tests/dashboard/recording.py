@@ -11,11 +11,13 @@ import math
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 from mcap.writer import Writer
 
 from platoon.agent.can_io import MODE_NAMES
 from platoon.agent.spacing import desired_gap_m, time_to_collision_s
+from platoon.sim.outputs.records import Event
 
 NUMBER_OR_NULL = {"type": ["number", "null"]}
 SCHEMAS: dict[str, dict[str, Any]] = {
@@ -62,7 +64,7 @@ def write_run_mcap(
     path: Path,
     series: dict[str, np.ndarray],
     run: dict[str, Any],
-    events: list[dict[str, Any]],
+    events: list[Event],
     standstill_m: float,
     bsm_every: int = 10,
 ) -> dict[int, int]:
@@ -88,12 +90,12 @@ def write_run_mcap(
             i: w.register_channel(f"/veh/{i}/bsm", "json", ids["platoon.Bsm"]) for i in range(n)
         }
         w.add_message(run_ch, 0, json.dumps(run).encode(), 0)
-        pending = sorted(events, key=lambda e: float(e["t_s"]))
+        pending = sorted(events, key=lambda e: e.t_s)
         for k in range(steps):
             t = float(series["t_s"][k])
             ns = round(t * 1e9)
-            while pending and float(pending[0]["t_s"]) <= t:
-                w.add_message(ev_ch, ns, json.dumps(pending.pop(0)).encode(), ns)
+            while pending and pending[0].t_s <= t:
+                w.add_message(ev_ch, ns, msgspec.json.encode(pending.pop(0)), ns)
             for i in range(n):
                 v = float(series["v_mps"][k, i])
                 gap = _opt(series["gap_m"][k, i]) if i > 0 else None

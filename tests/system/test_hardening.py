@@ -26,6 +26,7 @@ import pytest
 
 from platoon.sim.backends.process import run_process
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Event
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
 from tests.conftest import sim_config
 from tests.system.attackers import Attack, BsmFlood, CanGarbage
@@ -116,8 +117,7 @@ def test_an_agents_latched_fault_is_an_event_in_the_run() -> None:
     code = FAULT_CODES["wheel-speed"]
     for k, fault in enumerate([0, 0, code, code, code]):
         world.report(2, k, -3.0 if fault else 0.0, "safe-stop" if fault else "cacc", fault)
-    faults = [e for e in world.events if e["kind"] == "fault"]
+    faults = [e for e in world.events if e.kind == "fault"]
     assert faults == [
-        {"t_s": 0.02, "vehicle": 2, "kind": "fault",
-         "detail": "wheel-speed: persistently implausible, controlled stop"}
-    ]  # fmt: skip
+        Event(0.02, 2, "fault", "wheel-speed: persistently implausible, controlled stop")
+    ]

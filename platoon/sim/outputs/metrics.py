@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from platoon.agent.spacing import spacing_error_m, time_gap_errors_s
@@ -252,7 +253,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
             "deadline_miss_ratio": result.timing.get("deadline_miss_ratio"),  # None: lockstep
             "loop_jitter_ms_p99": result.timing.get("loop_jitter_ms_p99"),
         },
-        "events": result.events,
+        "events": msgspec.to_builtins(result.events),
         "scenario_events": dict(result.scenario.events),
     }
     if cfg.leader_profile is not None:

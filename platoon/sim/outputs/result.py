@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from platoon.sim.config import SimConfig
+from platoon.sim.outputs.records import Event
 from platoon.sim.scene.scenarios import Scenario
 
 if TYPE_CHECKING:  # (metrics imports this module)
@@ -39,7 +40,7 @@ class RunResult:
     # None otherwise (``platoon-sim``: the summary comes from ``stats``, memory stays flat).
     trace: Trace | None
     collision: bool
-    events: list[dict[str, object]]
+    events: list[Event]
     v2v: dict[str, object]
     wall_s: float
     steps: int

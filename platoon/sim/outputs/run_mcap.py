@@ -30,6 +30,7 @@ from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from platoon.errors import InputError
+from platoon.sim.outputs.records import Event
 
 RECORDING = "run.mcap"
 CHUNK_S = 10.0  # simulated seconds per MCAP chunk: what a SIGKILL can lose at most
@@ -75,13 +76,20 @@ def _int(description: str, minimum: int | None = 0) -> dict[str, Any]:
     return out
 
 
-def _schema(name: str, title: str, props: dict[str, Any], extra: bool = False) -> dict[str, Any]:
+def _schema(
+    name: str,
+    title: str,
+    props: dict[str, Any],
+    extra: bool = False,
+    optional: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``props`` required, ``optional`` not; ``extra``: other properties allowed."""
     return {
         "$schema": _DRAFT,
         "$id": f"urn:platoon:{name}",
         "title": title,
         "type": "object",
-        "properties": props,
+        "properties": {**props, **(optional or {})},
         "required": list(props),
         "additionalProperties": extra,
     }
@@ -149,7 +157,12 @@ EVENT_SCHEMA = _schema(
         "kind": {"type": "string", "description": "mode, target, fault, collision, ..."},
         "detail": {"type": "string"},
     },
-    extra=True,  # kinds add their own fields (a target switch its latency_s, ...)
+    extra=True,  # kinds to come may add their own fields
+    optional={  # (platoon.sim.outputs.records.Event)
+        "latency_s": _num("target: time since the truth changed to the chosen object (s)", True),
+        "ttc_s": _num("aeb: the time to collision its radar read (s)", True),
+        "reason": {"type": "string", "description": "mode: why the agent changed mode"},
+    },
 )
 
 RUN_SCHEMA = _schema(
@@ -279,7 +292,7 @@ class RecordingWriter:
     def bsm(self, vehicle: int, t_ns: int, fields: dict[str, Any]) -> None:
         self._add(self._channels[bsm_topic(vehicle)], t_ns, _ENCODER.encode(fields))
 
-    def event(self, t_ns: int, event: dict[str, object]) -> None:
+    def event(self, t_ns: int, event: Event) -> None:
         self._add(self._channels[EVENTS_TOPIC], t_ns, _ENCODER.encode(event))
 
     def flush(self) -> None:

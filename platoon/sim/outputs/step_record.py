@@ -39,6 +39,7 @@ from platoon.agent.can_io import MODE_NAMES
 from platoon.errors import InputError
 from platoon.sim.outputs.artifacts import TIMESERIES, timeseries_csv, trace_series
 from platoon.sim.outputs.metrics import MotionStats
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.result import Trace
 from platoon.sim.outputs.run_mcap import (
     CHUNK_S,
@@ -370,7 +371,7 @@ class Record:
         self.verifier: Verifier | None = None
         self.finished = False
         # What the recording gets with the next chunk: events and BSMs heard meanwhile.
-        self._events: list[dict[str, object]] = []
+        self._events: list[Event] = []
         self._bsms: list[tuple[int, bytes, float, float]] = []
         self._writer = _Writer(self._write)
 
@@ -423,7 +424,7 @@ class Record:
         self.base += rows
         self._writer.put(item)
 
-    def event(self, event: dict[str, object]) -> None:
+    def event(self, event: Event) -> None:
         if self._mcap is not None:
             self._events.append(event)
 
@@ -491,8 +492,7 @@ class Record:
             self._trace.add(chunk)
         if self._mcap is not None:
             for ev in item.events:
-                t = ev["t_s"]
-                self._mcap.event(round(float(t) * 1e9) if isinstance(t, int | float) else 0, ev)
+                self._mcap.event(round(ev.t_s * 1e9), ev)
             for sender, raw, now_s, epoch_s in item.bsms:
                 self._write_bsm(sender, raw, now_s, epoch_s)
         if self._series is not None or self._mcap is not None or self._plot is not None:
@@ -580,7 +580,7 @@ class _Item:
 
     chunk: Trace
     k0: int
-    events: list[dict[str, object]]
+    events: list[Event]
     bsms: list[tuple[int, bytes, float, float]]
 
 

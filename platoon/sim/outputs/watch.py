@@ -4,7 +4,8 @@ telemetry: the run's settings and the world's events, on Zenoh keys under the si
 
 ``run_key``: the settings (JSON object, :func:`run_settings`), published at the start and
 again every second, so that a watcher that joins late learns them too. ``events_key``: each
-world event as it happens (JSON ``{t_s, vehicle, kind, detail, ...}``, the summary's events).
+world event as it happens (``platoon.sim.outputs.records.Event`` as JSON, the summary's
+events; ``EVENT_ENCODER`` writes and ``EVENT_DECODER`` reads them).
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ from typing import Any
 import msgspec
 
 from platoon.sim.config import SimConfig
+from platoon.sim.outputs.records import Event
 
 EVENT_ENCODER = msgspec.json.Encoder()
+EVENT_DECODER = msgspec.json.Decoder(Event)
 RUN_REPUBLISH_S = 1.0
 
 

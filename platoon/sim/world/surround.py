@@ -33,6 +33,7 @@ import numpy as np
 
 from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim.car.sensors import NoiseStream, SensorParams
+from platoon.sim.outputs.records import Event
 from platoon.sim.scene.traffic import Scene, SceneSpec
 from platoon.sim.world.camera import CameraParams, LaneCamera
 from platoon.sim.world.radar import KIND_CAR, KIND_POST, KIND_SIGN, EsrParams, EsrRadar, Snapshot
@@ -80,7 +81,7 @@ class _Follower:
     truth_since_s: float = 0.0
     pending: dict[int, tuple[int | None, list[int | None]]] = field(default_factory=dict)
     # A switch made before the truth changed: (its object, its time, its event).
-    early: tuple[int | None, float, dict[str, object]] | None = None
+    early: tuple[int | None, float, Event] | None = None
     min_gap_ahead_m: float = math.inf
     lines_gone: int = 0  # scans without either lane line
 
@@ -289,7 +290,7 @@ class Surroundings:
                 fol.truth, fol.truth_since_s = truth, t
                 early = fol.early
                 if early is not None and early[0] == truth and t - early[1] <= 1.0:
-                    early[2]["latency_s"] = round(early[1] - t, 4)  # negative: ahead of it
+                    early[2].latency_s = round(early[1] - t, 4)  # negative: ahead of it
                 fol.early = None
             fol.pending[k] = (truth, self.radars[i].slot_objects())
             if len(fol.pending) > 64:  # reports that never came (a dead agent)
@@ -368,7 +369,7 @@ class Surroundings:
             return TargetSwitch(f"{describe(prev)} -> {describe(c)}", latency, key * self.dt)
         return None
 
-    def early_switch(self, i: int, t_s: float, event: dict[str, object]) -> None:
+    def early_switch(self, i: int, t_s: float, event: Event) -> None:
         """Follower i switched (``event``, at its scan's time ``t_s``: ``TargetSwitch.t_s``)
         to an object the truth has not yet changed to."""
         fol = self.followers[i]

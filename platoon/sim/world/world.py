@@ -22,6 +22,7 @@ from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
 from platoon.sim.config import SimConfig, faults
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.result import Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
@@ -146,9 +147,9 @@ class World:
         )  # fmt: skip
         self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
         self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
-        self.events: list[dict[str, object]] = []
+        self.events: list[Event] = []
         # Told of each event as it happens (the process backend publishes it on Zenoh).
-        self.on_event: Callable[[dict[str, object]], None] | None = None
+        self.on_event: Callable[[Event], None] | None = None
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
         self.faults = [0] * n
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
@@ -238,7 +239,7 @@ class World:
                     what = AEB_STAGE_NAMES[tk.stage]
                     brake = aeb_brake_mps2(tk.stage, self.takeover.aeb, self._tyre_limit)
                     ev = self._event(k, i, "aeb", f"{what} ({brake:.1f} m/s^2)" if brake else what)
-                    ev["ttc_s"] = None if math.isinf(ttc) else round(ttc, 4)
+                    ev.ttc_s = None if math.isinf(ttc) else round(ttc, 4)
                     self._emit(ev)
             since = (k - tk.k0) * self.dt
             brake = tk.brake_mps2(since)
@@ -291,10 +292,8 @@ class World:
             return
         switch = self.surround.report(i, k, chosen, naive, path)
         if switch is not None:
-            event: dict[str, object] = {
-                "t_s": round(k * self.dt, 4), "vehicle": i, "kind": "target",
-                "detail": switch.detail, "latency_s": switch.latency_s,
-            }  # fmt: skip
+            event = self._event(k, i, "target", switch.detail)
+            event.latency_s = switch.latency_s
             self._emit(event)
             if switch.latency_s is None:  # maybe before the truth changed: its latency then
                 self.surround.early_switch(i, switch.t_s, event)
@@ -383,17 +382,18 @@ class World:
             if self.modes[i]:
                 ev = self._event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
                 if lk is not None and lk.reason < len(LINK_REASONS):
-                    ev["reason"] = LINK_REASONS[lk.reason]
+                    ev.reason = LINK_REASONS[lk.reason]
                 self._emit(ev)
             self.modes[i] = base_mode
 
     def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
         self._emit(self._event(k, vehicle, kind, detail))
 
-    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> dict[str, object]:
-        return {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
+    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> Event:
+        """An event at step k (its time to 0.1 ms), without the fields only some kinds carry."""
+        return Event(round(k * self.dt, 4), vehicle, kind, detail)
 
-    def _emit(self, ev: dict[str, object]) -> None:
+    def _emit(self, ev: Event) -> None:
         """An event into the run's list, its recording and whoever watches (the dashboard)."""
         self.events.append(ev)
         if self.on_event is not None:

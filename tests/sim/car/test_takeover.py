@@ -24,6 +24,7 @@ from platoon.sim.car.takeover import (
     stopping_distance_m,
 )
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.result import RunResult
 from platoon.sim.scene.profiles import BrakingLeader
 from platoon.sim.scene.scenarios import Scenario
@@ -54,14 +55,12 @@ def killed_behind(
     return run_inproc(cfg, scenario=sc)
 
 
-def events_of(r: RunResult, kind: str) -> list[dict[str, object]]:
-    return [e for e in r.events if e["kind"] == kind and e["vehicle"] == 1]
+def events_of(r: RunResult, kind: str) -> list[Event]:
+    return [e for e in r.events if e.kind == kind and e.vehicle == 1]
 
 
-def step(e: dict[str, object]) -> int:
-    t = e["t_s"]
-    assert isinstance(t, float)
-    return round(t / DT)
+def step(e: Event) -> int:
+    return round(e.t_s / DT)
 
 
 def hand_back_step(r: RunResult) -> int:
@@ -125,7 +124,7 @@ def test_the_aeb_stages_at_its_ttc_thresholds_and_lowers_the_impact_speed() -> N
     tr = with_aeb.trace
     assert tr is not None and not events_of(without, "aeb")
     stages = events_of(with_aeb, "aeb")
-    assert [e["detail"] for e in stages] == [
+    assert [e.detail for e in stages] == [
         "warning", "partial braking (4.0 m/s^2)", "full braking (9.5 m/s^2)",
     ]  # fmt: skip
     closing = tr.v_mps[:, 1] - tr.v_mps[:, 0]
@@ -134,7 +133,7 @@ def test_the_aeb_stages_at_its_ttc_thresholds_and_lowers_the_impact_speed() -> N
     for e, threshold in zip(stages, (2.6, 1.6, 0.6), strict=True):
         k = step(e)
         assert k % period == 0  # (at a scan of the radar)
-        assert e["ttc_s"] == pytest.approx(ttc[k], abs=1e-4)
+        assert e.ttc_s == pytest.approx(ttc[k], abs=1e-4)
         assert ttc[k] <= threshold < ttc[k - period]
     k_partial, k_full = step(stages[1]), step(stages[2])
     assert np.all(tr.brake_mps2[step(stages[0]) : k_partial, 1] == 0.0)
@@ -183,7 +182,7 @@ def test_a_timed_out_kit_stays_disabled() -> None:
     world.command(2, k, 0.5, 2.0)
     assert (world.cmd_thr[1], world.cmd_brk[1]) == (0.0, 0.0)
     assert (world.cmd_thr[2], world.cmd_brk[2]) == (0.5, 2.0)
-    assert [e["kind"] for e in world.events] == ["takeover"]
+    assert [e.kind for e in world.events] == ["takeover"]
 
 
 def test_the_aeb_sees_only_as_far_as_its_radar() -> None:

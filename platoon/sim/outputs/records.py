@@ -1,0 +1,36 @@
+"""The run's records as typed Structs: its events, each follower's link and perception, the
+summary's per-follower metrics, and the run summary itself (DESIGN.md, "Run summary").
+
+The summary's JSON (``platoon-sim --json``, ``summary.json``) is an interface: its keys, their
+order and the JSON shape are these Structs' fields, in order. A field that only some records
+carry (a target switch's ``latency_s``, an AEB stage's ``ttc_s``, a mode change's ``reason``;
+the summary's ``leader_profile`` and ``warnings``) defaults to ``UNSET`` and is left out of the
+JSON when unset; one that is set to None is written as null (a target switch whose latency is
+not known).
+"""
+
+from __future__ import annotations
+
+import msgspec
+from msgspec import UNSET, UnsetType
+
+
+class Event(msgspec.Struct, omit_defaults=True):
+    """Something that happened in the run (the summary's ``events``, the recording's
+    ``/events``, the watchers' ``platoon/<p>/sim/events``): at ``t_s`` (simulated, s) to
+    ``vehicle`` (-1: the run as a whole), of ``kind`` (mode, target, fault, takeover, aeb,
+    headway, emergency, collision, interrupted, ...), said in ``detail``.
+
+    Not frozen: a target switch made before the truth changed learns its (negative)
+    ``latency_s`` when the truth catches up (``platoon.sim.world.surround``)."""
+
+    t_s: float
+    vehicle: int
+    kind: str
+    detail: str
+    # ``target``: the time since the truth changed to the object chosen (None: not lately).
+    latency_s: float | UnsetType | None = UNSET
+    # ``aeb``: the time to collision its radar read (None: not closing, or nothing ahead).
+    ttc_s: float | UnsetType | None = UNSET
+    # ``mode``: why the agent changed mode (``platoon.agent.can_io.LINK_REASONS``).
+    reason: str | UnsetType = UNSET
