@@ -88,4 +88,4 @@ def test_curve_in_both_backends_is_the_same_run(tmp_path: Path) -> None:
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     for f in TRACE_FIELDS:
         assert np.array_equal(getattr(proc.trace, f), getattr(inproc.trace, f)), f
-    assert proc.perception == inproc.perception and proc.perception[0]["frames"] == 121
+    assert proc.perception == inproc.perception and proc.perception[0].frames == 121

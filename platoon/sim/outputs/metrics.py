@@ -19,6 +19,7 @@ import msgspec
 import numpy as np
 
 from platoon.agent.spacing import spacing_error_m, time_gap_errors_s
+from platoon.sim.outputs.records import PerceptionSummary
 from platoon.sim.outputs.result import RunResult, Trace
 
 STRING_STABLE_TOL = 1e-3
@@ -54,12 +55,12 @@ def min_ttc_s(trace: Trace) -> float | None:
     return float(np.min(gap[mask] / closing[mask]))
 
 
-def min_gap_m(platoon_min_gap_m: float, perception: list[dict[str, Any]]) -> float:
+def min_gap_m(platoon_min_gap_m: float, perception: list[PerceptionSummary]) -> float:
     """The smallest gap of any follower to its predecessor, or (on a road with lanes, where
     cars change lanes) to whatever was the vehicle ahead in its lane, at the radar's scans."""
     if not perception:
         return platoon_min_gap_m
-    ahead = [p["min_gap_ahead_m"] for p in perception if p.get("min_gap_ahead_m") is not None]
+    ahead = [p.min_gap_ahead_m for p in perception if p.min_gap_ahead_m is not None]
     return float(min(ahead)) if ahead else math.inf
 
 
@@ -239,10 +240,10 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "followers": motion["followers"],
         "v2v": result.v2v,
         "inputs": inputs_summary(result.inputs_rejected),
-        "perception": result.perception,
-        "links": result.links,
+        "perception": msgspec.to_builtins(result.perception),
+        "links": msgspec.to_builtins(result.links),
         "headway_held_max_s": max(
-            (lk["headway_held_s"]["max"] for lk in result.links), default=up.headway_s
+            (lk.headway_held_s.max for lk in result.links), default=up.headway_s
         ),
         # What a research run without the floor no longer promises (platoon.agent.safety).
         "promises_given_up": [] if up.headway_floor else ["string-stable", "single-fault"],

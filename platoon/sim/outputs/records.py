@@ -34,3 +34,43 @@ class Event(msgspec.Struct, omit_defaults=True):
     ttc_s: float | UnsetType | None = UNSET
     # ``mode``: why the agent changed mode (``platoon.agent.can_io.LINK_REASONS``).
     reason: str | UnsetType = UNSET
+
+
+class HeadwayHeld(msgspec.Struct, frozen=True):
+    """The time headway a follower held over the run (s): least, time mean, greatest."""
+
+    min: float
+    mean: float
+    max: float
+
+
+class LinkSummary(msgspec.Struct, frozen=True):
+    """Per follower (``World.link_summary``): the headway it held, and for how long (s) its
+    agent held it wider than asked and its TTC layer acted."""
+
+    vehicle: int
+    headway_held_s: HeadwayHeld
+    widened_s: float
+    emergency_s: float
+
+
+class PerceptionSummary(msgspec.Struct, frozen=True):
+    """Per follower, on a road with lanes (``Surroundings.summary``): how its choice of the
+    in-lane target scored over its radar's ``frames`` (right / frames; wrong: another object;
+    missed: none where there was one), and its baselines' (``baseline``: the naive straight
+    window, ``yaw_rate``: the path the yaw rate predicts); the least gap to the vehicle truly
+    ahead in its lane (None: never one), and the share of scans without either lane line."""
+
+    index: int
+    frames: int
+    accuracy: float | None
+    wrong: int
+    missed: int
+    baseline_accuracy: float | None
+    baseline_wrong: int
+    baseline_missed: int
+    yaw_rate_accuracy: float | None
+    yaw_rate_wrong: int
+    yaw_rate_missed: int
+    min_gap_ahead_m: float | None
+    both_lines_missing_ratio: float

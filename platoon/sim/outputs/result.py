@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from platoon.sim.config import SimConfig
-from platoon.sim.outputs.records import Event
+from platoon.sim.outputs.records import Event, LinkSummary, PerceptionSummary
 from platoon.sim.scene.scenarios import Scenario
 
 if TYPE_CHECKING:  # (metrics imports this module)
@@ -49,9 +49,9 @@ class RunResult:
     # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
     # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).
-    perception: list[dict[str, Any]] = field(default_factory=list)
+    perception: list[PerceptionSummary] = field(default_factory=list)
     # Per follower: the headway held and the TTC layer's time (``World.link_summary``).
-    links: list[dict[str, Any]] = field(default_factory=list)
+    links: list[LinkSummary] = field(default_factory=list)
     # The bird's-eye record of a road with lanes (every 0.5 s), for the figure.
     birdseye: dict[str, Any] = field(default_factory=dict)
     # With a run folder: the figure's decimated copy of the plotted columns (``t_s`` and

@@ -33,7 +33,7 @@ import numpy as np
 
 from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim.car.sensors import NoiseStream, SensorParams
-from platoon.sim.outputs.records import Event
+from platoon.sim.outputs.records import Event, PerceptionSummary
 from platoon.sim.scene.traffic import Scene, SceneSpec
 from platoon.sim.world.camera import CameraParams, LaneCamera
 from platoon.sim.world.radar import KIND_CAR, KIND_POST, KIND_SIGN, EsrParams, EsrRadar, Snapshot
@@ -375,23 +375,24 @@ class Surroundings:
         fol = self.followers[i]
         fol.early = (fol.last_chosen, t_s, event)
 
-    def summary(self) -> list[dict[str, Any]]:
+    def summary(self) -> list[PerceptionSummary]:
+        """Per follower: how its target choice and its baselines' scored."""
         out = []
         for i in range(1, self.n):
             f = self.followers[i]
-            out.append({
-                "index": i,
-                "frames": f.chosen.frames,
-                "accuracy": f.chosen.accuracy(),
-                "wrong": f.chosen.wrong,
-                "missed": f.chosen.missed,
-                "baseline_accuracy": f.naive.accuracy(),
-                "baseline_wrong": f.naive.wrong,
-                "baseline_missed": f.naive.missed,
-                "yaw_rate_accuracy": f.path.accuracy(),
-                "yaw_rate_wrong": f.path.wrong,
-                "yaw_rate_missed": f.path.missed,
-                "min_gap_ahead_m": None if math.isinf(f.min_gap_ahead_m) else f.min_gap_ahead_m,
-                "both_lines_missing_ratio": f.lines_gone / max(1, self._scan_no),
-            })  # fmt: skip
+            out.append(PerceptionSummary(
+                index=i,
+                frames=f.chosen.frames,
+                accuracy=f.chosen.accuracy(),
+                wrong=f.chosen.wrong,
+                missed=f.chosen.missed,
+                baseline_accuracy=f.naive.accuracy(),
+                baseline_wrong=f.naive.wrong,
+                baseline_missed=f.naive.missed,
+                yaw_rate_accuracy=f.path.accuracy(),
+                yaw_rate_wrong=f.path.wrong,
+                yaw_rate_missed=f.path.missed,
+                min_gap_ahead_m=None if math.isinf(f.min_gap_ahead_m) else f.min_gap_ahead_m,
+                both_lines_missing_ratio=f.lines_gone / max(1, self._scan_no),
+            ))  # fmt: skip
         return out

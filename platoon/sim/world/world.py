@@ -22,7 +22,7 @@ from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
 from platoon.sim.config import SimConfig, faults
-from platoon.sim.outputs.records import Event
+from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary
 from platoon.sim.outputs.result import Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
@@ -331,22 +331,23 @@ class World:
         if rep.emergency != (prev is not None and prev.emergency):
             self.event(k, i, "emergency", "TTC braking" if rep.emergency else "TTC braking over")
 
-    def link_summary(self) -> list[dict[str, object]]:
+    def link_summary(self) -> list[LinkSummary]:
         """Per follower: the headway it held (least, mean, greatest), and for how long it was
         widened and how long its TTC layer acted."""
-        out: list[dict[str, object]] = []
+        out: list[LinkSummary] = []
         for i in range(1, self.n):
             steps = self._held_steps[i]
-            out.append({
-                "vehicle": i,
-                "headway_held_s": {
-                    "min": self._held_min[i],
-                    "mean": self._held_sum[i] / steps if steps else self._held[i],
-                    "max": self._held_max[i],
-                },
-                "widened_s": round(self._widened_steps[i] * self.dt, 4),
-                "emergency_s": round(self._emergency_steps[i] * self.dt, 4),
-            })  # fmt: skip
+            held = HeadwayHeld(
+                min=self._held_min[i],
+                mean=self._held_sum[i] / steps if steps else self._held[i],
+                max=self._held_max[i],
+            )
+            out.append(LinkSummary(
+                vehicle=i,
+                headway_held_s=held,
+                widened_s=round(self._widened_steps[i] * self.dt, 4),
+                emergency_s=round(self._emergency_steps[i] * self.dt, 4),
+            ))  # fmt: skip
         return out
 
     def report(self, i: int, k: int, a_des_mps2: float, mode: str, fault: int = 0) -> None:
