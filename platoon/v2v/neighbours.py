@@ -22,7 +22,6 @@ import threading
 from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
 
 import msgspec
 
@@ -59,6 +58,23 @@ class LinkStats(msgspec.Struct, frozen=True):
     latency_ms: MsHistogram
     accepted: int
     rejected: dict[str, int]
+
+
+class V2vSummary(msgspec.Struct, frozen=True):
+    """The run summary's ``v2v`` block, over every receiver: the BSMs the radios sent and
+    lost, those verified (``received``) and their share lost; the delivered ones' latency
+    percentiles (ms; None: none delivered); those thrown away, in all and by reason (only the
+    reasons that happened); the process backend's pacing waits that gave up."""
+
+    sent: int
+    received: int
+    lost: int
+    loss_ratio: float
+    latency_ms_p50: float | None
+    latency_ms_p99: float | None
+    rejected: int
+    rejected_by_reason: dict[str, int]
+    lockstep_bsm_waits_timed_out: int
 
 
 class BsmSender:
@@ -307,12 +323,12 @@ class NeighbourTable:
         )
 
 
-def v2v_summary(tables: list[NeighbourTable]) -> dict[str, Any]:
+def v2v_summary(tables: list[NeighbourTable]) -> V2vSummary:
     """The run summary's ``v2v`` block over all receivers."""
     return summarize_v2v([tb.stats() for tb in tables])
 
 
-def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> dict[str, Any]:
+def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> V2vSummary:
     """The ``v2v`` block from receivers' ``NeighbourTable.stats()`` (in this process, or from
     the agents' reports); their latency histograms merged. ``lockstep_timeouts``: the process
     backend's pacing waits that gave up."""
@@ -327,14 +343,14 @@ def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> dic
         for k, n in s.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
     lat = MsHistogram.merged(parts)
-    return {
-        "sent": sent,
-        "received": accepted,
-        "lost": lost,
-        "loss_ratio": lost / sent if sent else 0.0,
-        "latency_ms_p50": lat.percentile(50),
-        "latency_ms_p99": lat.percentile(99),
-        "rejected": sum(rejected.values()),
-        "rejected_by_reason": {k: n for k, n in rejected.items() if n},
-        "lockstep_bsm_waits_timed_out": lockstep_timeouts,
-    }
+    return V2vSummary(
+        sent=sent,
+        received=accepted,
+        lost=lost,
+        loss_ratio=lost / sent if sent else 0.0,
+        latency_ms_p50=lat.percentile(50),
+        latency_ms_p99=lat.percentile(99),
+        rejected=sum(rejected.values()),
+        rejected_by_reason={k: n for k, n in rejected.items() if n},
+        lockstep_bsm_waits_timed_out=lockstep_timeouts,
+    )

@@ -149,12 +149,12 @@ def test_outside_client_sees_bsms_and_its_injections_change_nothing(tmp_path: Pa
         assert {"v_mps", "gap_m", "mode", "members"} <= states[-1].keys()
         steps = np.diff([st["t_s"] for st in states])
         assert np.median(steps) == pytest.approx(0.05)
-    reasons = attacked.v2v["rejected_by_reason"]
+    reasons = attacked.v2v.rejected_by_reason
     assert reasons.get("malformed", 0) > 10
     # The replayed and the forged copies carry a genuine BSM's generation time: screened out as
     # replays once that BSM was verified, failing their signature if they came before it.
     assert reasons.get("replay", 0) + reasons.get("bad_signature", 0) > 10
-    assert clean.v2v["rejected"] == 0
+    assert clean.v2v.rejected == 0
 
 
 @pytest.mark.realtime

@@ -83,5 +83,5 @@ def test_a_car_s_table_counts_what_its_radio_could_not_hear() -> None:
     stats = table.stats()
     assert stats.accepted == 27 and stats.latency_ms.n == 27
     v2v = summarize_v2v([stats, stats])
-    assert v2v["sent"] == 60 and v2v["lost"] == 6 and v2v["received"] == 54
-    assert v2v["latency_ms_p50"] == 0.0 and v2v["latency_ms_p99"] == 0.0
+    assert v2v.sent == 60 and v2v.lost == 6 and v2v.received == 54
+    assert v2v.latency_ms_p50 == 0.0 and v2v.latency_ms_p99 == 0.0

@@ -314,14 +314,14 @@ def test_attacks_on_a_running_platoon_change_nothing() -> None:
     attacked = run_inproc(cfg, pki=pki, inject=inject)
     for name in ("x_m", "v_mps", "a_mps2", "throttle", "brake_mps2", "a_des_mps2"):
         assert np.array_equal(getattr(clean.trace, name), getattr(attacked.trace, name)), name
-    reasons = attacked.v2v["rejected_by_reason"]
-    assert clean.v2v["rejected"] == 0
+    reasons = attacked.v2v.rejected_by_reason
+    assert clean.v2v.rejected == 0
     # Each one counted once, or lost by the emulated radio like any message that passes the
     # screening on arrival. A stale copy is older than the sender's newest verified message:
     # screened out on arrival as a replay, before its signature is checked; beyond the
     # sender's signature-check budget, the rest are not checked at all.
-    lost = attacked.v2v["lost"] - clean.v2v["lost"]
-    assert attacked.v2v["rejected"] + lost == sent[0] and lost < 0.2 * sent[0]
+    lost = attacked.v2v.lost - clean.v2v.lost
+    assert attacked.v2v.rejected + lost == sent[0] and lost < 0.2 * sent[0]
     for reason in (
         "malformed",
         "bad_signature",

@@ -78,7 +78,7 @@ from platoon.sim.outputs.watch import (
 from platoon.sim.scene.scenarios import Scenario, make_scenario
 from platoon.sim.world.world import World, agent_config
 from platoon.v2v.link import bsm_key
-from platoon.v2v.neighbours import summarize_v2v
+from platoon.v2v.neighbours import V2vSummary, summarize_v2v
 from platoon.v2v.pki import (
     SIMULATOR_CN,
     load_ca,
@@ -870,7 +870,7 @@ def _tail(path: Path) -> str:
 
 def _summarize_reports(
     received: dict[int, AgentReport], n: int
-) -> tuple[dict[str, Any], dict[str, Any]]:
+) -> tuple[V2vSummary, dict[str, Any]]:
     """The followers' V2V statistics and loop timing, from the reports the agents published
     (a killed agent sends none)."""
     reports = [received[i] for i in range(1, n) if i in received]

@@ -238,7 +238,7 @@ def summarize(result: RunResult) -> dict[str, Any]:
         "amplification_l2_accel": motion["amplification_l2_accel"],
         "amplification_peak_spacing_error": motion["amplification_peak_spacing_error"],
         "followers": motion["followers"],
-        "v2v": result.v2v,
+        "v2v": msgspec.to_builtins(result.v2v),
         "inputs": inputs_summary(result.inputs_rejected),
         "perception": msgspec.to_builtins(result.perception),
         "links": msgspec.to_builtins(result.links),

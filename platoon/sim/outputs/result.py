@@ -10,6 +10,7 @@ import numpy as np
 from platoon.sim.config import SimConfig
 from platoon.sim.outputs.records import Event, LinkSummary, PerceptionSummary
 from platoon.sim.scene.scenarios import Scenario
+from platoon.v2v.neighbours import V2vSummary
 
 if TYPE_CHECKING:  # (metrics imports this module)
     from platoon.sim.outputs.metrics import MotionStats
@@ -41,7 +42,7 @@ class RunResult:
     trace: Trace | None
     collision: bool
     events: list[Event]
-    v2v: dict[str, object]
+    v2v: V2vSummary
     wall_s: float
     steps: int
     stats: MotionStats  # the summary's motion keys, accumulated as the record streamed
