@@ -80,7 +80,7 @@ def per_evaluation(n: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         summary = run_case(space, case)
         walls.append(time.perf_counter() - t0)
-        sims.append(summary["sim_s"])
+        sims.append(summary.sim_s)
     return {
         "vehicles": 8,
         "evaluations": n,

@@ -97,14 +97,14 @@ def lockstep_run(
     return {
         "agents": "real" if replay_of is None else "floor",
         "vehicles": vehicles,
-        "sim_s": s["sim_s"],
+        "sim_s": s.sim_s,
         "k_done": r.steps,
         "loop_wall_s": r.wall_s,
-        "realtime_factor": s["timing"]["realtime_factor"],
+        "realtime_factor": s.timing.realtime_factor,
         "total_wall_s_with_startup": total,
         "ticks_per_s": (r.steps + 1) / r.wall_s,
-        "collision": s["collision"],
-        "lockstep_bsm_waits_timed_out": s["v2v"]["lockstep_bsm_waits_timed_out"],
+        "collision": s.collision,
+        "lockstep_bsm_waits_timed_out": s.v2v.lockstep_bsm_waits_timed_out,
         # CPU seconds, all threads, start-up included (imports, keys, Zenoh sessions): it says
         # how much of the agents' work the floor leaves out, and moves less than wall time.
         "agents_cpu_s": _cpu_s(agents1) - _cpu_s(agents0),
@@ -205,12 +205,12 @@ def realtime(vehicles: int, seconds: float) -> dict[str, object]:
     s = summarize(r)
     return {
         "vehicles": vehicles,
-        "sim_s": s["sim_s"],
-        "realtime_factor": s["timing"]["realtime_factor"],
-        "deadline_miss_ratio": s["timing"]["deadline_miss_ratio"],
-        "loop_jitter_ms_p99": s["timing"]["loop_jitter_ms_p99"],
-        "collision": s["collision"],
-        "min_gap_m": s["min_gap_m"],
+        "sim_s": s.sim_s,
+        "realtime_factor": s.timing.realtime_factor,
+        "deadline_miss_ratio": s.timing.deadline_miss_ratio,
+        "loop_jitter_ms_p99": s.timing.loop_jitter_ms_p99,
+        "collision": s.collision,
+        "min_gap_m": s.min_gap_m,
     }
 
 

@@ -99,7 +99,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
         "minutes": minutes,
         "mode": mode if streaming else "whole-trace",
         "streaming_record": streaming,
-        "sim_s": summary["sim_s"],
+        "sim_s": summary.sim_s,
         "wall_s": wall,
         "rss_before_run_mb": rss_before_kb / 1024,
         "peak_rss_mb": _status_kb("VmHWM") / 1024,
@@ -107,7 +107,7 @@ def one_run(minutes: float, mode: str) -> dict[str, Any]:
         "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "files_bytes": files,
         "bytes_per_vehicle_step": (
-            sum(files.values()) / ((summary["sim_s"] / 0.01 + 1) * 8) if files else None
+            sum(files.values()) / ((summary.sim_s / 0.01 + 1) * 8) if files else None
         ),
     }
 

@@ -15,6 +15,7 @@ from platoon.agent.controller import UpperParams
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Summary
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -50,7 +51,7 @@ def sim_config(**kw: Any) -> SimConfig:
     )
 
 
-def run_summary(**kw: Any) -> dict[str, Any]:
+def run_summary(**kw: Any) -> Summary:
     return summarize(run_inproc(sim_config(**kw)))
 
 

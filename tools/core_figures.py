@@ -53,8 +53,8 @@ def one_seed(seed: int, sensors: str, folder: Path) -> dict[str, Any]:
     for h in (1.0, 0.6):
         acc = summarize(run_inproc(sim_config(vehicles=2, controller="acc", headway_s=h, **kw)))
         cacc = summarize(run_inproc(sim_config(vehicles=2, controller="cacc", headway_s=h, **kw)))
-        ea = acc["followers"][0]["rms_time_gap_error_s"]
-        ec = cacc["followers"][0]["rms_time_gap_error_s"]
+        ea = acc.followers[0].rms_time_gap_error_s
+        ec = cacc.followers[0].rms_time_gap_error_s
         out[f"time_gap_error_h{h}"] = {"acc": ea, "cacc": ec, "ratio": ec / ea}
     runs: dict[str, dict[str, Any]] = {}
     for name in ("paper-idm", "urban", "sinusoid", "braking"):
@@ -66,17 +66,16 @@ def one_seed(seed: int, sensors: str, folder: Path) -> dict[str, Any]:
         r = run_inproc(sim_config(vehicles=8, headway_s=0.6, **kw, **extra))
         s = summarize(r)
         out[label] = {
-            "collision": s["collision"],
-            "string_stable": s["string_stable"],
-            "max_follower_l2_ratio": max(s["amplification_l2_accel"][1:]),
-            "l2_ratios": [round(x, 4) for x in s["amplification_l2_accel"]],
-            "worst_spacing_error_m": max(f["max_abs_spacing_error_m"] for f in s["followers"]),
-            "min_gap_m": s["min_gap_m"],
-            "min_ttc_s": s["min_ttc_s"],
+            "collision": s.collision,
+            "string_stable": s.string_stable,
+            "max_follower_l2_ratio": max(s.amplification_l2_accel[1:]),
+            "l2_ratios": [round(x, 4) for x in s.amplification_l2_accel],
+            "worst_spacing_error_m": max(f.max_abs_spacing_error_m for f in s.followers),
+            "min_gap_m": s.min_gap_m,
+            "min_ttc_s": s.min_ttc_s,
         }
         tr = r.trace
-        if "rms_jerk_mps3" in s["followers"][0]:
-            out[label]["rms_jerk_mps3"] = [round(f["rms_jerk_mps3"], 3) for f in s["followers"]]
+        out[label]["rms_jerk_mps3"] = [round(f.rms_jerk_mps3, 3) for f in s.followers]
         if label == "paper-idm":
             sel = (tr.t_s >= 12.0) & (tr.t_s <= 24.0)
             a = tr.a_mps2[sel]

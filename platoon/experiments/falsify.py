@@ -96,6 +96,8 @@ from platoon.experiments.cluster import add_cluster_arguments, dask_client
 if TYPE_CHECKING:
     from distributed import Client
 
+    from platoon.sim.outputs.records import Summary
+
 # A parameter vector, as scipy hands it over or as a list.
 Vector = np.ndarray | Sequence[float]
 
@@ -314,7 +316,7 @@ def leader_csv(case: Case, dt_s: float) -> str:
 # --- one evaluation ----------------------------------------------------------------------
 
 
-def run_case(space: Space, case: Case) -> dict[str, Any]:
+def run_case(space: Space, case: Case) -> Summary:
     """The run summary of ``case``, run as platoon-sim runs ``space.sim_args(case, ...)`` in
     process: the same options, the same leader file (a temporary one), the same scenario,
     simulation and summary."""
@@ -324,7 +326,7 @@ def run_case(space: Space, case: Case) -> dict[str, Any]:
         return run_sim_args(space.sim_args(case, path))
 
 
-def run_sim_args(sim_args: Sequence[str]) -> dict[str, Any]:
+def run_sim_args(sim_args: Sequence[str]) -> Summary:
     """The summary of platoon-sim's run of ``sim_args`` (its options), without a run folder:
     ``run_sim``'s configuration, scenario, simulation and summary."""
     from platoon.sim.main import build_sim_config, sim_parser, simulate
@@ -338,8 +340,9 @@ def run_sim_args(sim_args: Sequence[str]) -> dict[str, Any]:
     return summarize(result)
 
 
-def objective_value(summary: dict[str, Any], objective: str) -> float:
-    value = summary[objective]
+def objective_value(summary: Summary, objective: str) -> float:
+    """The summary's field ``objective`` (one of OBJECTIVES); a TTC never defined is inf."""
+    value = getattr(summary, objective)
     return math.inf if value is None else float(value)
 
 
@@ -689,9 +692,9 @@ def write_out(out: Path, result: Search, summary: dict[str, Any]) -> int:
         command=shlex.join(argv),
         argv=argv,
         replay={
-            "min_gap_m": replay["min_gap_m"],
-            "min_ttc_s": replay["min_ttc_s"],
-            "collision": replay["collision"],
+            "min_gap_m": replay.min_gap_m,
+            "min_ttc_s": replay.min_ttc_s,
+            "collision": replay.collision,
             "reproduced": value == worst.value,
         },
     )

@@ -59,7 +59,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -68,6 +68,9 @@ from platoon.config import field_paths, get_field, set_fields, to_toml
 from platoon.errors import ConfigError, InputError
 from platoon.experiments.cluster import add_cluster_arguments, dask_client
 from platoon.sim.config import SimConfig, faults
+
+if TYPE_CHECKING:
+    from platoon.sim.outputs.records import Summary
 
 RUNS = "runs"
 SWEEP_CSV = "sweep.csv"
@@ -396,7 +399,7 @@ def finished_summary(folder: Path, config: SimConfig) -> dict[str, Any] | None:
     return summary
 
 
-def run_one(config: SimConfig, folder: str, figure: bool) -> dict[str, Any]:
+def run_one(config: SimConfig, folder: str, figure: bool) -> Summary:
     """One combination, on a worker: the run, its folder (as platoon-sim --out writes it,
     summary.json last and whole; platoon.png if ``figure``), and its summary for the sweep."""
     from platoon.sim.main import simulate
@@ -432,6 +435,8 @@ def run_on_dask(
     failed, with why."""
     from distributed import as_completed
 
+    from platoon.sim.outputs.records import summary_json
+
     failed: dict[str, str] = {}
     kept = total - len(todo)
     with dask_client(scheduler, workers) as (client, where):
@@ -450,7 +455,7 @@ def run_on_dask(
                 c = futures.pop(future)
                 try:
                     # the JSON round trip: the same numbers as a kept run's summary.json
-                    summaries[c.run] = json.loads(json.dumps(future.result()))
+                    summaries[c.run] = json.loads(summary_json(future.result()))
                 except Exception as exc:  # a run's failure is reported; the others go on
                     failed[c.run] = f"{type(exc).__name__}: {exc}".splitlines()[0]
                 done = len(summaries) + len(failed)

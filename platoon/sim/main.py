@@ -25,6 +25,7 @@ from platoon.sim.config import SimConfig, load_config, parse_fault
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
 
 if TYPE_CHECKING:
+    from platoon.sim.outputs.records import Summary
     from platoon.sim.outputs.result import RunResult
     from platoon.sim.outputs.step_record import RecordOptions
     from platoon.sim.scene.scenarios import Scenario
@@ -293,26 +294,26 @@ def check_port_free(port: int) -> None:
             ) from None
 
 
-def _human_summary(s: dict[str, Any]) -> str:
-    impact = s.get("collision_speed_mps")
+def _human_summary(s: Summary) -> str:
+    impact = s.collision_speed_mps
     lines = [
-        f"{s['scenario']}: {s['vehicles']} vehicles, {s['controller'].upper()} "
-        f"h={s['headway_s']} s,"
-        f" {s['sim_s']:.1f} s simulated in {s['timing']['wall_s']:.2f} s ({s['backend']})",
-        f"collision: {s['collision']}"
+        f"{s.scenario}: {s.vehicles} vehicles, {s.controller.upper()} "
+        f"h={s.headway_s} s,"
+        f" {s.sim_s:.1f} s simulated in {s.timing.wall_s:.2f} s ({s.backend})",
+        f"collision: {s.collision}"
         + ("" if impact is None else f" at {impact:.2f} m/s")
-        + f"   min gap {s['min_gap_m']:.2f} m   string stable: "
-        f"{s['string_stable']}   headway held up to {s['headway_held_max_s']:.3f} s",
-        "L2 accel amplification: " + " ".join(f"{r:.3f}" for r in s["amplification_l2_accel"]),
+        + f"   min gap {s.min_gap_m:.2f} m   string stable: "
+        f"{s.string_stable}   headway held up to {s.headway_held_max_s:.3f} s",
+        "L2 accel amplification: " + " ".join(f"{r:.3f}" for r in s.amplification_l2_accel),
         "follower  rms e (m)  max|e| (m)  rms time-gap err (s)  max|a| (m/s2)  min gap (m)",
     ]
-    for f in s["followers"]:
-        tg = f["rms_time_gap_error_s"]
+    for f in s.followers:
+        tg = f.rms_time_gap_error_s
         lines.append(
-            f"{f['index']:>8}  {f['rms_spacing_error_m']:>9.3f}"
-            f"  {f['max_abs_spacing_error_m']:>10.3f}"
-            f"  {('-' if tg is None else f'{tg:.4f}'):>20}  {f['max_abs_accel_mps2']:>13.2f}"
-            f"  {f['min_gap_m']:>11.2f}"
+            f"{f.index:>8}  {f.rms_spacing_error_m:>9.3f}"
+            f"  {f.max_abs_spacing_error_m:>10.3f}"
+            f"  {('-' if tg is None else f'{tg:.4f}'):>20}  {f.max_abs_accel_mps2:>13.2f}"
+            f"  {f.min_gap_m:>11.2f}"
         )
     return "\n".join(lines)
 
@@ -397,6 +398,7 @@ def simulate(
 
 def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.Namespace) -> int:
     from platoon.sim.outputs.metrics import summarize
+    from platoon.sim.outputs.records import summary_json
 
     if out is not None:
         from platoon.sim.outputs.artifacts import prepare_run_folder
@@ -451,13 +453,13 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
             from platoon.sim.outputs.artifacts import write_run_folder
 
             write_run_folder(out, result, summary)
-        print(json.dumps(summary) if as_json else _human_summary(summary))
+        print(summary_json(summary) if as_json else _human_summary(summary))
         sys.stdout.flush()
     # Everything is kept: from here to the exit a signal could only turn a complete run's
     # status into a kill.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
-    if any(e["kind"] == "interrupted" for e in summary["events"]) or signals:
+    if any(e.kind == "interrupted" for e in summary.events) or signals:
         sys.stderr.write("interrupted: the summary covers the run up to the stop\n")
         return 130
     return 0

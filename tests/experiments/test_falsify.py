@@ -104,8 +104,8 @@ def test_the_worst_case_replays_exactly_from_its_command_line(
     assert config.control.upper.headway_s == 0.2 and not config.control.upper.headway_floor
     assert config.faults == record["faults"] and config.seed == record["seed"]
     replay = summarize(run_inproc(config))
-    assert replay["min_gap_m"] == record["min_gap_m"] == summary["worst"]["min_gap_m"]  # bitwise
-    assert replay["collision"] and record["replay"]["reproduced"]
+    assert replay.min_gap_m == record["min_gap_m"] == summary["worst"]["min_gap_m"]  # bitwise
+    assert replay.collision and record["replay"]["reproduced"]
     profile = read_speed_profile(out / "worst_leader.csv")
     assert profile.warning() is None  # nothing to repair: the samples as rendered
 

@@ -35,6 +35,7 @@ from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig, load_config
 from platoon.sim.main import build_sim_config, sim_parser
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import summary_json
 from platoon.sim.outputs.run_mcap import RECORDING, read_recording, state_topic
 
 # 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
@@ -158,9 +159,10 @@ def test_a_sweep_run_is_the_simulator_run_of_its_combination(local_out: Path) ->
             local_out / RUNS / "control.upper.headway_s=0.8__v2v.loss=0.3" / "summary.json"
         ).read_text()
     )
-    mine.pop("timing")
+    mine_json = json.loads(summary_json(mine))
+    mine_json.pop("timing")
     theirs.pop("timing")
-    assert json.loads(json.dumps(mine)) == theirs
+    assert mine_json == theirs
 
 
 def test_the_same_sweep_on_a_scheduler_and_two_workers_gives_the_same_csv(

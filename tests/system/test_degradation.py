@@ -10,6 +10,7 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
+from msgspec import UNSET
 
 from platoon.agent.controller import UpperParams
 from platoon.agent.core import FLOOR_STEP_S
@@ -19,16 +20,17 @@ from platoon.agent.safety import single_fault_s
 from platoon.agent.stability import HeadwayFloor
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.outputs.metrics import spacing_errors_m, summarize
+from platoon.sim.outputs.records import Summary
 from tests.conftest import run_summary, sim_config
 
 UP = UpperParams()
 
 
-def mode_events(s: dict[str, Any], vehicle: int) -> list[tuple[float, str, str]]:
+def mode_events(s: Summary, vehicle: int) -> list[tuple[float, str, str]]:
     return [
-        (e["t_s"], e["detail"], e.get("reason", ""))
-        for e in s["events"]
-        if e["kind"] == "mode" and e["vehicle"] == vehicle and e["t_s"] > 1.0
+        (e.t_s, e.detail, "" if e.reason is UNSET else e.reason)
+        for e in s.events
+        if e.kind == "mode" and e.vehicle == vehicle and e.t_s > 1.0
     ]
 
 
@@ -51,7 +53,7 @@ def test_a_blackout_degrades_to_dcacc_and_recovers() -> None:
         )  # fmt: skip
         r = run_inproc(cfg)
         s = summarize(r)
-        assert not s["collision"] and s["string_stable"]
+        assert not s.collision and s.string_stable
         down, up = ("cacc -> dcacc", "dcacc -> cacc") if dcacc else ("cacc -> acc", "acc -> cacc")
         for i in range(1, 6):
             (t0, d0, why0), (t1, d1, why1) = mode_events(s, i)
@@ -61,7 +63,7 @@ def test_a_blackout_degrades_to_dcacc_and_recovers() -> None:
         e = spacing_errors_m(r.trace, UP.headway_s, UP.standstill_m)
         t = r.trace.t_s
         worst.append(float(np.max(np.abs(e[(t >= 12.0) & (t <= 23.0), 1:]))))
-        assert s["headway_held_max_s"] == UP.headway_s  # dCACC's floor (0.46 s) is below it
+        assert s.headway_held_max_s == UP.headway_s  # dCACC's floor (0.46 s) is below it
     assert worst[0] < 0.8 * worst[1]
 
 
@@ -74,7 +76,7 @@ def test_v2v_lost_as_the_leader_brakes_hard_never_collides(h: float) -> None:
         vehicles=8, backend="inproc", scenario="braking", headway_s=h,
         faults=["v2v-blackout:10-20"],
     )  # fmt: skip
-    assert not s["collision"] and s["min_gap_m"] > 1.0
+    assert not s.collision and s.min_gap_m > 1.0
     for i in range(1, 8):
         assert ("cacc -> dcacc", "bsm stale") in [(d, w) for _, d, w in mode_events(s, i)]
 
@@ -96,11 +98,11 @@ def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it(
     floor = HeadwayFloor(UP.wk_radps, UP.tau_ff_s, Calibration()).cacc_s(delay)
     floor = max(floor, single_fault_s(Calibration(), UP)) * (1.0 + UP.floor_margin)
     floor = math.ceil(floor / FLOOR_STEP_S) * FLOOR_STEP_S  # 0.515 s, rounded up: 0.525 s
-    assert not s["collision"]
-    for lk in s["links"]:
-        assert lk["headway_held_s"]["max"] == pytest.approx(floor, abs=0.01)
-        assert lk["headway_held_s"]["min"] == 0.2
-    widen = [e for e in s["events"] if e["kind"] == "headway"]
-    assert {e["vehicle"] for e in widen} == set(range(1, 8))
+    assert not s.collision
+    for lk in s.links:
+        assert lk.headway_held_s.max == pytest.approx(floor, abs=0.01)
+        assert lk.headway_held_s.min == 0.2
+    widen = [e for e in s.events if e.kind == "headway"]
+    assert {e.vehicle for e in widen} == set(range(1, 8))
     research = run_summary(**kw, headway_floor=False)
-    assert research["headway_held_max_s"] == 0.2 and research["collision"]
+    assert research.headway_held_max_s == 0.2 and research.collision

@@ -49,5 +49,5 @@ def test_a_feasible_profile_is_tracked_closely() -> None:
 
 def test_summary_says_which_leader() -> None:
     base = dict(vehicles=2, duration_s=2.0, backend="inproc", scenario="sinusoid", sign=False)
-    assert run_summary(**base)["leader"] == "kinematic"
-    assert run_summary(**base, leader="driven")["leader"] == "driven"
+    assert run_summary(**base).leader == "kinematic"
+    assert run_summary(**base, leader="driven").leader == "driven"

@@ -20,13 +20,12 @@ margin the attack would have to eat, not a coin toss at 1.000.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from platoon.sim.backends.process import run_process
 from platoon.sim.outputs.metrics import summarize
-from platoon.sim.outputs.records import Event
+from platoon.sim.outputs.records import Event, Summary
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
 from tests.conftest import sim_config
 from tests.system.attackers import Attack, BsmFlood, CanGarbage
@@ -34,7 +33,7 @@ from tests.system.attackers import Attack, BsmFlood, CanGarbage
 VEHICLES = 5
 
 
-def realtime_run(folder: Path, attack: type[Attack] | None) -> tuple[dict[str, Any], int]:
+def realtime_run(folder: Path, attack: type[Attack] | None) -> tuple[Summary, int]:
     cfg = sim_config(vehicles=VEHICLES, scenario="sinusoid", duration_s=21.0)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     att = None if attack is None else attack(endpoint, start_s=2.0, length_s=15.0)
@@ -55,53 +54,53 @@ def realtime_run(folder: Path, attack: type[Attack] | None) -> tuple[dict[str, A
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def clean(tmp_path_factory: pytest.TempPathFactory) -> Summary:
     s, _ = realtime_run(tmp_path_factory.mktemp("clean"), None)
-    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
-    assert s["inputs"]["rejected"] == 0 and s["v2v"]["rejected"] == 0
+    assert not s.collision and s.string_stable, s.amplification_l2_accel
+    assert s.inputs.rejected == 0 and s.v2v.rejected == 0
     return s
 
 
-def max_errors(s: dict[str, Any]) -> list[float]:
-    return [f["max_abs_spacing_error_m"] for f in s["followers"]]
+def max_errors(s: Summary) -> list[float]:
+    return [f.max_abs_spacing_error_m for f in s.followers]
 
 
-def assert_as_good_as(s: dict[str, Any], clean: dict[str, Any]) -> None:
+def assert_as_good_as(s: Summary, clean: Summary) -> None:
     """No collision, string stable, and no follower's maximum spacing error over twice the
     clean run's."""
-    assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
+    assert not s.collision and s.string_stable, s.amplification_l2_accel
     for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
         assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
 
 
 @pytest.mark.realtime
-def test_garbage_frames_on_one_cars_bus(clean: dict[str, Any], tmp_path: Path) -> None:
+def test_garbage_frames_on_one_cars_bus(clean: Summary, tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, CanGarbage)
     assert sent > 500
     assert_as_good_as(s, clean)
-    inputs = s["inputs"]
-    by_vehicle = inputs["rejected_by_vehicle"]
+    inputs = s.inputs
+    by_vehicle = inputs.rejected_by_vehicle
     for vid, counts in by_vehicle.items():  # only vehicle 3's bus lies
         assert vid == "3" or not {"length", "range", "counter"} & set(counts), by_vehicle
-    by_reason = inputs["rejected_by_reason"]
+    by_reason = inputs.rejected_by_reason
     for reason in ("length", "range", "counter"):
         assert by_reason.get(reason, 0) > 0, by_reason
     # Frames of wrong length are most of the garbage (8 lengths of 9 are wrong).
     assert by_reason["length"] > 0.5 * sent * 0.8
-    assert not [e for e in s["events"] if e["kind"] == "fault"]  # a lie now and then: no fault
+    assert not [e for e in s.events if e.kind == "fault"]  # a lie now and then: no fault
 
 
 @pytest.mark.realtime
-def test_a_flood_of_forged_bsms(clean: dict[str, Any], tmp_path: Path) -> None:
+def test_a_flood_of_forged_bsms(clean: Summary, tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, BsmFlood)
     assert sent > 10_000
     assert_as_good_as(s, clean)
-    v2v = s["v2v"]
-    assert v2v["lost"] == 0 and v2v["received"] == v2v["sent"]  # no genuine BSM lost
-    assert v2v["rejected"] >= 0.99 * sent, (v2v["rejected_by_reason"], sent)
+    v2v = s.v2v
+    assert v2v.lost == 0 and v2v.received == v2v.sent  # no genuine BSM lost
+    assert v2v.rejected >= 0.99 * sent, (v2v.rejected_by_reason, sent)
     # Run to run, two clean real-time runs here miss 0.04-1.6 % of their deadlines; before the
     # screen a flood cost 1.6 points more.
-    miss, clean_miss = s["timing"]["deadline_miss_ratio"], clean["timing"]["deadline_miss_ratio"]
+    miss, clean_miss = s.timing.deadline_miss_ratio, clean.timing.deadline_miss_ratio
     assert miss <= clean_miss + 0.01, (miss, clean_miss)
 
 

@@ -39,6 +39,6 @@ def test_no_run_of_the_grid_collides(scenario: str, headway: float) -> None:
             latency_ms=latency,
         )  # fmt: skip
         where = f"{scenario} h = {headway} s at {latency:g} ms"
-        assert not s["collision"], where
-        assert s["headway_held_max_s"] == pytest.approx(max(headway, 0.525), abs=0.01), where
-        assert s["min_gap_m"] >= kept - 0.2, where
+        assert not s.collision, where
+        assert s.headway_held_max_s == pytest.approx(max(headway, 0.525), abs=0.01), where
+        assert s.min_gap_m >= kept - 0.2, where

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -19,9 +20,9 @@ def test_cacc_halves_the_time_gap_error_of_acc(headway: float) -> None:
     """Paper, Figs. 3-4 and 11-12: CACC keeps the time headway much better than ACC."""
     acc = run_summary(vehicles=2, controller="acc", headway_s=headway)
     cacc = run_summary(vehicles=2, controller="cacc", headway_s=headway)
-    assert not acc["collision"] and not cacc["collision"]
-    e_acc = acc["followers"][0]["rms_time_gap_error_s"]
-    e_cacc = cacc["followers"][0]["rms_time_gap_error_s"]
+    assert not acc.collision and not cacc.collision
+    e_acc = acc.followers[0].rms_time_gap_error_s
+    e_cacc = cacc.followers[0].rms_time_gap_error_s
     # Measured with CAN-quantised sensors (0.1 m radar range, 20 Hz scans, 50 Hz commands):
     # ACC 0.0167 / 0.0172 s, CACC 0.0029 / 0.0029 s at h = 1.0 / 0.6 s (exact sensors: CACC
     # 0.0005 s). The issue's bar: at most half.
@@ -31,9 +32,9 @@ def test_cacc_halves_the_time_gap_error_of_acc(headway: float) -> None:
 @pytest.mark.parametrize("scenario", ["paper-idm", "urban", "sinusoid", "braking"])
 def test_eight_vehicle_cacc_is_string_stable_without_collision(scenario: str) -> None:
     s = run_summary(vehicles=8, scenario=scenario, headway_s=0.6, sign=False)
-    assert not s["collision"]
-    assert s["min_gap_m"] > 1.0
-    assert s["string_stable"], s["amplification_l2_accel"]
+    assert not s.collision
+    assert s.min_gap_m > 1.0
+    assert s.string_stable, s.amplification_l2_accel
 
 
 @pytest.mark.parametrize("profile", ["epa_udds.csv", "openacc_zalazone_handling16_leader.csv"])
@@ -45,8 +46,8 @@ def test_eight_vehicle_cacc_on_recorded_leaders(profile: str, data_dir: Path) ->
         vehicles=8, leader_profile=str(data_dir / profile), headway_s=0.6, sign=False,
         duration_s=700.0 if profile == "epa_udds.csv" else None,
     )  # fmt: skip
-    assert not s["collision"]
-    assert s["string_stable"], s["amplification_l2_accel"]
+    assert not s.collision
+    assert s.string_stable, s.amplification_l2_accel
 
 
 def smoothed_rms_accel(t: np.ndarray, v: np.ndarray, window_s: float = 1.0) -> float:
@@ -121,8 +122,8 @@ def test_ahead_of_sumo_and_plexe_on_an_idm_leader_trace(tmp_path: Path) -> None:
         s = run_summary(
             vehicles=8, headway_s=0.6, bsm_hz=10.0, leader_profile=str(csv_path), seed=seed
         )
-        assert not s["collision"] and s["string_stable"], s["amplification_l2_accel"]
-        worst.append(max(f["max_abs_spacing_error_m"] for f in s["followers"]))
+        assert not s.collision and s.string_stable, s.amplification_l2_accel
+        worst.append(max(f.max_abs_spacing_error_m for f in s.followers))
     assert max(worst) <= 0.5 * PLEXE_WORST_E_M
     spread = max(worst) - min(worst)
     assert 0.5 * PLEXE_WORST_E_M - max(worst) > spread  # the margin is not the noise's
@@ -132,14 +133,13 @@ def test_runs_are_deterministic() -> None:
     kw = dict(vehicles=4, scenario="urban", seed=3, loss=0.2, burst_len=4.0, latency_ms=50.0)
     a = run_summary(duration_s=120.0, **kw)  # type: ignore[arg-type]
     b = run_summary(duration_s=120.0, **kw)  # type: ignore[arg-type]
-    a.pop("timing"), b.pop("timing")
-    assert a == b
+    assert msgspec.structs.replace(a, timing=b.timing) == b  # all but the wall clock
 
 
 def test_bursty_loss_and_latency_no_collision() -> None:
     s = run_summary(vehicles=8, headway_s=0.6, loss=0.2, burst_len=4.0)
-    assert not s["collision"]
-    assert s["v2v"]["loss_ratio"] == pytest.approx(0.2, abs=0.05)
+    assert not s.collision
+    assert s.v2v.loss_ratio == pytest.approx(0.2, abs=0.05)
 
 
 def test_latency_and_jitter_reach_the_summary() -> None:
@@ -148,39 +148,39 @@ def test_latency_and_jitter_reach_the_summary() -> None:
     run's 5,000-odd BSMs (their sampling spread: about 0.3 ms at the median) and read from the
     latencies' histogram (within 1.2 %: platoon.histogram)."""
     s = run_summary(vehicles=8, headway_s=0.6, latency_ms=100.0, jitter_ms=20.0)
-    assert not s["collision"]
-    assert s["v2v"]["latency_ms_p50"] == pytest.approx(100.0, abs=0.3 + 0.012 * 100.0)
-    assert s["v2v"]["latency_ms_p99"] == pytest.approx(119.6, abs=0.3 + 0.012 * 119.6)
+    assert not s.collision
+    assert s.v2v.latency_ms_p50 == pytest.approx(100.0, abs=0.3 + 0.012 * 100.0)
+    assert s.v2v.latency_ms_p99 == pytest.approx(119.6, abs=0.3 + 0.012 * 119.6)
 
 
 def test_v2v_blackout_degrades_to_dcacc_and_back() -> None:
     """The blackout comes as the command line gives it, a fault spec; the simulator turns it
     into the radios' blackout. The followers degrade to CACC on their radar's estimate."""
     s = run_summary(vehicles=8, headway_s=0.6, faults=["v2v-blackout:20-25"])
-    assert not s["collision"]
-    mode = [e for e in s["events"] if e["kind"] == "mode" and e["t_s"] > 1.0]
-    to_acc = [e for e in mode if e["detail"] == "cacc -> dcacc" and e["reason"] == "bsm stale"]
-    back = [e for e in mode if e["detail"] == "dcacc -> cacc" and e["reason"] == "v2v"]
-    assert {e["vehicle"] for e in to_acc} == set(range(1, 8)) == {e["vehicle"] for e in back}
+    assert not s.collision
+    mode = [e for e in s.events if e.kind == "mode" and e.t_s > 1.0]
+    to_acc = [e for e in mode if e.detail == "cacc -> dcacc" and e.reason == "bsm stale"]
+    back = [e for e in mode if e.detail == "dcacc -> cacc" and e.reason == "v2v"]
+    assert {e.vehicle for e in to_acc} == set(range(1, 8)) == {e.vehicle for e in back}
     # Stale after 0.5 s without a BSM; back with the first BSM after the blackout.
-    assert all(20.3 <= e["t_s"] <= 20.6 for e in to_acc)
-    assert all(25.0 <= e["t_s"] <= 25.3 for e in back)
+    assert all(20.3 <= e.t_s <= 20.6 for e in to_acc)
+    assert all(25.0 <= e.t_s <= 25.3 for e in back)
 
 
 def test_cacc_engages_on_the_first_bsm_not_before() -> None:
     """The simulator starts the platoon formed, but nothing is made up: every follower is in
     ACC until its predecessor's first BSM (made at 0, heard at the next step), then CACC."""
     s = run_summary(vehicles=4, scenario="sinusoid", duration_s=2.0, latency_ms=100.0)
-    first = {e["vehicle"]: e for e in s["events"] if e["kind"] == "mode"}
-    assert {v: e["detail"] for v, e in first.items()} == {i: "acc -> cacc" for i in (1, 2, 3)}
-    assert all(e["t_s"] == pytest.approx(0.1, abs=0.011) for e in first.values())
+    first = {e.vehicle: e for e in s.events if e.kind == "mode"}
+    assert {v: e.detail for v, e in first.items()} == {i: "acc -> cacc" for i in (1, 2, 3)}
+    assert all(e.t_s == pytest.approx(0.1, abs=0.011) for e in first.values())
 
 
 def test_inproc_kill_agent_the_follower_falls_back_at_once() -> None:
     s = run_summary(vehicles=8, headway_s=0.6, duration_s=40.0, faults=["kill-agent:3@30"])
-    assert not s["collision"]
-    left = [e for e in s["events"] if e["vehicle"] == 4 and e["detail"] == "cacc -> dcacc"]
-    assert left and left[0]["t_s"] == 30.0 and left[0]["reason"] == "predecessor gone"
+    assert not s.collision
+    left = [e for e in s.events if e.vehicle == 4 and e.detail == "cacc -> dcacc"]
+    assert left and left[0].t_s == 30.0 and left[0].reason == "predecessor gone"
 
 
 STEADY_RMS_GOAL_MPS2 = 0.05

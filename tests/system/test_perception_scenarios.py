@@ -4,7 +4,6 @@ cut-in and a cut-out, scored against the truth; both backends give the same trac
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import msgspec
 import numpy as np
@@ -13,58 +12,59 @@ import pytest
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.backends.process import run_process
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Event, Summary
 from tests.conftest import sim_config
 from tests.system.test_process import TRACE_FIELDS
 
 
-def targets(s: dict[str, Any], vehicle: int) -> list[dict[str, Any]]:
-    return [e for e in s["events"] if e["kind"] == "target" and e["vehicle"] == vehicle]
+def targets(s: Summary, vehicle: int) -> list[Event]:
+    return [e for e in s.events if e.kind == "target" and e.vehicle == vehicle]
 
 
 @pytest.fixture(scope="module")
-def cut_in() -> dict[str, Any]:
+def cut_in() -> Summary:
     return summarize(run_inproc(sim_config(scenario="cut-in", vehicles=4, duration_s=31.0)))
 
 
 def test_cut_in_taken_within_300_ms_gap_opened_gently_predecessor_back(
-    cut_in: dict[str, Any],
+    cut_in: Summary,
 ) -> None:
     s = cut_in
-    assert not s["collision"] and s["min_gap_m"] > 5.0
+    assert not s.collision and s.min_gap_m > 5.0
     ev = targets(s, 3)
-    assert [e["detail"] for e in ev] == ["vehicle 2 -> car 1000", "car 1000 -> vehicle 2"]
+    assert [e.detail for e in ev] == ["vehicle 2 -> car 1000", "car 1000 -> vehicle 2"]
     for e in ev:  # the true change: the car's centre crossing into (out of) the lane
-        assert e["latency_s"] is not None and abs(e["latency_s"]) <= 0.3
-    assert 11.5 <= ev[0]["t_s"] <= 12.5 and 28.5 <= ev[1]["t_s"] <= 29.5
+        assert e.latency_s is not None and abs(e.latency_s) <= 0.3
+    assert 11.5 <= ev[0].t_s <= 12.5 and 28.5 <= ev[1].t_s <= 29.5
     # It opened the gap without braking harder than 3.5 m/s^2 (ISO 15622's ACC limit).
-    f3 = s["followers"][2]
-    assert f3["max_abs_accel_mps2"] <= 3.5
+    f3 = s.followers[2]
+    assert f3.max_abs_accel_mps2 <= 3.5
     # CACC gave way behind the stranger (its BSMs are nobody's): ACC while the new track
     # settles, then degraded CACC on the radar's estimate of it; and came back.
     modes = [
-        (e["detail"], e["reason"])
-        for e in s["events"]
-        if e["kind"] == "mode" and e["vehicle"] == 3 and e["t_s"] > 1.0
+        (e.detail, e.reason)
+        for e in s.events
+        if e.kind == "mode" and e.vehicle == 3 and e.t_s > 1.0
     ]
     assert modes == [
         ("cacc -> acc", "estimate settling"),
         ("acc -> dcacc", "bsm not the radar target's"),
         ("dcacc -> cacc", "v2v"),
     ]
-    p3 = s["perception"][2]
-    assert p3["accuracy"] >= 0.99 and p3["frames"] == 621
+    p3 = s.perception[2]
+    assert p3.accuracy >= 0.99 and p3.frames == 621
     # Nobody else was disturbed in their choice.
-    assert all(p["accuracy"] == 1.0 for i, p in enumerate(s["perception"]) if i != 2)
-    assert [p["both_lines_missing_ratio"] for p in s["perception"]] == [0.0] * 3
+    assert all(p.accuracy == 1.0 for i, p in enumerate(s.perception) if i != 2)
+    assert [p.both_lines_missing_ratio for p in s.perception] == [0.0] * 3
 
 
 def test_cut_out_reveals_a_slower_car_taken_within_300_ms() -> None:
     s = summarize(run_inproc(sim_config(scenario="cut-out", vehicles=3, duration_s=30.0)))
-    assert not s["collision"] and s["min_gap_m"] > 10.0
+    assert not s.collision and s.min_gap_m > 10.0
     (ev,) = targets(s, 1)
-    assert ev["detail"] == "vehicle 0 -> car 1000"
-    assert ev["latency_s"] is not None and abs(ev["latency_s"]) <= 0.3
-    assert s["followers"][0]["max_abs_accel_mps2"] <= 3.5
+    assert ev.detail == "vehicle 0 -> car 1000"
+    assert ev.latency_s is not None and abs(ev.latency_s) <= 0.3
+    assert s.followers[0].max_abs_accel_mps2 <= 3.5
 
 
 def test_acc_on_curves_without_lines_picks_the_lane_where_the_baselines_miss() -> None:
@@ -74,12 +74,12 @@ def test_acc_on_curves_without_lines_picks_the_lane_where_the_baselines_miss() -
     s = summarize(run_inproc(sim_config(
         scenario="lane-loss", vehicles=3, duration_s=36.0, controller="acc", headway_s=1.8,
     )))  # fmt: skip
-    assert not s["collision"]
-    for p in s["perception"]:
-        assert p["both_lines_missing_ratio"] >= 0.3
-        assert p["accuracy"] >= 0.98
-        assert p["baseline_accuracy"] < 0.8  # measured: 0.56-0.66 over 90 s
-        assert p["accuracy"] >= p["yaw_rate_accuracy"]
+    assert not s.collision
+    for p in s.perception:
+        assert p.both_lines_missing_ratio >= 0.3
+        assert p.accuracy >= 0.98
+        assert p.baseline_accuracy < 0.8  # measured: 0.56-0.66 over 90 s
+        assert p.accuracy >= p.yaw_rate_accuracy
 
 
 def test_curve_in_both_backends_is_the_same_run(tmp_path: Path) -> None:

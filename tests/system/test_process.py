@@ -6,6 +6,7 @@ import json
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -17,6 +18,7 @@ from platoon.agent.protocol import AgentRunConfig
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.backends.process import agent_argv, run_process
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Summary
 from platoon.v2v.link import bsm_key
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session
 from platoon.vehicle import FUSION
@@ -29,11 +31,11 @@ def same_traces(a, b) -> bool:  # type: ignore[no-untyped-def]
     return all(np.array_equal(getattr(a.trace, f), getattr(b.trace, f)) for f in TRACE_FIELDS)
 
 
-def without_timing(s: dict) -> dict:  # type: ignore[type-arg]
-    s = dict(s)
-    s.pop("timing")
-    s.pop("backend")
-    return s
+def without_timing(s: Summary) -> dict[str, Any]:
+    d: dict[str, Any] = msgspec.to_builtins(s)
+    d.pop("timing")
+    d.pop("backend")
+    return d
 
 
 def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: Path) -> None:
@@ -47,11 +49,11 @@ def test_lockstep_process_equals_inproc_with_latency_and_bursty_loss(tmp_path: P
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)
     sp, si = summarize(proc), summarize(inproc)
-    assert sp["backend"] == "process" and si["backend"] == "inproc"
+    assert sp.backend == "process" and si.backend == "inproc"
     assert without_timing(sp) == without_timing(si)
-    assert sp["v2v"]["lost"] > 0 and sp["v2v"]["latency_ms_p50"] == pytest.approx(50.0)
-    assert sp["v2v"]["lockstep_bsm_waits_timed_out"] == 0
-    assert sp["headway_held_max_s"] > 0.3 and any(e["kind"] == "headway" for e in sp["events"])
+    assert sp.v2v.lost > 0 and sp.v2v.latency_ms_p50 == pytest.approx(50.0)
+    assert sp.v2v.lockstep_bsm_waits_timed_out == 0
+    assert sp.headway_held_max_s > 0.3 and any(e.kind == "headway" for e in sp.events)
     # Every agent left its report and log in the work folder; at the end of a run it leaves
     # without a word (any other way out says why).
     for i in range(8):
@@ -76,22 +78,20 @@ def test_killed_agent_car_is_its_drivers_and_aebs_the_same_in_both_backends(
         assert np.array_equal(getattr(r.trace, f)[:, :4], getattr(inproc.trace, f)[:, :4]), f
     s, si = summarize(r), summarize(inproc)
     kinds = ("takeover", "aeb", "collision")
-    took = [e for e in s["events"] if e["kind"] in kinds]
-    assert took == [e for e in si["events"] if e["kind"] in kinds]
-    assert s["collision"] and s["collision_speed_mps"] == si["collision_speed_mps"] > 0.0
-    kill = next(e for e in s["events"] if e["kind"] == "fault" and e["vehicle"] == 3)
-    assert kill["t_s"] == pytest.approx(9.95)
+    took = [e for e in s.events if e.kind in kinds]
+    assert took == [e for e in si.events if e.kind in kinds]
+    assert s.collision and s.collision_speed_mps == si.collision_speed_mps > 0.0
+    kill = next(e for e in s.events if e.kind == "fault" and e.vehicle == 3)
+    assert kill.t_s == pytest.approx(9.95)
     # Its follower leaves CACC at once: degraded CACC on its radar (the car still drives on,
     # its driver's now), and says why.
-    left = next(
-        e for e in s["events"] if e["kind"] == "mode" and e["vehicle"] == 4 and e["t_s"] >= 9.95
-    )
-    assert left["detail"] == "cacc -> dcacc" and left["reason"] == "predecessor gone"
-    assert 0.0 <= left["t_s"] - 9.95 <= 0.3
-    assert {e["vehicle"] for e in took} == {3, -1}
-    assert [e["kind"] for e in took] == ["takeover", "takeover", "aeb", "aeb", "aeb", "collision"]
-    assert took[1]["t_s"] - took[0]["t_s"] == pytest.approx(1.5)
-    assert all(e["ttc_s"] <= t for e, t in zip(took[2:5], (2.6, 1.6, 0.6), strict=True))
+    left = next(e for e in s.events if e.kind == "mode" and e.vehicle == 4 and e.t_s >= 9.95)
+    assert left.detail == "cacc -> dcacc" and left.reason == "predecessor gone"
+    assert 0.0 <= left.t_s - 9.95 <= 0.3
+    assert {e.vehicle for e in took} == {3, -1}
+    assert [e.kind for e in took] == ["takeover", "takeover", "aeb", "aeb", "aeb", "collision"]
+    assert took[1].t_s - took[0].t_s == pytest.approx(1.5)
+    assert all(e.ttc_s <= t for e, t in zip(took[2:5], (2.6, 1.6, 0.6), strict=True))
     assert r.trace.brake_mps2[-1, 3] == pytest.approx(FUSION.max_brake_decel_mps2)
 
 
@@ -162,10 +162,10 @@ def test_realtime_run_reports_timing(tmp_path: Path) -> None:
     cfg = sim_config(vehicles=3, duration_s=3.0)
     r = run_process(cfg, realtime=True, workdir=tmp_path)
     s = summarize(r)
-    assert not s["collision"]
-    assert s["timing"]["realtime_factor"] == pytest.approx(1.0, abs=0.1)
-    assert s["timing"]["deadline_miss_ratio"] is not None
-    assert s["timing"]["loop_jitter_ms_p99"] is not None
+    assert not s.collision
+    assert s.timing.realtime_factor == pytest.approx(1.0, abs=0.1)
+    assert s.timing.deadline_miss_ratio is not None
+    assert s.timing.loop_jitter_ms_p99 is not None
 
 
 def test_external_agents_join_and_run(tmp_path: Path) -> None:
@@ -194,7 +194,7 @@ def test_external_agents_join_and_run(tmp_path: Path) -> None:
         p.wait(timeout=30)  # they stop when the world's clock does: here, at SIGTERM or end
     r = result["r"]
     s = summarize(r)  # type: ignore[arg-type]
-    assert not s["collision"] and s["sim_s"] == pytest.approx(5.0)
+    assert not s.collision and s.sim_s == pytest.approx(5.0)
 
 
 @pytest.mark.realtime
@@ -269,7 +269,7 @@ def test_a_radar_that_drops_out_is_the_same_fault_in_both_backends(tmp_path: Pat
     assert same_traces(proc, inproc)
     sp, si = summarize(proc), summarize(inproc)
     assert without_timing(sp) == without_timing(si)
-    faults = [e for e in sp["events"] if e["kind"] == "fault"]
-    assert [(e["vehicle"], e["detail"]) for e in faults] == [(2, "radar: silent, controlled stop")]
+    faults = [e for e in sp.events if e.kind == "fault"]
+    assert [(e.vehicle, e.detail) for e in faults] == [(2, "radar: silent, controlled stop")]
     # The last scan at 2.95 s, three scan periods of silence after it: 3.1 s (the next cycle).
-    assert 3.1 < faults[0]["t_s"] <= 3.12 and not sp["collision"]
+    assert 3.1 < faults[0].t_s <= 3.12 and not sp.collision

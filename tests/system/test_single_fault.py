@@ -17,6 +17,7 @@ import pytest
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig
 from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Summary
 
 ONSET_S = 22.9
 
@@ -32,7 +33,7 @@ def hard_brake(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def run(profile: Path, headway: float, faults: list[str], floor: bool = True) -> dict:  # type: ignore[type-arg]
+def run(profile: Path, headway: float, faults: list[str], floor: bool = True) -> Summary:
     base = SimConfig()
     up = msgspec.structs.replace(base.control.upper, headway_s=headway, headway_floor=floor)
     cfg = msgspec.structs.replace(
@@ -52,14 +53,14 @@ def test_no_single_fault_at_the_worst_moment_collides(
     hard_brake: Path, headway: float, faults: list[str]
 ) -> None:
     s = run(hard_brake, headway, faults)
-    assert not s["collision"] and s["min_gap_m"] >= 2.0, s["min_gap_m"]
-    assert s["headway_held_max_s"] == 0.525 and s["promises_given_up"] == []
+    assert not s.collision and s.min_gap_m >= 2.0, s.min_gap_m
+    assert s.headway_held_max_s == 0.525 and s.promises_given_up == []
 
 
 def test_without_the_floor_the_radio_lost_at_the_onset_collides(hard_brake: Path) -> None:
     s = run(hard_brake, 0.4, ["v2v-blackout:22.9-40"], floor=False)
-    assert s["collision"]
-    assert s["promises_given_up"] == ["string-stable", "single-fault"]
+    assert s.collision
+    assert s.promises_given_up == ["string-stable", "single-fault"]
 
 
 DATA = Path(__file__).parent / "data"
@@ -85,4 +86,4 @@ def test_the_falsifiers_worst_cases_keep_their_margin(
         control=msgspec.structs.replace(base.control, upper=up),
     )  # fmt: skip
     s = summarize(run_inproc(cfg))
-    assert not s["collision"] and s["min_gap_m"] >= found_m - 0.2, s["min_gap_m"]
+    assert not s.collision and s.min_gap_m >= found_m - 0.2, s.min_gap_m

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import gzip
 import io
-import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -16,6 +14,7 @@ from platoon.agent.spacing import time_gaps_s, time_headways_s
 from platoon.config import to_toml
 from platoon.errors import InputError
 from platoon.sim.outputs.metrics import spacing_errors_m
+from platoon.sim.outputs.records import Summary, summary_json
 from platoon.sim.outputs.result import RunResult, Trace
 
 TIMESERIES = "timeseries.csv.gz"
@@ -111,9 +110,7 @@ def prepare_run_folder(out: Path) -> None:
         raise InputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
 
 
-def write_run_folder(
-    out: Path, result: RunResult, summary: dict[str, Any], figure: bool = True
-) -> None:
+def write_run_folder(out: Path, result: RunResult, summary: Summary, figure: bool = True) -> None:
     """The end of a run folder: config.toml, the figures, then summary.json. A run recorded
     into the folder (``platoon.sim.outputs.step_record.RecordOptions.folder``) streamed
     timeseries.csv.gz and run.mcap into it as it went, and its figure draws the record's decimated
@@ -138,18 +135,18 @@ def write_run_folder(
 
         if not series and result.trace is not None:
             series = trace_series(result.trace, up.headway_s, up.standstill_m)
-        label = f"{summary['controller'].upper()} h={up.headway_s:g} s"
+        label = f"{summary.controller.upper()} h={up.headway_s:g} s"
         plot_runs(
             [(label, series, up.headway_s)],
             out / "platoon.png",
-            title=f"{summary['scenario']}, {summary['vehicles']} vehicles",
+            title=f"{summary.scenario}, {summary.vehicles} vehicles",
         )
         if result.birdseye:  # a road with lanes: the bird's-eye figure (paper Figure 10)
             plot_birdseye(
                 result.birdseye, out / "birdseye.png",
-                title=f"{summary['scenario']}: the road, the traffic and the targets chosen",
+                title=f"{summary.scenario}: the road, the traffic and the targets chosen",
             )  # fmt: skip
-    write_atomically(out / SUMMARY, (json.dumps(summary, indent=2) + "\n").encode())
+    write_atomically(out / SUMMARY, (summary_json(summary, indent=2) + "\n").encode())
 
 
 def write_atomically(path: Path, data: bytes) -> None:

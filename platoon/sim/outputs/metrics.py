@@ -13,13 +13,19 @@ standstill term); a_i is the measured acceleration of vehicle i over the whole r
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import msgspec
 import numpy as np
+from msgspec import UNSET
 
 from platoon.agent.spacing import spacing_error_m, time_gap_errors_s
-from platoon.sim.outputs.records import PerceptionSummary
+from platoon.sim.outputs.records import (
+    FollowerMetrics,
+    InputsSummary,
+    PerceptionSummary,
+    Summary,
+    Timing,
+)
 from platoon.sim.outputs.result import RunResult, Trace
 
 STRING_STABLE_TOL = 1e-3
@@ -64,48 +70,61 @@ def min_gap_m(platoon_min_gap_m: float, perception: list[PerceptionSummary]) -> 
     return float(min(ahead)) if ahead else math.inf
 
 
-def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> dict[str, Any]:
+def inputs_summary(by_vehicle: dict[int, dict[str, int]]) -> InputsSummary:
     """The summary's ``inputs``: the sensor input the followers' agents rejected, in total, by
     reason, and by vehicle (only the reasons that happened)."""
     reasons: dict[str, int] = {}
     for counts in by_vehicle.values():
         for k, n in counts.items():
             reasons[k] = reasons.get(k, 0) + n
-    return {
-        "rejected": sum(reasons.values()),
-        "rejected_by_reason": {k: n for k, n in sorted(reasons.items()) if n},
-        "rejected_by_vehicle": {
+    return InputsSummary(
+        rejected=sum(reasons.values()),
+        rejected_by_reason={k: n for k, n in sorted(reasons.items()) if n},
+        rejected_by_vehicle={
             str(i): {k: n for k, n in sorted(c.items()) if n}
             for i, c in sorted(by_vehicle.items())
             if any(c.values())
         },
-    }
+    )
 
 
-def _motion_keys(
+class Motion(msgspec.Struct, frozen=True):
+    """The summary's keys that come from the motion (``Summary``'s fields of these names;
+    ``min_gap_m`` over the platoon's own gaps)."""
+
+    sim_s: float
+    min_gap_m: float
+    min_ttc_s: float | None
+    string_stable: bool
+    amplification_l2_accel: list[float]
+    amplification_peak_spacing_error: list[float]
+    followers: list[FollowerMetrics]
+
+
+def _motion(
     n: int,
     sim_s: float,
     norms: np.ndarray,
     peak_e: np.ndarray,
-    followers: list[dict[str, Any]],
+    followers: list[FollowerMetrics],
     min_gap: float,
     min_ttc: float | None,
-) -> dict[str, Any]:
+) -> Motion:
     """The summary's keys that come from the motion, given its per-vehicle reductions."""
     amp_l2 = [_ratio(norms[i], norms[i - 1]) for i in range(1, n)]
     amp_peak = [_ratio(peak_e[i - 1], peak_e[i - 2]) for i in range(2, n)]
-    return {
-        "sim_s": sim_s,
-        "min_gap_m": min_gap,
-        "min_ttc_s": min_ttc,
-        "string_stable": all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
-        "amplification_l2_accel": amp_l2,
-        "amplification_peak_spacing_error": amp_peak,
-        "followers": followers,
-    }  # fmt: skip
+    return Motion(
+        sim_s=sim_s,
+        min_gap_m=min_gap,
+        min_ttc_s=min_ttc,
+        string_stable=all(r <= 1.0 + STRING_STABLE_TOL for r in amp_l2[1:]),
+        amplification_l2_accel=amp_l2,
+        amplification_peak_spacing_error=amp_peak,
+        followers=followers,
+    )
 
 
-def trace_metrics(tr: Trace, headway_s: float, standstill_m: float, dt: float) -> dict[str, Any]:
+def trace_metrics(tr: Trace, headway_s: float, standstill_m: float, dt: float) -> Motion:
     """The summary's motion keys from a whole trace in memory (the definitions, written as
     array reductions; ``MotionStats`` computes the same from the record's chunks)."""
     n = tr.x_m.shape[1]
@@ -119,20 +138,20 @@ def trace_metrics(tr: Trace, headway_s: float, standstill_m: float, dt: float) -
         tg_err = time_gap_errors_s(e[:, i - 1], v)
         tg_err = tg_err[np.isfinite(tg_err)]
         followers.append(
-            {
-                "index": i,
-                "rms_spacing_error_m": float(np.sqrt(np.mean(e[:, i - 1] ** 2))),
-                "max_abs_spacing_error_m": float(peak_e[i - 1]),
-                "rms_time_gap_error_s": float(np.sqrt(np.mean(tg_err**2))) if tg_err.size else None,
-                "max_abs_accel_mps2": float(np.max(np.abs(tr.a_mps2[:, i]))),
-                "min_gap_m": float(np.min(gap)),
+            FollowerMetrics(
+                index=i,
+                rms_spacing_error_m=float(np.sqrt(np.mean(e[:, i - 1] ** 2))),
+                max_abs_spacing_error_m=float(peak_e[i - 1]),
+                rms_time_gap_error_s=float(np.sqrt(np.mean(tg_err**2))) if tg_err.size else None,
+                max_abs_accel_mps2=float(np.max(np.abs(tr.a_mps2[:, i]))),
+                min_gap_m=float(np.min(gap)),
                 # Ride comfort: what a passenger feels (the whole run).
-                "rms_accel_mps2": float(np.sqrt(np.mean(tr.a_mps2[:, i] ** 2))),
-                "rms_jerk_mps3": rms_jerk_mps3(tr.a_mps2[:, i], dt),
-            }
+                rms_accel_mps2=float(np.sqrt(np.mean(tr.a_mps2[:, i] ** 2))),
+                rms_jerk_mps3=rms_jerk_mps3(tr.a_mps2[:, i], dt),
+            )
         )
     sim_s = float(tr.t_s[-1]) if tr.t_s.size else 0.0
-    return _motion_keys(
+    return _motion(
         n, sim_s, norms, peak_e, followers, float(np.min(tr.gap_m[:, 1:])), min_ttc_s(tr)
     )
 
@@ -185,7 +204,7 @@ class MotionStats:
         if ttc is not None and (self.min_ttc is None or ttc < self.min_ttc):
             self.min_ttc = ttc
 
-    def metrics(self) -> dict[str, Any]:
+    def metrics(self) -> Motion:
         rows, n, dt = self.rows, self.n, self.dt
         norms = np.sqrt(self.sum_a2 * dt)
         followers = []
@@ -193,72 +212,72 @@ class MotionStats:
             j = i - 1
             count_tg = int(self.count_tg[j])
             followers.append(
-                {
-                    "index": i,
-                    "rms_spacing_error_m": float(np.sqrt(self.sum_e2[j] / rows)),
-                    "max_abs_spacing_error_m": float(self.peak_e[j]),
-                    "rms_time_gap_error_s": (
+                FollowerMetrics(
+                    index=i,
+                    rms_spacing_error_m=float(np.sqrt(self.sum_e2[j] / rows)),
+                    max_abs_spacing_error_m=float(self.peak_e[j]),
+                    rms_time_gap_error_s=(
                         float(np.sqrt(self.sum_tg2[j] / count_tg)) if count_tg else None
                     ),
-                    "max_abs_accel_mps2": float(self.peak_a[j]),
-                    "min_gap_m": float(self.min_gap[j]),
-                    "rms_accel_mps2": float(np.sqrt(self.sum_a2[i] / rows)),
-                    "rms_jerk_mps3": (
+                    max_abs_accel_mps2=float(self.peak_a[j]),
+                    min_gap_m=float(self.min_gap[j]),
+                    rms_accel_mps2=float(np.sqrt(self.sum_a2[i] / rows)),
+                    rms_jerk_mps3=(
                         float(np.sqrt(self.sum_jerk2[j] / (rows - 1))) if rows >= 2 else 0.0
                     ),
-                }
+                )
             )
-        return _motion_keys(
+        return _motion(
             n, self.t_last, norms, self.peak_e, followers, float(np.min(self.min_gap)),
             self.min_ttc,
         )  # fmt: skip
 
 
-def summarize(result: RunResult) -> dict[str, Any]:
+def summarize(result: RunResult) -> Summary:
+    """The run summary (DESIGN.md) of a finished run."""
     cfg = result.config
     up = cfg.control.upper
     n = cfg.vehicles
     motion = result.stats.metrics()
-    sim_s = motion["sim_s"]
+    sim_s = motion.sim_s
     wall = result.wall_s
-    summary: dict[str, Any] = {
-        "scenario": result.scenario.name,
-        "leader": cfg.leader,
-        "controller": up.controller,
-        "headway_s": up.headway_s,
-        "vehicles": n,
-        "backend": cfg.backend,
-        "seed": cfg.seed,
-        "sim_s": sim_s,
-        "collision": result.collision,
-        "collision_speed_mps": result.collision_speed_mps,
-        "min_gap_m": min_gap_m(motion["min_gap_m"], result.perception),
-        "min_ttc_s": motion["min_ttc_s"],
-        "string_stable": motion["string_stable"],
-        "amplification_l2_accel": motion["amplification_l2_accel"],
-        "amplification_peak_spacing_error": motion["amplification_peak_spacing_error"],
-        "followers": motion["followers"],
-        "v2v": msgspec.to_builtins(result.v2v),
-        "inputs": inputs_summary(result.inputs_rejected),
-        "perception": msgspec.to_builtins(result.perception),
-        "links": msgspec.to_builtins(result.links),
-        "headway_held_max_s": max(
+    timing = result.timing
+    return Summary(
+        scenario=result.scenario.name,
+        leader=cfg.leader,
+        controller=up.controller,
+        headway_s=up.headway_s,
+        vehicles=n,
+        backend=cfg.backend,
+        seed=cfg.seed,
+        sim_s=sim_s,
+        collision=result.collision,
+        collision_speed_mps=result.collision_speed_mps,
+        min_gap_m=min_gap_m(motion.min_gap_m, result.perception),
+        min_ttc_s=motion.min_ttc_s,
+        string_stable=motion.string_stable,
+        amplification_l2_accel=motion.amplification_l2_accel,
+        amplification_peak_spacing_error=motion.amplification_peak_spacing_error,
+        followers=motion.followers,
+        v2v=result.v2v,
+        inputs=inputs_summary(result.inputs_rejected),
+        perception=result.perception,
+        links=result.links,
+        headway_held_max_s=max(
             (lk.headway_held_s.max for lk in result.links), default=up.headway_s
         ),
         # What a research run without the floor no longer promises (platoon.agent.safety).
-        "promises_given_up": [] if up.headway_floor else ["string-stable", "single-fault"],
-        "timing": {
-            "wall_s": wall,
-            "realtime_factor": sim_s / wall if wall > 0 else None,
-            "vehicle_steps_per_s": (result.steps + 1) * n / wall if wall > 0 else None,
-            "deadline_miss_ratio": result.timing.get("deadline_miss_ratio"),  # None: lockstep
-            "loop_jitter_ms_p99": result.timing.get("loop_jitter_ms_p99"),
-        },
-        "events": msgspec.to_builtins(result.events),
-        "scenario_events": dict(result.scenario.events),
-    }
-    if cfg.leader_profile is not None:
-        summary["leader_profile"] = cfg.leader_profile
-    if result.scenario.warnings:  # what was repaired in a recorded trace, kept with the run
-        summary["warnings"] = list(result.scenario.warnings)
-    return summary
+        promises_given_up=[] if up.headway_floor else ["string-stable", "single-fault"],
+        timing=Timing(
+            wall_s=wall,
+            realtime_factor=sim_s / wall if wall > 0 else None,
+            vehicle_steps_per_s=(result.steps + 1) * n / wall if wall > 0 else None,
+            deadline_miss_ratio=timing.get("deadline_miss_ratio"),  # None: lockstep
+            loop_jitter_ms_p99=timing.get("loop_jitter_ms_p99"),
+        ),
+        events=result.events,
+        scenario_events=dict(result.scenario.events),
+        leader_profile=UNSET if cfg.leader_profile is None else cfg.leader_profile,
+        # What was repaired in a recorded trace, kept with the run.
+        warnings=list(result.scenario.warnings) if result.scenario.warnings else UNSET,
+    )

@@ -11,8 +11,12 @@ not known).
 
 from __future__ import annotations
 
+import json
+
 import msgspec
 from msgspec import UNSET, UnsetType
+
+from platoon.v2v.neighbours import V2vSummary
 
 
 class Event(msgspec.Struct, omit_defaults=True):
@@ -74,3 +78,79 @@ class PerceptionSummary(msgspec.Struct, frozen=True):
     yaw_rate_missed: int
     min_gap_ahead_m: float | None
     both_lines_missing_ratio: float
+
+
+class FollowerMetrics(msgspec.Struct, frozen=True):
+    """Per follower ``index``, over the whole run (``platoon.sim.outputs.metrics``): the
+    spacing error's RMS and peak, the time-gap error's RMS (None: never at 2 m/s or more), the
+    peak acceleration, the least gap, and the ride's RMS acceleration and jerk."""
+
+    index: int
+    rms_spacing_error_m: float
+    max_abs_spacing_error_m: float
+    rms_time_gap_error_s: float | None
+    max_abs_accel_mps2: float
+    min_gap_m: float
+    rms_accel_mps2: float
+    rms_jerk_mps3: float
+
+
+class InputsSummary(msgspec.Struct, frozen=True):
+    """The sensor input the followers' agents rejected: in total, by reason, and by vehicle
+    (its id as text, the JSON object's key), only the reasons that happened."""
+
+    rejected: int
+    rejected_by_reason: dict[str, int]
+    rejected_by_vehicle: dict[str, dict[str, int]]
+
+
+class Timing(msgspec.Struct, frozen=True):
+    """The run's wall clock: seconds, simulated over wall time, vehicle steps per second;
+    a real-time run's deadline misses and loop jitter (None in lockstep)."""
+
+    wall_s: float
+    realtime_factor: float | None
+    vehicle_steps_per_s: float | None
+    deadline_miss_ratio: float | None
+    loop_jitter_ms_p99: float | None
+
+
+class Summary(msgspec.Struct, frozen=True):
+    """The run summary (DESIGN.md), SI units; ``summary_json`` writes it."""
+
+    scenario: str
+    leader: str
+    controller: str
+    headway_s: float
+    vehicles: int
+    backend: str
+    seed: int
+    sim_s: float
+    collision: bool
+    collision_speed_mps: float | None
+    min_gap_m: float
+    min_ttc_s: float | None
+    string_stable: bool
+    amplification_l2_accel: list[float]
+    amplification_peak_spacing_error: list[float]
+    followers: list[FollowerMetrics]
+    v2v: V2vSummary
+    inputs: InputsSummary
+    perception: list[PerceptionSummary]
+    links: list[LinkSummary]
+    headway_held_max_s: float
+    promises_given_up: list[str]
+    timing: Timing
+    events: list[Event]
+    scenario_events: dict[str, float]
+    leader_profile: str | UnsetType = UNSET  # with --leader-profile
+    warnings: list[str] | UnsetType = UNSET  # what was repaired in a recorded leader trace
+
+
+def summary_json(summary: Summary, indent: int | None = None) -> str:
+    """The summary's JSON text, as ``--json`` prints it and ``summary.json`` holds it.
+
+    Written by ``json.dumps`` of the Structs' builtins, not by ``msgspec.json``: an
+    amplification ratio over a zero norm is infinite and the summary has always written it as
+    ``Infinity``, which msgspec would turn into null."""
+    return json.dumps(msgspec.to_builtins(summary), indent=indent)

@@ -46,7 +46,8 @@ class RunResult:
     wall_s: float
     steps: int
     stats: MotionStats  # the summary's motion keys, accumulated as the record streamed
-    timing: dict[str, object] = field(default_factory=dict)
+    # A real-time run's loops (the summary's deadline_miss_ratio, loop_jitter_ms_p99).
+    timing: dict[str, float | None] = field(default_factory=dict)
     # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
     # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).

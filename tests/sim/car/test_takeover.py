@@ -140,10 +140,10 @@ def test_the_aeb_stages_at_its_ttc_thresholds_and_lowers_the_impact_speed() -> N
     assert np.all(tr.brake_mps2[k_partial:k_full, 1] == 4.0)
     assert np.all(tr.brake_mps2[k_full:, 1] == FUSION.max_brake_decel_mps2)
     s, s_off = summarize(with_aeb), summarize(without)
-    assert s["collision"] and s_off["collision"]
-    assert s["collision_speed_mps"] < 0.8 * s_off["collision_speed_mps"]
+    assert s.collision and s_off.collision
+    assert s.collision_speed_mps < 0.8 * s_off.collision_speed_mps
     # The summary's impact speed is the closing speed at the step the bumpers met.
-    assert s["collision_speed_mps"] == closing[-1]
+    assert s.collision_speed_mps == closing[-1]
 
 
 def test_the_aeb_stage_escalates_holds_and_lets_go() -> None:

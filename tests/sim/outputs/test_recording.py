@@ -176,14 +176,12 @@ def test_run_events_and_bsms(recorded: tuple[Path, RunResult]) -> None:
     s = summarize(r)
     settings = read_settings(out / RECORDING)
     assert (settings.vehicles, settings.backend, settings.headway_s) == (N, "inproc", 0.6)
-    assert settings.scenario == s["scenario"] and settings.controller == s["controller"]
+    assert settings.scenario == s.scenario and settings.controller == s.controller
     msgs = by_topic(out / RECORDING)
     assert msgs[RUN_TOPIC][0].log_time_ns == 0
     events = [m.data for m in msgs[EVENTS_TOPIC]]
-    assert events == s["events"] and any(e["kind"] == "fault" for e in events)
-    assert [m.log_time_ns for m in msgs[EVENTS_TOPIC]] == [
-        round(e["t_s"] * 1e9) for e in s["events"]
-    ]
+    assert events == msgspec.to_builtins(s.events) and any(e["kind"] == "fault" for e in events)
+    assert [m.log_time_ns for m in msgs[EVENTS_TOPIC]] == [round(e.t_s * 1e9) for e in s.events]
     for i in range(N):
         bsms = msgs[bsm_topic(i)]
         t = np.array([m.data["t_s"] for m in bsms])
@@ -205,8 +203,8 @@ def test_streamed_summary_equals_the_whole_trace_metrics(
     _, r = recorded
     assert r.trace is not None
     up = r.config.control.upper
-    whole = trace_metrics(r.trace, up.headway_s, up.standstill_m, 0.01)
-    streamed = r.stats.metrics()
+    whole = msgspec.to_builtins(trace_metrics(r.trace, up.headway_s, up.standstill_m, 0.01))
+    streamed = msgspec.to_builtins(r.stats.metrics())
     assert streamed.keys() == whole.keys()
     exact = {
         "sim_s", "min_gap_m", "min_ttc_s", "string_stable", "index", "max_abs_spacing_error_m",
@@ -227,7 +225,7 @@ def test_streamed_summary_equals_the_whole_trace_metrics(
             assert streamed[key] == pytest.approx(whole[key], rel=1e-12), key
     assert whole["min_ttc_s"] is not None and whole["followers"][2]["rms_time_gap_error_s"]
     s = summarize(r)
-    assert s["followers"] == streamed["followers"] and s["sim_s"] == DURATION_S
+    assert msgspec.to_builtins(s.followers) == streamed["followers"] and s.sim_s == DURATION_S
 
 
 def test_streamed_time_series_is_the_whole_one(recorded: tuple[Path, RunResult]) -> None:

@@ -300,6 +300,6 @@ def test_behind_a_1hz_cycle_follower_1_gains_from_cacc() -> None:
             leader_profile=str(DATA / "epa_udds.csv"),
         )  # fmt: skip
         s = summarize(run_inproc(cfg))
-        assert not s["collision"]
-        rms[controller] = s["followers"][0]["rms_spacing_error_m"]
+        assert not s.collision
+        rms[controller] = s.followers[0].rms_spacing_error_m
     assert rms["cacc"] / rms["acc"] < 0.55

@@ -16,15 +16,15 @@ def test_a_collision_has_its_pair_and_its_impact_speed() -> None:
     sc = Scenario("too-hard", BrakingLeader(15.0, 15.0, 1.0), 5.0, 15.0)
     r = run_inproc(sim_config(vehicles=2, headway_s=0.3, backend="inproc"), scenario=sc)
     s = summarize(r)
-    assert r.trace is not None and s["collision"]
+    assert r.trace is not None and s.collision
     closing = r.trace.v_mps[-1, 1] - r.trace.v_mps[-1, 0]
     assert r.trace.gap_m[-1, 1] <= 0.0 < r.trace.gap_m[-2, 1]
-    assert s["collision_speed_mps"] == closing > 1.0
-    (event,) = [e for e in s["events"] if e["kind"] == "collision"]
-    assert event["detail"] == f"vehicle 1 hit vehicle 0 at {closing:.2f} m/s"
+    assert s.collision_speed_mps == closing > 1.0
+    (event,) = [e for e in s.events if e.kind == "collision"]
+    assert event.detail == f"vehicle 1 hit vehicle 0 at {closing:.2f} m/s"
 
 
 def test_no_collision_no_impact_speed() -> None:
     sc = Scenario("cruise", BrakingLeader(15.0, 8.0, 1e9), 2.0, 15.0)
     s = summarize(run_inproc(sim_config(vehicles=2, backend="inproc"), scenario=sc))
-    assert not s["collision"] and s["collision_speed_mps"] is None
+    assert not s.collision and s.collision_speed_mps is None
