@@ -56,14 +56,14 @@ class LoggedEvent(Event, kw_only=True):
 # its t_s and ``agent_stamp_ns`` its stamp_ns (the frame's own ``t_s`` is the newest of them,
 # its ``stamp_ns`` the server's clock).
 COLUMNS = (
-    "id", "index", "mode", "veh_t_s", "x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m",
+    "id", "index", "mode", "veh_t_s", "x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m",
     "desired_gap_m", "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms",
     "v2v_loss_ratio", "agent_stamp_ns", "alive",
 )  # fmt: skip
 _ATTR = {"id": "vehicle", "agent_stamp_ns": "stamp_ns", "veh_t_s": "t_s"}
 # What GET /api/state gives per vehicle (the list), from the same columns.
 STATE_FIELDS = (
-    "id", "index", "mode", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
+    "id", "index", "mode", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
     "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms", "v2v_loss_ratio",
 )  # fmt: skip
 

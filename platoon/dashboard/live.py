@@ -146,7 +146,7 @@ class LiveSource:
             rows.append(
                 VehicleRow(
                     t_s=tel.t_s, vehicle=vid, index=index[vid], mode=tel.mode, x_m=tel.x_m,
-                    speed_mps=tel.v_mps, accel_mps2=tel.a_mps2, a_des_mps2=tel.a_des_mps2,
+                    v_mps=tel.v_mps, a_mps2=tel.a_mps2, a_des_mps2=tel.a_des_mps2,
                     gap_m=tel.gap_m, desired_gap_m=tel.desired_gap_m,
                     spacing_error_m=tel.spacing_error_m, time_headway_s=tel.time_headway_s,
                     ttc_s=ttc, bsm_age_ms=tel.bsm_age_ms, v2v_loss_ratio=tel.v2v_loss_ratio,

@@ -5,7 +5,8 @@ What it reads (the layout ``platoon-sim --out`` writes; JSON messages, JSON-sche
 
 - ``/veh/<id>/state`` (``platoon.VehicleState``): one message per time-series row and vehicle,
   log time = simulated time in ns; the fields of :class:`~platoon.dashboard.frame.VehicleRow`
-  up to ``ttc_s``;
+  up to ``ttc_s``. Deprecated, still read: a recording made before the state took the trace's
+  names has ``speed_mps`` and ``accel_mps2`` for ``v_mps`` and ``a_mps2`` (``LEGACY_NAMES``);
 - ``/veh/<id>/bsm`` (``platoon.Bsm``): the BSMs as a receiver decodes them (the BSM age a
   follower had is the time since its predecessor's newest one was made);
 - ``/events`` (``platoon.Event``) and ``/run`` (``platoon.Run``: the settings, once).
@@ -38,9 +39,11 @@ from platoon.sim.outputs.records import Event
 RUN_MCAP = "run.mcap"
 _DECODER = msgspec.json.Decoder(dict[str, Any])
 NUMERIC = (
-    "x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
+    "x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
     "spacing_error_m", "time_headway_s", "ttc_s",
 )  # fmt: skip
+# A state's fields under the names recordings made before had (deprecated; read, never written).
+LEGACY_NAMES = {"v_mps": "speed_mps", "a_mps2": "accel_mps2"}
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 
 
@@ -69,6 +72,14 @@ class Recording:
 
 def _num(x: Any) -> float:
     return float("nan") if x is None else float(x)
+
+
+def _field(msg: dict[str, Any], name: str) -> Any:
+    """A state message's field ``name``, or the same under its older name (``LEGACY_NAMES``)."""
+    if name in msg:
+        return msg[name]
+    old = LEGACY_NAMES.get(name)
+    return None if old is None else msg.get(old)
 
 
 def read_recording(path: Path) -> Recording:
@@ -129,7 +140,7 @@ def read_recording(path: Path) -> Recording:
     for vid, msgs in states.items():
         msgs.sort(key=lambda m: m["t_s"])
         t = np.array([float(m["t_s"]) for m in msgs])
-        cols = {name: np.array([_num(m.get(name)) for m in msgs]) for name in NUMERIC}
+        cols = {name: np.array([_num(_field(m, name)) for m in msgs]) for name in NUMERIC}
         index = int(msgs[0].get("index", vid))
         track = VehicleTrack(vid, index, t, cols, [str(m.get("mode", "")) for m in msgs])
         tracks[vid] = track
@@ -248,15 +259,15 @@ class ReplaySource:
             rows.append(
                 VehicleRow(
                     t_s=float(tr.t_s[j]), vehicle=vid, index=tr.index, mode=tr.modes[j],
-                    x_m=float(c["x_m"][j]), speed_mps=float(c["speed_mps"][j]),
-                    accel_mps2=float(c["accel_mps2"][j]), a_des_mps2=float(c["a_des_mps2"][j]),
+                    x_m=float(c["x_m"][j]), v_mps=float(c["v_mps"][j]),
+                    a_mps2=float(c["a_mps2"][j]), a_des_mps2=float(c["a_des_mps2"][j]),
                     gap_m=val("gap_m"), desired_gap_m=val("desired_gap_m"),
                     spacing_error_m=val("spacing_error_m"), time_headway_s=val("time_headway_s"),
                     ttc_s=val("ttc_s"), bsm_age_ms=self._bsm_age_ms(tr, t), alive=True,
                 )
             )  # fmt: skip
             lo = int(np.searchsorted(tr.t_s, t - STABILITY_WINDOW_S, side="right"))
-            rms[vid] = _rms(c["accel_mps2"][lo : j + 1])
+            rms[vid] = _rms(c["a_mps2"][lo : j + 1])
         shown = int(np.searchsorted(self._event_t, t, side="right"))
         status = {**st, "truncated": rec.truncated, "run_dir": self.run_dir.name}
         return Snapshot(rows, rec.run, rec.events[:shown], rms, status, epoch=st["epoch"])

@@ -2,7 +2,9 @@
 with the ``mcap`` library from a real in-process run's time series, for the replay's tests
 until the recorder is on this branch. JSON messages on JSON-schema channels:
 ``/veh/<id>/state`` (platoon.VehicleState, one per row and vehicle, log time = simulated ns),
-``/veh/<id>/bsm`` (platoon.Bsm), ``/events`` (platoon.Event), ``/run`` (platoon.Run)."""
+``/veh/<id>/bsm`` (platoon.Bsm), ``/events`` (platoon.Event), ``/run`` (platoon.Run).
+``legacy``: the state's speed and acceleration under the names recordings made before they
+took the trace's had (``speed_mps``, ``accel_mps2``)."""
 
 from __future__ import annotations
 
@@ -27,13 +29,13 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {
             "t_s": {"type": "number"}, "vehicle": {"type": "integer"},
             "index": {"type": "integer"}, "mode": {"type": "string"},
-            "x_m": {"type": "number"}, "speed_mps": {"type": "number"},
-            "accel_mps2": {"type": "number"}, "a_des_mps2": {"type": "number"},
+            "x_m": {"type": "number"}, "v_mps": {"type": "number"},
+            "a_mps2": {"type": "number"}, "a_des_mps2": {"type": "number"},
             "gap_m": NUMBER_OR_NULL, "desired_gap_m": NUMBER_OR_NULL,
             "spacing_error_m": NUMBER_OR_NULL, "time_headway_s": NUMBER_OR_NULL,
             "ttc_s": NUMBER_OR_NULL,
         },
-        "required": ["t_s", "vehicle", "index", "mode", "x_m", "speed_mps", "accel_mps2"],
+        "required": ["t_s", "vehicle", "index", "mode", "x_m", "v_mps", "a_mps2"],
     },
     "platoon.Bsm": {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -56,6 +58,17 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }  # fmt: skip
 
 
+def _legacy_state() -> dict[str, Any]:
+    """The state's schema under its older names."""
+    old = {"v_mps": "speed_mps", "a_mps2": "accel_mps2"}
+    schema = SCHEMAS["platoon.VehicleState"]
+    return {
+        **schema,
+        "properties": {old.get(k, k): v for k, v in schema["properties"].items()},
+        "required": [old.get(k, k) for k in schema["required"]],
+    }
+
+
 def _opt(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -67,18 +80,21 @@ def write_run_mcap(
     events: list[Event],
     standstill_m: float,
     bsm_every: int = 10,
+    legacy: bool = False,
 ) -> dict[int, int]:
     """Write ``series`` (``platoon.sim.outputs.artifacts.trace_series``) as run.mcap; returns the
     number of state messages per vehicle."""
     steps, n = series["x_m"].shape
     h = float(run["headway_s"])
+    v_name, a_name = ("speed_mps", "accel_mps2") if legacy else ("v_mps", "a_mps2")
     counts = dict.fromkeys(range(n), 0)
     with path.open("wb") as fh:
         w = Writer(fh)
         w.start(profile="", library="tests/dashboard/recording.py")
+        schemas = SCHEMAS if not legacy else {**SCHEMAS, "platoon.VehicleState": _legacy_state()}
         ids = {
             name: w.register_schema(name, "jsonschema", json.dumps(s).encode())
-            for name, s in SCHEMAS.items()
+            for name, s in schemas.items()
         }
         run_ch = w.register_channel("/run", "json", ids["platoon.Run"])
         ev_ch = w.register_channel("/events", "json", ids["platoon.Event"])
@@ -105,8 +121,8 @@ def write_run_mcap(
                 msg = {
                     "t_s": t, "vehicle": i, "index": i,
                     "mode": MODE_NAMES.get(int(series["mode"][k, i]), "safe-stop"),
-                    "x_m": float(series["x_m"][k, i]), "speed_mps": v,
-                    "accel_mps2": float(series["a_mps2"][k, i]),
+                    "x_m": float(series["x_m"][k, i]), v_name: v,
+                    a_name: float(series["a_mps2"][k, i]),
                     "a_des_mps2": float(series["a_des_mps2"][k, i]),
                     "gap_m": gap,
                     "desired_gap_m": None if i == 0 else desired_gap_m(v, h, standstill_m),
@@ -119,7 +135,7 @@ def write_run_mcap(
                 if k % bsm_every == 0:
                     bsm = {
                         "t_s": t, "vehicle": i,
-                        "x_m": msg["x_m"], "speed_mps": v, "accel_mps2": msg["accel_mps2"],
+                        "x_m": msg["x_m"], "speed_mps": v, "accel_mps2": msg[a_name],
                     }  # fmt: skip
                     w.add_message(bsm_ch[i], ns, json.dumps(bsm).encode(), ns)
         w.finish()

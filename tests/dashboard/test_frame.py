@@ -38,5 +38,5 @@ def test_a_recorded_state_becomes_a_row_and_a_frame_field_for_field() -> None:
         assert getattr(row, name) == (None if want != want else want), name
     frame = build_frame(Snapshot([row]), seq=1, stamp_ns=0, source="replay")
     view = state_view(frame)["vehicles"][0]
-    assert view["id"] == 3 and view["speed_mps"] == 24.0 and view["gap_m"] == 15.5
+    assert view["id"] == 3 and view["v_mps"] == 24.0 and view["gap_m"] == 15.5
     assert frame["veh_t_s"] == [12.5] and frame["ttc_s"] == [None]

@@ -71,7 +71,7 @@ def test_the_state_carries_what_only_the_agents_know(live: dict[str, Any]) -> No
         # A BSM every 100 ms in lockstep: the newest is at most about one period old.
         assert v["bsm_age_ms"] is not None and 0.0 <= v["bsm_age_ms"] <= 150.0, v
         assert v["v2v_loss_ratio"] == 0.0, v
-        assert v["desired_gap_m"] == pytest.approx(2.0 + 0.6 * v["speed_mps"], abs=1e-9)
+        assert v["desired_gap_m"] == pytest.approx(2.0 + 0.6 * v["v_mps"], abs=1e-9)
         assert v["mode"] == "cacc"
     # --out tmp/run: GET /api/runs lists tmp's run folders (this one's is written at its end).
     assert get_json(live["base"] + "api/runs")["runs_dir"] == str(live["tmp"].resolve())

@@ -23,6 +23,7 @@ from tests.dashboard.pagecheck import (
     screenshot,
     wait_frames,
 )
+from tests.dashboard.recording import write_run_mcap
 
 
 def post(url: str) -> Any:
@@ -137,6 +138,22 @@ def test_a_recording_cut_short_reads_up_to_its_last_chunk(recorded_run: Path,
     cut.write_bytes(data[: len(data) // 2])  # as SIGKILL leaves a file: no footer, a torn chunk
     part = read_recording(cut)
     assert part.truncated and 0.0 < part.t1_s < whole.t1_s
+
+
+def test_a_recording_with_the_older_names_replays_the_same(recorded_run: Path,
+                                                          tmp_path: Path) -> None:  # fmt: skip
+    """A recording made before the state took the trace's names (``speed_mps``, ``accel_mps2``:
+    deprecated) reads as one with ``v_mps`` and ``a_mps2``: the same speeds and accelerations,
+    not NaN."""
+    series = read_timeseries(recorded_run / TIMESERIES)
+    run = {"headway_s": 0.6}
+    write_run_mcap(tmp_path / "new.mcap", series, run, [], 2.0)
+    write_run_mcap(tmp_path / "old.mcap", series, run, [], 2.0, legacy=True)
+    new, old = read_recording(tmp_path / "new.mcap"), read_recording(tmp_path / "old.mcap")
+    for vid, tr in new.tracks.items():
+        for name in ("v_mps", "a_mps2"):
+            assert np.isfinite(tr.columns[name]).all(), (vid, name)
+            np.testing.assert_array_equal(old.tracks[vid].columns[name], tr.columns[name])
 
 
 @pytest.mark.parametrize(

@@ -174,8 +174,8 @@
   }
 
   const TABLE = [
-    ["speed_mps", (v) => fmt(v === null ? null : v * KMH, 1)],
-    ["accel_mps2", (v) => fmt(v, 2)], ["a_des_mps2", (v) => fmt(v, 2)],
+    ["v_mps", (v) => fmt(v === null ? null : v * KMH, 1)],
+    ["a_mps2", (v) => fmt(v, 2)], ["a_des_mps2", (v) => fmt(v, 2)],
     ["gap_m", (v) => fmt(v, 2)], ["desired_gap_m", (v) => fmt(v, 2)],
     ["spacing_error_m", (v) => fmt(v, 2)], ["time_headway_s", (v) => fmt(v, 2)],
     ["ttc_s", (v) => fmt(v, 1)], ["bsm_age_ms", (v) => fmt(v, 0)],
@@ -204,7 +204,7 @@
 
   // -- charts ---------------------------------------------------------------------------
   const CHARTS = [
-    ["speed", "speed (km/h)", (f, j) => f.speed_mps[j] === null ? null : f.speed_mps[j] * KMH, true],
+    ["speed", "speed (km/h)", (f, j) => f.v_mps[j] === null ? null : f.v_mps[j] * KMH, true],
     ["error", "spacing error (m)", (f, j) => f.spacing_error_m[j], false],
     ["headway", "time headway (s)", (f, j) => f.time_headway_s[j], false],
   ];
@@ -267,7 +267,7 @@
       b.speed[j].push(CHARTS[0][2](f, j));
       b.error[j].push(f.spacing_error_m[j]);
       b.headway[j].push(f.time_headway_s[j]);
-      b.accel[j].push(f.accel_mps2[j]);
+      b.accel[j].push(f.a_mps2[j]);
       b.ades[j].push(f.a_des_mps2[j]);
     }
     b.ref.push(f.run ? f.run.headway_s : null);

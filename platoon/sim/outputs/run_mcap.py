@@ -7,9 +7,13 @@ The contract, in one place (the dashboard imports it from here):
   its last complete chunk (``read_recording`` tolerates the missing footer).
 - Message encoding ``json``, schema encoding ``jsonschema`` (JSON Schema draft 2020-12).
 - ``/veh/<id>/state`` (``platoon.VehicleState``): one message per recorded step and vehicle
-  (the rows of ``timeseries.csv.gz``); ``/veh/<id>/bsm`` (``platoon.Bsm``): each BSM vehicle
-  ``<id>`` sent, as a listener of the platoon received and verified it; ``/events``
-  (``platoon.Event``); ``/run`` (``platoon.Run``): the run's settings, once, at t = 0.
+  (the rows of ``timeseries.csv.gz``), its fields named as the trace's and the agent's
+  telemetry name them (``x_m``, ``v_mps``, ``a_mps2``; recordings made before had
+  ``speed_mps`` and ``accel_mps2``, which ``platoon-dashboard --replay`` still reads);
+  ``/veh/<id>/bsm`` (``platoon.Bsm``): each BSM vehicle ``<id>`` sent, as a listener of the
+  platoon received and verified it (the message's own fields, ``platoon.v2v.messages.Bsm``);
+  ``/events`` (``platoon.Event``); ``/run`` (``platoon.Run``): the run's settings, once, at
+  t = 0.
 - log_time = publish_time = simulated time in ns. Within a chunk the messages are in log-time
   order; across chunks too, except a BSM that reached the world after its chunk was written
   (the process backend's listener), which goes into the next one.
@@ -107,8 +111,8 @@ STATE_SCHEMA = _schema(
             "description": "what the agent reported: leader, cacc, acc, hold, safe-stop, ...",
         },
         "x_m": _num("front-bumper position along the road (m)"),
-        "speed_mps": _num("speed (m/s)"),
-        "accel_mps2": _num("measured acceleration (m/s^2)"),
+        "v_mps": _num("speed (m/s)"),
+        "a_mps2": _num("measured acceleration (m/s^2)"),
         "a_des_mps2": _num("the upper controller's desired acceleration (m/s^2)"),
         "gap_m": _num("bumper-to-bumper gap to the predecessor (m); null for the leader", True),
         "desired_gap_m": _num("the policy's gap, standstill + h v (m); null for the leader", True),
@@ -204,8 +208,8 @@ class VehicleStateBase(msgspec.Struct, frozen=True):
     index: int
     mode: str
     x_m: float
-    speed_mps: float
-    accel_mps2: float
+    v_mps: float
+    a_mps2: float
     a_des_mps2: float
     gap_m: float | None
     desired_gap_m: float | None

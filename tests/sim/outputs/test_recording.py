@@ -122,7 +122,7 @@ def test_schemas_are_json_schema_2020_12_and_every_message_follows_its_own(
     state = validators[STATE_SCHEMA_NAME]
     good = next(read_recording(out / RECORDING, [state_topic(1)])).data
     assert state.is_valid(good)
-    assert not state.is_valid({**good, "speed_mps": "fast"})
+    assert not state.is_valid({**good, "v_mps": "fast"})
     assert not state.is_valid({k: v for k, v in good.items() if k != "gap_m"})
     assert not state.is_valid({**good, "extra": 1})
 
@@ -140,11 +140,11 @@ def test_states_are_the_trace(recorded: tuple[Path, RunResult]) -> None:
         states = msgs[state_topic(i)]
         assert [m.log_time_ns for m in states] == [k * 10_000_000 for k in range(rows)]
         d = {key: np.array([np.nan if m.data[key] is None else m.data[key] for m in states])
-             for key in ("x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "throttle",
+             for key in ("x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "throttle",
                          "brake_mps2", "spacing_error_m", "desired_gap_m", "ttc_s",
                          "time_headway_s")}  # fmt: skip
         for key, col in (
-            ("x_m", tr.x_m), ("speed_mps", tr.v_mps), ("accel_mps2", tr.a_mps2),
+            ("x_m", tr.x_m), ("v_mps", tr.v_mps), ("a_mps2", tr.a_mps2),
             ("a_des_mps2", tr.a_des_mps2), ("throttle", tr.throttle),
             ("brake_mps2", tr.brake_mps2), ("gap_m", tr.gap_m),
         ):  # fmt: skip
