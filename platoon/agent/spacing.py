@@ -21,6 +21,9 @@ from typing import TypeVar
 import numpy as np
 
 TIME_GAP_MIN_SPEED_MPS = 2.0  # below this the time gap gap/v is not counted (DESIGN.md)
+# In a recorded trace a closing speed at or below this is not closing: float rounding between
+# two equal speeds is not an approach (it would read as a time to collision of ~1e13 s).
+TRACE_MIN_CLOSING_MPS = 1e-6
 
 F = TypeVar("F", float, np.ndarray)
 
@@ -66,6 +69,16 @@ def time_to_collision_s(gap: float, v_own_mps: float, v_pred_mps: float) -> floa
     if closing <= 0.0:
         return None
     return gap / closing
+
+
+def times_to_collision_s(
+    gap: np.ndarray, v_own_mps: np.ndarray, v_pred_mps: np.ndarray, min_closing_mps: float = 0.0
+) -> np.ndarray:
+    """``time_to_collision_s`` over arrays: gap / (v_own - v_pred) where the closing speed is
+    above ``min_closing_mps`` (a trace's: TRACE_MIN_CLOSING_MPS), NaN elsewhere."""
+    closing = v_own_mps - v_pred_mps
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.where(closing > min_closing_mps, gap / closing, np.nan)
 
 
 def _moving(v: np.ndarray, values: np.ndarray) -> np.ndarray:

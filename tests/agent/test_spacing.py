@@ -6,6 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from platoon.agent.spacing import (
+    TRACE_MIN_CLOSING_MPS,
     desired_gap_m,
     gap_m,
     spacing_error_m,
@@ -14,6 +15,8 @@ from platoon.agent.spacing import (
     time_gap_s,
     time_gaps_s,
     time_headways_s,
+    time_to_collision_s,
+    times_to_collision_s,
 )
 
 
@@ -50,6 +53,19 @@ def test_arrays_follow_the_same_law_as_floats(v, h, s0, e) -> None:
     tg = time_gaps_s(np.array([gap]), np.array([v]))[0]
     scalar = time_gap_s(gap, v)
     assert (np.isnan(tg) and scalar is None) or tg == pytest.approx(scalar)
+
+
+@given(st.floats(0, 200), st.floats(0, 60), st.floats(0, 60))
+def test_ttc_over_arrays_is_the_scalar_law(gap, v_own, v_pred) -> None:
+    """The recording's and the summary's TTC over a trace is the AEB's and the dashboard's for
+    one sample, to the bit (NaN where that is None), with the trace's closing-speed floor."""
+    ttc = times_to_collision_s(np.array([gap]), np.array([v_own]), np.array([v_pred]))[0]
+    scalar = time_to_collision_s(gap, v_own, v_pred)
+    assert (np.isnan(ttc) and scalar is None) or ttc == scalar
+    floored = times_to_collision_s(
+        np.array([gap]), np.array([v_own]), np.array([v_pred]), TRACE_MIN_CLOSING_MPS
+    )[0]
+    assert np.isnan(floored) == (v_own - v_pred <= TRACE_MIN_CLOSING_MPS)
 
 
 @given(st.floats(2.0, 60), st.floats(0.1, 3.0), st.floats(0, 10))

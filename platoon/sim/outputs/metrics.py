@@ -18,7 +18,12 @@ import msgspec
 import numpy as np
 from msgspec import UNSET
 
-from platoon.agent.spacing import spacing_error_m, time_gap_errors_s
+from platoon.agent.spacing import (
+    TRACE_MIN_CLOSING_MPS,
+    spacing_error_m,
+    time_gap_errors_s,
+    times_to_collision_s,
+)
 from platoon.sim.outputs.records import (
     FollowerMetrics,
     InputsSummary,
@@ -53,12 +58,13 @@ def _ratio(num: float, den: float) -> float:
 
 
 def min_ttc_s(trace: Trace) -> float | None:
-    closing = trace.v_mps[:, 1:] - trace.v_mps[:, :-1]
-    gap = trace.gap_m[:, 1:]
-    mask = closing > 1e-6
-    if not mask.any():
+    """The least time to collision of any follower with its predecessor (None: never closing)."""
+    v = trace.v_mps
+    ttc = times_to_collision_s(trace.gap_m[:, 1:], v[:, 1:], v[:, :-1], TRACE_MIN_CLOSING_MPS)
+    closing = ~np.isnan(ttc)
+    if not closing.any():
         return None
-    return float(np.min(gap[mask] / closing[mask]))
+    return float(np.min(ttc[closing]))
 
 
 def min_gap_m(platoon_min_gap_m: float, perception: list[PerceptionSummary]) -> float:

@@ -36,6 +36,7 @@ import msgspec
 import numpy as np
 
 from platoon.agent.can_io import MODE_NAMES
+from platoon.agent.spacing import TRACE_MIN_CLOSING_MPS, desired_gap_m, times_to_collision_s
 from platoon.errors import InputError
 from platoon.sim.outputs.artifacts import TIMESERIES, timeseries_csv, trace_series
 from platoon.sim.outputs.metrics import MotionStats
@@ -524,12 +525,10 @@ class Record:
         assert self._mcap is not None
         n = self.n
         v, gap = chunk.v_mps, chunk.gap_m
-        desired = self.standstill_m + self.headway_s * v
+        desired = desired_gap_m(v, self.headway_s, self.standstill_m)
         desired[:, 0] = np.nan
         ttc = np.full_like(gap, np.nan)
-        closing = v[:, 1:] - v[:, :-1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ttc[:, 1:] = np.where(closing > 1e-6, gap[:, 1:] / closing, np.nan)
+        ttc[:, 1:] = times_to_collision_s(gap[:, 1:], v[:, 1:], v[:, :-1], TRACE_MIN_CLOSING_MPS)
         # Rounded to 1e-6 of their units (a micrometre, a microsecond): far below any sensor's
         # resolution, and the file is less than half the size of full 17-digit floats.
         cols = [
