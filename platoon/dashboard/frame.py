@@ -22,6 +22,7 @@ from typing import Any
 
 import msgspec
 
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.run_mcap import VehicleStateBase
 
 STABILITY_WINDOW_S = 20.0
@@ -40,18 +41,29 @@ class VehicleRow(VehicleStateBase, frozen=True):
     alive: bool = True  # its liveliness token is there (live) / it is in the recording
 
 
+class LoggedEvent(Event, kw_only=True):
+    """An event as the page's log holds it: the run's ``Event`` and its number in the log
+    (``seq``, rising; the page shows each once, and starts over when it falls)."""
+
+    seq: int
+
+    @classmethod
+    def of(cls, event: Event, seq: int) -> LoggedEvent:
+        return cls(**msgspec.structs.asdict(event), seq=seq)
+
+
 # The frame's per-vehicle columns, in this order; ``id`` is VehicleRow.vehicle, ``veh_t_s``
 # its t_s and ``agent_stamp_ns`` its stamp_ns (the frame's own ``t_s`` is the newest of them,
 # its ``stamp_ns`` the server's clock).
 COLUMNS = (
-    "id", "index", "mode", "veh_t_s", "x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m",
+    "id", "index", "mode", "veh_t_s", "x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m",
     "desired_gap_m", "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms",
     "v2v_loss_ratio", "agent_stamp_ns", "alive",
 )  # fmt: skip
 _ATTR = {"id": "vehicle", "agent_stamp_ns": "stamp_ns", "veh_t_s": "t_s"}
 # What GET /api/state gives per vehicle (the issue's list), from the same columns.
 STATE_FIELDS = (
-    "id", "index", "mode", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
+    "id", "index", "mode", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
     "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms", "v2v_loss_ratio",
 )  # fmt: skip
 
@@ -60,7 +72,7 @@ STATE_FIELDS = (
 class Snapshot:
     rows: list[VehicleRow]
     run: dict[str, Any] | None = None
-    events: list[dict[str, Any]] = field(default_factory=list)  # each with a "seq"
+    events: list[LoggedEvent] = field(default_factory=list)
     rms_accel_mps2: dict[int, float | None] = field(default_factory=dict)  # by vehicle id
     status: dict[str, Any] = field(default_factory=dict)
     epoch: int = 0  # changes when the timeline jumps (a replay's seek): the page starts over

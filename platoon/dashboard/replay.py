@@ -5,7 +5,8 @@ What it reads (the layout ``platoon-sim --out`` writes; JSON messages, JSON-sche
 
 - ``/veh/<id>/state`` (``platoon.VehicleState``): one message per time-series row and vehicle,
   log time = simulated time in ns; the fields of :class:`~platoon.dashboard.frame.VehicleRow`
-  up to ``ttc_s``;
+  up to ``ttc_s``. Deprecated, still read: a recording made before the state took the trace's
+  names has ``speed_mps`` and ``accel_mps2`` for ``v_mps`` and ``a_mps2`` (``LEGACY_NAMES``);
 - ``/veh/<id>/bsm`` (``platoon.Bsm``): the BSMs as a receiver decodes them (the BSM age a
   follower had is the time since its predecessor's newest one was made);
 - ``/events`` (``platoon.Event``) and ``/run`` (``platoon.Run``: the settings, once).
@@ -31,15 +32,18 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from platoon.dashboard.frame import STABILITY_WINDOW_S, Snapshot, VehicleRow
+from platoon.dashboard.frame import STABILITY_WINDOW_S, LoggedEvent, Snapshot, VehicleRow
 from platoon.errors import InputError
+from platoon.sim.outputs.records import Event
 
 RUN_MCAP = "run.mcap"
 _DECODER = msgspec.json.Decoder(dict[str, Any])
 NUMERIC = (
-    "x_m", "speed_mps", "accel_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
+    "x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
     "spacing_error_m", "time_headway_s", "ttc_s",
 )  # fmt: skip
+# A state's fields under the names recordings made before had (deprecated; read, never written).
+LEGACY_NAMES = {"v_mps": "speed_mps", "a_mps2": "accel_mps2"}
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 
 
@@ -59,7 +63,7 @@ class VehicleTrack:
 @dataclass
 class Recording:
     tracks: dict[int, VehicleTrack]
-    events: list[dict[str, Any]]
+    events: list[LoggedEvent]
     run: dict[str, Any] | None
     t0_s: float
     t1_s: float
@@ -70,12 +74,20 @@ def _num(x: Any) -> float:
     return float("nan") if x is None else float(x)
 
 
+def _field(msg: dict[str, Any], name: str) -> Any:
+    """A state message's field ``name``, or the same under its older name (``LEGACY_NAMES``)."""
+    if name in msg:
+        return msg[name]
+    old = LEGACY_NAMES.get(name)
+    return None if old is None else msg.get(old)
+
+
 def read_recording(path: Path) -> Recording:
     """Read a run.mcap into columns (InputError, one line, if it is not one)."""
     channels: dict[int, Channel] = {}
     states: dict[int, list[dict[str, Any]]] = {}
     bsms: dict[int, list[tuple[float, float]]] = {}
-    events: list[dict[str, Any]] = []
+    events: list[Event] = []
     run: dict[str, Any] | None = None
     truncated = False
     try:
@@ -105,7 +117,7 @@ def read_recording(path: Path) -> Recording:
                                 (record.log_time * 1e-9, float(gen))
                             )
                     elif topic == "/events":
-                        events.append(msg)
+                        events.append(msgspec.convert(msg, Event))
                     elif topic == "/run":
                         run = msg
         except McapError as exc:
@@ -114,7 +126,13 @@ def read_recording(path: Path) -> Recording:
             truncated = True
         except EOFError:
             truncated = True
-        except (ValueError, KeyError, TypeError, msgspec.DecodeError) as exc:
+        except (
+            ValueError,
+            KeyError,
+            TypeError,
+            msgspec.DecodeError,
+            msgspec.ValidationError,
+        ) as exc:
             raise InputError(f"{path}: a message is not the recording's JSON ({exc})") from None
     if not states:
         raise InputError(f"{path}: no /veh/<id>/state messages (not a platoon-sim recording?)")
@@ -122,7 +140,7 @@ def read_recording(path: Path) -> Recording:
     for vid, msgs in states.items():
         msgs.sort(key=lambda m: m["t_s"])
         t = np.array([float(m["t_s"]) for m in msgs])
-        cols = {name: np.array([_num(m.get(name)) for m in msgs]) for name in NUMERIC}
+        cols = {name: np.array([_num(_field(m, name)) for m in msgs]) for name in NUMERIC}
         index = int(msgs[0].get("index", vid))
         track = VehicleTrack(vid, index, t, cols, [str(m.get("mode", "")) for m in msgs])
         tracks[vid] = track
@@ -131,12 +149,11 @@ def read_recording(path: Path) -> Recording:
             pairs.sort()
             arr = np.array(pairs)
             tracks[vid].bsm_t_s, tracks[vid].bsm_gen_s = arr[:, 0], arr[:, 1]
-    events.sort(key=lambda e: float(e.get("t_s", 0.0)))
-    for seq, ev in enumerate(events, start=1):
-        ev["seq"] = seq
+    events.sort(key=lambda e: e.t_s)
+    logged = [LoggedEvent.of(ev, seq) for seq, ev in enumerate(events, start=1)]
     t0 = min(float(tr.t_s[0]) for tr in tracks.values())
     t1 = max(float(tr.t_s[-1]) for tr in tracks.values())
-    return Recording(tracks, events, run, t0, t1, truncated)
+    return Recording(tracks, logged, run, t0, t1, truncated)
 
 
 class ReplayClock:
@@ -220,7 +237,7 @@ class ReplaySource:
         self.run_dir = run_dir
         self.recording = rec = read_recording(run_dir / RUN_MCAP)
         self.clock = ReplayClock(rec.t0_s, rec.t1_s, speed)
-        self._event_t = np.array([float(e.get("t_s", 0.0)) for e in rec.events])
+        self._event_t = np.array([e.t_s for e in rec.events])
         self._by_index = {tr.index: tr for tr in rec.tracks.values()}
 
     def snapshot(self) -> Snapshot:
@@ -242,15 +259,15 @@ class ReplaySource:
             rows.append(
                 VehicleRow(
                     t_s=float(tr.t_s[j]), vehicle=vid, index=tr.index, mode=tr.modes[j],
-                    x_m=float(c["x_m"][j]), speed_mps=float(c["speed_mps"][j]),
-                    accel_mps2=float(c["accel_mps2"][j]), a_des_mps2=float(c["a_des_mps2"][j]),
+                    x_m=float(c["x_m"][j]), v_mps=float(c["v_mps"][j]),
+                    a_mps2=float(c["a_mps2"][j]), a_des_mps2=float(c["a_des_mps2"][j]),
                     gap_m=val("gap_m"), desired_gap_m=val("desired_gap_m"),
                     spacing_error_m=val("spacing_error_m"), time_headway_s=val("time_headway_s"),
                     ttc_s=val("ttc_s"), bsm_age_ms=self._bsm_age_ms(tr, t), alive=True,
                 )
             )  # fmt: skip
             lo = int(np.searchsorted(tr.t_s, t - STABILITY_WINDOW_S, side="right"))
-            rms[vid] = _rms(c["accel_mps2"][lo : j + 1])
+            rms[vid] = _rms(c["a_mps2"][lo : j + 1])
         shown = int(np.searchsorted(self._event_t, t, side="right"))
         status = {**st, "truncated": rec.truncated, "run_dir": self.run_dir.name}
         return Snapshot(rows, rec.run, rec.events[:shown], rms, status, epoch=st["epoch"])

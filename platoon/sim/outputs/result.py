@@ -8,7 +8,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from platoon.sim.config import SimConfig
+from platoon.sim.outputs.records import Event, LinkSummary, PerceptionSummary
 from platoon.sim.scene.scenarios import Scenario
+from platoon.v2v.neighbours import V2vSummary
 
 if TYPE_CHECKING:  # (metrics imports this module)
     from platoon.sim.outputs.metrics import MotionStats
@@ -39,18 +41,19 @@ class RunResult:
     # None otherwise (``platoon-sim``: the summary comes from ``stats``, memory stays flat).
     trace: Trace | None
     collision: bool
-    events: list[dict[str, object]]
-    v2v: dict[str, object]
+    events: list[Event]
+    v2v: V2vSummary
     wall_s: float
     steps: int
     stats: MotionStats  # the summary's motion keys, accumulated as the record streamed
-    timing: dict[str, object] = field(default_factory=dict)
+    # A real-time run's loops (the summary's deadline_miss_ratio, loop_jitter_ms_p99).
+    timing: dict[str, float | None] = field(default_factory=dict)
     # Per follower, the sensor input its agent rejected, by reason (the agents' reports).
     inputs_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
     # Per follower, on a road with lanes: how its target choice scored (``surround.Surroundings``).
-    perception: list[dict[str, Any]] = field(default_factory=list)
+    perception: list[PerceptionSummary] = field(default_factory=list)
     # Per follower: the headway held and the TTC layer's time (``World.link_summary``).
-    links: list[dict[str, Any]] = field(default_factory=list)
+    links: list[LinkSummary] = field(default_factory=list)
     # The bird's-eye record of a road with lanes (every 0.5 s), for the figure.
     birdseye: dict[str, Any] = field(default_factory=dict)
     # With a run folder: the figure's decimated copy of the plotted columns (``t_s`` and

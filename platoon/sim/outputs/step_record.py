@@ -36,9 +36,11 @@ import msgspec
 import numpy as np
 
 from platoon.agent.can_io import MODE_NAMES
+from platoon.agent.spacing import TRACE_MIN_CLOSING_MPS, desired_gap_m, times_to_collision_s
 from platoon.errors import InputError
 from platoon.sim.outputs.artifacts import TIMESERIES, timeseries_csv, trace_series
 from platoon.sim.outputs.metrics import MotionStats
+from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.result import Trace
 from platoon.sim.outputs.run_mcap import (
     CHUNK_S,
@@ -370,7 +372,7 @@ class Record:
         self.verifier: Verifier | None = None
         self.finished = False
         # What the recording gets with the next chunk: events and BSMs heard meanwhile.
-        self._events: list[dict[str, object]] = []
+        self._events: list[Event] = []
         self._bsms: list[tuple[int, bytes, float, float]] = []
         self._writer = _Writer(self._write)
 
@@ -423,7 +425,7 @@ class Record:
         self.base += rows
         self._writer.put(item)
 
-    def event(self, event: dict[str, object]) -> None:
+    def event(self, event: Event) -> None:
         if self._mcap is not None:
             self._events.append(event)
 
@@ -491,8 +493,7 @@ class Record:
             self._trace.add(chunk)
         if self._mcap is not None:
             for ev in item.events:
-                t = ev["t_s"]
-                self._mcap.event(round(float(t) * 1e9) if isinstance(t, int | float) else 0, ev)
+                self._mcap.event(round(ev.t_s * 1e9), ev)
             for sender, raw, now_s, epoch_s in item.bsms:
                 self._write_bsm(sender, raw, now_s, epoch_s)
         if self._series is not None or self._mcap is not None or self._plot is not None:
@@ -524,12 +525,10 @@ class Record:
         assert self._mcap is not None
         n = self.n
         v, gap = chunk.v_mps, chunk.gap_m
-        desired = self.standstill_m + self.headway_s * v
+        desired = desired_gap_m(v, self.headway_s, self.standstill_m)
         desired[:, 0] = np.nan
         ttc = np.full_like(gap, np.nan)
-        closing = v[:, 1:] - v[:, :-1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ttc[:, 1:] = np.where(closing > 1e-6, gap[:, 1:] / closing, np.nan)
+        ttc[:, 1:] = times_to_collision_s(gap[:, 1:], v[:, 1:], v[:, :-1], TRACE_MIN_CLOSING_MPS)
         # Rounded to 1e-6 of their units (a micrometre, a microsecond): far below any sensor's
         # resolution, and the file is less than half the size of full 17-digit floats.
         cols = [
@@ -580,7 +579,7 @@ class _Item:
 
     chunk: Trace
     k0: int
-    events: list[dict[str, object]]
+    events: list[Event]
     bsms: list[tuple[int, bytes, float, float]]
 
 

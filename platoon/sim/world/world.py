@@ -22,6 +22,7 @@ from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
 from platoon.sim.config import SimConfig, faults
+from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary
 from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
@@ -29,6 +30,7 @@ from platoon.sim.outputs.watch import run_duration_s, run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.surround import Surroundings
+from platoon.v2v.neighbours import V2vSummary
 
 _LEADER_CODE = MODE_CODES["leader"]
 
@@ -172,8 +174,8 @@ class World:
         ``headway_held_s``); the events so far, and who is told of each as it happens (the
         process backend publishes it on Zenoh)."""
         n, h = self.n, self.config.control.upper.headway_s
-        self.events: list[dict[str, object]] = []
-        self.on_event: Callable[[dict[str, object]], None] | None = None
+        self.events: list[Event] = []
+        self.on_event: Callable[[Event], None] | None = None
         self.modes: list[str] = ["leader"] + [""] * (n - 1)
         self.faults = [0] * n
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
@@ -248,7 +250,7 @@ class World:
                     what = AEB_STAGE_NAMES[tk.stage]
                     brake = aeb_brake_mps2(tk.stage, self.takeover.aeb, self._tyre_limit)
                     ev = self._event(k, i, "aeb", f"{what} ({brake:.1f} m/s^2)" if brake else what)
-                    ev["ttc_s"] = None if math.isinf(ttc) else round(ttc, 4)
+                    ev.ttc_s = None if math.isinf(ttc) else round(ttc, 4)
                     self._emit(ev)
             since = (k - tk.k0) * self.dt
             brake = tk.brake_mps2(since)
@@ -301,10 +303,8 @@ class World:
             return
         switch = self.surround.report(i, k, chosen, naive, path)
         if switch is not None:
-            event: dict[str, object] = {
-                "t_s": round(k * self.dt, 4), "vehicle": i, "kind": "target",
-                "detail": switch.detail, "latency_s": switch.latency_s,
-            }  # fmt: skip
+            event = self._event(k, i, "target", switch.detail)
+            event.latency_s = switch.latency_s
             self._emit(event)
             if switch.latency_s is None:  # maybe before the truth changed: its latency then
                 self.surround.early_switch(i, switch.t_s, event)
@@ -342,22 +342,23 @@ class World:
         if rep.emergency != (prev is not None and prev.emergency):
             self.event(k, i, "emergency", "TTC braking" if rep.emergency else "TTC braking over")
 
-    def link_summary(self) -> list[dict[str, object]]:
+    def link_summary(self) -> list[LinkSummary]:
         """Per follower: the headway it held (least, mean, greatest), and for how long it was
         widened and how long its TTC layer acted."""
-        out: list[dict[str, object]] = []
+        out: list[LinkSummary] = []
         for i in range(1, self.n):
             steps = self._held_steps[i]
-            out.append({
-                "vehicle": i,
-                "headway_held_s": {
-                    "min": self._held_min[i],
-                    "mean": self._held_sum[i] / steps if steps else self._held[i],
-                    "max": self._held_max[i],
-                },
-                "widened_s": round(self._widened_steps[i] * self.dt, 4),
-                "emergency_s": round(self._emergency_steps[i] * self.dt, 4),
-            })  # fmt: skip
+            held = HeadwayHeld(
+                min=self._held_min[i],
+                mean=self._held_sum[i] / steps if steps else self._held[i],
+                max=self._held_max[i],
+            )
+            out.append(LinkSummary(
+                vehicle=i,
+                headway_held_s=held,
+                widened_s=round(self._widened_steps[i] * self.dt, 4),
+                emergency_s=round(self._emergency_steps[i] * self.dt, 4),
+            ))  # fmt: skip
         return out
 
     def report(self, i: int, k: int, a_des_mps2: float, mode: str, fault: int = 0) -> None:
@@ -393,17 +394,18 @@ class World:
             if self.modes[i]:
                 ev = self._event(k, i, "mode", f"{self.modes[i]} -> {base_mode}")
                 if lk is not None and lk.reason < len(LINK_REASONS):
-                    ev["reason"] = LINK_REASONS[lk.reason]
+                    ev.reason = LINK_REASONS[lk.reason]
                 self._emit(ev)
             self.modes[i] = base_mode
 
     def event(self, k: int, vehicle: int, kind: str, detail: str) -> None:
         self._emit(self._event(k, vehicle, kind, detail))
 
-    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> dict[str, object]:
-        return {"t_s": round(k * self.dt, 4), "vehicle": vehicle, "kind": kind, "detail": detail}
+    def _event(self, k: int, vehicle: int, kind: str, detail: str) -> Event:
+        """An event at step k (its time to 0.1 ms), without the fields only some kinds carry."""
+        return Event(round(k * self.dt, 4), vehicle, kind, detail)
 
-    def _emit(self, ev: dict[str, object]) -> None:
+    def _emit(self, ev: Event) -> None:
         """An event into the run's list, its recording and whoever watches (the dashboard)."""
         self.events.append(ev)
         if self.on_event is not None:
@@ -458,9 +460,9 @@ class World:
 
     def result(
         self,
-        v2v: dict[str, object],
+        v2v: V2vSummary,
         wall_s: float,
-        timing: dict[str, object] | None = None,
+        timing: dict[str, float | None] | None = None,
         inputs_rejected: dict[int, dict[str, int]] | None = None,
     ) -> RunResult:
         """The run's result, after the last round: the world's own parts (trace, collision,
