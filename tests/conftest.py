@@ -64,3 +64,27 @@ def data_dir() -> Path:
             pytest.fail(message + ": CI must run the recorded-leader tests")
         pytest.skip(message)
     return DATA
+
+
+def stderr_on_a_terminal(argv: list[str], timeout_s: float) -> tuple[int, str, str]:
+    """Run ``argv`` with its stderr on a pseudo-terminal (stdout a pipe), as a user at a
+    terminal sees it: (exit status, stdout, stderr)."""
+    import os
+    import pty
+    import subprocess
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    err = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed its end
+            break
+        if not chunk:
+            break
+        err += chunk
+    out, _ = p.communicate(timeout=timeout_s)
+    os.close(master)
+    return p.returncode, out.decode(), err.decode(errors="replace")

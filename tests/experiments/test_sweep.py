@@ -37,6 +37,7 @@ from platoon.sim.main import build_sim_config, sim_parser
 from platoon.sim.outputs.metrics import summarize
 from platoon.sim.outputs.records import summary_json
 from platoon.sim.outputs.run_mcap import RECORDING, read_recording, state_topic
+from tests.conftest import stderr_on_a_terminal
 from tests.sim.test_config import SAMPLE
 
 # 2 x 2 runs, 3 vehicles, 6 s of the sinusoid (its oscillation starts at 5 s): short runs.
@@ -66,27 +67,9 @@ def ran(stderr: str) -> set[str]:
 
 def on_a_terminal(*args: str) -> tuple[int, str, str]:
     """A sweep with its stderr on a pseudo-terminal (stdout a pipe)."""
-    import pty
-
-    master, slave = pty.openpty()
-    p = subprocess.Popen(
-        [sys.executable, "-m", "platoon.experiments.main", "sweep", *args],
-        stdout=subprocess.PIPE,
-        stderr=slave,
+    return stderr_on_a_terminal(
+        [sys.executable, "-m", "platoon.experiments.main", "sweep", *args], 300
     )
-    os.close(slave)
-    err = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:  # the child closed its end
-            break
-        if not chunk:
-            break
-        err += chunk
-    out, _ = p.communicate(timeout=300)
-    os.close(master)
-    return p.returncode, out.decode(), err.decode(errors="replace")
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import stderr_on_a_terminal
+
 BIN = Path(sys.executable).parent
 
 
@@ -396,23 +398,7 @@ def test_agents_leave_when_the_simulator_is_killed(tmp_path: Path) -> None:
 
 def _stderr_on_a_terminal(*args: str) -> tuple[int, str, str]:
     """Run platoon-sim with its stderr on a pseudo-terminal (stdout a pipe)."""
-    import pty
-
-    master, slave = pty.openpty()
-    p = subprocess.Popen([str(BIN / "platoon-sim"), *args], stdout=subprocess.PIPE, stderr=slave)
-    os.close(slave)
-    err = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:  # the child closed its end
-            break
-        if not chunk:
-            break
-        err += chunk
-    out, _ = p.communicate(timeout=120)
-    os.close(master)
-    return p.returncode, out.decode(), err.decode(errors="replace")
+    return stderr_on_a_terminal([str(BIN / "platoon-sim"), *args], 120)
 
 
 @pytest.mark.parametrize("backend", ["inproc", "process"])

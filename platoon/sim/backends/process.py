@@ -3,8 +3,9 @@
 The runner embeds a Zenoh peer on loopback (no router to start), writes the platoon's keys and
 one agent configuration per vehicle, spawns the agents (or, with ``--external-agents``, waits
 for them to join), and then owns the world: each tick it puts every car's sensor frames on that
-car's CAN transport (``platoon.sim.backends.can_transport``), takes the drive-by-wire commands back,
-and steps the plants (``platoon.sim.world.world``, the physics the in-process backend steps too).
+car's CAN transport (``platoon.sim.backends.can_transport``), takes the drive-by-wire commands
+back, and steps the plants (``platoon.sim.world.world``, the physics the in-process backend
+steps too).
 
 Lockstep: a tick ends when every live agent's heartbeat for it has arrived; simulated time then
 advances, so the run is deterministic and faster than real time. ``--realtime``: the world
@@ -14,9 +15,10 @@ drive-by-wire kit times out and hands it back to its driver and its own AEB,
 ``platoon.sim.car.takeover``); v2v blackouts are applied by every receiver.
 Agents' stdout/stderr and JSON reports stay in the run's work folder, readable if a run dies.
 
-:class:`ProcessRun` holds the run's parts, one method per phase: ``start`` (spawn, wait until
-every agent is ready), ``rounds`` (the world's loop), ``stop`` (end-of-run frame, agents,
-reports, Zenoh) and ``result``; ``run_process`` chains them.
+:class:`ProcessHost` is this backend's host for the lockstep driver both backends share
+(``platoon.sim.backends.driver``): ``start`` (spawn, wait until every agent is ready), each
+round's frames out and answers back, ``stop`` (end-of-run frame, agents, reports, Zenoh) and
+``result``; ``run_process`` builds one and has the driver run it.
 """
 
 from __future__ import annotations
