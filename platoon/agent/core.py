@@ -297,28 +297,16 @@ class AgentCore:
         """Control cycle k at time t_s (default k dt: simulated time). ``predecessor_present``:
         False once the predecessor's liveliness token is gone (its BSMs are then stale at once).
 
-        The cycle's steps: the ego readings checked and estimated; then the leader's cycle, a
-        controlled stop on a faulty sensor, or the follower's; the fault latched; the BSM when
-        one is due."""
+        One function on purpose: it runs for every car every 10 ms, where named steps as
+        methods cost measurably more (the commit that kept it whole has the number). Its parts,
+        in order: the ego readings checked and estimated; then the leader's cycle, a controlled
+        stop on a faulty sensor, or the follower's (radio, perception, the BSM verified against
+        the radar, look-ahead and dCACC inputs, the headway floor, the controllers); the fault
+        latched; the BSM when one is due."""
         t = k * self._dt if t_s is None else t_s
-        x_m = self._sense_ego(t, v_mps, a_mps2, x_m)
-        if self.leader:
-            out = CycleOutput(0.0, 0.0, False, None, "leader", self.ego.a_smooth_mps2, None)
-        elif self.checks.fault is not None:
-            out = self._controlled_stop(k, t, x_m)
-        else:
-            out = self._follow(k, t, x_m, predecessor_present)
-        if self.checks.fault is not None:
-            out.fault = FAULT_CODES[self.checks.fault]
-        if k % self._bsm_period == 0:
-            out.bsm = self._compose_bsm(t, x_m, out)
-        return out
-
-    def _sense_ego(self, t: float, v_mps: float, a_mps2: float, x_m: float) -> float:
-        """The ego readings through their plausibility checks into the own-motion estimate
-        (and the lanes' dead reckoning); a radar silent for longer than its period allows is a
-        fault. Returns the checked position."""
-        ego, checks = self.ego, self.checks
+        cfg = self.cfg
+        ego = self.ego
+        checks = self.checks
         a_mps2 = checks.accel(a_mps2)
         v_mps = checks.speed(v_mps, ego.predicted_speed_mps(a_mps2))
         ego.step(v_mps, a_mps2)
@@ -326,75 +314,67 @@ class AgentCore:
         x_m = checks.position(x_m, ego.v_mps)
         self.lanes.motion(self._dt, ego.v_mps, self.yaw_rate_radps)
         t_radar = self._t_radar
-        if t_radar is not None and t - t_radar > self.cfg.radar_timeout_s and not self.leader:
+        if t_radar is not None and t - t_radar > cfg.radar_timeout_s and not self.leader:
             checks.silent("radar")  # no scan for longer than its period allows
-        return x_m
-
-    def _controlled_stop(self, k: int, t: float, x_m: float) -> CycleOutput:
-        """A sensor that lies persistently or fell silent: the car cannot drive on it; a
-        controlled stop, braking at least as the predecessor's BSM still tells (all the car may
-        have left of the car ahead when its radar dropped out)."""
-        cfg, ego = self.cfg, self.ego
-        thr, brk = self.ctl.safe_stop(ego.v_mps, ego.a_mps2)
-        self.table.poll(t)  # (the radio is heard as ever: the same counts in every backend)
-        if self._cooperative and thr == 0.0 and ego.v_mps >= cfg.control.upper.stop_speed_mps:
-            told = self._told_braking(t, x_m)
-            brk = told if told > brk else brk
-        send = k % cfg.command_period_cycles == 0
-        self.mode = "safe-stop"
-        return CycleOutput(thr, brk, send, None, "safe-stop", -brk, None)
-
-    def _follow(self, k: int, t: float, x_m: float, predecessor_present: bool) -> CycleOutput:
-        """The follower's cycle: the radio heard, the target perceived, the predecessor's BSM
-        verified against the radar (and fused with it when they agree), the look-ahead terms
-        and dCACC's estimate, the headway floor, then the controllers."""
-        cfg, ego = self.cfg, self.ego
-        self.table.poll(t)
-        pred = cfg.predecessor
-        assert pred is not None
-        gap, rr = self._perceive()
-        heard = self.table.fresh(pred, t, cfg.stale_after_s) if predecessor_present else None
-        a_pred = None
-        if heard is None or gap is None:
-            self.matched = False
+        if self.leader:
+            out = CycleOutput(0.0, 0.0, False, None, "leader", ego.a_smooth_mps2, None)
+        elif checks.fault is not None:
+            # A sensor that lies persistently or fell silent: the car cannot drive on it; a
+            # controlled stop, braking at least as the predecessor's BSM still tells (all the
+            # car may have left of the car ahead when its radar dropped out).
+            thr, brk = self.ctl.safe_stop(ego.v_mps, ego.a_mps2)
+            self.table.poll(t)  # (the radio is heard as ever: the same counts in every backend)
+            if self._cooperative and thr == 0.0 and ego.v_mps >= cfg.control.upper.stop_speed_mps:
+                told = self._told_braking(t, x_m)
+                brk = told if told > brk else brk
+            send = k % cfg.command_period_cycles == 0
+            out = CycleOutput(thr, brk, send, None, "safe-stop", -brk, None)
+            self.mode = "safe-stop"
         else:
-            if heard.t_gen_s != self._checked_gen_s:
-                self._checked_gen_s = heard.t_gen_s
-                self.matched = self._agrees(heard.bsm, t, x_m, gap, rr)
+            self.table.poll(t)
+            pred = cfg.predecessor
+            assert pred is not None
+            gap, rr = self._perceive()
+            heard = self.table.fresh(pred, t, cfg.stale_after_s) if predecessor_present else None
+            a_pred = None
+            if heard is None or gap is None:
+                self.matched = False
+            else:
+                if heard.t_gen_s != self._checked_gen_s:
+                    self._checked_gen_s = heard.t_gen_s
+                    self.matched = self._agrees(heard.bsm, t, x_m, gap, rr)
+                    if self.matched and self._cooperative:
+                        gap, rr = self._fuse(heard.bsm, t)
                 if self.matched and self._cooperative:
-                    gap, rr = self._fuse(heard.bsm, t)
-            if self.matched and self._cooperative:
-                a_pred = heard.bsm.accel_mps2
-        ahead: list[AheadTerm] = []
-        if a_pred is not None and heard is not None and gap is not None and cfg.lookahead:
-            ahead = self._ahead(heard.bsm, t, x_m, gap)
-        a_est = None
-        if self._cooperative and gap is not None and t - self._t_track >= DCACC_SETTLE_S:
-            a_est = self.tracker.target_accel_mps2
-        reason = self._set_floor(t, heard, predecessor_present, gap, a_pred, a_est)
-        thr, brk = self.ctl.step(
-            ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead, a_est
-        )
-        up = self.ctl.upper
-        mode = "hold" if up.holding else up.mode
-        self.mode = up.mode
-        send = k % cfg.command_period_cycles == 0
-        out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
-        out.targets, self._targets = self._targets, None
-        out.link = self._link_report(reason)
+                    a_pred = heard.bsm.accel_mps2
+            ahead: list[AheadTerm] = []
+            if a_pred is not None and heard is not None and gap is not None and cfg.lookahead:
+                ahead = self._ahead(heard.bsm, t, x_m, gap)
+            a_est = None
+            if self._cooperative and gap is not None and t - self._t_track >= DCACC_SETTLE_S:
+                a_est = self.tracker.target_accel_mps2
+            reason = self._set_floor(t, heard, predecessor_present, gap, a_pred, a_est)
+            thr, brk = self.ctl.step(
+                ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead, a_est
+            )
+            up = self.ctl.upper
+            mode = "hold" if up.holding else up.mode
+            self.mode = up.mode
+            send = k % cfg.command_period_cycles == 0
+            out = CycleOutput(thr, brk, send, None, mode, up.a_des_mps2, gap)
+            out.targets, self._targets = self._targets, None
+            out.link = self._link_report(reason)
+        if checks.fault is not None:
+            out.fault = FAULT_CODES[checks.fault]
+        if k % self._bsm_period == 0:
+            bsm_mode: ControlMode = (
+                "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
+            )
+            out.bsm = self.sender.compose(
+                round(t * 1e6), x_m, ego.v_mps, ego.a_smooth_mps2, out.a_des_mps2, bsm_mode,
+                out.brake_mps2 > 0.0,
+            )  # fmt: skip
         return out
-
-    def _compose_bsm(self, t: float, x_m: float, out: CycleOutput) -> Bsm:
-        """This cycle's BSM (unsigned): the estimated motion, the desired acceleration, the
-        mode (a follower says cacc or acc) and whether it brakes."""
-        ego = self.ego
-        bsm_mode: ControlMode = (
-            "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
-        )
-        return self.sender.compose(
-            round(t * 1e6), x_m, ego.v_mps, ego.a_smooth_mps2, out.a_des_mps2, bsm_mode,
-            out.brake_mps2 > 0.0,
-        )  # fmt: skip
 
     def _told_braking(self, t_s: float, x_m: float) -> float:
         """The braking (m/s^2, >= 0) the predecessor's fresh BSM asks of a car in a controlled

@@ -124,7 +124,8 @@ def drive(
             if progress is not None and k // every > shown:
                 shown = k // every
                 progress(k * dt, steps * dt)
-            pacer.wait(k * dt)
+            if pace is not None:
+                pacer.wait(k * dt)
             last = _round_end(k, period, steps, kills)
             ticks = _sense_round(world, host, k, last, kills)
             t_end = ticks[-1]
