@@ -591,23 +591,21 @@ def run_agent(args: argparse.Namespace) -> int:
     stop = Stop()
     signal.signal(signal.SIGTERM, stop.on_signal)
     signal.signal(signal.SIGINT, stop.on_signal)
+    bus: can.BusABC | None = None
     try:
         if run is None:
             run = fetch_run_config(session, platoon, args.id, keys.ca, args.join_timeout, stop)
+        if not stop.is_set():  # (a signal while it waited: no bus to open)
+            bus = can_io.open_bus(args.can, **can_io.parse_bus_kwargs(args.bus_kwargs))
     except BaseException:
         session.close()  # type: ignore[no-untyped-call]
         raise
-    if stop.is_set():
+    if bus is None:
         session.close()  # type: ignore[no-untyped-call]
         sys.stderr.write(
             f"platoon-agent: stopped by {signal.Signals(stop.signum).name} before the run began\n"
         )
         return 128 + stop.signum
-    try:
-        bus = can_io.open_bus(args.can, **can_io.parse_bus_kwargs(args.bus_kwargs))
-    except ConfigError:
-        session.close()  # type: ignore[no-untyped-call]
-        raise
     return _drive(run, keys, bus, session, stop, args)
 
 

@@ -84,9 +84,8 @@ if TYPE_CHECKING:
 RUNS = "runs"
 SWEEP_CSV = "sweep.csv"
 HEATMAP_PNG = "heatmap.png"
-SUMMARY = (
-    "summary.json"  # platoon.sim.outputs.artifacts.SUMMARY (not imported here: numpy, matplotlib)
-)
+# platoon.sim.outputs.artifacts.SUMMARY (not imported here: numpy, matplotlib)
+SUMMARY = "summary.json"
 CONFIG = "config.toml"
 DEFAULT_METRIC = "min_gap_m"
 # The option that sets a field (its text converts as the option's does).

@@ -19,7 +19,7 @@ import argparse
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Final, Literal
+from typing import TYPE_CHECKING, Annotated, Final, Literal
 
 import msgspec
 
@@ -30,6 +30,9 @@ from platoon.errors import ConfigError
 from platoon.sim.car.sensors import SensorParams
 from platoon.sim.car.takeover import TakeoverParams
 from platoon.vehicle import FUSION, VehicleParams
+
+if TYPE_CHECKING:
+    from platoon.sim.scene.scenarios import Scenario
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -153,6 +156,11 @@ def radio(config: SimConfig) -> V2VParams:
 
 def load_config(path: str | Path) -> SimConfig:
     return load_toml(path, SimConfig, "config")
+
+
+def run_duration_s(config: SimConfig, scenario: Scenario) -> float:
+    """The run's planned simulated duration: the configuration's, else the scenario's."""
+    return config.duration_s if config.duration_s is not None else scenario.duration_s
 
 
 # --- the command line's names for the configuration (module docstring) --------------------

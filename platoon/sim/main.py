@@ -18,7 +18,15 @@ from typing import TYPE_CHECKING, Any
 
 from platoon.cmdline import Parser, StopOnce, finite, guarded, signals_deferred
 from platoon.errors import ConfigError, InputError
-from platoon.sim.config import OPTIONS, SimConfig, add_options, faults, load_config, with_options
+from platoon.sim.config import (
+    OPTIONS,
+    SimConfig,
+    add_options,
+    faults,
+    load_config,
+    run_duration_s,
+    with_options,
+)
 from platoon.v2v.zenoh_io import add_zenoh_arguments, options_from_args
 
 if TYPE_CHECKING:
@@ -293,7 +301,7 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
     # into the run folder (run.mcap, timeseries.csv.gz), without it only into the summary.
     record = RecordOptions(folder=out, keep_trace=False)
     if out is not None:
-        duration = config.duration_s if config.duration_s is not None else scenario.duration_s
+        duration = run_duration_s(config, scenario)
         check_disk(out, (round(duration / config.control.dt_s) + 1) * config.vehicles)
     pace = args.pace
     dashboard = None

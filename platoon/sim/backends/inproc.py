@@ -87,7 +87,7 @@ class InprocHost:
         inject: Callable[[float], Sequence[tuple[int, int, bytes]]] | None = None,
         pki: Pki | None = None,
     ) -> None:
-        config = self.config = world.config
+        config = world.config
         self.world = world
         self.inject = inject
         n = world.n

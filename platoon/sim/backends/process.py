@@ -373,6 +373,7 @@ class ProcessHost:
         scenario: Scenario | None = None,
         pace: float | None = None,
         record: RecordOptions | None = None,
+        on_open: Callable[[str], None] | None = None,
     ) -> None:
         """``record``: where the world's record streams (default: the whole trace back in the
         result, no run folder). ``certs``: a platoon-keys folder to use (vehicles 0..N-1 and
@@ -382,7 +383,9 @@ class ProcessHost:
         ``scenario``: one already made from the configuration (default: made here). ``pace``:
         a lockstep run keeps simulated time at most pace x wall time
         (``platoon.sim.backends.pacing``; None: as fast as it goes); a real-time run is paced
-        at 1.0."""
+        at 1.0. ``on_open(endpoint)``: called first in ``start``, the world's Zenoh session
+        open and no agent started yet, with the endpoint the agents connect to
+        (``--dashboard`` starts its watcher)."""
         if config.sensors == "ideal":
             raise ConfigError(
                 'sensors = "ideal" needs --backend inproc (over CAN every reading is quantised)'
@@ -391,6 +394,7 @@ class ProcessHost:
         self.realtime = realtime
         self.external = external_agents
         self.agent_command = agent_command
+        self.on_open = on_open
         self.pace = 1.0 if realtime else pace
         # Lockstep rounds end at a command tick (the agents' 50 Hz): the ticks before it need
         # no answer, so a round's frames travel in one message and its answers in one batch
@@ -546,6 +550,8 @@ class ProcessHost:
     def start(self) -> None:
         """Spawn the agents (or print the command lines to start them by hand), and wait
         until every one of them says it is ready."""
+        if self.on_open is not None:
+            self.on_open(self.endpoint)
         if self.external:
             for i in range(self.n):
                 sys.stderr.write("waiting for: " + shlex.join(self.argv(i, python=False)) + "\n")
@@ -765,21 +771,11 @@ def run_process(
     record: RecordOptions | None = None,
 ) -> RunResult:
     """Run ``config`` with one agent process per car (``ProcessHost``'s arguments).
-    ``progress(sim_s, total_s)`` is called every simulated half second. ``on_open(endpoint)``:
-    called once the world's Zenoh session is open, before any agent starts, with the endpoint
-    the agents connect to (``--dashboard`` starts its watcher)."""
+    ``progress(sim_s, total_s)`` is called every simulated half second."""
     host = ProcessHost(
         config, zenoh_opts, realtime, external_agents, workdir, certs, agent_command, scenario,
-        pace, record,
+        pace, record, on_open,
     )  # fmt: skip
-    if on_open is not None:
-        try:
-            on_open(host.endpoint)
-        except BaseException:
-            host.stop()
-            host.world.rec.close()
-            host.world.rec.discard()
-            raise
     return run_rounds(host.world, host, progress, host.pace)
 
 

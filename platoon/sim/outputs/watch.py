@@ -14,7 +14,7 @@ from typing import Literal
 
 import msgspec
 
-from platoon.sim.config import SimConfig
+from platoon.sim.config import SimConfig, run_duration_s
 from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.scene.scenarios import Scenario
@@ -30,11 +30,6 @@ def run_key(platoon: str) -> str:
 
 def events_key(platoon: str) -> str:
     return f"platoon/{platoon}/sim/events"
-
-
-def run_duration_s(config: SimConfig, scenario: Scenario) -> float:
-    """The run's planned simulated duration: the configuration's, else the scenario's."""
-    return config.duration_s if config.duration_s is not None else scenario.duration_s
 
 
 def run_settings(

@@ -21,12 +21,12 @@ from platoon.agent.spacing import desired_gap_m, gap_m, time_to_collision_s
 from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
-from platoon.sim.config import SimConfig, faults
+from platoon.sim.config import SimConfig, faults, run_duration_s
 from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary
 from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
-from platoon.sim.outputs.watch import run_duration_s, run_settings
+from platoon.sim.outputs.watch import run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.surround import Surroundings
