@@ -149,9 +149,13 @@ class Agent:
         self.core = build_agent_core(cfg, run.v2v, keys.identity, keys.ca, keys.trusted, run.seed)
         table = self.core.table
         self.clock_s = 0.0
+        # A BSM's arrival is stamped on the radio's thread: in lockstep with the simulated
+        # clock, in real time with the wall clock at that moment: the loop's last cycle time
+        # lags it by a cycle, and by as long as the loop is held up, and the screen judges
+        # freshness, refills its budget and measures latency by this clock.
         self.link = V2VLink(
-            session, cfg.platoon, cfg.vehicle_id, table, lambda: self.clock_s,
-            lockstep=self.lockstep,
+            session, cfg.platoon, cfg.vehicle_id, table,
+            (lambda: self.clock_s) if self.lockstep else time.time, lockstep=self.lockstep,
         )  # fmt: skip
         self.link.listen_to(bsm_sources(cfg))  # exactly the keys its topology needs
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))

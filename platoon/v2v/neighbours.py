@@ -10,9 +10,12 @@ Before any of it, ``screen`` decides on arrival what may enter the radio at all,
 first, so that what an outsider throws at a key costs the receiver a bounded amount of work
 and never reaches the link's channel (an emulation's loss draws and queues are the genuine
 traffic's): too long, not a signed BSM, not newer than the sender's newest verified message (a
-copy of a genuine one, however its signature was altered), then a per-sender budget of
-signature checks (``SCREEN_RATE_PER_BSM`` times the radio's rate, a token bucket), then the
-signature itself.
+copy of a genuine one, however its signature was altered), the very bytes of a message whose
+signature failed lately (a forgery that arrived before the genuine message it copies, sent
+again and again, costs one check), then a per-sender budget of signature checks
+(``SCREEN_RATE_PER_BSM`` times the radio's rate, a token bucket), then the signature itself.
+Distinct forgeries faster than the budget can still crowd a genuine message out (bounded work
+has that price); they cost the attacker a new message each.
 """
 
 from __future__ import annotations
@@ -220,6 +223,8 @@ class NeighbourTable:
                 return self._out("malformed")
             if env.generation_time_us <= self._verified_us.get(sender_id, -1):
                 return self._out("replay")
+            if self.verifier.known_forged(raw):
+                return self._out("bad_signature")
             budget = self._budget.get(sender_id)
             hz = self._bsm_hz
             rate = SCREEN_RATE_PER_BSM * hz

@@ -191,6 +191,11 @@ class Verifier:
             self._checked.popitem(last=False)
         return known.vehicle_id, ok
 
+    def known_forged(self, raw: bytes) -> bool:
+        """Whether these very bytes failed a signature check here lately (``precheck``): a
+        copy of them fails again, and costs a lookup."""
+        return self._checked.get(raw) is False
+
     def _reject(self, reason: str) -> None:
         self.rejected[reason] += 1
 

@@ -85,3 +85,24 @@ def test_a_car_s_table_counts_what_its_radio_could_not_hear() -> None:
     v2v = summarize_v2v([stats, stats])
     assert v2v.sent == 60 and v2v.lost == 6 and v2v.received == 54
     assert v2v.latency_ms_p50 == 0.0 and v2v.latency_ms_p99 == 0.0
+
+
+def test_copies_of_a_forgery_that_came_first_do_not_crowd_out_the_genuine_bsm() -> None:
+    """A forgery of the newest BSM (one signature byte flipped) that arrives before the genuine
+    one, 20 times, for four BSMs: one signature check each, the copies a lookup, and the genuine
+    message after them still has its budget. (Were each copy to spend a check, the budget of 10
+    would run out and the genuine BSM be turned away as rate-limited.)"""
+    s = sender()
+    table = NeighbourTable(Verifier(PKI.ca.cert, "p1", [PKI.vehicles[1].cert]), 2)
+    for k in range(5):
+        t = 1.0 + k * 0.1
+        raw = s.sign(s.compose(round(t * 1e6), 2.0 * t, 20.0, 0.0, 0.0, "cacc", False))
+        if k > 0:  # (the first carries the certificate there, and every 0.5 s)
+            forged = bytearray(raw)
+            forged[-70] ^= 0x01  # inside the signature
+            for _ in range(20):
+                table.offer(1, bytes(forged), t + 0.001)
+        table.offer(1, raw, t + 0.002)
+        table.poll(t + 0.01)
+    assert table.screened_out == {"bad_signature": 80}
+    assert table.verifier.accepted == 5 and table.loss_counts() == (5, 0)
