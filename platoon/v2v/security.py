@@ -1,5 +1,7 @@
-"""IEEE 1609.2-style signing and verification of BSMs with ECDSA P-256 (the platoon's
-certificates are ``platoon.v2v.pki``'s).
+"""IEEE 1609.2-style signing and verification of BSMs and platoon management messages
+(``platoon.v2v.management``) with ECDSA P-256 (the platoon's certificates are
+``platoon.v2v.pki``'s). The envelope's version, which the signature covers, says which of the two
+a message is; each stream has its own replay check per signer.
 
 - ``Signer``: signs (version, generation time, signer digest) + payload; attaches the full
   certificate every ``cert_period_us`` (1609.2 sends it every 450 ms for BSMs).
@@ -29,6 +31,7 @@ from cryptography.hazmat.primitives.asymmetric.utils import (
     encode_dss_signature,
 )
 
+from platoon.v2v.management import PMM_DECODER, PMM_VERSION, Pmm, encode_pmm
 from platoon.v2v.messages import (
     BSM_DECODER,
     BSM_VERSION,
@@ -81,7 +84,10 @@ def _signature_holds(env: SignedBsm, key: ec.EllipticCurvePublicKey) -> bool:
 class Signer:
     """Signs BSMs for one vehicle."""
 
-    __slots__ = ("_cert_der", "_digest", "_key", "_last_cert_us", "cert_period_us", "signing")
+    __slots__ = (
+        "_cert_der", "_digest", "_key", "_last_cert_us", "_last_pmm_us", "cert_period_us",
+        "signing",
+    )  # fmt: skip
 
     def __init__(
         self, identity: Identity, cert_period_us: int = CERT_PERIOD_US, signing: bool = True
@@ -93,6 +99,7 @@ class Signer:
         self._cert_der = identity.der
         self._digest = hashed_id8(self._cert_der)
         self._last_cert_us = -(2**62)
+        self._last_pmm_us = -1
         self.cert_period_us = cert_period_us
 
     @property
@@ -100,20 +107,31 @@ class Signer:
         return self._digest
 
     def sign(self, bsm: Bsm) -> bytes:
-        payload = encode(bsm)
-        t = bsm.generation_time_us
+        return self._seal(BSM_VERSION, bsm.generation_time_us, encode(bsm), False)
+
+    def sign_pmm(self, msg: Pmm, t_us: int) -> bytes:
+        """A platoon management message made at ``t_us``, signed, with the certificate always
+        (they are few, and their receiver may never have heard the sender's BSMs). Several in
+        one instant get generation times a microsecond apart (each signer's must grow)."""
+        t_us = max(t_us, self._last_pmm_us + 1)
+        self._last_pmm_us = t_us
+        return self._seal(PMM_VERSION, t_us, encode_pmm(msg), True)
+
+    def _seal(self, version: int, t: int, payload: bytes, with_cert: bool) -> bytes:
         if self.signing:
-            header = _HEADER.pack(BSM_VERSION, t, self._digest)
+            header = _HEADER.pack(version, t, self._digest)
             der = self._key.sign(header + payload, _ECDSA_SHA256)
             r, s = decode_dss_signature(der)
         else:
             r = s = 0
         cert = None
-        if t - self._last_cert_us >= self.cert_period_us:
+        if with_cert:
+            cert = self._cert_der
+        elif t - self._last_cert_us >= self.cert_period_us:
             cert = self._cert_der
             self._last_cert_us = t
         env = SignedBsm(
-            BSM_VERSION,
+            version,
             t,
             self._digest,
             payload,
@@ -127,7 +145,8 @@ class Signer:
 class _Known:
     vehicle_id: int
     public_key: ec.EllipticCurvePublicKey
-    last_time_us: int = -1
+    last_time_us: int = -1  # of its newest BSM accepted
+    last_pmm_us: int = -1  # ... and management message
 
 
 class Verifier:
@@ -205,12 +224,65 @@ class Verifier:
 
     def accept(self, raw: bytes, now_us: int) -> Bsm | None:
         """The verified BSM, or None (the reason is counted)."""
+        opened = self._open(raw, now_us, BSM_VERSION)
+        if opened is None:
+            return None
+        known, env = opened
+        t = env.generation_time_us
+        if t <= known.last_time_us:
+            self._reject("replay")
+            return None
+        try:
+            bsm = BSM_DECODER.decode(env.payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            self._reject("bad_payload")
+            return None
+        if bsm.version != BSM_VERSION:
+            self._reject("version")
+            return None
+        if bsm.generation_time_us != t:
+            self._reject("header_mismatch")
+            return None
+        if bsm.vehicle_id != known.vehicle_id:
+            self._reject("impersonation")
+            return None
+        if bsm.platoon_id != self._platoon:
+            self._reject("wrong_platoon")
+            return None
+        known.last_time_us = t
+        self.accepted += 1
+        return bsm
+
+    def accept_pmm(self, raw: bytes, now_us: int) -> tuple[int, Pmm] | None:
+        """A verified platoon management message with its signer's vehicle id, or None (the
+        reason is counted). Whether that signer may say it is the protocol's to judge
+        (``platoon.agent.membership``)."""
+        opened = self._open(raw, now_us, PMM_VERSION)
+        if opened is None:
+            return None
+        known, env = opened
+        t = env.generation_time_us
+        if t <= known.last_pmm_us:
+            self._reject("replay")
+            return None
+        try:
+            msg = PMM_DECODER.decode(env.payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            self._reject("bad_payload")
+            return None
+        known.last_pmm_us = t
+        self.accepted += 1
+        return known.vehicle_id, msg
+
+    def _open(self, raw: bytes, now_us: int, version: int) -> tuple[_Known, SignedBsm] | None:
+        """The envelope of a message of ``version`` and its signer, if the signer chains to
+        the CA, the signature holds and it is neither stale nor from the future."""
         try:
             env = ENVELOPE_DECODER.decode(raw)
         except (msgspec.DecodeError, msgspec.ValidationError):
             self._reject("malformed")
             return None
-        if env.version != BSM_VERSION:
+        if env.version != version:
             self._reject("version")
             return None
         known = self._known.get(env.signer)
@@ -237,26 +309,4 @@ class Verifier:
         if t - now_us > MAX_FUTURE_US:
             self._reject("future")
             return None
-        if t <= known.last_time_us:
-            self._reject("replay")
-            return None
-        try:
-            bsm = BSM_DECODER.decode(env.payload)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            self._reject("bad_payload")
-            return None
-        if bsm.version != BSM_VERSION:
-            self._reject("version")
-            return None
-        if bsm.generation_time_us != t:
-            self._reject("header_mismatch")
-            return None
-        if bsm.vehicle_id != known.vehicle_id:
-            self._reject("impersonation")
-            return None
-        if bsm.platoon_id != self._platoon:
-            self._reject("wrong_platoon")
-            return None
-        known.last_time_us = t
-        self.accepted += 1
-        return bsm
+        return known, env
