@@ -39,9 +39,10 @@ Phases (what moves each on):
   policy gap over its own gap) until k reports ``gap-open``; ``change-lane`` (the joiner, by
   the gap, tells its driver to change lane into it) until the joiner reports ``in-lane``;
   then it is a member in front of k, and ``close-up`` (k closes its extra room behind it)
-  until k reports ``closed``. Once the joiner has begun its lane change it finishes it: a
-  lane change is not undone halfway, so the leader waits for it as long as it waits for any
-  phase;
+  until k reports ``closed``. A lane change is not undone halfway: a joiner aborted while
+  changing lane (the phase's timeout is many lane changes long) finishes it, and is then a
+  car ahead of k that is no member, which k's radar takes as a cut-in (the controller's
+  cut-in path opens the gap behind it);
 - join at the front: ``change-lane`` (the joiner, ahead of the leader in the next lane, with
   room, changes lane) until it reports ``in-lane``; it then leads (the old leader signs the
   formation with the joiner first, as in a handover), ``close-up`` until the old leader
@@ -115,8 +116,9 @@ REJECT_REASONS = (
     "speed",  # the platoon too slow, or the joiner's speed too far from it
     "position",  # the joiner too far from where it would go in, or that place not there
     "not a member",  # a leave or split of a car that is not in the platoon
-    "not the leader",  # asked of a car that does not lead that platoon
 )
+# (A request for a platoon is answered by its leader only; the others let it pass.)
+ANSWERS_KEPT = 32  # the leader's answers kept for requests that come again
 
 
 class ManeuverParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -450,6 +452,8 @@ class Membership:
         reason = self._judge(f, msg)
         ans = Answer(msg.maneuver, msg.vehicle, reason is None, reason or "")
         self._answers[msg.maneuver] = ans
+        if len(self._answers) > ANSWERS_KEPT:
+            del self._answers[next(iter(self._answers))]
         self._out.append(ans)
         what = f"{_kind(msg)} {msg.maneuver} by {msg.vehicle}"
         if reason is not None:
@@ -577,6 +581,18 @@ class Membership:
         self._out.append(Abort(p.maneuver, self.vehicle_id, reason[:80]))
         self._event(t_s, f"{p.kind} {p.maneuver} aborted: {reason}")
         self._publish(Formation(f.platoon, f.version + 1, keep, None), t_s)
+
+    def give_up(self, reason: str, t_s: float) -> None:
+        """This car cannot go on with the maneuver that concerns it (its driver took over, a
+        fault): it tells the leader, which aborts it (the leader itself aborts at once)."""
+        p = self.plan
+        if p is None:
+            return
+        if self.leads and self.formation is not None and self.formation.plan is p:
+            self.abort(reason, t_s)
+        else:
+            self._out.append(Abort(p.maneuver, self.vehicle_id, reason[:80]))
+            self._event(t_s, f"{p.kind} {p.maneuver}: gives up ({reason})")
 
     def _abort_heard(self, sender: int, a: Abort, t_s: float) -> None:
         p = self.plan

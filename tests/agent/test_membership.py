@@ -350,3 +350,16 @@ def test_under_loss_a_merge_ends_and_the_cars_agree(pki: Pki) -> None:
         air = Air(pki, forms, x, latency_s=0.1, loss=0.3, seed=seed)
         air.run(40.0, {1.0: (4, Wish("merge"))})
         air.agree([0, 1, 2, 3, 4, 5, 6, 7])
+
+
+def test_a_member_that_cannot_go_on_gives_up_and_the_leader_aborts(pki: Pki) -> None:
+    """The opener's driver takes over while it opens the gap: it gives up, the leader aborts
+    with its reason, and the formation is the one before."""
+    air = world(pki, [0, 1, 2], {9: -1.5 * SPACING})
+    air.run(5.0, {1.0: (9, Wish("join", "before", 2))})
+    assert air.cars[2].m.extra_gap_m > 0.0
+    air.cars[2].m.give_up("the driver took over", air.t)
+    air.run(6.0)
+    air.agree([0, 1, 2])
+    assert any("aborted: the driver took over (vehicle 2)" in e for e in air.events(0))
+    assert air.cars[2].m.extra_gap_m == 0.0 and air.cars[9].m.plan is None
