@@ -285,9 +285,12 @@ class UpperController:
         "emergency",
         "ff_mps2",
         "ff_weight",
+        "gap_extra_m",
+        "gap_extra_rate_mps",
         "headway_move",
         "holding",
         "mode",
+        "set_speed_mps",
     )
 
     def __init__(self, params: UpperParams, dt_s: float) -> None:
@@ -319,6 +322,12 @@ class UpperController:
         self.emergency = False  # the TTC layer decided this step's command
         self.headway_move = MOVE_HOLD  # what the held headway did this step
         self.mode = ACC
+        # A maneuver's room over the policy's gap and its rate (``spacing.GapProfile``: the
+        # agent sets them each step while it runs the platoon protocol), and the set speed
+        # the cruise law holds (the car's, or its driver's while it is in no platoon).
+        self.gap_extra_m = 0.0
+        self.gap_extra_rate_mps = 0.0
+        self.set_speed_mps = params.set_speed_mps
 
     @property
     def stop_speed_mps(self) -> float:
@@ -464,7 +473,7 @@ class UpperController:
         p = self._p
         if not inputs_finite(gap_m, range_rate_mps, v_mps, a_mps2, a_pred_mps2, a_est_mps2, ahead):
             return self._safe_output()
-        cruise = p.cruise_gain_per_s * (p.set_speed_mps - v_mps)
+        cruise = p.cruise_gain_per_s * (self.set_speed_mps - v_mps)
         self._hold_headway(v_mps)
         # Without a radar target neither its BSM nor its estimate is fed forward.
         a_heard = a_pred_mps2 if gap_m is not None else None
@@ -508,13 +517,15 @@ class UpperController:
 
         e is the spacing error at the held headway plus what is still excused of a cut-in's
         shortfall (which this step opens by ``gap_open_rate_mps`` dt), de/dt the true one: a
-        cut-in's gap is taken as the reference, its relative speed is not. With far terms both
+        cut-in's gap is taken as the reference, its relative speed is not. A maneuver's room
+        (``gap_extra_m``) comes off e, and its rate off de/dt (a reference that moves
+        smoothly, tracked). With far terms both
         are blended with the far vehicles' means at their weights w_x, w_v."""
-        e = spacing_error_m(gap_m, v_mps, self._h, self._s0)
+        e = spacing_error_m(gap_m, v_mps, self._h, self._s0) - self.gap_extra_m
         if self._relief > 0.0:
             e += self._relief
             self._relief = max(0.0, self._relief - self._p.gap_open_rate_mps * self._dt)
-        e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h)
+        e_rate = spacing_error_rate_mps(range_rate_mps, a_mps2, self._h) - self.gap_extra_rate_mps
         if far is not None:
             w_x, w_v = far[4], far[5]
             e = (1.0 - w_x) * e + w_x * far[0]

@@ -44,6 +44,7 @@ from platoon.agent import spacing
 from platoon.agent.controller import AheadTerm, emergency_decel_mps2
 from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
+from platoon.agent.membership import Facts, ManeuverParams, Membership, Wish
 from platoon.agent.params import Calibration
 from platoon.agent.perception import (
     LANE_HALF_WIDTH_M,
@@ -61,11 +62,13 @@ from platoon.agent.perception import (
 )
 from platoon.agent.plausibility import FAULT_CODES, InputChecks
 from platoon.agent.safety import single_fault_s
+from platoon.agent.spacing import GapProfile
 from platoon.agent.stability import HeadwayFloor
 from platoon.config import V2VParams
 from platoon.v2v.channel import ChannelParams, emulated_channels, identity_channels
+from platoon.v2v.management import Formation
 from platoon.v2v.messages import Bsm, ControlMode
-from platoon.v2v.neighbours import BsmSender, Heard, NeighbourTable
+from platoon.v2v.neighbours import BsmSender, Heard, NeighbourTable, PmmRadio
 from platoon.v2v.pki import Identity
 from platoon.v2v.security import Signer, Verifier
 
@@ -103,6 +106,20 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # the readings as they come (exact simulated sensors, for analysis).
     estimation: Literal["filtered", "raw"] = "filtered"
     sensing: SensingParams = SensingParams()
+    # The platoon protocol (platoon.agent.membership). "fixed": the platoon that
+    # ``predecessor`` and ``lookahead`` say, for the whole run, without management messages
+    # (the simulator's fixed formations). "formation": the car starts in ``formation`` (front
+    # to back, its id ``formation_id``) and takes its predecessor and look-ahead (the nearest
+    # ``lookahead_r`` by ``lookahead_topology``) from the newest formation it verified.
+    # "free": in no platoon at the start (a car that may ask to join one); it drives on its
+    # radar at ``free_speed_mps`` (its driver's set speed; None: the cruise law's).
+    membership: Literal["fixed", "formation", "free"] = "fixed"
+    formation: list[int] = []
+    formation_id: int = 0
+    lookahead_r: Annotated[int, msgspec.Meta(ge=1)] = 1
+    lookahead_topology: Literal["preds", "pred+leader"] = "preds"
+    maneuver: ManeuverParams = ManeuverParams()
+    free_speed_mps: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     # The simulator's word that the platoon starts formed and in equilibrium (a car never
     # assumes it): the first verified BSM engages CACC at full feedforward weight.
     formed_start: bool = False
@@ -137,11 +154,32 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def bsm_sources(cfg: AgentConfig) -> list[int]:
-    """The vehicles whose BSMs this agent needs: its predecessor, then the look-ahead's (none
-    for the leader). The agent subscribes to exactly these keys."""
-    if cfg.predecessor is None:
+    """The vehicles whose BSMs this agent needs at the start: its predecessor, then the
+    look-ahead's (none for the leader or a free car; ``AgentCore.bsm_sources`` as the
+    formation changes). The agent subscribes to exactly these keys."""
+    if cfg.membership == "formation":
+        ahead = formation_ahead(cfg.formation, cfg.vehicle_id)
+        la = lookahead_of(ahead, cfg.lookahead_r, cfg.lookahead_topology)
+        return [ahead[0], *(av.vehicle_id for av in la)] if ahead else []
+    if cfg.predecessor is None or cfg.membership == "free":
         return []
     return [cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)]
+
+
+def formation_ahead(members: list[int], vehicle_id: int) -> list[int]:
+    """The members in front of ``vehicle_id``, nearest first."""
+    return members[: members.index(vehicle_id)][::-1] if vehicle_id in members else []
+
+
+def lookahead_of(ahead: list[int], r: int, topology: str) -> list[AheadVehicle]:
+    """The vehicles beyond the predecessor that a car listens to, from those ahead of it
+    (nearest first): the nearest ``r`` ("preds"), or the predecessor and the leader
+    ("pred+leader"), each with how many places ahead it is."""
+    if r < 2 or len(ahead) < 2:
+        return []
+    if topology == "pred+leader":
+        return [AheadVehicle(ahead[-1], len(ahead))]
+    return [AheadVehicle(ahead[j - 1], j) for j in range(2, min(r, len(ahead)) + 1)]
 
 
 # Why the mode is what it is (the link report's REASON, ``can_io.LINK_REASONS`` names them).
@@ -206,6 +244,7 @@ class CycleOutput:
     # agent reports them on CAN.
     targets: tuple[int, int, int] | None = None
     link: LinkReport | None = None  # when it changed (reported on CAN)
+    pmm: list[bytes] | None = None  # this cycle's management messages, signed (the protocol's)
 
 
 # A target missing from the radar's scans (a rejected frame, a scan lost) is coasted on the
@@ -214,11 +253,42 @@ COAST_S = 0.2
 
 
 class AgentCore:
-    def __init__(self, cfg: AgentConfig, sender: BsmSender, table: NeighbourTable) -> None:
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        sender: BsmSender,
+        table: NeighbourTable,
+        pmm: PmmRadio | None = None,
+        signer: Signer | None = None,
+    ) -> None:
+        """``pmm``, ``signer``: the management messages' radio and the signer for them, for a
+        car that runs the platoon protocol (``AgentConfig.membership``)."""
         self.cfg = cfg
         self.sender = sender
         self.table = table
-        self.leader = cfg.predecessor is None
+        # Who is ahead (the predecessor and the look-ahead's vehicles): the configuration's,
+        # or the formation's as it changes; whether the sources changed since the owner last
+        # asked (it subscribes to their BSMs: ``bsm_sources``).
+        self.predecessor = cfg.predecessor
+        self.lookahead = list(cfg.lookahead)
+        self.sources_changed = False
+        self.members: Membership | None = None
+        self.pmm = pmm
+        self._pmm_signer = signer
+        self.lane_changed = False  # the driver finished the lane change it was asked for
+        if cfg.membership != "fixed":
+            up = cfg.control.upper
+            start = None
+            if cfg.membership == "formation":
+                start = Formation(cfg.formation_id, 0, list(cfg.formation))
+            self.members = Membership(
+                cfg.vehicle_id, start, cfg.maneuver, up.headway_s, up.standstill_m,
+                cfg.length_m, cfg.temp_id_seed,
+            )  # fmt: skip
+            ahead = self.members.ahead
+            self.predecessor = ahead[0] if ahead else None
+            self.lookahead = lookahead_of(ahead, cfg.lookahead_r, cfg.lookahead_topology)
+        self.leader = self.predecessor is None and cfg.membership != "free"
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
         self._bsm_period = max(1, round(1.0 / (cfg.bsm_hz * self._dt)))
@@ -264,6 +334,12 @@ class AgentCore:
         self._reported: tuple[float, int, int, bool, int] | None = None  # the last LinkReport's
         self._h_raw, self._h_ms = math.nan, math.nan  # the held headway, and to the millisecond
         self._held_floor: dict[float, float] = {}  # floor -> the floor held (rounded up)
+        mp = cfg.maneuver
+        self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
+        self._reset_profile = False
+        if self.members is not None:
+            self._follow_formation()
+            self.sources_changed = False
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
         """Start at speed v_mps (the first reading, or the simulator's start), in equilibrium.
@@ -332,10 +408,11 @@ class AgentCore:
             self.mode = "safe-stop"
         else:
             self.table.poll(t)
-            pred = cfg.predecessor
-            assert pred is not None
+            pred = self.predecessor
             gap, rr = self._perceive()
-            heard = self.table.fresh(pred, t, cfg.stale_after_s) if predecessor_present else None
+            heard = None
+            if pred is not None and predecessor_present:
+                heard = self.table.fresh(pred, t, cfg.stale_after_s)
             a_pred = None
             if heard is None or gap is None:
                 self.matched = False
@@ -348,12 +425,14 @@ class AgentCore:
                 if self.matched and self._cooperative:
                     a_pred = heard.bsm.accel_mps2
             ahead: list[AheadTerm] = []
-            if a_pred is not None and heard is not None and gap is not None and cfg.lookahead:
+            if a_pred is not None and heard is not None and gap is not None and self.lookahead:
                 ahead = self._ahead(heard.bsm, t, x_m, gap)
             a_est = None
             if self._cooperative and gap is not None and t - self._t_track >= DCACC_SETTLE_S:
                 a_est = self.tracker.target_accel_mps2
             reason = self._set_floor(t, heard, predecessor_present, gap, a_pred, a_est)
+            if self.members is not None:
+                self._gap_order(gap, rr)
             thr, brk = self.ctl.step(
                 ego.v_mps, ego.a_mps2, gap, rr, a_pred, ego.a_smooth_mps2, ahead, a_est
             )
@@ -366,6 +445,8 @@ class AgentCore:
             out.link = self._link_report(reason)
         if checks.fault is not None:
             out.fault = FAULT_CODES[checks.fault]
+        if self.members is not None and k % self._bsm_period == 0:
+            out.pmm = self._manage(t, x_m, out.gap_m)
         if k % self._bsm_period == 0:
             bsm_mode: ControlMode = (
                 "leader" if self.leader else ("cacc" if self.ctl.upper.mode == "cacc" else "acc")
@@ -381,8 +462,9 @@ class AgentCore:
         stop: its deceleration, and what the TTC layer asks on the gap its position gives
         (``controller.emergency_decel_mps2``), up to the car's capacity; 0 without one."""
         cfg = self.cfg
-        assert cfg.predecessor is not None
-        heard = self.table.fresh(cfg.predecessor, t_s, cfg.stale_after_s)
+        if self.predecessor is None:
+            return 0.0
+        heard = self.table.fresh(self.predecessor, t_s, cfg.stale_after_s)
         if heard is None:
             return 0.0
         bsm = heard.bsm
@@ -477,6 +559,7 @@ class AgentCore:
                 # Another object (or none): whatever matched the old one is checked again.
                 if tracker.valid:
                     self.ctl.upper.new_target(tracker.extrapolated()[0], self.ego.v_mps)
+                    self._reset_profile = True
                     self._t_track = self._t_scan
                 self._restarts = tracker.restarts
                 self.matched = False
@@ -517,7 +600,7 @@ class AgentCore:
         platoon's order says it is: left out too."""
         cfg = self.cfg
         heard: list[tuple[AheadVehicle, Bsm]] = []
-        for av in cfg.lookahead:
+        for av in self.lookahead:
             got = self.table.fresh(av.vehicle_id, t_s, cfg.stale_after_s)
             if got is not None:
                 heard.append((av, got.bsm))
@@ -563,6 +646,83 @@ class AgentCore:
         self.tracker.update_range_rate(rr, sigma)
         return self.tracker.extrapolated()
 
+    # -- the platoon protocol ----------------------------------------------------------------
+    def wish(self, w: Wish) -> None:
+        """The driver asks for a maneuver (its HMI's frame)."""
+        if self.members is not None:
+            self.members.wish(w)
+
+    @property
+    def bsm_sources(self) -> list[int]:
+        """The vehicles whose BSMs this car needs now: its predecessor, then the look-ahead's."""
+        if self.predecessor is None:
+            return []
+        return [self.predecessor, *(av.vehicle_id for av in self.lookahead)]
+
+    def _manage(self, t_s: float, x_m: float, gap_m: float | None) -> list[bytes]:
+        """The protocol's step (every BSM period): the management messages heard, what the
+        car knows of itself, the formation followed; the messages to send, signed."""
+        m, radio, signer = self.members, self.pmm, self._pmm_signer
+        assert m is not None and radio is not None and signer is not None
+        for sender, msg in radio.poll(t_s):
+            m.heard(sender, msg, t_s)
+        v = self.ego.v_mps
+        up = self.ctl.upper
+        facts = Facts(x_m, v, lane_changed=self.lane_changed, aligned=True)
+        if gap_m is not None and not self.leader:
+            e = spacing.spacing_error_m(gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m)
+            facts.extra_gap_m = facts.spacing_error_m = e
+            facts.time_gap_s = spacing.time_gap_s(gap_m, v)
+        facts.matched = self.matched and self.predecessor is not None and up.mode == "cacc"
+        msgs = m.step(t_s, facts)
+        m.events.clear()
+        self._follow_formation()
+        us = round(t_s * 1e6)
+        return [signer.sign_pmm(msg, us) for msg in msgs]
+
+    def _follow_formation(self) -> None:
+        """Predecessor and look-ahead from the formation held (a new predecessor is matched
+        against the radar again before CACC uses it); the cruise law's set speed: the car's
+        as a member, its driver's in no platoon."""
+        m = self.members
+        assert m is not None
+        cfg = self.cfg
+        ahead = m.ahead
+        pred = ahead[0] if ahead else None
+        la = lookahead_of(ahead, cfg.lookahead_r, cfg.lookahead_topology)
+        if pred != self.predecessor:
+            self.matched = False
+            self._checked_gen_s = None
+            self._reset_profile = True
+        if pred != self.predecessor or la != self.lookahead:
+            self.predecessor, self.lookahead = pred, la
+            self.sources_changed = True
+        v_set = cfg.control.upper.set_speed_mps
+        if m.formation is None and cfg.free_speed_mps is not None:
+            v_set = cfg.free_speed_mps
+        self.ctl.upper.set_speed_mps = v_set
+
+    def _gap_order(self, gap_m: float | None, rr_mps: float) -> None:
+        """The maneuver's room over the policy's gap (``spacing.GapProfile``) into the
+        controller: from the room the car has at a new target or predecessor (a positive one:
+        a shortfall is the cut-in path's), towards what the formation orders."""
+        up = self.ctl.upper
+        prof = self._profile
+        if gap_m is None:
+            prof.reset(0.0, 0.0)
+        else:
+            if self._reset_profile:
+                self._reset_profile = False
+                v = self.ego.v_mps
+                excess = spacing.spacing_error_m(
+                    gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m
+                )
+                rate = spacing.spacing_error_rate_mps(rr_mps, self.ego.a_smooth_mps2, up.headway_s)
+                prof.reset(excess, rate) if excess > 0.0 else prof.reset(0.0, 0.0)
+            assert self.members is not None
+            prof.step(self.members.extra_gap_m, self._dt)
+        up.gap_extra_m, up.gap_extra_rate_mps = prof.extra_m, prof.rate_mps
+
     def sign(self, bsm: Bsm) -> bytes:
         """A BSM of ``step``'s, signed for the radio (after the cycle's commands are out: the
         signature is the cycle's costliest part and nothing in the loop waits for it)."""
@@ -599,8 +759,9 @@ def build_agent_core(
     settings ask for none, and its radio is the identity. With zero latency both deliver a
     message at the first poll after it was sent, so a run without emulation is the same
     either way."""
+    signer = Signer(identity, signing=v2.sign)
     sender = BsmSender(
-        Signer(identity, signing=v2.sign),
+        signer,
         cfg.vehicle_id,
         cfg.platoon,
         cfg.vehicle_id,
@@ -612,4 +773,9 @@ def build_agent_core(
     radio = channel_params(v2)
     channels = emulated_channels(radio, seed) if radio.emulates else identity_channels
     table = NeighbourTable(verifier, cfg.vehicle_id, channels, v2.bsm_hz)
-    return AgentCore(cfg, sender, table)
+    if cfg.membership == "fixed":
+        return AgentCore(cfg, sender, table)
+    # The management messages: their own verifier (counts, replay state), the same links.
+    pmm = PmmRadio(Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign), cfg.vehicle_id,
+                   channels)  # fmt: skip
+    return AgentCore(cfg, sender, table, pmm, signer)

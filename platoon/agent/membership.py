@@ -126,6 +126,11 @@ class ManeuverParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     timeout is from its start (the leader's clock); a request unanswered after ``answer_s``
     is given up (its driver may ask again)."""
 
+    # A gap opened or closed moves at most this fast against the policy's, its rate changing
+    # by at most this much a second (``spacing.GapProfile``): the opener's and the closer's
+    # acceleration against their predecessor's stays within it, far inside the comfort limits.
+    gap_rate_mps: Pos = 8.0
+    gap_accel_mps2: Pos = 1.0
     min_speed_mps: Pos = 8.0
     join_speed_diff_mps: Pos = 6.0
     join_distance_m: Pos = 200.0

@@ -102,3 +102,46 @@ def time_gap_errors_s(e_m: np.ndarray, v_own_mps: np.ndarray) -> np.ndarray:
     """e / v: the time gap minus the policy's desired time gap; NaN below the minimum speed."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return _moving(v_own_mps, e_m / v_own_mps)
+
+
+class GapProfile:
+    """The room over the policy's gap that a maneuver has a car hold (a gap opened for a
+    joiner, the excess a car closes after a join at the tail or behind a car that left),
+    moved towards its order at most at ``rate_mps`` with at most ``accel_mps2`` of change in
+    that rate, and arriving with none: the reference the spacing law tracks (the spacing
+    error is taken from it and the error's rate from its rate), so that opening and closing
+    keep a comfort acceleration however large the room.
+
+    Per step: the rate wanted is sign(d) min(rate, sqrt(2 accel |d|)) for the distance d
+    still to go (the fastest that can still stop at the order; in whole steps, less half a
+    step's change), and the rate moves towards it by at most accel dt."""
+
+    __slots__ = ("_a", "_r", "extra_m", "rate_mps")
+
+    def __init__(self, rate_mps: float, accel_mps2: float) -> None:
+        self._r = rate_mps
+        self._a = accel_mps2
+        self.extra_m = 0.0
+        self.rate_mps = 0.0
+
+    def reset(self, extra_m: float, rate_mps: float) -> None:
+        """Start from the room the car has now and the rate at which it changes (so that the
+        spacing error and its rate start at zero: no step in the command)."""
+        self.extra_m = extra_m
+        self.rate_mps = max(-self._r, min(self._r, rate_mps))
+
+    def step(self, order_m: float, dt_s: float) -> None:
+        d = order_m - self.extra_m
+        dv = self._a * dt_s
+        # The rate that can still stop at the order in whole steps of dv (the continuous
+        # sqrt(2 a d) less half a step's change: it arrives, with no tail).
+        h = 0.5 * dv
+        want = min(self._r, (h * h + 2.0 * self._a * abs(d)) ** 0.5 - h)
+        want = want if d >= 0.0 else -want
+        r0 = self.rate_mps
+        if abs(d) <= abs(r0) * dt_s + 1e-12 and abs(r0) <= dv:  # arrives within this step
+            self.extra_m, self.rate_mps = order_m, 0.0
+            return
+        r = min(want, r0 + dv) if want > r0 else max(want, r0 - dv)
+        self.rate_mps = r
+        self.extra_m += r * dt_s

@@ -329,13 +329,13 @@ def run_case(space: Space, case: Case) -> Summary:
 def run_sim_args(sim_args: Sequence[str]) -> Summary:
     """The summary of platoon-sim's run of ``sim_args`` (its options), without a run folder:
     ``run_sim``'s configuration, scenario, simulation and summary."""
+    from platoon.sim.config import run_scenario
     from platoon.sim.main import build_sim_config, sim_parser, simulate
     from platoon.sim.outputs.metrics import summarize
     from platoon.sim.outputs.step_record import RecordOptions
-    from platoon.sim.scene.scenarios import make_scenario
 
     c = build_sim_config(sim_parser().parse_args(list(sim_args)))
-    scenario = make_scenario(c.scenario, c.seed, c.control.dt_s, c.leader_profile, c.road)
+    scenario = run_scenario(c)
     result = simulate(c, scenario, record=RecordOptions(folder=None, keep_trace=False))
     return summarize(result)
 

@@ -29,6 +29,7 @@ from platoon.config import FieldError, V2VParams, field_paths, get_field, load_t
 from platoon.errors import ConfigError
 from platoon.sim.car.sensors import SensorParams
 from platoon.sim.car.takeover import TakeoverParams
+from platoon.sim.scene.maneuvers import ManeuverSpec, parse_maneuver
 from platoon.vehicle import FUSION, VehicleParams
 
 if TYPE_CHECKING:
@@ -48,6 +49,9 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # --fault: "kill-agent:ID@T" (SIGKILL at simulated time T), "v2v-blackout:T0-T1",
     # "radar-dropout:ID@T0-T1" (vehicle ID's radar frames stop in [T0, T1)).
     faults: list[str] = []
+    # --maneuver: "join:ID@T[:POSITION]", "leave:ID@T", "split:ID@T", "merge:ID@T": what a
+    # driver asks for (platoon.sim.scene.maneuvers), beside the scenario's own.
+    maneuvers: list[str] = []
     platoon: str = "p1"
     # Multi-vehicle look-ahead (platoon.agent.feedforward): R vehicles ahead, which ones by the
     # topology: "preds" the nearest R, "pred+leader" the predecessor and the leader (R >= 2).
@@ -149,6 +153,26 @@ def faults(config: SimConfig) -> Faults:
     return Faults(tuple(kills), tuple(sorted(blackouts)), tuple(dropouts))
 
 
+def maneuvers(config: SimConfig, scenario: Scenario) -> list[ManeuverSpec]:
+    """The drivers' wishes of the run, in time order: the scenario's and ``--maneuver``'s
+    (each naming a vehicle of this platoon, or a ConfigError)."""
+    specs = [*scenario.maneuvers, *(parse_maneuver(m) for m in config.maneuvers)]
+    for m in specs:
+        if m.vehicle >= config.vehicles or (m.before is not None and m.before >= config.vehicles):
+            raise ConfigError(f"maneuver {m}: the platoon's vehicles are 0-{config.vehicles - 1}")
+    return sorted(specs, key=lambda m: m.t_s)
+
+
+def run_scenario(config: SimConfig) -> Scenario:
+    """The run's scenario, as its configuration names it."""
+    from platoon.sim.scene.scenarios import make_scenario
+
+    return make_scenario(
+        config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road,
+        config.vehicles,
+    )  # fmt: skip
+
+
 def radio(config: SimConfig) -> V2VParams:
     """The agents' radio settings: the configuration's, with the faults' blackouts."""
     return msgspec.structs.replace(config.v2v, blackouts=list(faults(config).blackouts))
@@ -233,6 +257,9 @@ OPTIONS: Final[tuple[Option, ...]] = (
            help="process (default: one agent process per vehicle) or inproc"),
     Option("fault", "faults", str, metavar="SPEC", repeat=True,
            help=f"{FAULT_SPECS} (repeatable)"),
+    Option("maneuver", "maneuvers", str, metavar="SPEC", repeat=True,
+           help="join:ID@T[:tail|front|K] (K: in front of vehicle K), leave:ID@T, split:ID@T, "
+           "merge:ID@T: vehicle ID's driver asks for it at T (repeatable)"),
     Option("platoon", "platoon", str,
            help="platoon name (default p1)"),
     Option("latency-ms", "v2v.latency_ms", finite, group=V2V_GROUP,

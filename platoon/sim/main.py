@@ -42,12 +42,12 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
     ``platoon.sim.config.OPTIONS`` that were given, every value checked by the configuration's
     own constraints; then what no single field says (a known scenario, faults that name
     vehicles of this platoon, options that need the process backend)."""
-    from platoon.sim.scene.scenarios import SCENARIOS
+    from platoon.sim.scene.scenarios import MANEUVER_SCENARIOS, SCENARIOS
 
     cfg = load_config(args.config) if args.config else SimConfig()
     config = with_options(cfg, {o.name: getattr(args, o.dest) for o in OPTIONS})
-    if args.scenario is not None and config.scenario not in SCENARIOS:
-        known = ", ".join(sorted(SCENARIOS))
+    if args.scenario is not None and config.scenario not in {*SCENARIOS, *MANEUVER_SCENARIOS}:
+        known = ", ".join(sorted([*SCENARIOS, *MANEUVER_SCENARIOS]))
         raise ConfigError(f"unknown scenario {config.scenario!r} (known: {known})")
     faults(config)  # a bad one is a usage error before anything runs
     if config.backend == "inproc" and (args.realtime or args.external_agents or args.certs):
@@ -288,11 +288,9 @@ def run_sim(config: SimConfig, out: Path | None, as_json: bool, args: argparse.N
         prepare_run_folder(out)  # before the run: a folder that cannot be written loses nothing
     # The scenario first, once: a leader trace that cannot be used ends before the run, and
     # what was repaired in one that can is said before it starts.
-    from platoon.sim.scene.scenarios import make_scenario
+    from platoon.sim.config import run_scenario
 
-    scenario = make_scenario(
-        config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
-    )
+    scenario = run_scenario(config)
     for warning in scenario.warnings:
         sys.stderr.write(f"platoon-sim: {warning}\n")
     from platoon.sim.outputs.step_record import RecordOptions, check_disk

@@ -30,6 +30,7 @@ import msgspec
 
 from platoon.histogram import MsHistogram
 from platoon.v2v.channel import Channel, ChannelFactory, identity_channels, link_key
+from platoon.v2v.management import Pmm
 from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, Bsm, ControlMode, SignedBsm
 from platoon.v2v.security import MAX_AGE_US, MAX_FUTURE_US, REJECT_REASONS, Signer, Verifier
 
@@ -359,3 +360,77 @@ def summarize_v2v(stats: Iterable[LinkStats], lockstep_timeouts: int = 0) -> V2v
         rejected_by_reason={k: n for k, n in rejected.items() if n},
         lockstep_bsm_waits_timed_out=lockstep_timeouts,
     )
+
+
+# A vehicle repeats a handful of management states (platoon.v2v.management.REPEAT_S): this many
+# a second from one sender, a second's worth in a burst, pass the screen; what is beyond is
+# not a vehicle's.
+PMM_RATE_PER_S = 25.0
+
+
+class PmmRadio:
+    """One receiver's radio for platoon management messages (``platoon.v2v.management``), in
+    the order the BSMs' radio has it (module docstring): on arrival a screen (too long; the
+    very bytes of a forgery seen lately; beyond ``PMM_RATE_PER_S`` from one sender), then the
+    link's channel (the same emulation as the sender's BSMs), then verification at delivery;
+    a message signed by another vehicle than the key it came under is an impersonation.
+    Every message is delivered, in order (a protocol needs each, not only the newest)."""
+
+    def __init__(
+        self, verifier: Verifier, receiver_id: int, channels: ChannelFactory = identity_channels
+    ) -> None:
+        self.verifier = verifier
+        self.receiver_id = receiver_id
+        self._make_channel = channels
+        self._channels: dict[int, Channel[bytes]] = {}
+        self._budget: dict[int, list[float]] = {}
+        self.inbox: deque[tuple[int, bytes, float, float | None]] = deque()  # as NeighbourTable's
+        self.screened_out: Counter[str] = Counter()
+
+    def offer(
+        self, sender_id: int, raw: bytes, t_send_s: float, t_arrival_s: float | None = None
+    ) -> None:
+        """Bytes that arrived under ``sender_id``'s key, generated at ``t_send_s``."""
+        if len(raw) > MAX_BSM_BYTES:
+            self.screened_out["oversize"] += 1
+            return
+        if self.verifier.known_forged(raw):
+            self.screened_out["bad_signature"] += 1
+            return
+        now = t_send_s if t_arrival_s is None else t_arrival_s
+        budget = self._budget.get(sender_id)
+        if budget is None:
+            budget = self._budget[sender_id] = [PMM_RATE_PER_S, now]
+        budget[0] = min(PMM_RATE_PER_S, budget[0] + (now - budget[1]) * PMM_RATE_PER_S)
+        budget[1] = now
+        if budget[0] < 1.0:
+            self.screened_out["rate_limited"] += 1
+            return
+        budget[0] -= 1.0
+        ch = self._channels.get(sender_id)
+        if ch is None:
+            ch = self._channels[sender_id] = self._make_channel(sender_id, self.receiver_id)
+        ch.send(t_send_s, raw, None, t_arrival_s)
+
+    def poll(self, now_s: float) -> list[tuple[int, Pmm]]:
+        """What the radio has due at ``now_s``, verified: (the signer's vehicle id, message)."""
+        inbox = self.inbox
+        while inbox:
+            self.offer(*inbox.popleft())
+        out: list[tuple[int, Pmm]] = []
+        now_us = round(now_s * 1e6)
+        for sender_id, ch in self._channels.items():
+            if not ch.in_flight:
+                continue
+            for raw in ch.deliver(now_s):
+                got = self.verifier.accept_pmm(raw, now_us)
+                if got is None:
+                    continue
+                if got[0] != sender_id:
+                    self.verifier.rejected["impersonation"] += 1
+                    continue
+                out.append(got)
+        return out
+
+    def rejected_counts(self) -> dict[str, int]:
+        return dict(self.verifier.rejected + self.screened_out)

@@ -11,6 +11,7 @@ import pytest
 
 from platoon.agent.controller import AheadTerm, UpperController, UpperParams
 from platoon.agent.core import bsm_sources
+from platoon.config import to_toml
 from platoon.sim.config import SimConfig
 from platoon.sim.world.world import agent_config, listeners
 from platoon.v2v.link import V2VLink, bsm_key
@@ -105,7 +106,7 @@ def test_agent_with_r2_subscribes_to_exactly_its_keys_on_real_zenoh() -> None:
     session, and traffic under vehicle 0's key never reaches its radio."""
     cfg = SimConfig(vehicles=5, lookahead=2)
     agent = agent_config(cfg, 3)
-    agent = msgspec.toml.decode(msgspec.toml.encode(agent), type=type(agent))
+    agent = msgspec.toml.decode(to_toml(agent), type=type(agent))  # (as the world writes it)
     port = free_tcp_port()
     pki = make_platoon_pki("p1", [0, 1, 2, 3])
     with (

@@ -28,11 +28,11 @@ from platoon.agent.core import AgentCore, LinkReport, build_agent_core
 from platoon.agent.perception import LaneLine, RadarTrack
 from platoon.sim.backends.driver import run_rounds
 from platoon.sim.car import sensors
-from platoon.sim.config import SimConfig, radio
+from platoon.sim.config import SimConfig, radio, run_scenario
 from platoon.sim.outputs.result import RunResult
 from platoon.sim.outputs.step_record import RecordOptions
 from platoon.sim.outputs.watch import run_settings
-from platoon.sim.scene.scenarios import Scenario, make_scenario
+from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.world import World, agent_config, listeners
 from platoon.v2v.messages import Bsm
 from platoon.v2v.neighbours import v2v_summary
@@ -66,9 +66,7 @@ def run_inproc(
     under the claimed sender's key: an outsider's garbage, forgeries and replays. ``pki`` gives
     the platoon's keys (default: a fresh in-memory CA and a key pair per vehicle)."""
     if scenario is None:
-        scenario = make_scenario(
-            config.scenario, config.seed, config.control.dt_s, config.leader_profile, config.road
-        )
+        scenario = run_scenario(config)
     world = World(config, scenario, record, run_settings(config, scenario, "inproc", pace=pace))
     return run_rounds(world, InprocHost(world, inject, pki), progress, pace)
 
@@ -98,11 +96,17 @@ class InprocHost:
                 pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
                 check_signatures=config.v2v.sign,
             )  # fmt: skip
-        self.agents = [make_agent_core(config, i, pki) for i in range(n)]
+        self.agents = [make_agent_core(config, i, pki, world.scenario) for i in range(n)]
         self.tables = [core.table for core in self.agents]
         self.listening = listeners(config)
         self.dead: set[int] = set()
         self.bsms: list[tuple[int, bytes]] = []  # the round's, signed
+        self.pmms: list[tuple[int, bytes]] = []  # ... management messages
+        if world.protocol:  # the world hears the protocol as a listener of the platoon does
+            world.watch_maneuvers(Verifier(
+                pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
+                check_signatures=config.v2v.sign,
+            ))  # fmt: skip
         self._quantizers(config.sensors == "ideal")
 
     def _quantizers(self, ideal: bool) -> None:
@@ -153,6 +157,8 @@ class InprocHost:
                 core.start_moving(speed_q(meas_v[i]), 0.0)
         scan = k % self.radar_period == 0
         unsigned: list[tuple[int, AgentCore, Bsm]] = []
+        for i, w in world.wishes.get(k, ()):  # a driver's HMI
+            self.agents[i].wish(w)
         for i, core in enumerate(self.agents):
             if dead and i in dead:
                 if i > 0:
@@ -165,10 +171,15 @@ class InprocHost:
                 speed_q(meas_v[i]),
                 accel_q(meas_a[i]),
                 pos_q(meas_x[i]),
-                predecessor_present=not dead or (i - 1) not in dead,
+                predecessor_present=not dead or core.predecessor not in dead,
             )
             if out.bsm is not None:
                 unsigned.append((i, core, out.bsm))
+            if out.pmm:
+                self.pmms.extend((i, raw) for raw in out.pmm)
+            if core.sources_changed:
+                core.sources_changed = False
+                self._route()
             if i == 0:
                 continue
             if out.send_command:
@@ -203,6 +214,14 @@ class InprocHost:
         if not blind:
             core.on_radar(t, [radar_q(tr) for tr in sur.tracks[i]])  # type: ignore[misc]
 
+    def _route(self) -> None:
+        """Who listens to whom, from every agent's sources now (a formation changed)."""
+        out: list[list[int]] = [[] for _ in self.agents]
+        for i, core in enumerate(self.agents):
+            for sender in core.bsm_sources:
+                out[sender].append(i)
+        self.listening = out
+
     def heard(self, k: int) -> None:
         """The recording hears the round's BSMs as they go on the air."""
         world = self.world
@@ -221,6 +240,14 @@ class InprocHost:
             for receiver in listening[sender]:
                 tables[receiver].offer(sender, raw, t)
         self.bsms = []
+        if self.pmms:  # every agent hears every other's management messages, as the world does
+            agents = self.agents
+            for sender, raw in self.pmms:
+                self.world.heard_pmm(sender, raw, t)
+                for j, core in enumerate(agents):
+                    if j != sender and core.pmm is not None:
+                        core.pmm.offer(sender, raw, t)
+            self.pmms = []
         if self.inject is not None:
             for receiver, sender, raw in self.inject(t):
                 tables[receiver].offer(sender, raw, t)
@@ -237,12 +264,14 @@ class InprocHost:
         )
 
 
-def make_agent_core(config: SimConfig, vehicle_id: int, pki: Pki) -> AgentCore:
+def make_agent_core(
+    config: SimConfig, vehicle_id: int, pki: Pki, scenario: Scenario | None = None
+) -> AgentCore:
     """The agent core of vehicle ``vehicle_id`` for this run (each process-backend agent builds
     the same from the same configuration)."""
     trusted = [ident.cert for ident in pki.vehicles.values()]
     return build_agent_core(
-        agent_config(config, vehicle_id),
+        agent_config(config, vehicle_id, scenario),
         radio(config),
         pki.vehicles[vehicle_id],
         pki.ca.cert,

@@ -66,7 +66,7 @@ from platoon.sim.backends.can_transport import (
     world_key,
 )
 from platoon.sim.backends.driver import run_rounds
-from platoon.sim.config import SimConfig, radio
+from platoon.sim.config import SimConfig, radio, run_scenario
 from platoon.sim.outputs.result import RunResult
 from platoon.sim.outputs.step_record import RecordOptions
 from platoon.sim.outputs.watch import (
@@ -76,7 +76,7 @@ from platoon.sim.outputs.watch import (
     run_key,
     run_settings,
 )
-from platoon.sim.scene.scenarios import Scenario, make_scenario
+from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.world import World, agent_config
 from platoon.v2v.link import bsm_key
 from platoon.v2v.neighbours import V2vSummary, summarize_v2v
@@ -401,9 +401,11 @@ class ProcessHost:
         # per agent. Real time: every tick.
         self.period = 1 if realtime else agent_config(config, 0).command_period_cycles
         self.dt = config.control.dt_s
-        self.scenario = scenario or make_scenario(
-            config.scenario, config.seed, self.dt, config.leader_profile, config.road
-        )
+        self.scenario = scenario or run_scenario(config)
+        if self.scenario.platoons is not None or config.maneuvers:
+            raise ConfigError(
+                "maneuvers (the platoon protocol) run in-process for now: use --backend inproc"
+            )
         self.run_id = secrets.token_hex(8)
         # The run's settings, one record for its recording and its watchers (a dashboard).
         self.settings = run_settings(

@@ -283,6 +283,8 @@ def summarize(result: RunResult) -> Summary:
         ),
         events=result.events,
         scenario_events=dict(result.scenario.events),
+        maneuvers=result.maneuvers,
+        formation=result.formation or [list(range(n))],
         leader_profile=UNSET if cfg.leader_profile is None else cfg.leader_profile,
         # What was repaired in a recorded trace, kept with the run.
         warnings=list(result.scenario.warnings) if result.scenario.warnings else UNSET,

@@ -115,6 +115,24 @@ class Timing(msgspec.Struct, frozen=True):
     loop_jitter_ms_p99: float | None
 
 
+class ManeuverRecord(msgspec.Struct):
+    """One maneuver of the run (the summary's ``maneuvers``), as the protocol's messages on
+    the air tell it (``platoon.sim.world.maneuvers``): ``kind`` (join, leave, split, merge),
+    the ``vehicle`` that asked, ``position`` (the index it takes in the formation: a join, a
+    merge's first car; or had: a leave, a split; None if no plan was made), when it was
+    asked and ended (s), and how: ``done``, ``aborted`` or ``rejected`` (``pending``: not
+    ended when the run did), with the ``reason`` of an abort or a rejection."""
+
+    kind: str
+    vehicle: int
+    position: int | None
+    requested_s: float
+    done_s: float | None = None
+    duration_s: float | None = None
+    result: str = "pending"
+    reason: str = ""
+
+
 class Summary(msgspec.Struct, frozen=True):
     """The run summary (DESIGN.md), SI units; ``summary_json`` writes it."""
 
@@ -143,6 +161,8 @@ class Summary(msgspec.Struct, frozen=True):
     timing: Timing
     events: list[Event]
     scenario_events: dict[str, float]
+    maneuvers: list[ManeuverRecord]
+    formation: list[list[int]]  # the platoons at the end, each front to back
     leader_profile: str | UnsetType = UNSET  # with --leader-profile
     warnings: list[str] | UnsetType = UNSET  # what was repaired in a recorded leader trace
 

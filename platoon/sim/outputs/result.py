@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from platoon.sim.config import SimConfig
-from platoon.sim.outputs.records import Event, LinkSummary, PerceptionSummary
+from platoon.sim.outputs.records import Event, LinkSummary, ManeuverRecord, PerceptionSummary
 from platoon.sim.scene.scenarios import Scenario
 from platoon.v2v.neighbours import V2vSummary
 
@@ -61,3 +61,7 @@ class RunResult:
     figure: dict[str, np.ndarray] = field(default_factory=dict)
     # The closing speed at the collision (``World.collision_speed_mps``); None without one.
     collision_speed_mps: float | None = None
+    # The platoon protocol's maneuvers and the platoons at the end (``world.maneuvers``;
+    # without the protocol: none, and the one platoon of every vehicle).
+    maneuvers: list[ManeuverRecord] = field(default_factory=list)
+    formation: list[list[int]] = field(default_factory=list)

@@ -22,6 +22,7 @@ import numpy as np
 
 from platoon.errors import ConfigError
 from platoon.sim.scene.drivers import IdmParams
+from platoon.sim.scene.maneuvers import ManeuverSpec
 from platoon.sim.scene.profiles import (
     BrakingLeader,
     IdmLeader,
@@ -51,6 +52,14 @@ class Scenario:
     # A road with lanes, traffic and lane lines (platoon.sim.scene.traffic); None: the single-lane
     # straight road where the radar's only object is the predecessor.
     scene: SceneSpec | None = None
+    # The platoon protocol (``platoon.agent.membership``): the platoons at the start, each
+    # front to back (None: one platoon of every vehicle in index order, fixed, without the
+    # protocol); a vehicle in none is a free car. ``start``: vehicles placed otherwise than
+    # formed at the policy's gap: vehicle -> (its gap to the vehicle before it in index order,
+    # m; its speed, m/s). ``maneuvers``: what the drivers ask for, and when.
+    platoons: list[list[int]] | None = None
+    start: dict[int, tuple[float, float]] = field(default_factory=dict)
+    maneuvers: list[ManeuverSpec] = field(default_factory=list)
 
 
 def paper_idm(seed: int, dt_s: float) -> Scenario:
@@ -188,6 +197,24 @@ def cut_out(seed: int, dt_s: float) -> Scenario:
     )
 
 
+# -- maneuvers (platoon.agent.membership), on a straight three-lane road at 90 km/h -------------
+def join_tail(seed: int, dt_s: float, n: int) -> Scenario:
+    """The last vehicle is no member: it drives 150 m behind the platoon's tail at +15 km/h and
+    asks to join at the tail at 2 s."""
+    v = CRUISE_MPS
+    joiner = n - 1
+    return Scenario(
+        "join-tail", SinusoidLeader(v, 0.0, 0.2, 0.0), 40.0, v, {"request_s": 2.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"]), platoons=[list(range(joiner))],
+        start={joiner: (150.0, v + kmh_to_mps(15.0))},
+        maneuvers=[ManeuverSpec("join", joiner, 2.0)],
+    )  # fmt: skip
+
+
+MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
+    "join-tail": join_tail,
+}
+
 SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {
     "paper-idm": paper_idm,
     "urban": urban,
@@ -206,10 +233,15 @@ def make_scenario(
     dt_s: float,
     leader_profile: str | Path | None = None,
     road: str | Path | None = None,
+    vehicles: int = 8,
 ) -> Scenario:
     """The scenario ``name`` (or a replayed ``leader_profile``); ``road``: on that road (a
-    built-in name or a road file) instead of its own, or the single-lane straight one."""
-    scenario = _make_scenario(name, seed, dt_s, leader_profile)
+    built-in name or a road file) instead of its own, or the single-lane straight one; a
+    maneuver scenario for a platoon of ``vehicles``."""
+    if name in MANEUVER_SCENARIOS and leader_profile is None:
+        scenario = MANEUVER_SCENARIOS[name](seed, dt_s, vehicles)
+    else:
+        scenario = _make_scenario(name, seed, dt_s, leader_profile)
     if road is not None:
         spec = road_spec(road)
         if scenario.scene is None:
@@ -233,6 +265,6 @@ def _make_scenario(
     try:
         factory = SCENARIOS[name]
     except KeyError:
-        known = ", ".join(sorted(SCENARIOS))
+        known = ", ".join(sorted([*SCENARIOS, *MANEUVER_SCENARIOS]))
         raise ConfigError(f"unknown scenario {name!r} (known: {known})") from None
     return factory(seed, dt_s)

@@ -11,26 +11,32 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
+
+import msgspec
 
 from platoon.agent.can_io import LINK_REASONS, MODE_CODES
 from platoon.agent.controller import MOVE_HOLD, MOVE_WIDEN
-from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport
+from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport, lookahead_of
+from platoon.agent.membership import Wish
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
 from platoon.agent.spacing import desired_gap_m, gap_m, time_to_collision_s
 from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
-from platoon.sim.config import SimConfig, faults, run_duration_s
-from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary
+from platoon.sim.config import SimConfig, faults, maneuvers, run_duration_s
+from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary, ManeuverRecord
 from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
 from platoon.sim.outputs.watch import run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
+from platoon.sim.world.maneuvers import ManeuverLog
 from platoon.sim.world.surround import Surroundings
 from platoon.v2v.neighbours import V2vSummary
+from platoon.v2v.security import Verifier
 
 _LEADER_CODE = MODE_CODES["leader"]
 
@@ -44,12 +50,8 @@ def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
 def lookahead_vehicles(config: SimConfig, vehicle_id: int) -> list[AheadVehicle]:
     """The vehicles beyond the predecessor that vehicle ``vehicle_id`` listens to (vehicle i
     follows i - 1; ``SimConfig.lookahead`` and ``lookahead_topology``)."""
-    r = config.lookahead
-    if r < 2 or vehicle_id < 2:
-        return []
-    if config.lookahead_topology == "pred+leader":
-        return [AheadVehicle(0, vehicle_id)]
-    return [AheadVehicle(vehicle_id - j, j) for j in range(2, min(r, vehicle_id) + 1)]
+    ahead = list(range(vehicle_id - 1, -1, -1))
+    return lookahead_of(ahead, config.lookahead, config.lookahead_topology)
 
 
 def listeners(config: SimConfig) -> list[list[int]]:
@@ -63,7 +65,33 @@ def listeners(config: SimConfig) -> list[list[int]]:
     return out
 
 
-def agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
+def agent_config(
+    config: SimConfig, vehicle_id: int, scenario: Scenario | None = None
+) -> AgentConfig:
+    """Vehicle ``vehicle_id``'s agent configuration for this run; with a ``scenario`` whose
+    platoons the agents manage (``Scenario.platoons``, or any run with ``--maneuver``), the
+    platoon protocol's part: the platoon it starts in (or none: a free car at its start
+    speed)."""
+    cfg = _fixed_agent_config(config, vehicle_id)
+    if scenario is None or (scenario.platoons is None and not config.maneuvers):
+        return cfg
+    platoons = scenario.platoons or [list(range(config.vehicles))]
+    mine = next((p for p in platoons if vehicle_id in p), None)
+    common: dict[str, Any] = {
+        "lookahead_r": config.lookahead, "lookahead_topology": config.lookahead_topology,
+        "predecessor": None, "lookahead": [],
+    }  # fmt: skip
+    if mine is None:
+        v0 = scenario.start.get(vehicle_id, (0.0, scenario.initial_speed_mps))[1]
+        return msgspec.structs.replace(
+            cfg, membership="free", free_speed_mps=v0, formed_start=False, **common
+        )
+    return msgspec.structs.replace(
+        cfg, membership="formation", formation=mine, formation_id=mine[0], **common
+    )
+
+
+def _fixed_agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
     return AgentConfig(
         vehicle_id=vehicle_id,
         platoon=config.platoon,
@@ -119,6 +147,32 @@ class World:
         # the contact): the impact speed.
         self.collision_speed_mps: float | None = None
         self.k_done = self.steps
+        self._maneuvers(config, scenario)
+
+    def _maneuvers(self, config: SimConfig, scenario: Scenario) -> None:
+        """What the drivers ask for, by the step they ask at, and whether the agents run the
+        platoon protocol (``agent_config``); its observer comes with the host's keys
+        (``watch_maneuvers``)."""
+        self.protocol = scenario.platoons is not None or bool(config.maneuvers)
+        self.platoons = scenario.platoons or [list(range(self.n))]
+        self.wishes: dict[int, list[tuple[int, Wish]]] = {}
+        for m in maneuvers(config, scenario):
+            w = Wish(m.kind, m.where, m.before)  # type: ignore[arg-type]
+            self.wishes.setdefault(round(m.t_s / self.dt), []).append((m.vehicle, w))
+        self.maneuver_log: ManeuverLog | None = None
+
+    def watch_maneuvers(self, verifier: Verifier) -> None:
+        """Hear the protocol's messages with ``verifier`` (the platoon CA's, every member
+        trusted): ``maneuver`` events and the summary's maneuvers."""
+        self.maneuver_log = ManeuverLog(
+            verifier, self.platoons,
+            lambda t, vehicle, detail: self._emit(Event(t, vehicle, "maneuver", detail)),
+        )  # fmt: skip
+
+    def heard_pmm(self, sender: int, raw: bytes, now_s: float) -> None:
+        """A management message on the air under ``sender``'s key, at simulated ``now_s``."""
+        if self.maneuver_log is not None:
+            self.maneuver_log.heard(sender, raw, now_s)
 
     def _place_cars(self) -> None:
         """The leader and the followers' plants, formed at the policy's gap for the start
@@ -131,8 +185,17 @@ class World:
             self.leader = DrivenLeader(scenario.leader, veh, self.dt, limits=config.control.upper)
         v_init = self.v_init = scenario.initial_speed_mps
         gap0 = initial_gap_m(config, v_init)
-        # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1.
-        self.plants = [Plant(veh, x_m=-(gap0 + self.length) * i, v_mps=v_init) for i in range(1, n)]
+        # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1 (or where
+        # the scenario puts it, at its speed).
+        self.plants = []
+        shift, x_prev = 0.0, 0.0  # (formed: -(gap0 + length) i exactly, shifted by the starts)
+        for i in range(1, n):
+            v = v_init
+            if i in scenario.start:
+                gap, v = scenario.start[i]
+                shift = x_prev - (gap + self.length) + (gap0 + self.length) * i
+            x_prev = -(gap0 + self.length) * i + shift
+            self.plants.append(Plant(veh, x_m=x_prev, v_mps=v))
         self.leader.x_m = 0.0
         self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
         self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
@@ -469,6 +532,10 @@ class World:
         events, the record's statistics, perception, links) with the host's (V2V, timing, the
         input the agents rejected)."""
         sur = self.surround
+        records: list[ManeuverRecord] = []
+        platoons = [list(range(self.n))]
+        if self.maneuver_log is not None:
+            records, platoons = self.maneuver_log.summary()
         return RunResult(
             self.config, self.scenario, self.trace(), self.collision, self.events, v2v, wall_s,
             self.k_done, self.rec.stats, timing or {}, inputs_rejected or {},
@@ -477,6 +544,7 @@ class World:
             birdseye={} if sur is None else sur.birdseye(),
             figure=self.rec.plot_series(),
             collision_speed_mps=self.collision_speed_mps,
+            maneuvers=records, formation=platoons,
         )  # fmt: skip
 
     def trace(self) -> Trace | None:

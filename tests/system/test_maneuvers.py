@@ -1,0 +1,42 @@
+"""Maneuvers negotiated by the agents (``platoon.agent.membership``) in whole runs: 8 cars at
+90 km/h, noisy sensors, signed V2V. What the issue asks each maneuver to show: its time, no
+collision, no TTC-layer action, every car's acceleration within +2.0 / -3.0 m/s^2, and the
+formation at the end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Summary
+from tests.conftest import sim_config
+
+ACCEL_MAX, DECEL_MAX = 2.0, 3.0
+
+
+def run(scenario: str, seed: int, **kw: object) -> tuple[Summary, np.ndarray]:
+    r = run_inproc(sim_config(scenario=scenario, seed=seed, **kw))
+    assert r.trace is not None
+    return summarize(r), r.trace.a_mps2
+
+
+def assert_comfortable(s: Summary, a: np.ndarray) -> None:
+    """No collision, no TTC-layer action, and every car within the comfort limits."""
+    assert not s.collision, s.events
+    assert not [e for e in s.events if e.kind in ("emergency", "aeb", "takeover")]
+    assert a.max() <= ACCEL_MAX and a.min() >= -DECEL_MAX, (a.max(), a.min())
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_join_at_the_tail(seed: int) -> None:
+    """A car 150 m behind the tail at +15 km/h is a member, closed up, within 25 s of asking."""
+    s, a = run("join-tail", seed)
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 7, "done"), m
+    assert m.requested_s == 2.0 and m.duration_s is not None and m.duration_s < 25.0, m
+    assert s.formation == [list(range(8))]
+    joined = [e for e in s.events if e.kind == "mode" and e.vehicle == 7 and "-> cacc" in e.detail]
+    assert joined and joined[-1].t_s > m.requested_s  # CACC on its predecessor once a member
