@@ -9,10 +9,10 @@ frames allow):
 - **counter**: the ESR track's 1-bit rolling count alternates from one scan to the next in the
   same slot (the simulator toggles it every scan, as the radar does); the simulator's clock
   tick only moves forward (lockstep);
-- **sim_clock**: the simulator's clock frame (``can_io.SIM_CLOCK``) is believed only by an agent
-  that follows it (``clock_frames``: lockstep, which only the simulator's signed run
-  configuration can ask for). On any other bus it is some node's frame that no car carries: a
-  rogue node must not start, pace or stop the agent with it.
+- **sim_clock**: the simulator's clock frames (``can_io.SIM_CLOCK``, ``SIM_PMM``) are believed
+  only by an agent that follows them (``clock_frames``: lockstep, which only the simulator's
+  signed run configuration can ask for). On any other bus they are some node's frames that no
+  car carries: a rogue node must not start, pace or stop the agent with them.
 
 What passes goes on to the checks across time and sensors (``plausibility``,
 ``perception.TrackTable``), which see what a well-formed lie cannot hide. Rejections are
@@ -49,12 +49,18 @@ LIMITS: dict[int, dict[str, tuple[float, float]]] = {
     # 1 rad/s: a car at 5 m/s on a 5 m radius; faster, the tyres cannot turn it harder (the
     # DBC carries 6.5 rad/s).
     can_io.GYRO: {"GYRO_YAW": (-1.0, 1.0)},
+    # The HMI's request: one of the maneuvers and places it has.
+    can_io.DRIVER_REQUEST: {
+        "KIND": (0, len(can_io.REQUEST_KINDS) - 1),
+        "WHERE": (0, len(can_io.REQUEST_WHERE) - 1),
+    },
     **{f: _LANE_A for f in (can_io.LANE_LEFT_A, can_io.LANE_RIGHT_A)},
     **{f: _LANE_B for f in (can_io.LANE_LEFT_B, can_io.LANE_RIGHT_B)},
 }
 LANE_FRAMES = (can_io.LANE_LEFT_A, can_io.LANE_LEFT_B, can_io.LANE_RIGHT_A, can_io.LANE_RIGHT_B)
 INPUTS = frozenset(
     [can_io.STEERING_REPORT, can_io.ACCEL, can_io.GNSS, can_io.GYRO, can_io.SIM_CLOCK]
+    + [can_io.SIM_PMM, can_io.DRIVER_REQUEST]
     + [can_io.RADAR_FIRST + i for i in range(can_io.RADAR_TRACKS)]
     + list(LANE_FRAMES)
 )
@@ -81,7 +87,7 @@ class FrameGuard:
         length = self._length.get(fid)
         if length is None:
             return None
-        if fid == can_io.SIM_CLOCK and not self._clock_frames:
+        if fid in (can_io.SIM_CLOCK, can_io.SIM_PMM) and not self._clock_frames:
             return self._reject("sim_clock")
         if len(data) != length:
             return self._reject("length")

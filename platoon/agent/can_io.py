@@ -47,7 +47,14 @@ HEARTBEAT = 0x0F0
 AGENT_TARGET = 0x0F1
 AGENT_LINK = 0x0F2
 NO_SLOT = 127  # AgentTarget's "none"
+AGENT_MANEUVER = 0x0F3
+DRIVER_REQUEST = 0x0A0
 SIM_CLOCK = 0x7F0
+SIM_PMM = 0x7F1
+# DriverRequest's KIND and WHERE, AgentManeuver's LANE_CHANGE.
+REQUEST_KINDS = ("", "join", "leave", "split", "merge")
+REQUEST_WHERE = ("tail", "front", "before")
+LANE_CHANGES = (None, "in", "out")
 RADAR_FIRST = 0x500
 RADAR_TRACKS = 64
 LANE_LEFT_A, LANE_LEFT_B, LANE_RIGHT_A, LANE_RIGHT_B = 0x766, 0x767, 0x768, 0x769

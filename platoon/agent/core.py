@@ -677,8 +677,7 @@ class AgentCore:
         msgs = m.step(t_s, facts)
         m.events.clear()
         self._follow_formation()
-        us = round(t_s * 1e6)
-        return [signer.sign_pmm(msg, us) for msg in msgs]
+        return [signer.sign_pmm(msgs, round(t_s * 1e6))] if msgs else []
 
     def _follow_formation(self) -> None:
         """Predecessor and look-ahead from the formation held (a new predecessor is matched

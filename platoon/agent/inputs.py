@@ -34,6 +34,10 @@ class Sensors:
     # When each sensor's last frame that passed the guard arrived (the agent's clock), by the
     # names of plausibility.FAULT_CODES: wheel-speed, accelerometer, radar.
     seen_s: dict[str, float] = field(default_factory=dict)
+    # The driver's HMI requests since the last cycle (DriverRequest's signals), and, lockstep,
+    # how many management messages the simulator says each vehicle has sent (SimPmm).
+    driver: list[dict[str, Any]] = field(default_factory=list)
+    pmm_sent: dict[int, int] = field(default_factory=dict)
 
     def reported(self, sensors: tuple[str, ...]) -> bool:
         """Whether every one of ``sensors`` has reported at least once."""
@@ -104,4 +108,8 @@ def decode_frame(
                 s.lanes, s._left = (s._left, line), None
     elif fid == can_io.SIM_CLOCK:
         return int(d["TICK"])
+    elif fid == can_io.DRIVER_REQUEST:
+        s.driver.append(d)
+    elif fid == can_io.SIM_PMM:
+        s.pmm_sent[int(d["SENDER"])] = int(d["PMM_SENT"])
     return None

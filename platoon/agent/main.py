@@ -60,6 +60,7 @@ from platoon.agent.can_io import Codec
 from platoon.agent.core import LinkReport, bsm_sources, build_agent_core
 from platoon.agent.inputs import Sensors, decode_frame
 from platoon.agent.longitudinal import SAFE_STOP_DECEL_MPS2
+from platoon.agent.membership import Wish
 from platoon.agent.protocol import (
     READY_TICK,
     REPORT_ENCODER,
@@ -158,6 +159,10 @@ class Agent:
             (lambda: self.clock_s) if self.lockstep else time.time, lockstep=self.lockstep,
         )  # fmt: skip
         self.link.listen_to(bsm_sources(cfg))  # exactly the keys its topology needs
+        if self.core.pmm is not None:  # the platoon protocol: its messages, its sources
+            self.link.manage(self.core.pmm, everyone=self.lockstep)
+        self.pmm_sent = 0
+        self.pmm_waits_timed_out = 0
         self.state_pub = session.declare_publisher(state_key(cfg.platoon, cfg.vehicle_id))
         # Telemetry is built only while somebody subscribes to it (a dashboard, a logger): in a
         # lockstep run nobody does, and each message cost an agent 20-30 us of CPU on this VM.
@@ -231,6 +236,30 @@ class Agent:
         }  # fmt: skip
         self.bus.send(self.codec.frame(can_io.AGENT_LINK, values))
 
+    def report_maneuver(self, tick: int) -> None:
+        """The platoon protocol's part of the bus (every BSM period): the management messages
+        sent so far, and the lane change asked of the driver (the HMI shows it)."""
+        m = self.core.members
+        assert m is not None
+        values: dict[str, float] = {
+            "TICK": tick, "PMM_SENT": self.pmm_sent & 0xFFFF,
+            "LANE_CHANGE": can_io.LANE_CHANGES.index(m.lane_change),
+        }  # fmt: skip
+        self.bus.send(self.codec.frame(can_io.AGENT_MANEUVER, values))
+
+    def _driver(self, requests: list[dict[str, Any]]) -> None:
+        """The driver's HMI frames since the last cycle: a maneuver asked for, a lane change
+        done."""
+        for d in requests:
+            kind = can_io.REQUEST_KINDS[int(d["KIND"])]
+            if kind:
+                where = can_io.REQUEST_WHERE[int(d["WHERE"])]
+                before = int(d["BEFORE"]) if where == "before" else None
+                self.core.wish(Wish(kind, where, before))  # type: ignore[arg-type]
+            if d["LANE_DONE"]:
+                self.core.lane_changed = True
+        requests.clear()
+
     def report_targets(self, tick: int, targets: tuple[int, int, int]) -> None:
         """The scan's target slots (chosen, naive window, yaw-rate path), as an ACC module
         reports its target on the bus."""
@@ -295,16 +324,36 @@ class Agent:
                 v = math.nan
             if "accelerometer" in silent:
                 a = math.nan
-        pred = self.cfg.predecessor
+        core = self.core
+        if s.driver:
+            self._driver(s.driver)
+        pred = core.predecessor
         present = pred is None or pred in self.link.members()
         if self.lockstep and pred is not None and present:
             self._await_bsm(k, pred)
             members = self.link.members()
-            for av in self.cfg.lookahead:  # the same trace as in-process: wait for these too
+            for av in core.lookahead:  # the same trace as in-process: wait for these too
                 if av.vehicle_id in members:
                     self._await_bsm(k, av.vehicle_id)
             present = pred in self.link.members()
-        out = self.core.step(k, v, a, s.x_m, t_s=t, predecessor_present=present)
+        bsm_tick = k % core.bsm_period_cycles == 0
+        if (
+            self.lockstep
+            and core.pmm is not None
+            and bsm_tick
+            and not self.link.wait_pmm(s.pmm_sent, LOCKSTEP_BSM_WAIT_S)
+        ):
+            self.pmm_waits_timed_out += 1
+        out = core.step(k, v, a, s.x_m, t_s=t, predecessor_present=present)
+        if out.pmm:
+            for raw in out.pmm:
+                self.link.publish_pmm(raw)
+            self.pmm_sent += len(out.pmm)
+        if core.sources_changed:
+            core.sources_changed = False
+            self.link.follow(core.bsm_sources, round(t * 1e6))
+        if core.members is not None and bsm_tick:
+            self.report_maneuver(k)
         if out.send_command and not self.core.leader:
             self.send_commands(out.throttle, out.brake_mps2)
         if out.targets is not None:

@@ -18,9 +18,16 @@ import threading
 from collections import deque
 from collections.abc import Callable, Iterable
 
+import msgspec
 import zenoh
 
-from platoon.v2v.neighbours import NeighbourTable
+from platoon.v2v.management import pmm_key
+from platoon.v2v.messages import ENVELOPE_DECODER
+from platoon.v2v.neighbours import NeighbourTable, PmmRadio
+
+# Lockstep, the platoon protocol: a non-source's newest BSMs kept aside, per sender (a source
+# taken on at a tick needs that tick's, which may have come already).
+ASIDE_PER_SENDER = 4
 
 
 def bsm_key(platoon: str, vehicle_id: int | str) -> str:
@@ -68,6 +75,14 @@ class V2VLink:
         self._member_sub = session.liveliness().declare_subscriber(
             member_key(platoon, "*"), self._on_member, history=True
         )
+        # The platoon protocol's part (``manage``): none until asked.
+        self._pmm: PmmRadio | None = None
+        self._pmm_pub: zenoh.Publisher | None = None
+        self._pmm_sub: zenoh.Subscriber[None] | None = None
+        self.pmm_heard: dict[int, int] = {}  # management messages heard, by sender
+        self._sources: set[int] = set()
+        self._aside: dict[int, deque[tuple[int, bytes]]] = {}
+        self._from_us: dict[int, int] = {}  # when each source was taken on (lockstep)
 
     # -- callbacks: hand off only -------------------------------------------------------
     def _on_member(self, sample: zenoh.Sample) -> None:
@@ -83,7 +98,9 @@ class V2VLink:
             self._changed.notify_all()
 
     def _on_bsm(self, sender_id: int, sample: zenoh.Sample) -> None:
-        raw = sample.payload.to_bytes()
+        self._take(sender_id, sample.payload.to_bytes())
+
+    def _take(self, sender_id: int, raw: bytes) -> None:
         self.received_raw += 1
         arrival = self._clock()
         # Screened and its signature checked here, on arrival, off the control loop's path;
@@ -97,6 +114,121 @@ class V2VLink:
             self._changed.notify_all()
         t_arrival = None if self._lockstep else arrival
         self._table.inbox.append((sender_id, raw, gen_us * 1e-6, t_arrival))
+
+    # -- the platoon protocol -------------------------------------------------------------
+    def manage(self, radio: PmmRadio, everyone: bool) -> None:
+        """Take part in the platoon protocol: publish management messages (``publish_pmm``),
+        hear every vehicle's into ``radio`` (counted in ``pmm_heard``, for lockstep pacing),
+        and follow BSM sources as they change (``follow``). ``everyone`` (lockstep): hear the
+        BSMs of every vehicle of the platoon and keep those of the vehicles that are not
+        sources aside (the last few per sender), so that a source taken on at a tick gets
+        its BSMs from that tick on whenever its subscription would have been declared (the
+        in-process backend's); in real time the radio subscribes to its sources alone."""
+        self._pmm = radio
+        self._pmm_pub = self._session.declare_publisher(
+            pmm_key(self._platoon, self.vehicle_id),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        self._pmm_sub = self._session.declare_subscriber(pmm_key(self._platoon, "*"), self._on_pmm)
+        self._sources = {int(k.rsplit("/", 2)[1]) for k in self.subscribed_keys}
+        if everyone:
+            for sub in self._subscribers:
+                sub.undeclare()  # type: ignore[no-untyped-call]
+            self._subscribers = [
+                self._session.declare_subscriber(bsm_key(self._platoon, "*"), self._on_any_bsm)
+            ]
+
+    def _on_pmm(self, sample: zenoh.Sample) -> None:
+        try:
+            sender = int(str(sample.key_expr).rsplit("/", 2)[1])
+        except ValueError:
+            return
+        if sender == self.vehicle_id or self._pmm is None:
+            return
+        raw = sample.payload.to_bytes()
+        try:
+            gen_s = ENVELOPE_DECODER.decode(raw).generation_time_us * 1e-6
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            gen_s = self._clock()
+        arrival = self._clock()
+        with self._changed:
+            self._pmm.inbox.append((sender, raw, gen_s, None if self._lockstep else arrival))
+            self.pmm_heard[sender] = self.pmm_heard.get(sender, 0) + 1
+            self._changed.notify_all()
+
+    def publish_pmm(self, raw: bytes) -> None:
+        assert self._pmm_pub is not None
+        self._pmm_pub.put(raw)
+
+    def wait_pmm(self, sent: dict[int, int], timeout_s: float) -> bool:
+        """Lockstep: sleep until as many management messages of each other vehicle have arrived
+        as ``sent`` says it sent (mod 65536, as the frame carries it; one publisher's arrive
+        in order); False if ``timeout_s`` passes first."""
+        others = {v: n for v, n in sent.items() if v != self.vehicle_id}
+
+        def arrived() -> bool:
+            heard = self.pmm_heard
+            return all((heard.get(v, 0) - n) & 0xFFFF < 0x8000 for v, n in others.items())
+
+        with self._changed:
+            return self._changed.wait_for(arrived, timeout_s)
+
+    def _on_any_bsm(self, sample: zenoh.Sample) -> None:
+        try:
+            sender = int(str(sample.key_expr).rsplit("/", 2)[1])
+        except ValueError:
+            return
+        if sender == self.vehicle_id:
+            return
+        raw = sample.payload.to_bytes()
+        try:
+            gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            gen_us = -1  # (the screen counts it, as any malformed message)
+        with self._lock:
+            source = sender in self._sources
+            if source and gen_us < self._from_us.get(sender, -1):
+                return  # from before it was a source: the in-process radio never routed it
+            if not source:
+                self._aside.setdefault(sender, deque(maxlen=ASIDE_PER_SENDER)).append((gen_us, raw))
+        if source:
+            self._take(sender, raw)
+        else:
+            with self._changed:
+                self._seen_gen_us.setdefault(sender, deque(maxlen=64)).append(gen_us)
+                self._changed.notify_all()
+
+    def follow(self, sources: Iterable[int], from_us: int) -> None:
+        """The BSM sources are now ``sources``. Lockstep (``manage(everyone=True)``): a new
+        source's BSMs generated at ``from_us`` or later that were kept aside go to the radio
+        now; in real time the subscriptions change."""
+        new = set(sources)
+        if not self._lockstep:
+            keep = []
+            for sub in self._subscribers:
+                vid = int(str(sub.key_expr).rsplit("/", 2)[1])
+                if vid in new:
+                    keep.append(sub)
+                else:
+                    sub.undeclare()  # type: ignore[no-untyped-call]
+            self._subscribers = keep
+            old = self._sources
+            self._sources = new
+            self.listen_to(sorted(new - old))
+            return
+        with self._lock:
+            added = new - self._sources
+            self._sources = new
+            for vid in added:
+                self._from_us[vid] = from_us
+            moved = [
+                (vid, raw)
+                for vid in sorted(added)
+                for gen, raw in self._aside.pop(vid, ())
+                if gen >= from_us
+            ]
+        for vid, raw in moved:
+            self._take(vid, raw)
 
     # -- the loop's side ------------------------------------------------------------------
     def listen_to(self, vehicle_ids: Iterable[int]) -> None:
@@ -155,6 +287,9 @@ class V2VLink:
         for sub in self._subscribers:
             sub.undeclare()  # type: ignore[no-untyped-call]
         self._member_sub.undeclare()  # type: ignore[no-untyped-call]
+        for decl in (self._pmm_sub, self._pmm_pub):
+            if decl is not None:
+                decl.undeclare()  # type: ignore[no-untyped-call]
         self._token.undeclare()  # type: ignore[no-untyped-call]
         self._publisher.undeclare()  # type: ignore[no-untyped-call]
 

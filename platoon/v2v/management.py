@@ -166,8 +166,11 @@ Pmm = JoinRequest | LeaveRequest | SplitRequest | MergeRequest | Answer | Ready 
 REQUESTS = (JoinRequest, LeaveRequest, SplitRequest, MergeRequest)
 Request = JoinRequest | LeaveRequest | SplitRequest | MergeRequest
 
+# What one vehicle says at one instant goes in one signed message: a bundle of up to this many
+# (its answers, reports and formations of that step; each signer's generation times grow).
+Bundle = Annotated[list[Pmm], msgspec.Meta(min_length=1, max_length=16)]
 PMM_ENCODER = msgspec.msgpack.Encoder()
-PMM_DECODER = msgspec.msgpack.Decoder(Pmm)
+PMM_DECODER = msgspec.msgpack.Decoder(Bundle)
 
 
 def pmm_key(platoon: str, vehicle_id: int | str) -> str:
@@ -176,5 +179,5 @@ def pmm_key(platoon: str, vehicle_id: int | str) -> str:
     return f"platoon/{platoon}/veh/{vehicle_id}/pmm"
 
 
-def encode_pmm(msg: Pmm) -> bytes:
-    return PMM_ENCODER.encode(msg)
+def encode_pmm(msgs: list[Pmm]) -> bytes:
+    return PMM_ENCODER.encode(msgs)

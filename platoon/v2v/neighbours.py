@@ -429,7 +429,7 @@ class PmmRadio:
                 if got[0] != sender_id:
                     self.verifier.rejected["impersonation"] += 1
                     continue
-                out.append(got)
+                out.extend((sender_id, msg) for msg in got[1])
         return out
 
     def rejected_counts(self) -> dict[str, int]:

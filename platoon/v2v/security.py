@@ -109,13 +109,14 @@ class Signer:
     def sign(self, bsm: Bsm) -> bytes:
         return self._seal(BSM_VERSION, bsm.generation_time_us, encode(bsm), False)
 
-    def sign_pmm(self, msg: Pmm, t_us: int) -> bytes:
-        """A platoon management message made at ``t_us``, signed, with the certificate always
-        (they are few, and their receiver may never have heard the sender's BSMs). Several in
-        one instant get generation times a microsecond apart (each signer's must grow)."""
+    def sign_pmm(self, msgs: list[Pmm], t_us: int) -> bytes:
+        """What the vehicle says at ``t_us`` (one bundle of management messages), signed, with
+        the certificate always (they are few, and their receiver may never have heard the
+        sender's BSMs). A second bundle at the same instant would be a replay to its receivers:
+        its time is moved on by a microsecond (a signer's times must grow)."""
         t_us = max(t_us, self._last_pmm_us + 1)
         self._last_pmm_us = t_us
-        return self._seal(PMM_VERSION, t_us, encode_pmm(msg), True)
+        return self._seal(PMM_VERSION, t_us, encode_pmm(msgs), True)
 
     def _seal(self, version: int, t: int, payload: bytes, with_cert: bool) -> bytes:
         if self.signing:
@@ -253,9 +254,9 @@ class Verifier:
         self.accepted += 1
         return bsm
 
-    def accept_pmm(self, raw: bytes, now_us: int) -> tuple[int, Pmm] | None:
-        """A verified platoon management message with its signer's vehicle id, or None (the
-        reason is counted). Whether that signer may say it is the protocol's to judge
+    def accept_pmm(self, raw: bytes, now_us: int) -> tuple[int, list[Pmm]] | None:
+        """A verified bundle of platoon management messages with its signer's vehicle id, or
+        None (the reason is counted). Whether that signer may say it is the protocol's to judge
         (``platoon.agent.membership``)."""
         opened = self._open(raw, now_us, PMM_VERSION)
         if opened is None:

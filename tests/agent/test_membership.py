@@ -115,15 +115,18 @@ class Air:
                 for raw in link.deliver(t):
                     got = car.verifier.accept_pmm(raw, round(t * 1e6))
                     if got is not None:
-                        car.m.heard(got[0], got[1], t)
+                        for msg in got[1]:
+                            car.m.heard(got[0], msg, t)
             for vid, car in self.cars.items():
-                for msg in car.m.step(t, car.facts(t)):
-                    self.sent.append((t, vid, msg))
-                    raw = car.signer.sign_pmm(msg, round(t * 1e6))
-                    self.raw.append((t, vid, raw))
-                    for b in self.cars:
-                        if b != vid:
-                            self.links[(vid, b)].send(t, raw)
+                msgs = car.m.step(t, car.facts(t))
+                if not msgs:
+                    continue
+                self.sent.extend((t, vid, msg) for msg in msgs)
+                raw = car.signer.sign_pmm(msgs, round(t * 1e6))  # (one bundle a step)
+                self.raw.append((t, vid, raw))
+                for b in self.cars:
+                    if b != vid:
+                        self.links[(vid, b)].send(t, raw)
             self.k += 1
 
     def formation_of(self, vid: int) -> list[int] | None:
@@ -208,7 +211,7 @@ def test_the_leader_leaves_and_hands_over(pki: Pki) -> None:
     f = air.cars[1].m.formation
     assert f is not None
     forged = Formation(f.platoon, f.version + 1, [0, 1, 2, 3])
-    air.inject(2, 0, air.cars[0].signer.sign_pmm(forged, round(air.t * 1e6)))
+    air.inject(2, 0, air.cars[0].signer.sign_pmm([forged], round(air.t * 1e6)))
     air.run(13.0)
     air.agree([1, 2, 3])
     assert air.cars[2].m.refused["not from the leader"] == 1
@@ -269,9 +272,9 @@ def test_forgeries_and_replays_change_nothing(pki: Pki) -> None:
     air.run(2.0)
     outsider = make_platoon_pki("p1", [9])
     req = JoinRequest(1, 9, 0, "tail", None, -3 * SPACING, V, 4.87)
-    air.inject(0, 9, Signer(outsider.vehicles[9]).sign_pmm(req, round(air.t * 1e6)))
+    air.inject(0, 9, Signer(outsider.vehicles[9]).sign_pmm([req], round(air.t * 1e6)))
     by_follower = Formation(0, 99, [1, 0, 2])
-    air.inject(2, 1, air.cars[1].signer.sign_pmm(by_follower, round(air.t * 1e6)))
+    air.inject(2, 1, air.cars[1].signer.sign_pmm([by_follower], round(air.t * 1e6)))
     old = next(raw for t, vid, raw in air.raw if vid == 0 and t >= 1.5)  # 0.5 s old
     air.inject(1, 0, old)
     air.run(4.0)

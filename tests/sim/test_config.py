@@ -28,6 +28,7 @@ SAMPLE = {
     "seed": "3",
     "backend": "inproc",
     "fault": "v2v-blackout:1-2",
+    "maneuver": "leave:3@12",
     "platoon": "p7",
     "latency-ms": "50",
     "jitter-ms": "5",

@@ -5,13 +5,18 @@ formation at the end."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import msgspec
 import numpy as np
 import pytest
 
 from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.backends.process import run_process
 from platoon.sim.outputs.metrics import summarize
 from platoon.sim.outputs.records import Summary
 from tests.conftest import sim_config
+from tests.system.test_process import same_traces, without_timing
 
 ACCEL_MAX, DECEL_MAX = 2.0, 3.0
 
@@ -40,3 +45,19 @@ def test_join_at_the_tail(seed: int) -> None:
     assert s.formation == [list(range(8))]
     joined = [e for e in s.events if e.kind == "mode" and e.vehicle == 7 and "-> cacc" in e.detail]
     assert joined and joined[-1].t_s > m.requested_s  # CACC on its predecessor once a member
+
+
+def test_lockstep_process_equals_inproc_for_a_join_under_loss(tmp_path: Path) -> None:
+    """The negotiation over Zenoh between agent processes, the driver's request on CAN, the
+    world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace and summary
+    as in-process (lockstep: each agent waits for the management messages the world says the
+    others sent, as for its predecessor's BSM)."""
+    cfg = sim_config(scenario="join-tail", latency_ms=100.0, loss=0.3, burst_len=4.0)
+    proc = run_process(cfg, workdir=tmp_path)
+    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
+    assert same_traces(proc, inproc)
+    sp, si = summarize(proc), summarize(inproc)
+    assert without_timing(sp) == without_timing(si)
+    (m,) = sp.maneuvers
+    assert m.result == "done" and sp.formation == [list(range(8))], m
+    assert sp.v2v.lost > 0 and sp.v2v.lockstep_bsm_waits_timed_out == 0

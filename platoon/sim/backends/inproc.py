@@ -99,6 +99,8 @@ class InprocHost:
         self.agents = [make_agent_core(config, i, pki, world.scenario) for i in range(n)]
         self.tables = [core.table for core in self.agents]
         self.listening = listeners(config)
+        if world.protocol:  # who listens to whom: the formations' (a free car: to nobody)
+            self._route()
         self.dead: set[int] = set()
         self.bsms: list[tuple[int, bytes]] = []  # the round's, signed
         self.pmms: list[tuple[int, bytes]] = []  # ... management messages

@@ -79,6 +79,8 @@ from platoon.sim.outputs.watch import (
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.world import World, agent_config
 from platoon.v2v.link import bsm_key
+from platoon.v2v.management import pmm_key
+from platoon.v2v.messages import ENVELOPE_DECODER
 from platoon.v2v.neighbours import V2vSummary, summarize_v2v
 from platoon.v2v.pki import (
     SIMULATOR_CN,
@@ -93,6 +95,9 @@ from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port, open_session, tls_
 
 READY_TIMEOUT_S = 60.0
 TICK_TIMEOUT_S = 10.0
+# Lockstep: how long the world waits for the management messages the agents say they sent
+# before its observer reads them (each agent waits as long: LOCKSTEP_BSM_WAIT_S).
+LOCKSTEP_PMM_WAIT_S = 2.0
 REPORT_TIMEOUT_S = 10.0
 STOP_GRACE_S = 3.0  # for agents to leave on the stop frame before they get SIGTERM
 
@@ -131,6 +136,7 @@ class Answer:
     last: Heartbeat | None = None
     targets: list[tuple[int, int, int, int]] = field(default_factory=list)  # (tick, slots...)
     links: list[tuple[int, LinkReport]] = field(default_factory=list)  # (tick, report)
+    pmm_sent: int | None = None  # the platoon protocol: its management messages so far (mod 2^16)
 
     def command(self) -> Command | None:
         """The command pair, if both halves of one counter value arrived."""
@@ -200,6 +206,14 @@ class _Reports:
             self._cond.wait_for(lambda: vehicles <= self.received.keys(), timeout_s)
 
 
+def _generation_us(raw: bytes) -> int:
+    """A signed message's generation time (us), from its envelope (-1: not one)."""
+    try:
+        return ENVELOPE_DECODER.decode(raw).generation_time_us
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return -1
+
+
 # -- frames ----------------------------------------------------------------------------------
 class _CarFrames:
     """Each car's CAN traffic for a tick, closed by the simulator's clock frame (packers made
@@ -233,16 +247,28 @@ class _CarFrames:
             "TRACK_ROLLING_COUNT",
         )
         self.gyro = codec.packer(can_io.GYRO, "GYRO_YAW")
+        # The platoon protocol's: the driver's HMI, and (lockstep) the messages each sent.
+        self.driver = codec.packer(
+            can_io.DRIVER_REQUEST, "KIND", "WHERE", "LANE_DONE", "BEFORE", "COUNT"
+        )
+        self.sim_pmm = codec.packer(can_io.SIM_PMM, "TICK", "SENDER", "PMM_SENT")
         # The left and right lines share a layout (0x766/0x768, 0x767/0x769).
         self.lane_a = codec.packer(can_io.LANE_LEFT_A, "LANE_TYPE", "QUALITY", "C0", "C2", "C3")
         self.lane_b = codec.packer(can_io.LANE_LEFT_B, "C1", "VIEW_RANGE")
 
     def tick(
-        self, world: World, k: int, per_car: list[list[Run]], t_s: float, clocked: bool = True
+        self,
+        world: World,
+        k: int,
+        per_car: list[list[Run]],
+        t_s: float,
+        clocked: bool = True,
+        extra: list[list[Frame]] | None = None,
     ) -> None:
         """Tick k's frames of every car, sent at t_s (simulated or wall time), as one run of
         each car's batch; ``clocked`` (lockstep): closed by the clock frame of tick k (a
-        real-time car runs on its own clock, and would reject it)."""
+        real-time car runs on its own clock, and would reject it). ``extra``: more frames per
+        car for the tick, before its clock frame."""
         clock = (can_io.SIM_CLOCK, self.clock(k, round(k * world.dt * 1000)))
         radar = world.radar_due(k)
         for i, runs in enumerate(per_car):
@@ -268,6 +294,8 @@ class _CarFrames:
                     )
                 )  # fmt: skip
                 frames.append((can_io.RADAR_FIRST, data))
+            if extra is not None:
+                frames.extend(extra[i])
             if clocked:
                 frames.append(clock)
 
@@ -318,6 +346,7 @@ class _AgentFrames:
         self.link = codec.unpacker(
             can_io.AGENT_LINK, "TICK", "HEADWAY", "DELAY", "REASON", "EMERGENCY", "MOVE"
         )
+        self.maneuver = codec.unpacker(can_io.AGENT_MANEUVER, "TICK", "PMM_SENT", "LANE_CHANGE")
 
     def parse(self, frames: deque[tuple[int, bytes]], out: Answer) -> int | None:
         """Fold an agent's frames into ``out``; returns the tick of the last heartbeat seen."""
@@ -332,6 +361,8 @@ class _AgentFrames:
                     out.brake = (v[1], v[2])
             elif fid == can_io.AGENT_TARGET and (v := self.target(data)) is not None:
                 out.targets.append(v)
+            elif fid == can_io.AGENT_MANEUVER and (v := self.maneuver(data)) is not None:
+                out.pmm_sent = int(v[1])
             elif fid == can_io.AGENT_LINK and (v := self.link(data)) is not None:
                 out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), v[5])))
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
@@ -401,11 +432,9 @@ class ProcessHost:
         # per agent. Real time: every tick.
         self.period = 1 if realtime else agent_config(config, 0).command_period_cycles
         self.dt = config.control.dt_s
+        self.bsm_period = max(1, round(1.0 / (config.v2v.bsm_hz * self.dt)))  # (the agents')
+        self._hmi_count = 0
         self.scenario = scenario or run_scenario(config)
-        if self.scenario.platoons is not None or config.maneuvers:
-            raise ConfigError(
-                "maneuvers (the platoon protocol) run in-process for now: use --backend inproc"
-            )
         self.run_id = secrets.token_hex(8)
         # The run's settings, one record for its recording and its watchers (a dashboard).
         self.settings = run_settings(
@@ -487,12 +516,24 @@ class ProcessHost:
         # The recording hears the BSMs on the air as any listener of the platoon would: its
         # callback only hands the bytes over; the loop verifies and records them.
         self.bsms: deque[tuple[int, bytes]] = deque()
+        # The platoon protocol's messages by sender as they arrived, how many each agent says
+        # it sent (its AgentManeuver frames), and how many went to the world's observer.
+        self._pmm_lock = threading.Lock()
+        self.pmm_arrived: list[list[bytes]] = [[] for _ in range(self.n)]
+        self.pmm_told = [0] * self.n
+        self.pmm_fed = [0] * self.n
         if world.rec.records_mcap:
             world.rec.verifier = Verifier(
                 load_ca(self.certs), platoon, list(load_vehicle_certs(self.certs).values()),
                 check_signatures=self.config.v2v.sign,
             )  # fmt: skip
             self._declared.append(session.declare_subscriber(bsm_key(platoon, "*"), self._on_bsm))
+        if world.protocol:  # the protocol's messages, heard as a listener of the platoon does
+            world.watch_maneuvers(Verifier(
+                load_ca(self.certs), platoon, list(load_vehicle_certs(self.certs).values()),
+                check_signatures=self.config.v2v.sign,
+            ))  # fmt: skip
+            self._declared.append(session.declare_subscriber(pmm_key(platoon, "*"), self._on_pmm))
         self.broadcast = session.declare_publisher(
             broadcast_key(platoon),
             express=True,
@@ -503,6 +544,15 @@ class ProcessHost:
         self.run_pub = session.declare_publisher(run_key(platoon))
         self.settings_json = EVENT_ENCODER.encode(self.settings)
         world.on_event = lambda ev: self.events_pub.put(EVENT_ENCODER.encode(ev))
+
+    def _on_pmm(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = int(str(sample.key_expr).split("/")[3])
+        except (ValueError, IndexError):
+            return
+        if 0 <= vid < self.n:
+            with self._pmm_lock:
+                self.pmm_arrived[vid].append(sample.payload.to_bytes())
 
     def _on_bsm(self, sample: zenoh.Sample) -> None:
         try:
@@ -518,7 +568,7 @@ class ProcessHost:
         runs = []
         for i in range(self.n):
             run = AgentRunConfig(
-                agent=agent_config(self.config, i),
+                agent=agent_config(self.config, i, self.scenario),
                 v2v=v2v,
                 seed=self.config.seed,
                 run_id=self.run_id,
@@ -584,7 +634,31 @@ class ProcessHost:
                 self.epoch_s = self.t_sent_s
         else:
             self.t_sent_s = k * self.dt
-        self.car_frames.tick(self.world, k, self.per_car, self.t_sent_s, clocked=not self.realtime)
+        extra = self._protocol_frames(k) if self.world.protocol else None
+        self.car_frames.tick(
+            self.world, k, self.per_car, self.t_sent_s, clocked=not self.realtime, extra=extra
+        )
+
+    def _protocol_frames(self, k: int) -> list[list[Frame]]:
+        """The platoon protocol's frames of tick k per car: a driver's HMI request due now
+        (``World.wishes``), and in lockstep, every BSM period, how many management messages
+        each vehicle has sent (its agent waits for them, ``V2VLink.wait_pmm``)."""
+        cf = self.car_frames
+        out: list[list[Frame]] = [[] for _ in range(self.n)]
+        for i, w in self.world.wishes.get(k, ()):
+            where = can_io.REQUEST_WHERE.index(w.where)
+            self._hmi_count = (self._hmi_count + 1) & 0xFF
+            out[i].append((can_io.DRIVER_REQUEST, cf.driver(
+                can_io.REQUEST_KINDS.index(w.kind), where, 0, w.before or 0, self._hmi_count
+            )))  # fmt: skip
+        if not self.realtime and k % self.bsm_period == 0:
+            told = [
+                (can_io.SIM_PMM, cf.sim_pmm(k, i, n & 0xFFFF))
+                for i, n in enumerate(self.pmm_told) if n
+            ]  # fmt: skip
+            for frames in out:
+                frames.extend(told)
+        return out
 
     def answer(self, ticks: list[int]) -> None:
         """The round's frames go out in one message; the answers come back: in lockstep every
@@ -606,6 +680,37 @@ class ProcessHost:
         while bsms:
             sender, raw = bsms.popleft()
             world.heard_bsm(sender, raw, now_s, epoch_s)
+        if world.protocol:
+            self._heard_pmms()
+
+    def _heard_pmms(self) -> None:
+        """The management messages the agents say they sent up to this round, once they have
+        all arrived (lockstep: waited for, as the agents wait for them), into the world's
+        observer in the order the in-process backend hands them over (generation time, then
+        sender); in real time whatever came."""
+        deadline = time.monotonic() + (0.0 if self.realtime else LOCKSTEP_PMM_WAIT_S)
+        while True:
+            with self._pmm_lock:
+                missing = [
+                    i for i in range(self.n)
+                    if i not in self.dead and len(self.pmm_arrived[i]) < self.pmm_told[i]
+                ]  # fmt: skip
+            if not missing or time.monotonic() >= deadline:
+                break
+            time.sleep(0.0005)
+        new: list[tuple[int, int, bytes]] = []
+        with self._pmm_lock:
+            for i in range(self.n):
+                got = self.pmm_arrived[i]
+                upto = len(got) if self.realtime else min(len(got), self.pmm_told[i])
+                for raw in got[self.pmm_fed[i] : upto]:
+                    new.append((_generation_us(raw), i, raw))
+                self.pmm_fed[i] = upto
+        for gen_us, i, raw in sorted(new, key=lambda e: (e[0], e[1])):
+            if self.realtime:
+                self.world.heard_pmm(i, raw, time.time(), self.epoch_s)
+            else:
+                self.world.heard_pmm(i, raw, gen_us * 1e-6)
 
     def deliver(self, k: int) -> None:
         """(The agents' BSMs travel between them over Zenoh, not through the world.)"""
@@ -614,6 +719,10 @@ class ProcessHost:
     def _apply(self, answers: list[Answer], ticks: list[int], t_end: int) -> None:
         """Commands into the cars (a new counter value only), heartbeats into the record."""
         world, counts = self.world, self.counts
+        for i, ans in enumerate(answers):
+            if ans.pmm_sent is not None:  # (mod 2^16 on the bus: the count it stands for)
+                told = self.pmm_told[i]
+                self.pmm_told[i] = told + ((ans.pmm_sent - told) & 0xFFFF)
         for i in range(1, self.n):
             ans = answers[i]
             # Lockstep: each scan's report beside its tick's heartbeat, as the in-process

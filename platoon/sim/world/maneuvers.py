@@ -24,6 +24,7 @@ from platoon.v2v.management import (
     JoinRequest,
     LeaveRequest,
     MergeRequest,
+    Pmm,
     SplitRequest,
 )
 from platoon.v2v.security import Verifier
@@ -47,12 +48,17 @@ class ManeuverLog:
         self.records: dict[int, ManeuverRecord] = {}
         self._phase: dict[int, str] = {}  # maneuver -> its plan's phase last heard
 
-    def heard(self, sender: int, raw: bytes, t_s: float) -> None:
-        got = self.verifier.accept_pmm(raw, round(t_s * 1e6))
+    def heard(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
+        """A message under ``sender``'s key, heard at ``now_s`` on its clock (which read
+        ``epoch_s`` at simulated time 0): its events at simulated time."""
+        got = self.verifier.accept_pmm(raw, round(now_s * 1e6))
         if got is None or got[0] != sender:
             return
-        msg = got[1]
-        t = round(t_s, 4)
+        t = round(now_s - epoch_s, 4)
+        for msg in got[1]:
+            self._message(sender, msg, t)
+
+    def _message(self, sender: int, msg: Pmm, t: float) -> None:
         if isinstance(msg, JoinRequest | LeaveRequest | SplitRequest | MergeRequest):
             if msg.maneuver not in self.records:
                 kind = _KIND[type(msg)]

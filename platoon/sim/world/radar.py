@@ -133,7 +133,17 @@ class _Slot:
 class EsrRadar:
     """One car's radar: its slots and what it reports of a snapshot."""
 
-    __slots__ = ("_cos_long", "_cos_mid", "_noisy", "_p", "_s", "_seed", "_vehicle", "slots")
+    __slots__ = (
+        "_cos_long",
+        "_cos_mid",
+        "_fov_deg",
+        "_noisy",
+        "_p",
+        "_s",
+        "_seed",
+        "_vehicle",
+        "slots",
+    )
 
     def __init__(
         self, params: EsrParams, sensors: SensorParams, seed: int, vehicle: int, noisy: bool
@@ -146,6 +156,7 @@ class EsrRadar:
         self.slots: list[_Slot | None] = [None] * RADAR_TRACKS
         self._cos_long = math.radians(params.long_fov_deg)
         self._cos_mid = math.radians(params.mid_fov_deg)
+        self._fov_deg = max(params.mid_fov_deg, params.long_fov_deg)
 
     def slot_objects(self) -> list[int | None]:
         """The object in each slot (None: free), as the last scan left them."""
@@ -223,7 +234,10 @@ class EsrRadar:
                 ) * _normal(u[3], u[4])
                 rate += sp.radar_range_rate_sigma_mps * _normal(u[5], u[6])
                 racc += p.range_accel_sigma_mps2 * _normal(u[7], u[8])
-            # The ESR's angle is positive to the right: the negative of the bearing.
+            # The angle it reports lies within its field of view, noise or not (the guard on
+            # the agent's bus holds it to that); positive to the right: the negative bearing.
+            fov = self._fov_deg
+            ang = fov if ang > fov else (-fov if ang < -fov else ang)
             seen[obj] = (r if r > 0.0 else 0.0, -ang, rate, racc)
         return self._assign(seen)
 

@@ -169,10 +169,11 @@ class World:
             lambda t, vehicle, detail: self._emit(Event(t, vehicle, "maneuver", detail)),
         )  # fmt: skip
 
-    def heard_pmm(self, sender: int, raw: bytes, now_s: float) -> None:
-        """A management message on the air under ``sender``'s key, at simulated ``now_s``."""
+    def heard_pmm(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
+        """A management message on the air under ``sender``'s key, heard at ``now_s`` on the
+        messages' clock, which read ``epoch_s`` at simulated time 0 (as ``heard_bsm``)."""
         if self.maneuver_log is not None:
-            self.maneuver_log.heard(sender, raw, now_s)
+            self.maneuver_log.heard(sender, raw, now_s, epoch_s)
 
     def _place_cars(self) -> None:
         """The leader and the followers' plants, formed at the policy's gap for the start

@@ -48,7 +48,7 @@ SUMMARY_KEYS = [
     "collision", "collision_speed_mps", "min_gap_m", "min_ttc_s", "string_stable",
     "amplification_l2_accel", "amplification_peak_spacing_error", "followers", "v2v", "inputs",
     "perception", "links", "headway_held_max_s", "promises_given_up", "timing", "events",
-    "scenario_events",
+    "scenario_events", "maneuvers", "formation",
 ]  # fmt: skip
 
 
