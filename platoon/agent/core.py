@@ -336,9 +336,10 @@ class AgentCore:
         self._held_floor: dict[float, float] = {}  # floor -> the floor held (rounded up)
         mp = cfg.maneuver
         self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
+        self._v_free: float | None = None  # the set speed in no platoon (``_follow_formation``)
         self._reset_profile = False
         if self.members is not None:
-            self._follow_formation()
+            self._follow_formation(started=False)
             self.sources_changed = False
 
     def start_moving(self, v_mps: float, t_s: float) -> None:
@@ -666,6 +667,7 @@ class AgentCore:
         assert m is not None and radio is not None and signer is not None
         for sender, msg in radio.poll(t_s):
             m.heard(sender, msg, t_s)
+        self._follow_formation()  # (what it knows of itself, of the formation it now holds)
         v = self.ego.v_mps
         up = self.ctl.upper
         facts = Facts(x_m, v, lane_changed=self.lane_changed, aligned=True)
@@ -676,10 +678,12 @@ class AgentCore:
         facts.matched = self.matched and self.predecessor is not None and up.mode == "cacc"
         msgs = m.step(t_s, facts)
         m.events.clear()
+        if m.lane_change is None:
+            self.lane_changed = False  # (the driver's report consumed)
         self._follow_formation()
         return [signer.sign_pmm(msgs, round(t_s * 1e6))] if msgs else []
 
-    def _follow_formation(self) -> None:
+    def _follow_formation(self, started: bool = True) -> None:
         """Predecessor and look-ahead from the formation held (a new predecessor is matched
         against the radar again before CACC uses it); the cruise law's set speed: the car's
         as a member, its driver's in no platoon."""
@@ -697,8 +701,12 @@ class AgentCore:
             self.predecessor, self.lookahead = pred, la
             self.sources_changed = True
         v_set = cfg.control.upper.set_speed_mps
-        if m.formation is None and cfg.free_speed_mps is not None:
-            v_set = cfg.free_speed_mps
+        if m.formation is None:  # its driver's set speed: as configured, or as it left
+            if self._v_free is None and (started or cfg.free_speed_mps is not None):
+                self._v_free = cfg.free_speed_mps or self.ego.v_mps
+            v_set = v_set if self._v_free is None else self._v_free
+        else:
+            self._v_free = None
         self.ctl.upper.set_speed_mps = v_set
 
     def _gap_order(self, gap_m: float | None, rr_mps: float) -> None:

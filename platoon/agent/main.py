@@ -336,6 +336,8 @@ class Agent:
                 if av.vehicle_id in members:
                     self._await_bsm(k, av.vehicle_id)
             present = pred in self.link.members()
+        if self.lockstep and core.pmm is not None:
+            self.link.admit(round(t * 1e6))  # the sources' BSMs that came (all are heard)
         bsm_tick = k % core.bsm_period_cycles == 0
         if (
             self.lockstep

@@ -120,10 +120,11 @@ class V2VLink:
         """Take part in the platoon protocol: publish management messages (``publish_pmm``),
         hear every vehicle's into ``radio`` (counted in ``pmm_heard``, for lockstep pacing),
         and follow BSM sources as they change (``follow``). ``everyone`` (lockstep): hear the
-        BSMs of every vehicle of the platoon and keep those of the vehicles that are not
-        sources aside (the last few per sender), so that a source taken on at a tick gets
-        its BSMs from that tick on whenever its subscription would have been declared (the
-        in-process backend's); in real time the radio subscribes to its sources alone."""
+        BSMs of every vehicle of the platoon, keep each aside as it arrives (the last few per
+        sender) and let the loop ``admit`` the sources' at the start of its cycle: whatever
+        the moment a message arrives or a subscription would have been declared, a car hears
+        a vehicle's BSMs from the tick it took it on and until the tick it dropped it (the
+        in-process backend's routing); in real time the radio subscribes to its sources."""
         self._pmm = radio
         self._pmm_pub = self._session.declare_publisher(
             pmm_key(self._platoon, self.vehicle_id),
@@ -185,23 +186,32 @@ class V2VLink:
             gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
         except (msgspec.DecodeError, msgspec.ValidationError):
             gen_us = -1  # (the screen counts it, as any malformed message)
+        with self._changed:
+            self._aside.setdefault(sender, deque(maxlen=ASIDE_PER_SENDER)).append((gen_us, raw))
+            self._seen_gen_us.setdefault(sender, deque(maxlen=64)).append(gen_us)
+            self._changed.notify_all()
+
+    def admit(self, now_us: int) -> None:
+        """Lockstep, the platoon protocol, at the start of the cycle at ``now_us``: the BSMs
+        kept aside that were generated before it go to the radio if their sender is a source
+        (and was when they were made), else are dropped; this very tick's stay aside, since
+        who listens to them is decided at its end (``manage``'s docstring)."""
         with self._lock:
-            source = sender in self._sources
-            if source and gen_us < self._from_us.get(sender, -1):
-                return  # from before it was a source: the in-process radio never routed it
-            if not source:
-                self._aside.setdefault(sender, deque(maxlen=ASIDE_PER_SENDER)).append((gen_us, raw))
-        if source:
-            self._take(sender, raw)
-        else:
-            with self._changed:
-                self._seen_gen_us.setdefault(sender, deque(maxlen=64)).append(gen_us)
-                self._changed.notify_all()
+            taken: list[tuple[int, bytes]] = []
+            for vid, kept in self._aside.items():
+                source = vid in self._sources
+                since = self._from_us.get(vid, -1)
+                while kept and kept[0][0] < now_us:
+                    gen, raw = kept.popleft()
+                    if source and gen >= since:
+                        taken.append((vid, raw))
+        for vid, raw in taken:
+            self._take(vid, raw)
 
     def follow(self, sources: Iterable[int], from_us: int) -> None:
-        """The BSM sources are now ``sources``. Lockstep (``manage(everyone=True)``): a new
-        source's BSMs generated at ``from_us`` or later that were kept aside go to the radio
-        now; in real time the subscriptions change."""
+        """The BSM sources are now ``sources``, taken on at ``from_us``: in lockstep
+        (``manage(everyone=True)``) what ``admit`` lets through; in real time the
+        subscriptions."""
         new = set(sources)
         if not self._lockstep:
             keep = []
@@ -217,18 +227,9 @@ class V2VLink:
             self.listen_to(sorted(new - old))
             return
         with self._lock:
-            added = new - self._sources
-            self._sources = new
-            for vid in added:
+            for vid in new - self._sources:
                 self._from_us[vid] = from_us
-            moved = [
-                (vid, raw)
-                for vid in sorted(added)
-                for gen, raw in self._aside.pop(vid, ())
-                if gen >= from_us
-            ]
-        for vid, raw in moved:
-            self._take(vid, raw)
+            self._sources = new
 
     # -- the loop's side ------------------------------------------------------------------
     def listen_to(self, vehicle_ids: Iterable[int]) -> None:

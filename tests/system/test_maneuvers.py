@@ -47,17 +47,38 @@ def test_join_at_the_tail(seed: int) -> None:
     assert joined and joined[-1].t_s > m.requested_s  # CACC on its predecessor once a member
 
 
-def test_lockstep_process_equals_inproc_for_a_join_under_loss(tmp_path: Path) -> None:
-    """The negotiation over Zenoh between agent processes, the driver's request on CAN, the
-    world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace and summary
-    as in-process (lockstep: each agent waits for the management messages the world says the
-    others sent, as for its predecessor's BSM)."""
-    cfg = sim_config(scenario="join-tail", latency_ms=100.0, loss=0.3, burst_len=4.0)
+@pytest.mark.parametrize("seed", range(3))
+def test_leave_from_the_middle(seed: int) -> None:
+    """Vehicle 3 leaves: the formation drops it at once, its driver changes lane (4 s), the car
+    behind keeps its radar target (ACC on it) until then and closes up on vehicle 2 within
+    15 s of the leaver being in the other lane; the cars behind it brake and accelerate no
+    harder than it does (the closing is string stable)."""
+    s, a = run("leave-middle", seed)
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 3, 3, "done"), m
+    assert s.formation == [[0, 1, 2, 4, 5, 6, 7]]
+    out = [e for e in s.events if e.vehicle == 3 and e.detail == "its driver is in the new lane"]
+    assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 15.0, (out, m)
+    peak = np.abs(a[:, 4:]).max(axis=0)  # vehicles 4..7
+    assert all(peak[j + 1] <= peak[j] + 0.02 for j in range(len(peak) - 1)), peak
+    joined = [e for e in s.events if e.vehicle == 4 and e.kind == "target"]
+    assert joined and joined[-1].detail == "vehicle 3 -> vehicle 2", joined
+
+
+@pytest.mark.parametrize("scenario", ["join-tail", "leave-middle"])
+def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
+    """The negotiation over Zenoh between agent processes, the driver's request and lane change
+    on CAN, the world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace
+    and summary as in-process (lockstep: each agent waits for the management messages the
+    world says the others sent, as for its predecessor's BSM, and hears a new source's BSMs
+    from the tick it took it on)."""
+    cfg = sim_config(scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0)
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)
     sp, si = summarize(proc), summarize(inproc)
     assert without_timing(sp) == without_timing(si)
     (m,) = sp.maneuvers
-    assert m.result == "done" and sp.formation == [list(range(8))], m
+    assert m.result == "done", m
     assert sp.v2v.lost > 0 and sp.v2v.lockstep_bsm_waits_timed_out == 0

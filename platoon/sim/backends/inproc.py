@@ -104,6 +104,7 @@ class InprocHost:
         self.dead: set[int] = set()
         self.bsms: list[tuple[int, bytes]] = []  # the round's, signed
         self.pmms: list[tuple[int, bytes]] = []  # ... management messages
+        self.bsm_period = self.agents[0].bsm_period_cycles
         if world.protocol:  # the world hears the protocol as a listener of the platoon does
             world.watch_maneuvers(Verifier(
                 pki.ca.cert, config.platoon, [ident.cert for ident in pki.vehicles.values()],
@@ -159,8 +160,11 @@ class InprocHost:
                 core.start_moving(speed_q(meas_v[i]), 0.0)
         scan = k % self.radar_period == 0
         unsigned: list[tuple[int, AgentCore, Bsm]] = []
-        for i, w in world.wishes.get(k, ()):  # a driver's HMI
+        for i, w in world.wishes.get(k, ()):  # a driver's HMI: a request, a lane change done
             self.agents[i].wish(w)
+        for i in world.lanes_done(k):
+            self.agents[i].lane_changed = True
+        bsm_tick = k % self.bsm_period == 0
         for i, core in enumerate(self.agents):
             if dead and i in dead:
                 if i > 0:
@@ -183,6 +187,8 @@ class InprocHost:
                 core.sources_changed = False
                 self._route()
             if i == 0:
+                if core.members is not None and bsm_tick:
+                    world.lane_change(i, k, core.members.lane_change)
                 continue
             if out.send_command:
                 command(i, k, thr_q(out.throttle), brk_q(out.brake_mps2))
@@ -191,6 +197,8 @@ class InprocHost:
             if out.link is not None:
                 world.link(i, k, link_q(out.link))
             report(i, k, ad_q(out.a_des_mps2), out.mode, out.fault)
+            if core.members is not None and bsm_tick:  # what it asks of its driver
+                world.lane_change(i, k, core.members.lane_change)
         # The step's BSMs are signed together once every car has acted (as each agent signs
         # after its cycle's commands), then verified together by their receivers: OpenSSL's
         # P-256 tables stay in the CPU's cache across the run of signatures and checks (the

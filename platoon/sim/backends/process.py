@@ -137,6 +137,7 @@ class Answer:
     targets: list[tuple[int, int, int, int]] = field(default_factory=list)  # (tick, slots...)
     links: list[tuple[int, LinkReport]] = field(default_factory=list)  # (tick, report)
     pmm_sent: int | None = None  # the platoon protocol: its management messages so far (mod 2^16)
+    lane_change: tuple[int, int] | None = None  # ... and (tick, what it asks of its driver)
 
     def command(self) -> Command | None:
         """The command pair, if both halves of one counter value arrived."""
@@ -363,6 +364,7 @@ class _AgentFrames:
                 out.targets.append(v)
             elif fid == can_io.AGENT_MANEUVER and (v := self.maneuver(data)) is not None:
                 out.pmm_sent = int(v[1])
+                out.lane_change = (int(v[0]), int(v[2]))
             elif fid == can_io.AGENT_LINK and (v := self.link(data)) is not None:
                 out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), v[5])))
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
@@ -639,6 +641,10 @@ class ProcessHost:
             self.world, k, self.per_car, self.t_sent_s, clocked=not self.realtime, extra=extra
         )
 
+    def _hmi(self) -> int:
+        self._hmi_count = (self._hmi_count + 1) & 0xFF
+        return self._hmi_count
+
     def _protocol_frames(self, k: int) -> list[list[Frame]]:
         """The platoon protocol's frames of tick k per car: a driver's HMI request due now
         (``World.wishes``), and in lockstep, every BSM period, how many management messages
@@ -647,10 +653,12 @@ class ProcessHost:
         out: list[list[Frame]] = [[] for _ in range(self.n)]
         for i, w in self.world.wishes.get(k, ()):
             where = can_io.REQUEST_WHERE.index(w.where)
-            self._hmi_count = (self._hmi_count + 1) & 0xFF
-            out[i].append((can_io.DRIVER_REQUEST, cf.driver(
-                can_io.REQUEST_KINDS.index(w.kind), where, 0, w.before or 0, self._hmi_count
-            )))  # fmt: skip
+            kind = can_io.REQUEST_KINDS.index(w.kind)
+            out[i].append(
+                (can_io.DRIVER_REQUEST, cf.driver(kind, where, 0, w.before or 0, self._hmi()))
+            )
+        for i in self.world.lanes_done(k):
+            out[i].append((can_io.DRIVER_REQUEST, cf.driver(0, 0, 1, 0, self._hmi())))
         if not self.realtime and k % self.bsm_period == 0:
             told = [
                 (can_io.SIM_PMM, cf.sim_pmm(k, i, n & 0xFFFF))
@@ -723,6 +731,9 @@ class ProcessHost:
             if ans.pmm_sent is not None:  # (mod 2^16 on the bus: the count it stands for)
                 told = self.pmm_told[i]
                 self.pmm_told[i] = told + ((ans.pmm_sent - told) & 0xFFFF)
+        lane = answers[0].lane_change
+        if lane is not None:  # (the leader's, before the followers' as in-process)
+            world.lane_change(0, lane[0], can_io.LANE_CHANGES[lane[1]])
         for i in range(1, self.n):
             ans = answers[i]
             # Lockstep: each scan's report beside its tick's heartbeat, as the in-process
@@ -752,6 +763,8 @@ class ProcessHost:
                 else:
                     mode = "safe-stop" if i in self.dead else world.modes[i] or "acc"
                     world.report(i, t, 0.0, mode)
+                if ans.lane_change is not None and ans.lane_change[0] == t:
+                    world.lane_change(i, t, can_io.LANE_CHANGES[ans.lane_change[1]])
 
     def _drain(self) -> list[Answer]:
         """Real time: whatever the agents sent since the last tick."""

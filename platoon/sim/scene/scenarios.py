@@ -211,8 +211,20 @@ def join_tail(seed: int, dt_s: float, n: int) -> Scenario:
     )  # fmt: skip
 
 
+def leave_middle(seed: int, dt_s: float, n: int) -> Scenario:
+    """Vehicle n // 2 - 1 (3 of 8) asks to leave at 5 s: it changes lane to the left, and the
+    car behind it closes up on the car ahead of it."""
+    v = CRUISE_MPS
+    return Scenario(
+        "leave-middle", SinusoidLeader(v, 0.0, 0.2, 0.0), 40.0, v, {"request_s": 5.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"]), platoons=[list(range(n))],
+        maneuvers=[ManeuverSpec("leave", max(1, n // 2 - 1), 5.0)],
+    )  # fmt: skip
+
+
 MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
     "join-tail": join_tail,
+    "leave-middle": leave_middle,
 }
 
 SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {

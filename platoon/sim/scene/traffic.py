@@ -99,6 +99,10 @@ class Mover:
         self._changes = tuple(sorted(changes, key=lambda c: c.t_s))
         self._w = wander  # (amplitude, angular frequency, phase) x 2, or ()
 
+    def change_lane(self, change: LaneChange) -> None:
+        """A lane change from now on (a driver's, when told: after any already planned)."""
+        self._changes = tuple(sorted((*self._changes, change), key=lambda c: c.t_s))
+
     def target_lane(self, t_s: float) -> int:
         """The lane it is in or moving into at t."""
         lane = self._lane

@@ -33,12 +33,14 @@ from platoon.sim.outputs.step_record import Record, RecordOptions
 from platoon.sim.outputs.watch import run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
+from platoon.sim.scene.traffic import LaneChange
 from platoon.sim.world.maneuvers import ManeuverLog
 from platoon.sim.world.surround import Surroundings
 from platoon.v2v.neighbours import V2vSummary
 from platoon.v2v.security import Verifier
 
 _LEADER_CODE = MODE_CODES["leader"]
+LANE_CHANGE_S = 4.0  # a driver's lane change when the agent asks for one (traffic's too)
 
 
 def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
@@ -160,6 +162,41 @@ class World:
             w = Wish(m.kind, m.where, m.before)  # type: ignore[arg-type]
             self.wishes.setdefault(round(m.t_s / self.dt), []).append((m.vehicle, w))
         self.maneuver_log: ManeuverLog | None = None
+        # The drivers' lane changes the agents asked for: what each is doing ("in"/"out"),
+        # and the step at which each ends (the driver says so on the HMI: ``lanes_done``).
+        self._lane_asked: dict[int, str] = {}
+        self._lane_ends: dict[int, list[int]] = {}
+
+    def lane_change(self, i: int, k: int, what: str | None) -> None:
+        """Vehicle i's agent asks its driver, at step k, to change lane ``what``: "out" of
+        the platoon's lane (to the lane on its left, else on its right), "in" to it (None: it
+        asks nothing now). The driver starts at once, a ``LANE_CHANGE_S`` quintic as the
+        traffic's, and says when it is done. On a road without lanes there is none to change
+        to: the driver does nothing (the maneuver times out)."""
+        if what is None:
+            self._lane_asked.pop(i, None)
+            return
+        sur = self.surround
+        if self._lane_asked.get(i) == what or sur is None:
+            return
+        self._lane_asked[i] = what
+        t = k * self.dt
+        mover = sur.scene.platoon[i]
+        road = sur.scene.spec.road
+        lane = mover.target_lane(t)
+        to = (
+            road.platoon_lane if what == "in" else (lane + 1 if lane + 1 < road.lanes else lane - 1)
+        )
+        mover.change_lane(LaneChange(t, to, LANE_CHANGE_S))
+        self._lane_ends.setdefault(k + round(LANE_CHANGE_S / self.dt), []).append(i)
+        self.event(k, i, "maneuver", f"its driver changes lane {what} ({lane} -> {to})")
+
+    def lanes_done(self, k: int) -> list[int]:
+        """The vehicles whose drivers finish a lane change at step k (they tell their agents)."""
+        done = self._lane_ends.pop(k, [])
+        for i in done:
+            self.event(k, i, "maneuver", "its driver is in the new lane")
+        return done
 
     def watch_maneuvers(self, verifier: Verifier) -> None:
         """Hear the protocol's messages with ``verifier`` (the platoon CA's, every member
@@ -271,8 +308,12 @@ class World:
         self._V[base : base + n] = v
         self._A[base : base + n] = a
         G, length = self._G, self.length
+        ahead = self._in_lane_ahead() if self.protocol and sur is not None else None
         for i in range(1, n):
-            gap = G[base + i] = gap_m(x[i - 1], x[i], length)
+            # (Maneuvers: the platoon's car ahead in the same lane, whoever it is.)
+            there = None if ahead is None else ahead[i]
+            j = i - 1 if there is None else there
+            gap = G[base + i] = gap_m(x[j], x[i], length)
             # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
             if gap <= 0.0 and sur is None and not self.collision:
                 self.collision = True
@@ -291,6 +332,26 @@ class World:
         # (min first: one call, where a command came within the time-out for every car)
         if k > wait and n > 1 and min(last[1:]) < k - wait:
             self._kit_timeouts(k)
+
+    def _in_lane_ahead(self) -> list[int | None]:
+        """For each platoon car, the nearest platoon car ahead of it in its lane (None:
+        none), as the surroundings' last scan placed them."""
+        sur = self.surround
+        assert sur is not None
+        lanes, x, n = sur.scene.lanes(), self.x, self.n
+        out: list[int | None] = [None] * n
+        for i in range(n):
+            best = None
+            for j in range(n):
+                if (
+                    j != i
+                    and lanes[j] == lanes[i]
+                    and x[j] > x[i]
+                    and (best is None or x[j] < x[best])
+                ):
+                    best = j
+            out[i] = best
+        return out
 
     def _kit_timeouts(self, k: int) -> None:
         """The kits that time out at step k hand their cars back (a ``takeover`` event); every
