@@ -191,6 +191,15 @@ REASON_NO_TARGET = 4  # no in-lane target
 REASON_RADAR_ONLY = 5  # configured as ACC (no V2V in its loop)
 REASON_SETTLING = 6  # a new track: its acceleration estimate is not yet worth feeding forward
 
+# A joiner by its gap asks its driver to change lane once its spacing error to the car it will
+# follow (from that car's BSM) is within this; a gap ordered counts as filled when a new target
+# is this much nearer than the old one (a car came in: half a car length).
+ALIGNED_M = 2.0
+FILLED_M = 2.5
+# The joiner's gap from two GNSS positions (each noisy by a few decimetres from fix to fix),
+# low-passed with this time constant before the spacing law sees it.
+VIRTUAL_GAP_S = 1.0
+
 # A track's acceleration estimate is fed forward (dCACC) once the track is this old: the IMM
 # starts with 1 m/s^2 of uncertainty on it and needs about ten scans to settle.
 DCACC_SETTLE_S = 0.5
@@ -337,6 +346,11 @@ class AgentCore:
         mp = cfg.maneuver
         self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
         self._v_free: float | None = None  # the set speed in no platoon (``_follow_formation``)
+        self._virtual_gap: float | None = None  # a joiner's, from its future predecessor's BSM
+        self._vgap_f: float | None = None  # ... low-passed
+        self._vgap_k = 1.0 - math.exp(-self._dt / VIRTUAL_GAP_S)
+        self._order_void = False  # the gap ordered is filled: a car cut into it (the joiner)
+        self._last_gap: float | None = None
         self._reset_profile = False
         if self.members is not None:
             self._follow_formation(started=False)
@@ -415,9 +429,27 @@ class AgentCore:
             if pred is not None and predecessor_present:
                 heard = self.table.fresh(pred, t, cfg.stale_after_s)
             a_pred = None
-            if heard is None or gap is None:
+            self._virtual_gap = None
+            if heard is not None and gap is None and self.members is not None and self._aligning():
+                # A joiner beside its gap, in the next lane: it keeps its place by the BSM of
+                # the car it will follow (no radar target yet; nothing of it in its own lane),
+                # the two GNSS positions' difference low-passed (``VIRTUAL_GAP_S``), its
+                # reference taken from where it is when it starts (``_gap_order``).
+                _, v_now, x_now = self._sender_now(heard.bsm, t)
+                raw_gap = spacing.gap_m(x_now, x_m, heard.bsm.length_m)
+                vf = self._vgap_f
+                if vf is None:
+                    vf, self._reset_profile = raw_gap, True
+                vf += (raw_gap - vf) * self._vgap_k
+                self._vgap_f = gap = self._virtual_gap = vf
+                rr = v_now - ego.v_mps
+                a_pred = heard.bsm.accel_mps2 if self._cooperative else None
                 self.matched = False
+            elif heard is None or gap is None:
+                self.matched = False
+                self._vgap_f = None
             else:
+                self._vgap_f = None
                 if heard.t_gen_s != self._checked_gen_s:
                     self._checked_gen_s = heard.t_gen_s
                     self.matched = self._agrees(heard.bsm, t, x_m, gap, rr)
@@ -670,7 +702,11 @@ class AgentCore:
         self._follow_formation()  # (what it knows of itself, of the formation it now holds)
         v = self.ego.v_mps
         up = self.ctl.upper
-        facts = Facts(x_m, v, lane_changed=self.lane_changed, aligned=True)
+        facts = Facts(x_m, v, lane_changed=self.lane_changed)
+        vg = self._virtual_gap
+        if vg is not None:  # a joiner by its place: the driver may go once it holds it
+            e_v = spacing.spacing_error_m(vg, v, up.headway_s, self.cfg.control.upper.standstill_m)
+            facts.aligned = abs(e_v) <= ALIGNED_M
         if gap_m is not None and not self.leader:
             e = spacing.spacing_error_m(gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m)
             facts.extra_gap_m = facts.spacing_error_m = e
@@ -709,25 +745,49 @@ class AgentCore:
             self._v_free = None
         self.ctl.upper.set_speed_mps = v_set
 
+    def _aligning(self) -> bool:
+        """Whether this car is a joiner by its gap, not yet in the platoon's lane (its plan's
+        open-gap or change-lane phase, before its driver is done)."""
+        m = self.members
+        assert m is not None
+        p = m.plan
+        return (
+            m.formation is None and p is not None and p.kind == "join"
+            and p.vehicle == self.cfg.vehicle_id and p.phase in ("open-gap", "change-lane")
+            and not self.lane_changed
+        )  # fmt: skip
+
     def _gap_order(self, gap_m: float | None, rr_mps: float) -> None:
         """The maneuver's room over the policy's gap (``spacing.GapProfile``) into the
         controller: from the room the car has at a new target or predecessor (a positive one:
-        a shortfall is the cut-in path's), towards what the formation orders."""
+        a shortfall is the cut-in path's), towards what the formation orders. A gap ordered
+        and filled (a new target nearer by more than ``FILLED_M``: the joiner came in) is
+        held no more: the room to the new target closes to the policy's."""
         up = self.ctl.upper
         prof = self._profile
+        assert self.members is not None
+        order = self.members.extra_gap_m
+        if order == 0.0:
+            self._order_void = False
         if gap_m is None:
             prof.reset(0.0, 0.0)
         else:
             if self._reset_profile:
                 self._reset_profile = False
+                last = self._last_gap
+                if order > 0.0 and last is not None and gap_m < last - FILLED_M:
+                    self._order_void = True
                 v = self.ego.v_mps
                 excess = spacing.spacing_error_m(
                     gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m
                 )
                 rate = spacing.spacing_error_rate_mps(rr_mps, self.ego.a_smooth_mps2, up.headway_s)
-                prof.reset(excess, rate) if excess > 0.0 else prof.reset(0.0, 0.0)
-            assert self.members is not None
-            prof.step(self.members.extra_gap_m, self._dt)
+                if excess > 0.0 or self._virtual_gap is not None:  # (a joiner: either way)
+                    prof.reset(excess, rate)
+                else:
+                    prof.reset(0.0, 0.0)
+            prof.step(0.0 if self._order_void else order, self._dt)
+        self._last_gap = gap_m
         up.gap_extra_m, up.gap_extra_rate_mps = prof.extra_m, prof.rate_mps
 
     def sign(self, bsm: Bsm) -> bytes:

@@ -48,6 +48,27 @@ def test_join_at_the_tail(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_join_in_the_middle(seed: int) -> None:
+    """Vehicle 3, in the next lane beside vehicle 4, asks to go before it: 4 opens the
+    joiner's length plus the policy gap within 12 s of the request, 3 keeps its place by 2's
+    BSM and changes lane into the gap, 4 takes it as its target (the cut-in path) and closes
+    up; done within 30 s. The cars behind the opener brake no harder than it does."""
+    s, a = run("join-middle", seed)
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 3, 3, "done"), m
+    assert m.duration_s is not None and m.duration_s < 30.0, m
+    assert s.formation == [list(range(8))]
+    phases = {e.detail: e.t_s for e in s.events if e.kind == "maneuver"}
+    assert phases["join of 3: change-lane"] - m.requested_s < 12.0, phases
+    assert "its driver changes lane in (2 -> 1)" in phases, phases
+    hardest = a[:, 4:].min(axis=0)  # the opener (4) and the cars behind it
+    assert all(h >= hardest[0] - 0.02 for h in hardest[1:]), hardest
+    switched = [e for e in s.events if e.vehicle == 4 and e.kind == "target"]
+    assert switched and switched[-1].detail == "vehicle 2 -> vehicle 3", switched
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_leave_from_the_middle(seed: int) -> None:
     """Vehicle 3 leaves: the formation drops it at once, its driver changes lane (4 s), the car
     behind keeps its radar target (ACC on it) until then and closes up on vehicle 2 within
@@ -66,7 +87,7 @@ def test_leave_from_the_middle(seed: int) -> None:
     assert joined and joined[-1].detail == "vehicle 3 -> vehicle 2", joined
 
 
-@pytest.mark.parametrize("scenario", ["join-tail", "leave-middle"])
+@pytest.mark.parametrize("scenario", ["join-tail", "join-middle", "leave-middle"])
 def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
     """The negotiation over Zenoh between agent processes, the driver's request and lane change
     on CAN, the world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace

@@ -222,8 +222,23 @@ def leave_middle(seed: int, dt_s: float, n: int) -> Scenario:
     )  # fmt: skip
 
 
+def join_middle(seed: int, dt_s: float, n: int) -> Scenario:
+    """Vehicle 3 drives in the left lane beside vehicle 4, the place behind vehicle 2 it asks
+    for at 2 s ("before 4"): vehicle 4 opens the gap, 3 changes lane into it, 4 closes up."""
+    v = CRUISE_MPS
+    joiner = min(3, n - 2)
+    members = [i for i in range(n) if i != joiner]
+    return Scenario(
+        "join-middle", SinusoidLeader(v, 0.0, 0.2, 0.0), 50.0, v, {"request_s": 2.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"], platoon_lanes={joiner: 2}),
+        platoons=[members], start={joiner + 1: (-4.87, v)},  # (beside the joiner)
+        maneuvers=[ManeuverSpec("join", joiner, 2.0, "before", joiner + 1)],
+    )  # fmt: skip
+
+
 MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
     "join-tail": join_tail,
+    "join-middle": join_middle,
     "leave-middle": leave_middle,
 }
 

@@ -83,6 +83,8 @@ class SceneSpec:
     lane_loss: list[LaneLoss] = field(default_factory=list)
     # Lane changes of platoon vehicles, by vehicle index.
     platoon_lane_changes: dict[int, tuple[LaneChange, ...]] = field(default_factory=dict)
+    # Platoon vehicles that start in another lane than the platoon's (a joiner), by index.
+    platoon_lanes: dict[int, int] = field(default_factory=dict)
 
 
 class Mover:
@@ -167,7 +169,12 @@ class Scene:
         self.road = Road(rs, length_m)
         self.lane_width_m = rs.lane_width_m
         self.platoon = [
-            Mover(rs, rs.platoon_lane, spec.platoon_lane_changes.get(i, ()), wander(seed, i))
+            Mover(
+                rs,
+                spec.platoon_lanes.get(i, rs.platoon_lane),
+                spec.platoon_lane_changes.get(i, ()),
+                wander(seed, i),
+            )
             for i in range(n_platoon)
         ]
         self.cars = [
