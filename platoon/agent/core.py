@@ -286,17 +286,7 @@ class AgentCore:
         self._pmm_signer = signer
         self.lane_changed = False  # the driver finished the lane change it was asked for
         if cfg.membership != "fixed":
-            up = cfg.control.upper
-            start = None
-            if cfg.membership == "formation":
-                start = Formation(cfg.formation_id, 0, list(cfg.formation))
-            self.members = Membership(
-                cfg.vehicle_id, start, cfg.maneuver, up.headway_s, up.standstill_m,
-                cfg.length_m, cfg.temp_id_seed,
-            )  # fmt: skip
-            ahead = self.members.ahead
-            self.predecessor = ahead[0] if ahead else None
-            self.lookahead = lookahead_of(ahead, cfg.lookahead_r, cfg.lookahead_topology)
+            self._membership(cfg)
         self.leader = self.predecessor is None and cfg.membership != "free"
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
@@ -680,6 +670,21 @@ class AgentCore:
         return self.tracker.extrapolated()
 
     # -- the platoon protocol ----------------------------------------------------------------
+    def _membership(self, cfg: AgentConfig) -> None:
+        """The protocol's state from the platoon the car starts in (or none), and who is
+        ahead of it there."""
+        up = cfg.control.upper
+        start = None
+        if cfg.membership == "formation":
+            start = Formation(cfg.formation_id, 0, list(cfg.formation))
+        self.members = m = Membership(
+            cfg.vehicle_id, start, cfg.maneuver, up.headway_s, up.standstill_m, cfg.length_m,
+            cfg.temp_id_seed,
+        )  # fmt: skip
+        ahead = m.ahead
+        self.predecessor = ahead[0] if ahead else None
+        self.lookahead = lookahead_of(ahead, cfg.lookahead_r, cfg.lookahead_topology)
+
     def wish(self, w: Wish) -> None:
         """The driver asks for a maneuver (its HMI's frame)."""
         if self.members is not None:
