@@ -103,3 +103,23 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     (m,) = sp.maneuvers
     assert m.result == "done", m
     assert sp.v2v.lost > 0 and sp.v2v.lockstep_bsm_waits_timed_out == 0
+
+
+def test_the_recording_has_the_protocols_messages(tmp_path: Path) -> None:
+    """``run.mcap`` holds every verified bundle of management messages on ``/veh/<id>/pmm``
+    (``platoon.Pmm``, valid against its schema): the joiner's request, the leader's answer
+    and its formations with the joiner in them."""
+    import jsonschema
+
+    from platoon.sim.outputs.run_mcap import PMM_SCHEMA, RECORDING, read_recording
+    from platoon.sim.outputs.step_record import RecordOptions
+
+    cfg = sim_config(scenario="join-tail", duration_s=8.0)
+    run_inproc(cfg, record=RecordOptions(folder=tmp_path))
+    check = jsonschema.Draft202012Validator(PMM_SCHEMA)
+    got = [m.data for m in read_recording(tmp_path / RECORDING) if m.topic.endswith("/pmm")]
+    assert got and all(check.is_valid(d) for d in got)
+    kinds = {(d["vehicle"], msg["type"]) for d in got for msg in d["messages"]}
+    assert {(7, "JoinRequest"), (0, "Answer"), (0, "Formation")} <= kinds, kinds
+    last = [msg for d in got if d["vehicle"] == 0 for msg in d["messages"]][-1]
+    assert last["type"] == "Formation" and last["members"] == list(range(8)), last

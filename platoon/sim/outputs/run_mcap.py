@@ -12,8 +12,10 @@ The contract, in one place (the dashboard imports it from here):
   ``speed_mps`` and ``accel_mps2``, which ``platoon-dashboard --replay`` still reads);
   ``/veh/<id>/bsm`` (``platoon.Bsm``): each BSM vehicle ``<id>`` sent, as a listener of the
   platoon received and verified it (the message's own fields, ``platoon.v2v.messages.Bsm``);
-  ``/events`` (``platoon.Event``); ``/run`` (``platoon.Run``): the run's settings, once, at
-  t = 0.
+  ``/veh/<id>/pmm`` (``platoon.Pmm``): each bundle of platoon management messages vehicle
+  ``<id>`` signed, as the world's observer verified it (``platoon.v2v.management``; each
+  message with its ``type``); ``/events`` (``platoon.Event``); ``/run`` (``platoon.Run``): the
+  run's settings, once, at t = 0.
 - log_time = publish_time = simulated time in ns. Within a chunk the messages are in log-time
   order; across chunks too, except a BSM that reached the world after its chunk was written
   (the process backend's listener), which goes into the next one.
@@ -47,6 +49,7 @@ STATE_SCHEMA_NAME = "platoon.VehicleState"
 BSM_SCHEMA_NAME = "platoon.Bsm"
 EVENT_SCHEMA_NAME = "platoon.Event"
 RUN_SCHEMA_NAME = "platoon.Run"
+PMM_SCHEMA_NAME = "platoon.Pmm"
 _DRAFT = "https://json-schema.org/draft/2020-12/schema"
 # The writer's own size trigger is set far above a chunk's worth of messages, so that chunks
 # end where the simulated time says (``flush``), not at an arbitrary byte count.
@@ -55,6 +58,10 @@ _MCAP_CHUNK_BYTES = 1 << 30
 
 def state_topic(vehicle: int) -> str:
     return f"/veh/{vehicle}/state"
+
+
+def pmm_topic(vehicle: int) -> str:
+    return f"/veh/{vehicle}/pmm"
 
 
 def bsm_topic(vehicle: int) -> str:
@@ -200,8 +207,29 @@ RUN_SCHEMA = _schema(
     },
 )
 
+PMM_SCHEMA: dict[str, Any] = {
+    "$schema": _DRAFT,
+    "title": PMM_SCHEMA_NAME,
+    "description": "one signed bundle of platoon management messages (platoon.v2v.management)",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number", "description": "its generation time, simulated (s)"},
+        "vehicle": {"type": "integer", "description": "its signer"},
+        "messages": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"type": {"type": "string"}},
+                "required": ["type"],
+            },
+        },
+    },
+    "required": ["t_s", "vehicle", "messages"],
+}
+
 SCHEMAS: dict[str, dict[str, Any]] = {
     STATE_SCHEMA_NAME: STATE_SCHEMA,
+    PMM_SCHEMA_NAME: PMM_SCHEMA,
     BSM_SCHEMA_NAME: BSM_SCHEMA,
     EVENT_SCHEMA_NAME: EVENT_SCHEMA,
     RUN_SCHEMA_NAME: RUN_SCHEMA,
@@ -285,6 +313,7 @@ class RecordingWriter:
         for i in range(n):
             self._channel(state_topic(i), STATE_SCHEMA_NAME)
             self._channel(bsm_topic(i), BSM_SCHEMA_NAME)
+            self._channel(pmm_topic(i), PMM_SCHEMA_NAME)
         self._channel(EVENTS_TOPIC, EVENT_SCHEMA_NAME)
         self._channel(RUN_TOPIC, RUN_SCHEMA_NAME)
         self._state_ids = [self._channels[state_topic(i)] for i in range(n)]
@@ -314,6 +343,9 @@ class RecordingWriter:
 
     def event(self, t_ns: int, event: Event) -> None:
         self._add(self._channels[EVENTS_TOPIC], t_ns, _ENCODER.encode(event))
+
+    def pmm(self, vehicle: int, t_ns: int, fields: dict[str, Any]) -> None:
+        self._add(self._channels[pmm_topic(vehicle)], t_ns, _ENCODER.encode(fields))
 
     def flush(self) -> None:
         """End the chunk: its messages in log-time order, written and handed to the OS."""

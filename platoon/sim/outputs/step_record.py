@@ -49,6 +49,7 @@ from platoon.sim.outputs.run_mcap import (
     RunSettings,
     VehicleState,
 )
+from platoon.v2v.management import Pmm
 from platoon.v2v.messages import ENVELOPE_DECODER
 from platoon.v2v.security import Verifier
 
@@ -374,6 +375,7 @@ class Record:
         # What the recording gets with the next chunk: events and BSMs heard meanwhile.
         self._events: list[Event] = []
         self._bsms: list[tuple[int, bytes, float, float]] = []
+        self._pmms: list[tuple[int, float, list[Pmm]]] = []
         self._writer = _Writer(self._write)
 
     @property
@@ -413,8 +415,8 @@ class Record:
     def _emit(self, rows: int) -> None:
         """The first ``rows`` steps of the lists, as a chunk, to the writer; the rows after
         them (sensed ahead, or not yet) move to the front."""
-        item = _Item(self._chunk(rows), self.base, self._events, self._bsms)
-        self._events, self._bsms = [], []
+        item = _Item(self._chunk(rows), self.base, self._events, self._bsms, self._pmms)
+        self._events, self._bsms, self._pmms = [], [], []
         used = rows * self.n
         for lst, fill in (
             (self.X, 0.0), (self.V, 0.0), (self.A, 0.0), (self.AD, 0.0), (self.TH, 0.0),
@@ -437,6 +439,12 @@ class Record:
         if self._mcap is not None and self.verifier is not None:
             self._bsms.append((sender, raw, now_s, epoch_s))
 
+    def pmm(self, sender: int, t_s: float, messages: list[Pmm]) -> None:
+        """A bundle of management messages ``sender`` signed at simulated ``t_s``, verified
+        by the world's observer: recorded (``platoon.Pmm``)."""
+        if self._mcap is not None:
+            self._pmms.append((sender, t_s, messages))
+
     def finish(self, k_done: int) -> None:
         """The run ended at step ``k_done``: its last chunk written, and the files closed.
         Raises what the writer could not write."""
@@ -444,7 +452,7 @@ class Record:
             return
         try:
             rows = max(0, k_done - self.base + 1)
-            if rows or self._events or self._bsms:
+            if rows or self._events or self._bsms or self._pmms:
                 self._emit(rows)
         finally:
             self.close()
@@ -496,6 +504,9 @@ class Record:
                 self._mcap.event(round(ev.t_s * 1e9), ev)
             for sender, raw, now_s, epoch_s in item.bsms:
                 self._write_bsm(sender, raw, now_s, epoch_s)
+            for sender, t_s, msgs in item.pmms:
+                fields = {"t_s": t_s, "vehicle": sender, "messages": [_named(m) for m in msgs]}
+                self._mcap.pmm(sender, round(t_s * 1e9), fields)
         if self._series is not None or self._mcap is not None or self._plot is not None:
             series = trace_series(chunk, self.headway_s, self.standstill_m)
             if self._series is not None:
@@ -572,6 +583,16 @@ class Record:
         self._mcap.states(t_ns, rows)
 
 
+def _named(msg: msgspec.Struct) -> dict[str, Any]:
+    """A management message as the recording has it: its fields by name (nested ones too,
+    where the wire has arrays), and its ``type``."""
+    out: dict[str, Any] = {"type": type(msg).__name__}
+    for name in msg.__struct_fields__:
+        v = getattr(msg, name)
+        out[name] = _named(v) if isinstance(v, msgspec.Struct) else v
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class _Item:
     """A complete chunk of the record (its first step ``k0``), with the events and BSMs that
@@ -581,6 +602,7 @@ class _Item:
     k0: int
     events: list[Event]
     bsms: list[tuple[int, bytes, float, float]]
+    pmms: list[tuple[int, float, list[Pmm]]]
 
 
 class _Writer:

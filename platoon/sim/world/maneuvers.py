@@ -41,9 +41,12 @@ class ManeuverLog:
         verifier: Verifier,
         platoons: list[list[int]],
         emit: Callable[[float, int, str], None],
+        record: Callable[[int, float, list[Pmm]], None] | None = None,
     ) -> None:
+        """``record(sender, t_s, messages)``: each verified bundle, for the recording."""
         self.verifier = verifier
         self.emit = emit
+        self.record = record
         self.formations = {p[0]: Formation(p[0], 0, list(p)) for p in platoons}
         self.records: dict[int, ManeuverRecord] = {}
         self._phase: dict[int, str] = {}  # maneuver -> its plan's phase last heard
@@ -55,6 +58,8 @@ class ManeuverLog:
         if got is None or got[0] != sender:
             return
         t = round(now_s - epoch_s, 4)
+        if self.record is not None:
+            self.record(sender, t, got[1])
         for msg in got[1]:
             self._message(sender, msg, t)
 

@@ -204,6 +204,7 @@ class World:
         self.maneuver_log = ManeuverLog(
             verifier, self.platoons,
             lambda t, vehicle, detail: self._emit(Event(t, vehicle, "maneuver", detail)),
+            self.rec.pmm,
         )  # fmt: skip
 
     def heard_pmm(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:

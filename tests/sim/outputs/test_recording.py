@@ -32,6 +32,7 @@ from platoon.sim.outputs.run_mcap import (
     CHUNK_S,
     EVENTS_TOPIC,
     MESSAGE_ENCODING,
+    PMM_SCHEMA_NAME,
     RECORDING,
     RUN_TOPIC,
     SCHEMA_ENCODING,
@@ -117,7 +118,7 @@ def test_schemas_are_json_schema_2020_12_and_every_message_follows_its_own(
         errors = list(validators[m.schema].iter_errors(m.data))
         assert not errors, (m.topic, m.data, errors[0].message)
         seen[m.schema] += 1
-    assert set(seen) == set(SCHEMAS)
+    assert set(seen) == set(SCHEMAS) - {PMM_SCHEMA_NAME}  # (no protocol in this run: tests/system)
     # ... and the schemas do reject what is not a state (they are not vacuous).
     state = validators[STATE_SCHEMA_NAME]
     good = next(read_recording(out / RECORDING, [state_topic(1)])).data
