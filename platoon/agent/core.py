@@ -44,7 +44,7 @@ from platoon.agent import spacing
 from platoon.agent.controller import AheadTerm, emergency_decel_mps2
 from platoon.agent.estimation import EgoMotion, SensingParams
 from platoon.agent.longitudinal import ControlParams, LongitudinalController
-from platoon.agent.membership import Facts, ManeuverParams, Membership, Wish
+from platoon.agent.membership import Facts, ManeuverParams, Membership, Wish, formation_ahead
 from platoon.agent.params import Calibration
 from platoon.agent.perception import (
     LANE_HALF_WIDTH_M,
@@ -166,9 +166,9 @@ def bsm_sources(cfg: AgentConfig) -> list[int]:
     return [cfg.predecessor, *(av.vehicle_id for av in cfg.lookahead)]
 
 
-def formation_ahead(members: list[int], vehicle_id: int) -> list[int]:
-    """The members in front of ``vehicle_id``, nearest first."""
-    return members[: members.index(vehicle_id)][::-1] if vehicle_id in members else []
+def bsm_period_cycles(bsm_hz: float, dt_s: float) -> int:
+    """Control cycles between two BSMs (and two steps of the platoon protocol)."""
+    return max(1, round(1.0 / (bsm_hz * dt_s)))
 
 
 def lookahead_of(ahead: list[int], r: int, topology: str) -> list[AheadVehicle]:
@@ -290,7 +290,7 @@ class AgentCore:
         self.leader = self.predecessor is None and cfg.membership != "free"
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
-        self._bsm_period = max(1, round(1.0 / (cfg.bsm_hz * self._dt)))
+        self._bsm_period = bsm_period_cycles(cfg.bsm_hz, self._dt)
         raw = cfg.estimation == "raw"
         sens = cfg.sensing
         self.ego = EgoMotion(sens, self._dt, raw=raw)
@@ -336,8 +336,8 @@ class AgentCore:
         mp = cfg.maneuver
         self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
         self._v_free: float | None = None  # the set speed in no platoon (``_follow_formation``)
-        self._virtual_gap: float | None = None  # a joiner's, from its future predecessor's BSM
-        self._vgap_f: float | None = None  # ... low-passed
+        # A joiner's gap from its future predecessor's BSM, low-passed (None: it is none now).
+        self._vgap_f: float | None = None
         self._vgap_k = 1.0 - math.exp(-self._dt / VIRTUAL_GAP_S)
         self._order_void = False  # the gap ordered is filled: a car cut into it (the joiner)
         self._last_gap: float | None = None
@@ -419,7 +419,6 @@ class AgentCore:
             if pred is not None and predecessor_present:
                 heard = self.table.fresh(pred, t, cfg.stale_after_s)
             a_pred = None
-            self._virtual_gap = None
             if heard is not None and gap is None and self.members is not None and self._aligning():
                 # A joiner beside its gap, in the next lane: it keeps its place by the BSM of
                 # the car it will follow (no radar target yet; nothing of it in its own lane),
@@ -431,7 +430,7 @@ class AgentCore:
                 if vf is None:
                     vf, self._reset_profile = raw_gap, True
                 vf += (raw_gap - vf) * self._vgap_k
-                self._vgap_f = gap = self._virtual_gap = vf
+                self._vgap_f = gap = vf
                 rr = v_now - ego.v_mps
                 a_pred = heard.bsm.accel_mps2 if self._cooperative else None
                 self.matched = False
@@ -708,7 +707,7 @@ class AgentCore:
         v = self.ego.v_mps
         up = self.ctl.upper
         facts = Facts(x_m, v, lane_changed=self.lane_changed)
-        vg = self._virtual_gap
+        vg = self._vgap_f
         if vg is not None:  # a joiner by its place: the driver may go once it holds it
             e_v = spacing.spacing_error_m(vg, v, up.headway_s, self.cfg.control.upper.standstill_m)
             facts.aligned = abs(e_v) <= ALIGNED_M
@@ -787,7 +786,7 @@ class AgentCore:
                     gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m
                 )
                 rate = spacing.spacing_error_rate_mps(rr_mps, self.ego.a_smooth_mps2, up.headway_s)
-                if excess > 0.0 or self._virtual_gap is not None:  # (a joiner: either way)
+                if excess > 0.0 or self._vgap_f is not None:  # (a joiner: either way)
                     prof.reset(excess, rate)
                 else:
                     prof.reset(0.0, 0.0)

@@ -277,7 +277,7 @@ class Membership:
         f = self.formation
         me = self.vehicle_id
         if f is not None and me in f.members:
-            return f.members[: f.members.index(me)][::-1]
+            return formation_ahead(f.members, me)
         p = self.plan
         if p is not None and p.kind == "join" and self._watch is not None:
             return self.known[self._watch].members[: p.position][::-1]
@@ -296,12 +296,6 @@ class Membership:
         if p is None or p.opener != self.vehicle_id or p.phase not in ("open-gap", "change-lane"):
             return 0.0
         return p.gap_m
-
-    @property
-    def following_headway_s(self) -> float | None:
-        """The headway a leader holds behind a vehicle ahead in its lane (the inter-platoon
-        gap); None for a follower (the policy's)."""
-        return self.params.inter_platoon_headway_s if self.leads else None
 
     # -- inputs --------------------------------------------------------------------------
     def wish(self, w: Wish) -> None:
@@ -737,6 +731,11 @@ class Membership:
 
     def _event(self, t_s: float, what: str) -> None:
         self.events.append((t_s, what))
+
+
+def formation_ahead(members: list[int], vehicle_id: int) -> list[int]:
+    """The members in front of ``vehicle_id``, nearest first."""
+    return members[: members.index(vehicle_id)][::-1] if vehicle_id in members else []
 
 
 def _closer(p: Plan) -> int:

@@ -18,11 +18,10 @@ import threading
 from collections import deque
 from collections.abc import Callable, Iterable
 
-import msgspec
 import zenoh
 
 from platoon.v2v.management import pmm_key
-from platoon.v2v.messages import ENVELOPE_DECODER
+from platoon.v2v.messages import generation_us
 from platoon.v2v.neighbours import NeighbourTable, PmmRadio
 
 # Lockstep, the platoon protocol: a non-source's newest BSMs kept aside, per sender (a source
@@ -36,6 +35,16 @@ def bsm_key(platoon: str, vehicle_id: int | str) -> str:
 
 def member_key(platoon: str, vehicle_id: int | str) -> str:
     return f"platoon/{platoon}/member/{vehicle_id}"
+
+
+def vehicle_of(key: object) -> int | None:
+    """The vehicle id in a platoon key, ``.../veh/<id>/<what>`` or ``.../member/<id>`` (a
+    platoon name may hold slashes: read from the end); None if it names none."""
+    parts = str(key).rsplit("/", 2)
+    if len(parts) < 3:
+        return None
+    text = parts[2] if parts[1] == "member" else parts[1]
+    return int(text) if text.isdecimal() else None
 
 
 class V2VLink:
@@ -86,9 +95,8 @@ class V2VLink:
 
     # -- callbacks: hand off only -------------------------------------------------------
     def _on_member(self, sample: zenoh.Sample) -> None:
-        try:
-            vid = int(str(sample.key_expr).rsplit("/", 1)[1])
-        except ValueError:
+        vid = vehicle_of(sample.key_expr)
+        if vid is None:
             return
         with self._changed:
             if sample.kind == zenoh.SampleKind.PUT:
@@ -131,7 +139,7 @@ class V2VLink:
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
         self._pmm_sub = self._session.declare_subscriber(pmm_key(self._platoon, "*"), self._on_pmm)
-        self._sources = {int(k.rsplit("/", 2)[1]) for k in self.subscribed_keys}
+        self._sources = {v for k in self.subscribed_keys if (v := vehicle_of(k)) is not None}
         if everyone:
             for sub in self._subscribers:
                 sub.undeclare()  # type: ignore[no-untyped-call]
@@ -140,18 +148,13 @@ class V2VLink:
             ]
 
     def _on_pmm(self, sample: zenoh.Sample) -> None:
-        try:
-            sender = int(str(sample.key_expr).rsplit("/", 2)[1])
-        except ValueError:
-            return
-        if sender == self.vehicle_id or self._pmm is None:
+        sender = vehicle_of(sample.key_expr)
+        if sender is None or sender == self.vehicle_id or self._pmm is None:
             return
         raw = sample.payload.to_bytes()
-        try:
-            gen_s = ENVELOPE_DECODER.decode(raw).generation_time_us * 1e-6
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            gen_s = self._clock()
         arrival = self._clock()
+        gen_us = generation_us(raw)
+        gen_s = arrival if gen_us is None else gen_us * 1e-6
         with self._changed:
             self._pmm.inbox.append((sender, raw, gen_s, None if self._lockstep else arrival))
             self.pmm_heard[sender] = self.pmm_heard.get(sender, 0) + 1
@@ -175,16 +178,12 @@ class V2VLink:
             return self._changed.wait_for(arrived, timeout_s)
 
     def _on_any_bsm(self, sample: zenoh.Sample) -> None:
-        try:
-            sender = int(str(sample.key_expr).rsplit("/", 2)[1])
-        except ValueError:
-            return
-        if sender == self.vehicle_id:
+        sender = vehicle_of(sample.key_expr)
+        if sender is None or sender == self.vehicle_id:
             return
         raw = sample.payload.to_bytes()
-        try:
-            gen_us = ENVELOPE_DECODER.decode(raw).generation_time_us
-        except (msgspec.DecodeError, msgspec.ValidationError):
+        gen_us = generation_us(raw)
+        if gen_us is None:
             gen_us = -1  # (the screen counts it, as any malformed message)
         with self._changed:
             self._aside.setdefault(sender, deque(maxlen=ASIDE_PER_SENDER)).append((gen_us, raw))
@@ -216,8 +215,7 @@ class V2VLink:
         if not self._lockstep:
             keep = []
             for sub in self._subscribers:
-                vid = int(str(sub.key_expr).rsplit("/", 2)[1])
-                if vid in new:
+                if vehicle_of(sub.key_expr) in new:
                     keep.append(sub)
                 else:
                     sub.undeclare()  # type: ignore[no-untyped-call]

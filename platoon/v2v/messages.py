@@ -72,3 +72,12 @@ ENVELOPE_DECODER = msgspec.msgpack.Decoder(SignedBsm)
 
 def encode(msg: Bsm | SignedBsm) -> bytes:
     return BSM_ENCODER.encode(msg)
+
+
+def generation_us(raw: bytes) -> int | None:
+    """A signed message's generation time (us), from its envelope's header (None: no
+    envelope); nothing is verified."""
+    try:
+        return ENVELOPE_DECODER.decode(raw).generation_time_us
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None

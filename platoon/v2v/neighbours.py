@@ -431,6 +431,3 @@ class PmmRadio:
                     continue
                 out.extend((sender_id, msg) for msg in got[1])
         return out
-
-    def rejected_counts(self) -> dict[str, int]:
-        return dict(self.verifier.rejected + self.screened_out)

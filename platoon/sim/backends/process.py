@@ -43,7 +43,7 @@ import zenoh
 
 from platoon.agent import can_io
 from platoon.agent.can_io import Codec
-from platoon.agent.core import LinkReport
+from platoon.agent.core import LinkReport, bsm_period_cycles
 from platoon.agent.protocol import (
     READY_TICK,
     REPORT_DECODER,
@@ -78,9 +78,9 @@ from platoon.sim.outputs.watch import (
 )
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.world.world import World, agent_config
-from platoon.v2v.link import bsm_key
+from platoon.v2v.link import bsm_key, vehicle_of
 from platoon.v2v.management import pmm_key
-from platoon.v2v.messages import ENVELOPE_DECODER
+from platoon.v2v.messages import generation_us
 from platoon.v2v.neighbours import V2vSummary, summarize_v2v
 from platoon.v2v.pki import (
     SIMULATOR_CN,
@@ -205,14 +205,6 @@ class _Reports:
     def wait(self, vehicles: set[int], timeout_s: float) -> None:
         with self._cond:
             self._cond.wait_for(lambda: vehicles <= self.received.keys(), timeout_s)
-
-
-def _generation_us(raw: bytes) -> int:
-    """A signed message's generation time (us), from its envelope (-1: not one)."""
-    try:
-        return ENVELOPE_DECODER.decode(raw).generation_time_us
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        return -1
 
 
 # -- frames ----------------------------------------------------------------------------------
@@ -434,7 +426,7 @@ class ProcessHost:
         # per agent. Real time: every tick.
         self.period = 1 if realtime else agent_config(config, 0).command_period_cycles
         self.dt = config.control.dt_s
-        self.bsm_period = max(1, round(1.0 / (config.v2v.bsm_hz * self.dt)))  # (the agents')
+        self.bsm_period = bsm_period_cycles(config.v2v.bsm_hz, self.dt)  # (the agents')
         self._hmi_count = 0
         self.scenario = scenario or run_scenario(config)
         self.run_id = secrets.token_hex(8)
@@ -520,7 +512,7 @@ class ProcessHost:
         self.bsms: deque[tuple[int, bytes]] = deque()
         # The platoon protocol's messages by sender as they arrived, how many each agent says
         # it sent (its AgentManeuver frames), and how many went to the world's observer.
-        self._pmm_lock = threading.Lock()
+        self._pmm_lock = threading.Condition()  # (notified as they arrive)
         self.pmm_arrived: list[list[bytes]] = [[] for _ in range(self.n)]
         self.pmm_told = [0] * self.n
         self.pmm_fed = [0] * self.n
@@ -548,20 +540,16 @@ class ProcessHost:
         world.on_event = lambda ev: self.events_pub.put(EVENT_ENCODER.encode(ev))
 
     def _on_pmm(self, sample: zenoh.Sample) -> None:
-        try:
-            vid = int(str(sample.key_expr).split("/")[3])
-        except (ValueError, IndexError):
-            return
-        if 0 <= vid < self.n:
+        vid = vehicle_of(sample.key_expr)
+        if vid is not None and vid < self.n:
             with self._pmm_lock:
                 self.pmm_arrived[vid].append(sample.payload.to_bytes())
+                self._pmm_lock.notify_all()
 
     def _on_bsm(self, sample: zenoh.Sample) -> None:
-        try:
-            vid = int(str(sample.key_expr).split("/")[3])
-        except (ValueError, IndexError):
-            return
-        self.bsms.append((vid, sample.payload.to_bytes()))
+        vid = vehicle_of(sample.key_expr)
+        if vid is not None:
+            self.bsms.append((vid, sample.payload.to_bytes()))
 
     def _agent_runs(self) -> list[AgentRunConfig]:
         """Each vehicle's run configuration; also written to the work folder (``--config`` for
@@ -696,23 +684,22 @@ class ProcessHost:
         all arrived (lockstep: waited for, as the agents wait for them), into the world's
         observer in the order the in-process backend hands them over (generation time, then
         sender); in real time whatever came."""
-        deadline = time.monotonic() + (0.0 if self.realtime else LOCKSTEP_PMM_WAIT_S)
-        while True:
-            with self._pmm_lock:
-                missing = [
-                    i for i in range(self.n)
-                    if i not in self.dead and len(self.pmm_arrived[i]) < self.pmm_told[i]
-                ]  # fmt: skip
-            if not missing or time.monotonic() >= deadline:
-                break
-            time.sleep(0.0005)
         new: list[tuple[int, int, bytes]] = []
         with self._pmm_lock:
+            if not self.realtime:
+                self._pmm_lock.wait_for(
+                    lambda: all(
+                        i in self.dead or len(self.pmm_arrived[i]) >= self.pmm_told[i]
+                        for i in range(self.n)
+                    ),
+                    LOCKSTEP_PMM_WAIT_S,
+                )
             for i in range(self.n):
                 got = self.pmm_arrived[i]
                 upto = len(got) if self.realtime else min(len(got), self.pmm_told[i])
                 for raw in got[self.pmm_fed[i] : upto]:
-                    new.append((_generation_us(raw), i, raw))
+                    gen = generation_us(raw)
+                    new.append((-1 if gen is None else gen, i, raw))
                 self.pmm_fed[i] = upto
         for gen_us, i, raw in sorted(new, key=lambda e: (e[0], e[1])):
             if self.realtime:
