@@ -62,6 +62,7 @@ class _Slot:
     range_rate_mps: float
     hits: int  # consecutive scans that agreed with this slot's object
     other: _Slot | None = None  # the last scan that did not: maybe another object
+    emptied: bool = False  # a NONE frame for the slot since its object was last seen
 
     def agrees(self, t_s: float, range_m: float, range_rate_mps: float) -> bool:
         dt = t_s - self.t_s
@@ -81,11 +82,14 @@ class TrackTable:
     A scan of a slot that disagrees with its object (a corrupted frame, or a bus that lies) is
     rejected and counted (``jumps``); the object keeps its state. A second such scan that agrees
     with the first is another object in the slot, confirmed by the two (a NEW status starts the
-    slot afresh only where its object was not yet confirmed; over a confirmed one, a NEW frame
-    must agree like any other).
+    slot afresh only where its object was not yet confirmed, or where a NONE frame since said
+    the slot free; over a confirmed one, a NEW frame must agree like any other). A NONE frame
+    does not forget the slot's object: one that goes on as it moved goes on confirmed (a lone
+    NONE frame, forged or corrupted, does not drop the target), and one gone is not confirmed
+    in any scan it is missing from.
 
     ``formed``: the first scan's objects are taken as confirmed (the simulator's formed start,
-    where the car ahead is known to be there from the first instant).
+    where the car ahead is known to be there from the first instant); that scan only.
     """
 
     __slots__ = ("_formed", "_period_s", "_slots", "jumps")
@@ -112,17 +116,19 @@ class TrackTable:
         for tr in tracks:
             old = slots.get(tr.slot)
             if tr.status == TRACK_NONE:
-                slots.pop(tr.slot, None)
+                if old is not None:
+                    old.emptied = True
                 continue
             r, rr = tr.range_m, tr.range_rate_mps
-            if old is not None and old.hits < 2 and tr.status == TRACK_NEW:
-                old = None  # a new object where an unconfirmed one was
+            if old is not None and tr.status == TRACK_NEW and (old.hits < 2 or old.emptied):
+                old = None  # a new object where an unconfirmed one was, or where none was said
             if old is not None:
                 fresh = t_s - old.t_s <= fresh_s
                 if fresh and old.agrees(t_s, r, rr):
                     old.t_s, old.range_m, old.range_rate_mps = t_s, r, rr
                     old.hits += 1
                     old.other = None
+                    old.emptied = False
                     if old.hits >= 2:
                         confirmed.append(tr)
                     continue
@@ -140,6 +146,10 @@ class TrackTable:
             slots[tr.slot] = _Slot(t_s, r, rr, 2 if first else 1)  # new, or not seen for long
             if first:
                 confirmed.append(tr)
+        if slots:
+            # Only the start is formed: a table that empties later (a slot freed by a NONE
+            # frame, true or forged) confirms what comes next by two scans, as ever.
+            self._formed = False
         return confirmed
 
 

@@ -117,6 +117,17 @@ def test_a_formed_start_takes_the_first_scan_as_it_is() -> None:
     tt = TrackTable(0.05, formed=True)
     assert [tr.range_m for tr in tt.scan(0.0, [RadarTrack(14.0, 0.0, 0.0, 3)])] == [14.0]
     assert tt.scan(0.01, [RadarTrack(9.0, 0.0, 0.0, 1, slot=3)]) == []  # only the first scan
+    # A NONE frame (true, or forged on the bus) frees the slot: what comes there next is new,
+    # confirmed by two scans however formed the start was ...
+    assert tt.scan(0.05, [RadarTrack(0.0, 0.0, 0.0, 0), RadarTrack(0.0, 0.0, 0.0, 0, slot=3)]) == []
+    assert tt.scan(0.06, [RadarTrack(24.0, 0.0, -38.0, 1)]) == []
+    # ... but the object it said gone, going on as it moved, goes on confirmed (a lone forged
+    # NONE does not drop the target).
+    tt = TrackTable(0.05, formed=True)
+    assert len(tt.scan(0.0, [RadarTrack(14.0, 0.0, 0.0, 3)])) == 1
+    assert tt.scan(0.02, [RadarTrack(0.0, 0.0, 0.0, 0)]) == []
+    assert [tr.range_m for tr in tt.scan(0.05, [RadarTrack(14.0, 0.0, 0.0, 3)])] == [14.0]
+    assert tt.jumps == 0
 
 
 def test_readings_that_leap_are_rejected_and_a_real_step_passes_a_cycle_late() -> None:

@@ -68,7 +68,11 @@ def max_errors(s: Summary) -> list[float]:
 def assert_as_good_as(s: Summary, clean: Summary) -> None:
     """No collision, string stable, and no follower's maximum spacing error over twice the
     clean run's."""
-    assert not s.collision and s.string_stable, s.amplification_l2_accel
+    # What a failure needs to be read: the ratios, and what happened to the cars (a fault, a
+    # hand-back, a mode change), with the loop's timing.
+    told = [e for e in s.events if e.kind in ("fault", "takeover", "mode") and e.t_s > 0.1]
+    why = (s.amplification_l2_accel, told, s.timing, s.inputs.rejected_by_vehicle)
+    assert not s.collision and s.string_stable, why
     for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
         assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
 

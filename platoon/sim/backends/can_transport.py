@@ -43,7 +43,7 @@ import can
 import msgspec
 import zenoh
 
-from platoon.agent.can_io import HEARTBEAT
+from platoon.agent.can_io import HEARTBEAT, SIM_CLOCK
 from platoon.v2v.zenoh_io import ZenohOptions, open_session, process_session
 
 Frame = tuple[int, bytes]  # (arbitration id, data)
@@ -99,7 +99,7 @@ class SimCanBus(can.BusABC):
         an open session to share; with neither, the process's own session if it has one (an
         agent's V2V session: ``zenoh_io.process_session``), else a default peer.
         ``lockstep``: the simulator may send several ticks at once; the batch is then flushed
-        on the heartbeat of the last tick received (nothing left to read); what this bus sends
+        on the heartbeat of the last tick received (no clock frame left to read); what this bus sends
         is stamped with the simulated time of the frames last read. ``agent_frames``: also
         receive what the car's agent sends (False for the agent's own bus)."""
         self._lockstep = lockstep
@@ -199,10 +199,23 @@ class SimCanBus(can.BusABC):
         tx[-1][1].append((msg.arbitration_id, bytes(msg.data)))
         self._tx_frames += 1
         if msg.arbitration_id == HEARTBEAT:
-            if not (self._lockstep and (self._pending or not self._rx.empty())):
+            if not (self._lockstep and self._tick_waiting()):
                 self.flush_tx_buffer()
         elif self._tx_frames >= MAX_BATCH:
             self.flush_tx_buffer()
+
+    def _tick_waiting(self) -> bool:
+        """Lockstep: whether a clock frame is still to be read (the agent has another tick to
+        answer before the simulator waits for it). Not merely any frame: frames that are no
+        tick's (a node that floods the bus) must not hold the answer back until the simulator
+        gives the agent up."""
+        pending = self._pending
+        while True:
+            try:
+                pending.extend(self._rx.get_nowait())
+            except queue.Empty:
+                break
+        return any(m.arbitration_id == SIM_CLOCK for m in pending)
 
     def flush_tx_buffer(self) -> None:
         if self._tx:

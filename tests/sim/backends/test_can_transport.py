@@ -80,3 +80,45 @@ def test_time_stamps_channel_and_who_hears_whom() -> None:
         finally:
             agent.shutdown()
             logger.shutdown()
+
+
+@pytest.mark.realtime
+def test_a_lockstep_answer_waits_for_a_tick_still_to_read_and_for_nothing_else() -> None:
+    """The agent's answer (its heartbeat) is held back while another tick's clock frame waits
+    to be read (it answers both at once), but not for frames that are no tick's: a node that
+    floods the bus must not hold the answer until the simulator gives the agent up."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    codec = can_io.Codec()
+    sent: list[list[Any]] = []
+    with open_session(ZenohOptions(listen=[endpoint])) as world:
+        world.declare_subscriber(
+            can_key("p1", 3, "tx"),
+            lambda s: sent.append(BATCH_DECODER.decode(s.payload.to_bytes())),
+        )
+        agent = SimCanBus("p1/3", connect=endpoint, lockstep=True, agent_frames=False)
+        try:
+            pub = world.declare_publisher(can_key("p1", 3, "rx"))
+            deadline = time.monotonic() + 20.0
+            while not pub.matching_status.matching:  # type: ignore[attr-defined]
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+            clocks = [
+                codec.encode(can_io.SIM_CLOCK, {"TICK": k, "TIME_MS": 10 * k}) for k in (1, 2)
+            ]
+            pub.put(BATCH_ENCODER.encode([(0.01, [(can_io.SIM_CLOCK, clocks[0])]),
+                                          (0.02, [(can_io.SIM_CLOCK, clocks[1])])]))  # fmt: skip
+            assert bytes(_recv(agent).data) == clocks[0]
+            agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 1}))
+            time.sleep(0.3)
+            assert sent == []  # tick 2 is still to be read: the two answers go together
+            assert bytes(_recv(agent).data) == clocks[1]
+            pub.put(BATCH_ENCODER.encode([(0.0, [(can_io.THROTTLE_CMD, bytes(8))])]))
+            time.sleep(0.3)  # (in the agent's queue, unread, when it answers)
+            agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 2}))
+            deadline = time.monotonic() + 5.0
+            while not sent:
+                assert time.monotonic() < deadline, "the answer was held back"
+                time.sleep(0.01)
+            assert [[t for t, _ in runs] for runs in sent] == [[0.01, 0.02]]
+        finally:
+            agent.shutdown()
