@@ -114,6 +114,11 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # "free": in no platoon at the start (a car that may ask to join one); it drives on its
     # radar at ``free_speed_mps`` (its driver's set speed; None: the cruise law's).
     membership: Literal["fixed", "formation", "free"] = "fixed"
+    # In the protocol: its driver drives this car whatever its place (the simulator's leader,
+    # which follows its scenario's profile); the agent negotiates, reports and commands
+    # nothing. Without it, a car that heads its formation (at the start, after a split, a
+    # handover) drives on its radar as the head (``AgentCore._follow_formation``).
+    driven: bool = False
     formation: list[int] = []
     formation_id: int = 0
     lookahead_r: Annotated[int, msgspec.Meta(ge=1)] = 1
@@ -287,7 +292,12 @@ class AgentCore:
         self.lane_changed = False  # the driver finished the lane change it was asked for
         if cfg.membership != "fixed":
             self._membership(cfg)
-        self.leader = self.predecessor is None and cfg.membership != "free"
+        # The car its driver drives, the agent commanding nothing: the fixed platoon's first,
+        # or in the protocol the one the configuration says (``AgentConfig.driven``). A car
+        # that comes to head a formation otherwise drives on its radar (``_follow_formation``).
+        self.leader = (
+            self.predecessor is None if cfg.membership == "fixed" else cfg.driven
+        )
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
         self._bsm_period = bsm_period_cycles(cfg.bsm_hz, self._dt)
@@ -335,7 +345,7 @@ class AgentCore:
         self._held_floor: dict[float, float] = {}  # floor -> the floor held (rounded up)
         mp = cfg.maneuver
         self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
-        self._v_free: float | None = None  # the set speed in no platoon (``_follow_formation``)
+        self._v_free: float | None = None  # the set speed, no one to follow (_follow_formation)
         # A joiner's gap from its future predecessor's BSM, low-passed (None: it is none now).
         self._vgap_f: float | None = None
         self._vgap_k = 1.0 - math.exp(-self._dt / VIRTUAL_GAP_S)
@@ -726,7 +736,8 @@ class AgentCore:
     def _follow_formation(self, started: bool = True) -> None:
         """Predecessor and look-ahead from the formation held (a new predecessor is matched
         against the radar again before CACC uses it); the cruise law's set speed: the car's
-        as a member, its driver's in no platoon."""
+        as a follower; with no one to follow (in no platoon, or at the head of one) its
+        driver's: as configured, or the speed it had when it came to drive on its own."""
         m = self.members
         assert m is not None
         cfg = self.cfg
@@ -741,7 +752,7 @@ class AgentCore:
             self.predecessor, self.lookahead = pred, la
             self.sources_changed = True
         v_set = cfg.control.upper.set_speed_mps
-        if m.formation is None:  # its driver's set speed: as configured, or as it left
+        if not ahead:
             if self._v_free is None and (started or cfg.free_speed_mps is not None):
                 self._v_free = cfg.free_speed_mps or self.ego.v_mps
             v_set = v_set if self._v_free is None else self._v_free
@@ -766,11 +777,18 @@ class AgentCore:
         controller: from the room the car has at a new target or predecessor (a positive one:
         a shortfall is the cut-in path's), towards what the formation orders. A gap ordered
         and filled (a new target nearer by more than ``FILLED_M``: the joiner came in) is
-        held no more: the room to the new target closes to the policy's."""
+        held no more: the room to the new target closes to the policy's. A car that heads
+        its formation and drives (not ``leader``) holds at least the room that makes its gap
+        ``ManeuverParams.inter_platoon_headway_s`` to whatever is ahead in its lane: another
+        platoon's tail (a split's gap, a merge's approach) or a car."""
         up = self.ctl.upper
         prof = self._profile
-        assert self.members is not None
-        order = self.members.extra_gap_m
+        m = self.members
+        assert m is not None
+        order = m.extra_gap_m
+        head = 0.0
+        if m.leads and not self.leader:
+            head = (self.cfg.maneuver.inter_platoon_headway_s - up.headway_s) * self.ego.v_mps
         if order == 0.0:
             self._order_void = False
         if gap_m is None:
@@ -790,7 +808,8 @@ class AgentCore:
                     prof.reset(excess, rate)
                 else:
                     prof.reset(0.0, 0.0)
-            prof.step(0.0 if self._order_void else order, self._dt)
+            order = 0.0 if self._order_void else order
+            prof.step(order if order > head else head, self._dt)
         self._last_gap = gap_m
         up.gap_extra_m, up.gap_extra_rate_mps = prof.extra_m, prof.rate_mps
 

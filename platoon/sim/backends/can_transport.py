@@ -99,9 +99,10 @@ class SimCanBus(can.BusABC):
         an open session to share; with neither, the process's own session if it has one (an
         agent's V2V session: ``zenoh_io.process_session``), else a default peer.
         ``lockstep``: the simulator may send several ticks at once; the batch is then flushed
-        on the heartbeat of the last tick received (no clock frame left to read); what this bus sends
-        is stamped with the simulated time of the frames last read. ``agent_frames``: also
-        receive what the car's agent sends (False for the agent's own bus)."""
+        on the heartbeat of the last tick received (no clock frame left to read); what this
+        bus sends is stamped with the simulated time of the frames last read.
+        ``agent_frames``: also receive what the car's agent sends (False for the agent's own
+        bus)."""
         self._lockstep = lockstep
         self.platoon, self.vehicle_id = parse_channel(channel)
         self._channel = str(channel)

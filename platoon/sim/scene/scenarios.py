@@ -236,10 +236,49 @@ def join_middle(seed: int, dt_s: float, n: int) -> Scenario:
     )  # fmt: skip
 
 
+def leave_leader(seed: int, dt_s: float, n: int) -> Scenario:
+    """The leader (vehicle 0) asks to leave at 5 s: it changes lane to the left and hands the
+    formation to vehicle 1, which heads the platoon from then on at the speed it had."""
+    v = CRUISE_MPS
+    return Scenario(
+        "leave-leader", SinusoidLeader(v, 0.0, 0.2, 0.0), 40.0, v, {"request_s": 5.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"]), platoons=[list(range(n))],
+        maneuvers=[ManeuverSpec("leave", 0, 5.0)],
+    )  # fmt: skip
+
+
+def split(seed: int, dt_s: float, n: int) -> Scenario:
+    """Vehicle n // 2 (4 of 8) asks at 5 s to split the platoon before it: it heads the rear
+    part, which falls back to the inter-platoon headway behind the front part."""
+    v = CRUISE_MPS
+    return Scenario(
+        "split", SinusoidLeader(v, 0.0, 0.2, 0.0), 45.0, v, {"request_s": 5.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"]), platoons=[list(range(n))],
+        maneuvers=[ManeuverSpec("split", max(1, n // 2), 5.0)],
+    )  # fmt: skip
+
+
+def merge(seed: int, dt_s: float, n: int) -> Scenario:
+    """Two platoons (of 4 and 4 in 8 vehicles), the rear one 100 m behind the front one's
+    tail at the same speed; the rear one's head (vehicle n // 2) asks at 2 s to merge: its
+    platoon becomes the front one's tail and closes up."""
+    v = CRUISE_MPS
+    k = max(1, n // 2)
+    return Scenario(
+        "merge", SinusoidLeader(v, 0.0, 0.2, 0.0), 50.0, v, {"request_s": 2.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"]),
+        platoons=[list(range(k)), list(range(k, n))], start={k: (100.0, v)},
+        maneuvers=[ManeuverSpec("merge", k, 2.0)],
+    )  # fmt: skip
+
+
 MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
     "join-tail": join_tail,
     "join-middle": join_middle,
     "leave-middle": leave_middle,
+    "leave-leader": leave_leader,
+    "split": split,
+    "merge": merge,
 }
 
 SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {

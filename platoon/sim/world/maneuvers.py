@@ -3,7 +3,8 @@
 them and tells their story as ``maneuver`` events. It takes part in nothing: the agents
 negotiate (``platoon.agent.membership``), the world only moves the cars.
 
-A maneuver is the request that began it (its id): asked when its request is first heard;
+A maneuver is the request that began it (its id): asked when its request is first heard (or,
+for a leader's own leave or split, which it asks of itself, when its plan first is);
 rejected by the leader's answer; its plan's phases from the leader's formations; done when a
 formation of that platoon no longer carries its plan (and no abort came); aborted by an
 ``Abort``. A formation counts when its platoon's leader signed it: its first member, or the
@@ -106,8 +107,10 @@ class ManeuverLog:
                 self._end(rec, t, "done", "")
         if now is not None:
             rec = self.records.get(now.maneuver)
-            if rec is not None:
-                rec.position = now.position
+            if rec is None:  # a leader's own leave or split: asked of itself, never on the air
+                rec = self.records[now.maneuver] = ManeuverRecord(now.kind, now.vehicle, None, t)
+                self.emit(t, now.vehicle, f"{now.kind} asked of platoon {f.platoon}")
+            rec.position = now.position
             if self._phase.get(now.maneuver) != now.phase:
                 self._phase[now.maneuver] = now.phase
                 who = now.vehicle if now.opener is None else now.opener

@@ -82,6 +82,7 @@ def agent_config(
     common: dict[str, Any] = {
         "lookahead_r": config.lookahead, "lookahead_topology": config.lookahead_topology,
         "predecessor": None, "lookahead": [],
+        "driven": vehicle_id == 0,  # (the world's leader model drives vehicle 0: no plant)
     }  # fmt: skip
     if mine is None:
         v0 = scenario.start.get(vehicle_id, (0.0, scenario.initial_speed_mps))[1]

@@ -1,0 +1,126 @@
+"""Maneuvers that change who heads a platoon, in whole runs (8 cars at 90 km/h, noisy sensors,
+signed V2V): the leader leaves and hands over, a platoon splits in two, two merge into one. A
+car that comes to head a platoon drives on its radar (``AgentCore._gap_order``): the speed it
+had, and the inter-platoon headway (2.0 s) to whatever is ahead in its lane."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from platoon.agent import spacing
+from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.backends.process import run_process
+from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.records import Summary
+from platoon.sim.outputs.result import Trace
+from platoon.sim.scene.scenarios import make_scenario
+from platoon.sim.world.world import agent_config
+from tests.conftest import sim_config
+from tests.system.test_maneuvers import assert_comfortable
+from tests.system.test_process import same_traces, without_timing
+
+
+def run_traced(scenario: str, seed: int) -> tuple[Summary, Trace]:
+    r = run_inproc(sim_config(scenario=scenario, seed=seed))
+    assert r.trace is not None
+    return summarize(r), r.trace
+
+
+def headways_at_end(trace: Trace) -> list[float]:
+    """Each car's time headway (the gap less the standstill distance, over its speed) to the
+    car before it in index order at the run's end (s)."""
+    x, v = trace.x_m[-1], trace.v_mps[-1]
+    s0 = sim_config().control.upper.standstill_m
+    out = []
+    for i in range(1, len(x)):
+        h = spacing.time_headway_s(float(x[i - 1] - x[i] - trace.length_m), float(v[i]), s0)
+        assert h is not None
+        out.append(h)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_leader_leaves_and_hands_over(seed: int) -> None:
+    """Vehicle 0 leaves: the formation drops it at once with vehicle 1 first (signed by 0, a
+    handover), 0's driver changes lane, and the leave is done when 0 is out of the lane; 1
+    heads the platoon from then on at the speed it had (within 0.5 m/s of 90 km/h at the end),
+    the others following it in CACC."""
+    s, tr = run_traced("leave-leader", seed)
+    assert_comfortable(s, tr.a_mps2)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 0, 0, "done"), m
+    assert s.formation == [list(range(1, 8))]
+    out = [e for e in s.events if e.vehicle == 0 and e.detail == "its driver is in the new lane"]
+    assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 1.0, (out, m)
+    assert np.abs(tr.v_mps[-1, 1:] - 25.0).max() < 0.5, tr.v_mps[-1]
+    assert all(g == pytest.approx(0.6, abs=0.05) for g in headways_at_end(tr)[1:])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_split_opens_the_inter_platoon_gap(seed: int) -> None:
+    """Vehicle 4 splits the platoon before it: two formations at once, [0-3] and [4-7]; 4
+    heads the rear one and falls back to 2.0 s behind 3 (done within 15 s: the gap opens at
+    the maneuvers' comfort rate); the cars behind it brake no harder than it does (the opening
+    is string stable)."""
+    s, tr = run_traced("split", seed)
+    a = tr.a_mps2
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("split", 4, 4, "done"), m
+    assert m.duration_s is not None and m.duration_s < 15.0, m
+    assert s.formation == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    hardest = a[:, 4:].min(axis=0)
+    assert all(h >= hardest[0] - 0.02 for h in hardest[1:]), hardest
+    gaps = headways_at_end(tr)
+    assert gaps[3] == pytest.approx(2.0, abs=0.1), gaps  # 4 behind 3
+    assert all(g == pytest.approx(0.6, abs=0.05) for g in gaps[:3] + gaps[4:]), gaps
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_two_platoons_merge_into_one(seed: int) -> None:
+    """Two platoons of 4, the rear one 100 m behind: its head asks to merge at 2 s, its
+    platoon is the front one's tail at once (one formation), and it closes up within 30 s;
+    the cars behind it accelerate and brake no harder than it does."""
+    s, tr = run_traced("merge", seed)
+    a = tr.a_mps2
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("merge", 4, 4, "done"), m
+    assert m.duration_s is not None and m.duration_s < 30.0, m
+    assert s.formation == [list(range(8))]
+    one = [
+        e for e in s.events if e.kind == "maneuver" and e.detail == f"platoon 0: {list(range(8))}"
+    ]
+    assert one and one[0].t_s - m.requested_s < 1.0, one
+    peak, hardest = a[:, 4:].max(axis=0), a[:, 4:].min(axis=0)
+    assert all(p <= peak[0] + 0.02 for p in peak[1:]), peak
+    assert all(h >= hardest[0] - 0.02 for h in hardest[1:]), hardest
+    gaps = headways_at_end(tr)
+    assert all(g == pytest.approx(0.6, abs=0.05) for g in gaps), gaps
+
+
+@pytest.mark.parametrize("scenario", ["leave-leader", "split", "merge"])
+def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
+    """As for the other maneuvers (``test_maneuvers``): with 100 ms latency and 30 % bursty
+    loss the agent processes' run is the in-process one, and the maneuver is done."""
+    cfg = sim_config(scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0)
+    proc = run_process(cfg, workdir=tmp_path)
+    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
+    assert same_traces(proc, inproc)
+    sp, si = summarize(proc), summarize(inproc)
+    assert without_timing(sp) == without_timing(si)
+    (m,) = sp.maneuvers
+    assert m.result == "done", m
+
+
+def test_only_the_worlds_leader_is_driven_by_its_driver() -> None:
+    """In a protocol run the agent of vehicle 0 (the world's leader model, no plant) commands
+    nothing; the head of the second platoon is a car its agent drives."""
+    cfg = sim_config(scenario="merge")
+    scenario = make_scenario(cfg.scenario, cfg.seed, cfg.control.dt_s)
+    driven = [agent_config(cfg, i, scenario).driven for i in range(cfg.vehicles)]
+    assert driven == [True] + [False] * 7
