@@ -295,9 +295,7 @@ class AgentCore:
         # The car its driver drives, the agent commanding nothing: the fixed platoon's first,
         # or in the protocol the one the configuration says (``AgentConfig.driven``). A car
         # that comes to head a formation otherwise drives on its radar (``_follow_formation``).
-        self.leader = (
-            self.predecessor is None if cfg.membership == "fixed" else cfg.driven
-        )
+        self.leader = self.predecessor is None if cfg.membership == "fixed" else cfg.driven
         self.ctl = LongitudinalController(cfg.control)
         self._dt = cfg.control.dt_s
         self._bsm_period = bsm_period_cycles(cfg.bsm_hz, self._dt)
@@ -348,6 +346,7 @@ class AgentCore:
         self._v_free: float | None = None  # the set speed, no one to follow (_follow_formation)
         # A joiner's gap from its future predecessor's BSM, low-passed (None: it is none now).
         self._vgap_f: float | None = None
+        self._front_of: int | None = None  # (``Membership.front_of``)
         self._vgap_k = 1.0 - math.exp(-self._dt / VIRTUAL_GAP_S)
         self._order_void = False  # the gap ordered is filled: a car cut into it (the joiner)
         self._last_gap: float | None = None
@@ -703,7 +702,7 @@ class AgentCore:
     def bsm_sources(self) -> list[int]:
         """The vehicles whose BSMs this car needs now: its predecessor, then the look-ahead's."""
         if self.predecessor is None:
-            return []
+            return [] if self._front_of is None else [self._front_of]
         return [self.predecessor, *(av.vehicle_id for av in self.lookahead)]
 
     def _manage(self, t_s: float, x_m: float, gap_m: float | None) -> list[bytes]:
@@ -721,6 +720,13 @@ class AgentCore:
         if vg is not None:  # a joiner by its place: the driver may go once it holds it
             e_v = spacing.spacing_error_m(vg, v, up.headway_s, self.cfg.control.upper.standstill_m)
             facts.aligned = abs(e_v) <= ALIGNED_M
+        elif self._front_of is not None:  # a joiner at the front: once the leader has room
+            heard = self.table.fresh(self._front_of, t_s, self.cfg.stale_after_s)
+            if heard is not None:
+                _, v_l, x_l = self._sender_now(heard.bsm, t_s)
+                room = spacing.gap_m(x_m, x_l, self.cfg.length_m)
+                need = spacing.desired_gap_m(v_l, up.headway_s, self.cfg.control.upper.standstill_m)
+                facts.aligned = room >= need
         if gap_m is not None and not self.leader:
             e = spacing.spacing_error_m(gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m)
             facts.extra_gap_m = facts.spacing_error_m = e
@@ -748,8 +754,9 @@ class AgentCore:
             self.matched = False
             self._checked_gen_s = None
             self._reset_profile = True
-        if pred != self.predecessor or la != self.lookahead:
-            self.predecessor, self.lookahead = pred, la
+        front_of = m.front_of
+        if pred != self.predecessor or la != self.lookahead or front_of != self._front_of:
+            self.predecessor, self.lookahead, self._front_of = pred, la, front_of
             self.sources_changed = True
         v_set = cfg.control.upper.set_speed_mps
         if not ahead:
@@ -787,7 +794,13 @@ class AgentCore:
         assert m is not None
         order = m.extra_gap_m
         head = 0.0
-        if m.leads and not self.leader:
+        p = m.plan
+        if (
+            m.leads
+            and not self.leader
+            and not (p is not None and p.kind == "join" and p.position == 0)
+        ):
+            # (A car joining in front of it: it will follow that car, at the policy's gap.)
             head = (self.cfg.maneuver.inter_platoon_headway_s - up.headway_s) * self.ego.v_mps
         if order == 0.0:
             self._order_void = False

@@ -271,6 +271,19 @@ class Membership:
         return None
 
     @property
+    def front_of(self) -> int | None:
+        """For a car joining at the front, changing lane: the leader it will go in front of
+        (whose BSM tells it when it has the room); else None."""
+        p = self.plan
+        if (
+            self.formation is None and p is not None and p.kind == "join" and p.position == 0
+            and p.vehicle == self.vehicle_id and p.phase == "change-lane"
+            and self._watch is not None
+        ):  # fmt: skip
+            return self.known[self._watch].members[0]
+        return None
+
+    @property
     def ahead(self) -> list[int]:
         """The members in front of this car, nearest first (its predecessor first); for a
         joiner by its gap, those in front of the place it takes."""

@@ -1,5 +1,6 @@
 """Maneuvers that change who heads a platoon, in whole runs (8 cars at 90 km/h, noisy sensors,
-signed V2V): the leader leaves and hands over, a platoon splits in two, two merge into one. A
+signed V2V): the leader leaves and hands over, a platoon splits in two, two merge into one, a
+car joins at the front. A
 car that comes to head a platoon drives on its radar (``AgentCore._gap_order``): the speed it
 had, and the inter-platoon headway (2.0 s) to whatever is ahead in its lane."""
 
@@ -103,7 +104,28 @@ def test_two_platoons_merge_into_one(seed: int) -> None:
     assert all(g == pytest.approx(0.6, abs=0.05) for g in gaps), gaps
 
 
-@pytest.mark.parametrize("scenario", ["leave-leader", "split", "merge"])
+@pytest.mark.parametrize("seed", range(3))
+def test_a_join_at_the_front(seed: int) -> None:
+    """Vehicle 7, in the next lane 10 m ahead of the platoon's head (vehicle 1) at +1 m/s,
+    asks to join at the front: it waits for the room 1 needs behind it (by 1's BSM), its
+    driver changes lane, it leads the formation and 1 follows it, closed up within 25 s of the
+    request; no car behind 1 brakes or accelerates harder than 1 does."""
+    s, tr = run_traced("join-front", seed)
+    a = tr.a_mps2
+    assert_comfortable(s, a)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 0, "done"), m
+    assert m.duration_s is not None and m.duration_s < 25.0, m
+    assert s.formation == [[7, 1, 2, 3, 4, 5, 6]]
+    assert "its driver changes lane in (2 -> 1)" in {e.detail for e in s.events}
+    peak, hardest = a[:, 1:7].max(axis=0), a[:, 1:7].min(axis=0)
+    assert all(p <= peak[0] + 0.02 for p in peak[1:]), peak
+    assert all(h >= hardest[0] - 0.02 for h in hardest[1:]), hardest
+    switched = [e for e in s.events if e.vehicle == 1 and e.kind == "target"]
+    assert switched and switched[-1].detail.endswith("-> vehicle 7"), switched
+
+
+@pytest.mark.parametrize("scenario", ["leave-leader", "split", "merge", "join-front"])
 def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
     """As for the other maneuvers (``test_maneuvers``): with 100 ms latency and 30 % bursty
     loss the agent processes' run is the in-process one, and the maneuver is done."""

@@ -272,7 +272,30 @@ def merge(seed: int, dt_s: float, n: int) -> Scenario:
     )  # fmt: skip
 
 
+def join_front(seed: int, dt_s: float, n: int) -> Scenario:
+    """A platoon of vehicles 1 to n - 2, headed by vehicle 1 (a car that drives on its radar
+    at 90 km/h); vehicle n - 1 drives in the left lane 10 m ahead of 1's front at +1 m/s and
+    asks at 2 s to join at the front: once it has the room 1 needs behind it, it changes lane
+    and leads, and 1 follows it. (Vehicle 0, which the scenario's profile drives, is a car in
+    the right lane 150 m ahead: the world's leader model has no plant an agent could drive,
+    so it joins no platoon here.)"""
+    v = CRUISE_MPS
+    joiner = n - 1
+    d = _formed_positions(2, v)[0] - _formed_positions(2, v)[1]  # a formed spacing
+    length = 4.87
+    ahead_of_1 = 10.0
+    # (placed by index: the joiner's "gap" to vehicle n - 2, whose front is (n - 3) d behind 1's)
+    gap = -(n - 3) * d - ahead_of_1 - length
+    return Scenario(
+        "join-front", SinusoidLeader(v, 0.0, 0.2, 0.0), 40.0, v, {"request_s": 2.0},
+        scene=SceneSpec(BUILTIN_ROADS["straight"], platoon_lanes={0: 0, joiner: 2}),
+        platoons=[list(range(1, joiner))], start={1: (150.0, v), joiner: (gap, v + 1.0)},
+        maneuvers=[ManeuverSpec("join", joiner, 2.0, "front")],
+    )  # fmt: skip
+
+
 MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
+    "join-front": join_front,
     "join-tail": join_tail,
     "join-middle": join_middle,
     "leave-middle": leave_middle,
