@@ -197,13 +197,20 @@ REASON_RADAR_ONLY = 5  # configured as ACC (no V2V in its loop)
 REASON_SETTLING = 6  # a new track: its acceleration estimate is not yet worth feeding forward
 
 # A joiner by its gap asks its driver to change lane once its spacing error to the car it will
-# follow (from that car's BSM) is within this; a gap ordered counts as filled when a new target
-# is this much nearer than the old one (a car came in: half a car length).
+# follow (from that car's BSM) is within ALIGNED_M and their speeds within ALIGNED_MPS (over a
+# 4 s lane change the gap then moves by at most 2 m: the opener behind takes the joiner
+# without braking hard); a gap ordered counts as filled when a new target is this much nearer
+# than the old one (a car came in: half a car length).
 ALIGNED_M = 2.0
+ALIGNED_MPS = 0.5
 FILLED_M = 2.5
-# The joiner's gap from two GNSS positions (each noisy by a few decimetres from fix to fix),
-# low-passed with this time constant before the spacing law sees it.
+# The joiner's gap from two GNSS positions (each noisy by a few decimetres from fix to fix):
+# moved on by the speed difference every cycle, and drawn towards the positions' difference
+# with this time constant (a complementary filter: the noise is smoothed, the gap's motion is
+# not delayed). A BSM up to VIRTUAL_HOLD_S old (moved on to now) still keeps it; older, the
+# joiner has no gap.
 VIRTUAL_GAP_S = 1.0
+VIRTUAL_HOLD_S = 1.0
 
 # A track's acceleration estimate is fed forward (dCACC) once the track is this old: the IMM
 # starts with 1 m/s^2 of uncertainty on it and needs about ten scans to settle.
@@ -346,6 +353,7 @@ class AgentCore:
         self._v_free: float | None = None  # the set speed, no one to follow (_follow_formation)
         # A joiner's gap from its future predecessor's BSM, low-passed (None: it is none now).
         self._vgap_f: float | None = None
+        self._vgap_rr = 0.0  # ... and the speed difference it moved on by
         self._front_of: int | None = None  # (``Membership.front_of``)
         self._vgap_k = 1.0 - math.exp(-self._dt / VIRTUAL_GAP_S)
         self._order_void = False  # the gap ordered is filled: a car cut into it (the joiner)
@@ -428,20 +436,28 @@ class AgentCore:
             if pred is not None and predecessor_present:
                 heard = self.table.fresh(pred, t, cfg.stale_after_s)
             a_pred = None
-            if heard is not None and gap is None and self.members is not None and self._aligning():
+            near = None
+            if gap is None and pred is not None and self.members is not None and self._aligning():
+                near = heard or self.table.fresh(pred, t, VIRTUAL_HOLD_S)
+            if near is not None:
                 # A joiner beside its gap, in the next lane: it keeps its place by the BSM of
                 # the car it will follow (no radar target yet; nothing of it in its own lane),
-                # the two GNSS positions' difference low-passed (``VIRTUAL_GAP_S``), its
-                # reference taken from where it is when it starts (``_gap_order``).
-                _, v_now, x_now = self._sender_now(heard.bsm, t)
-                raw_gap = spacing.gap_m(x_now, x_m, heard.bsm.length_m)
+                # the two GNSS positions' difference filtered (``VIRTUAL_GAP_S``), its
+                # reference taken from where it is when it starts (``_gap_order``); the
+                # feedforward only from a fresh BSM.
+                _, v_now, x_now = self._sender_now(near.bsm, t)
+                raw_gap = spacing.gap_m(x_now, x_m, near.bsm.length_m)
+                rr = v_now - ego.v_mps
                 vf = self._vgap_f
                 if vf is None:
                     vf, self._reset_profile = raw_gap, True
+                else:
+                    vf += rr * self._dt
                 vf += (raw_gap - vf) * self._vgap_k
                 self._vgap_f = gap = vf
-                rr = v_now - ego.v_mps
-                a_pred = heard.bsm.accel_mps2 if self._cooperative else None
+                self._vgap_rr = rr
+                if heard is not None and self._cooperative:
+                    a_pred = heard.bsm.accel_mps2
                 self.matched = False
             elif heard is None or gap is None:
                 self.matched = False
@@ -719,7 +735,7 @@ class AgentCore:
         vg = self._vgap_f
         if vg is not None:  # a joiner by its place: the driver may go once it holds it
             e_v = spacing.spacing_error_m(vg, v, up.headway_s, self.cfg.control.upper.standstill_m)
-            facts.aligned = abs(e_v) <= ALIGNED_M
+            facts.aligned = abs(e_v) <= ALIGNED_M and abs(self._vgap_rr) <= ALIGNED_MPS
         elif self._front_of is not None:  # a joiner at the front: once the leader has room
             heard = self.table.fresh(self._front_of, t_s, self.cfg.stale_after_s)
             if heard is not None:

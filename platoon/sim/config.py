@@ -227,7 +227,8 @@ OPTIONS: Final[tuple[Option, ...]] = (
            help="platoon size including the leader (default 8)"),
     Option("scenario", "scenario", str,
            help="paper-idm (default), urban, sinusoid, braking; on roads with lanes and "
-           "traffic: curve, lane-loss, cut-in, cut-out"),
+           "traffic: curve, lane-loss, cut-in, cut-out; maneuvers the agents negotiate: "
+           "join-tail, join-middle, join-front, leave-middle, leave-leader, split, merge"),
     Option("leader-profile", "leader_profile", _path, metavar="CSV",
            help="replay a time_s,speed_mps trace as the leader (replaces the scenario)"),
     Option("road", "road", str, metavar="NAME|TOML",

@@ -102,6 +102,7 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     assert without_timing(sp) == without_timing(si)
     (m,) = sp.maneuvers
     assert m.result == "done", m
+    assert sp.formation_on_road is True  # each member's predecessor: the car ahead in its lane
     assert sp.v2v.lost > 0 and sp.v2v.lockstep_bsm_waits_timed_out == 0
 
 

@@ -137,6 +137,7 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     assert without_timing(sp) == without_timing(si)
     (m,) = sp.maneuvers
     assert m.result == "done", m
+    assert sp.formation_on_road is True  # each member's predecessor: the car ahead in its lane
 
 
 def test_only_the_worlds_leader_is_driven_by_its_driver() -> None:

@@ -285,6 +285,7 @@ def summarize(result: RunResult) -> Summary:
         scenario_events=dict(result.scenario.events),
         maneuvers=result.maneuvers,
         formation=result.formation or [list(range(n))],
+        formation_on_road=UNSET if result.formation_on_road is None else result.formation_on_road,
         leader_profile=UNSET if cfg.leader_profile is None else cfg.leader_profile,
         # What was repaired in a recorded trace, kept with the run.
         warnings=list(result.scenario.warnings) if result.scenario.warnings else UNSET,

@@ -163,6 +163,9 @@ class Summary(msgspec.Struct, frozen=True):
     scenario_events: dict[str, float]
     maneuvers: list[ManeuverRecord]
     formation: list[list[int]]  # the platoons at the end, each front to back
+    # The protocol on a road with lanes: whether at the end every member's predecessor in its
+    # formation is the platoon car nearest ahead of it in its lane.
+    formation_on_road: bool | UnsetType = UNSET
     leader_profile: str | UnsetType = UNSET  # with --leader-profile
     warnings: list[str] | UnsetType = UNSET  # what was repaired in a recorded leader trace
 

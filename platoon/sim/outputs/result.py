@@ -65,3 +65,4 @@ class RunResult:
     # without the protocol: none, and the one platoon of every vehicle).
     maneuvers: list[ManeuverRecord] = field(default_factory=list)
     formation: list[list[int]] = field(default_factory=list)
+    formation_on_road: bool | None = None  # (``Summary.formation_on_road``; None: not judged)

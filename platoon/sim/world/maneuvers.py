@@ -15,6 +15,7 @@ another (``Formation.successor``).
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 from platoon.sim.outputs.records import ManeuverRecord
@@ -134,3 +135,10 @@ class ManeuverLog:
         """The maneuvers in the order they were asked, and the platoons at the end."""
         platoons = [list(f.members) for f in self.formations.values() if f.successor is None]
         return list(self.records.values()), platoons
+
+
+def formation_on_road(platoons: list[list[int]], ahead: list[int | None]) -> bool:
+    """Whether every member's predecessor in its formation is ``ahead[member]``, the car
+    nearest ahead of it in its lane (a member in another lane, or a stranger between, is
+    not)."""
+    return all(ahead[b] == a for p in platoons for a, b in itertools.pairwise(p))

@@ -34,7 +34,7 @@ from platoon.sim.outputs.watch import run_settings
 from platoon.sim.scene.profiles import DrivenLeader
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.scene.traffic import LaneChange
-from platoon.sim.world.maneuvers import ManeuverLog
+from platoon.sim.world.maneuvers import ManeuverLog, formation_on_road
 from platoon.sim.world.surround import Surroundings
 from platoon.v2v.neighbours import V2vSummary
 from platoon.v2v.security import Verifier
@@ -598,8 +598,11 @@ class World:
         sur = self.surround
         records: list[ManeuverRecord] = []
         platoons = [list(range(self.n))]
+        on_road = None
         if self.maneuver_log is not None:
             records, platoons = self.maneuver_log.summary()
+            if sur is not None:
+                on_road = formation_on_road(platoons, self._in_lane_ahead())
         return RunResult(
             self.config, self.scenario, self.trace(), self.collision, self.events, v2v, wall_s,
             self.k_done, self.rec.stats, timing or {}, inputs_rejected or {},
@@ -608,7 +611,7 @@ class World:
             birdseye={} if sur is None else sur.birdseye(),
             figure=self.rec.plot_series(),
             collision_speed_mps=self.collision_speed_mps,
-            maneuvers=records, formation=platoons,
+            maneuvers=records, formation=platoons, formation_on_road=on_road,
         )  # fmt: skip
 
     def trace(self) -> Trace | None:

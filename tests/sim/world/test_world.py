@@ -28,3 +28,14 @@ def test_no_collision_no_impact_speed() -> None:
     sc = Scenario("cruise", BrakingLeader(15.0, 8.0, 1e9), 2.0, 15.0)
     s = summarize(run_inproc(sim_config(vehicles=2, backend="inproc"), scenario=sc))
     assert not s.collision and s.collision_speed_mps is None
+
+
+def test_a_formation_is_on_the_road_when_each_members_predecessor_is_the_car_ahead() -> None:
+    from platoon.sim.world.maneuvers import formation_on_road
+
+    # Cars 0-3 in one lane in that order; 4 in the next lane; two platoons.
+    ahead: list[int | None] = [None, 0, 1, 2, None]
+    assert formation_on_road([[0, 1, 2, 3], [4]], ahead)
+    assert not formation_on_road([[0, 2, 3], [4]], ahead)  # 1 (no member) sits between 0 and 2
+    assert not formation_on_road([[0, 1, 2, 3, 4]], ahead)  # 4 is in another lane
+    assert formation_on_road([[0, 1], [2, 3]], ahead)  # a split: 2 heads, behind 1's tail
