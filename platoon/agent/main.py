@@ -280,7 +280,8 @@ class Agent:
         gap = out.gap_m
         if gap is not None and not math.isfinite(gap):
             gap = None
-        pred = cfg.predecessor
+        core = self.core
+        pred = core.predecessor
         desired = error = headway = age_ms = None
         if pred is not None:
             desired = spacing.desired_gap_m(v, up.headway_s, up.standstill_m)
@@ -290,8 +291,14 @@ class Agent:
             heard = self.core.table.newest.get(pred)
             if heard is not None:
                 age_ms = (t - heard.t_gen_s) * 1000.0
-        table = self.core.table
+        table = core.table
         sent, lost = table.loss_counts()
+        m = core.members
+        platoon = part = None
+        if m is not None:
+            platoon = None if m.formation is None else m.formation.platoon
+            part = m.part
+
         self.state_pub.put(
             TELEMETRY_ENCODER.encode(
                 Telemetry(
@@ -302,7 +309,8 @@ class Agent:
                     index=cfg.vehicle_id, headway_s=None if pred is None else up.headway_s,
                     desired_gap_m=desired, spacing_error_m=error, time_headway_s=headway,
                     bsm_age_ms=age_ms, v2v_loss_ratio=lost / sent if sent else None,
-                    v2v_rejected=table.rejected_counts(),
+                    v2v_rejected=table.rejected_counts(), platoon=platoon, predecessor=pred,
+                    maneuver=part, gap_extra_m=core.ctl.upper.gap_extra_m,
                 )
             )
         )  # fmt: skip

@@ -271,6 +271,23 @@ class Membership:
         return None
 
     @property
+    def part(self) -> str | None:
+        """This car's part in the maneuver under way, as a person reads it ("join:
+        change-lane" for the joiner, "join of 3: open-gap" for the car that opens the gap, a
+        lane change its driver is asked for); None: it has none."""
+        p = self.plan
+        me = self.vehicle_id
+        text = None
+        if p is not None and p.vehicle == me:
+            text = f"{p.kind}: {p.phase}"
+        elif p is not None and p.opener == me:
+            text = f"{p.kind} of {p.vehicle}: {p.phase}"
+        if self.lane_change is not None:
+            lane = f"changing lane {self.lane_change}"
+            text = lane if text is None else f"{text}, {lane}"
+        return text
+
+    @property
     def front_of(self) -> int | None:
         """For a car joining at the front, changing lane: the leader it will go in front of
         (whose BSM tells it when it has the room); else None."""

@@ -87,6 +87,14 @@ class Telemetry(msgspec.Struct, frozen=True, omit_defaults=False):
     bsm_age_ms: float | None = None  # age of the predecessor's newest verified BSM
     v2v_loss_ratio: float | None = None  # the radio's lost / sent so far
     v2v_rejected: dict[str, int] = {}  # V2V thrown away, by reason (screen and verifier)
+    # The platoon protocol (``platoon.agent.membership``; None in a fixed platoon): the
+    # formation the car is in (its id; None: in none), the car it follows now, its part in
+    # the maneuver under way ("join: change-lane", "join of 3: open-gap", ...) and the room it
+    # holds over the policy's gap (a gap being opened or closed, m).
+    platoon: int | None = None
+    predecessor: int | None = None
+    maneuver: str | None = None
+    gap_extra_m: float = 0.0
 
 
 TELEMETRY_ENCODER = msgspec.json.Encoder()

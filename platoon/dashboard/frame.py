@@ -39,6 +39,12 @@ class VehicleRow(VehicleStateBase, frozen=True):
     v2v_loss_ratio: float | None = None
     stamp_ns: int = 0  # the agent's wall clock when it sent this (0: not known, a recording)
     alive: bool = True  # its liveliness token is there (live) / it is in the recording
+    # The platoon protocol, as the agent says (``platoon.agent.protocol.Telemetry``): its
+    # formation's id, the car it follows, its part in a maneuver, the room it holds.
+    platoon: int | None = None
+    predecessor: int | None = None
+    maneuver: str | None = None
+    gap_extra_m: float = 0.0
 
 
 class LoggedEvent(Event, kw_only=True):
@@ -58,13 +64,15 @@ class LoggedEvent(Event, kw_only=True):
 COLUMNS = (
     "id", "index", "mode", "veh_t_s", "x_m", "v_mps", "a_mps2", "a_des_mps2", "gap_m",
     "desired_gap_m", "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms",
-    "v2v_loss_ratio", "agent_stamp_ns", "alive",
+    "v2v_loss_ratio", "agent_stamp_ns", "alive", "platoon", "predecessor", "maneuver",
+    "gap_extra_m",
 )  # fmt: skip
 _ATTR = {"id": "vehicle", "agent_stamp_ns": "stamp_ns", "veh_t_s": "t_s"}
 # What GET /api/state gives per vehicle (the issue's list), from the same columns.
 STATE_FIELDS = (
     "id", "index", "mode", "v_mps", "a_mps2", "a_des_mps2", "gap_m", "desired_gap_m",
-    "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms", "v2v_loss_ratio",
+    "spacing_error_m", "time_headway_s", "ttc_s", "bsm_age_ms", "v2v_loss_ratio", "platoon",
+    "predecessor", "maneuver", "gap_extra_m",
 )  # fmt: skip
 
 
@@ -108,12 +116,14 @@ class AccelWindow:
 
 
 def rms_ratios(rows: list[VehicleRow], rms: dict[int, float | None]) -> list[float | None]:
-    """Per row: its RMS acceleration over its predecessor's (the row one place ahead in the
-    platoon); None for the leader, or while either is unknown or the predecessor's is 0."""
+    """Per row: its RMS acceleration over its predecessor's (the car it names, or the row one
+    place ahead in the platoon); None for the leader, or while either is unknown or the
+    predecessor's is 0."""
     by_index = {r.index: r.vehicle for r in rows}
     out: list[float | None] = []
     for r in rows:
-        pred = by_index.get(r.index - 1)
+        named = r.predecessor is not None or r.platoon is not None  # (the protocol's word)
+        pred = r.predecessor if named else by_index.get(r.index - 1)
         own = rms.get(r.vehicle)
         ahead = None if pred is None else rms.get(pred)
         out.append(None if own is None or not ahead else own / ahead)

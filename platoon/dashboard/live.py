@@ -135,9 +135,14 @@ class LiveSource:
         index = {vid: (tel.index if tel.index is not None else vid) for vid, (tel, _) in
                  newest.items()}  # fmt: skip
         speed_at = {index[vid]: tel.v_mps for vid, (tel, _) in newest.items()}
+        speed_of = {vid: tel.v_mps for vid, (tel, _) in newest.items()}
         rows = []
         for vid, (tel, arrived) in newest.items():
-            ahead = speed_at.get(index[vid] - 1)
+            # The car it follows: the one it names (the protocol), else the one ahead by index.
+            if tel.predecessor is not None:
+                ahead = speed_of.get(tel.predecessor)
+            else:
+                ahead = speed_at.get(index[vid] - 1)
             ttc = (
                 None
                 if tel.gap_m is None or ahead is None
@@ -152,6 +157,8 @@ class LiveSource:
                     ttc_s=ttc, bsm_age_ms=tel.bsm_age_ms, v2v_loss_ratio=tel.v2v_loss_ratio,
                     stamp_ns=tel.stamp_ns,
                     alive=vid in members and now - arrived < STALE_S,
+                    platoon=tel.platoon, predecessor=tel.predecessor, maneuver=tel.maneuver,
+                    gap_extra_m=tel.gap_extra_m,
                 )
             )  # fmt: skip
         last = max((arrived for _, arrived in newest.values()), default=None)

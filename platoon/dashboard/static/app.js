@@ -12,6 +12,7 @@
   const MAX_POINTS = 1200;      // at most this many samples per chart (memory stays flat)
   const FRESH_BSM_MS = 200;     // a V2V link is drawn solid while its BSM is this fresh
   const KMH = 3.6;
+  const ROOM_SHOWN_M = 0.5;     // a room over the policy's gap shown (a gap being opened)
   const colour = (id) => PALETTE[id % PALETTE.length];
   const params = new URLSearchParams(location.search);
   const token = params.get("token");
@@ -80,6 +81,7 @@
     const f = state.lastFrame;
     drawHeader(f);
     drawStrip(f);
+    drawFormation(f);
     drawTable(f);
     drawCharts();
     drawStability(f);
@@ -147,6 +149,9 @@
     const length = 4.87;
     let out = "";
     out += `<line x1="0" y1="70" x2="${W}" y2="70" stroke="#2a3540" stroke-dasharray="12 10"/>`;
+    // In the platoon protocol a car in no platoon (a joiner, a leaver) is drawn below the
+    // platoon's row, as in the next lane (the page knows no lanes: only the cars' word).
+    const protocol = f.platoon.some((p) => p !== null);
     for (let j = 0; j < n; j++) {
       const x = f.x_m[j];
       if (x === null) continue;
@@ -154,23 +159,70 @@
       const left = X(x - length), w = Math.max(length * scale, 6);
       const fill = f.index[j] === 0 ? "#556" : BAND[band(f, j)];
       const [label, cls] = badge(f.mode[j]);
-      out += `<g class="veh" data-id="${id}" opacity="${f.alive[j] ? 1 : 0.4}">`;
+      const free = protocol && f.platoon[j] === null;
+      out += `<g class="veh${free ? " free" : ""}" data-id="${id}" opacity="${f.alive[j] ? 1 : 0.4}">`;
+      if (free) {
+        out += `<rect x="${left}" y="90" width="${w}" height="18" rx="4" fill="#334" stroke="${colour(id)}" stroke-width="3" stroke-dasharray="4 2"/>`;
+        out += `<text x="${left + w / 2}" y="103" text-anchor="middle">${id}</text></g>`;
+        continue;
+      }
       out += `<rect x="${left}" y="38" width="${w}" height="22" rx="4" fill="${fill}" stroke="${colour(id)}" stroke-width="3"/>`;
       out += `<text x="${left + w / 2}" y="53" text-anchor="middle">${id}</text>`;
       out += `<text x="${left + w / 2}" y="82" text-anchor="middle" class="mode mode-${cls}">${label}</text>`;
       out += `</g>`;
-      // The gap to the predecessor, and the V2V link drawn solid or dashed by BSM age.
-      const p = f.index.indexOf(f.index[j] - 1);
+      // The gap to the predecessor (the car it names, in the platoon protocol; else the one
+      // ahead by index), and the V2V link drawn solid or dashed by BSM age.
+      const named = f.predecessor[j] !== null || f.platoon[j] !== null;
+      const p = named ? f.id.indexOf(f.predecessor[j]) : f.index.indexOf(f.index[j] - 1);
       if (p >= 0 && f.x_m[p] !== null) {
         const a = X(x), b = X(f.x_m[p] - length);
         const mid = (a + b) / 2;
         const age = f.bsm_age_ms[j];
         const dash = (age === null || age > FRESH_BSM_MS) ? ' stroke-dasharray="5 5"' : "";
         out += `<line class="link" data-id="${id}" x1="${a}" y1="30" x2="${b}" y2="30" stroke="#7fb0ff" stroke-width="2"${dash}/>`;
-        out += `<text class="gaplabel" x="${mid}" y="24" text-anchor="middle">${fmt(f.gap_m[j], 1)} m · ${fmt(f.time_headway_s[j], 2)} s</text>`;
+        const room = f.gap_extra_m[j];
+        const opening = room !== null && room > ROOM_SHOWN_M ? ` · +${fmt(room, 1)} m` : "";
+        out += `<text class="gaplabel${opening ? " opening" : ""}" data-id="${id}" x="${mid}" y="24" text-anchor="middle">${fmt(f.gap_m[j], 1)} m · ${fmt(f.time_headway_s[j], 2)} s${opening}</text>`;
       }
     }
     svg.innerHTML = out;
+  }
+
+  // The platoons as their cars say (platoon id, predecessor): each a chain from its head (no
+  // predecessor in it) back; cars in none are listed as free.
+  function formations(f) {
+    const byPlatoon = new Map();
+    for (let j = 0; j < f.id.length; j++) {
+      const p = f.platoon[j];
+      if (p === null) continue;
+      if (!byPlatoon.has(p)) byPlatoon.set(p, []);
+      byPlatoon.get(p).push(j);
+    }
+    const out = [];
+    for (const [p, rows] of [...byPlatoon.entries()].sort((a, b) => a[0] - b[0])) {
+      const ids = rows.map((j) => f.id[j]);
+      const behind = new Map(rows.map((j) => [f.predecessor[j], f.id[j]]));
+      let head = rows.find((j) => f.predecessor[j] === null || !ids.includes(f.predecessor[j]));
+      const chain = [];
+      let id = head === undefined ? ids[0] : f.id[head];
+      while (id !== undefined && !chain.includes(id)) { chain.push(id); id = behind.get(id); }
+      for (const other of ids) if (!chain.includes(other)) chain.push(other);
+      out.push([p, chain]);
+    }
+    const free = f.id.filter((_, j) => f.platoon[j] === null);
+    return [out, free];
+  }
+  state.formations = () => state.lastFrame ? formations(state.lastFrame) : null;
+
+  function drawFormation(f) {
+    const el = document.getElementById("formation");
+    if (!f.platoon.some((p) => p !== null)) { el.innerHTML = ""; return; }  // a fixed platoon
+    const [platoons, free] = formations(f);
+    const car = (id) => `<span class="car" style="border-color:${colour(id)}">${id}</span>`;
+    let html = platoons.map(([p, chain]) =>
+      `<span class="platoon" data-platoon="${p}">platoon ${p}: ${chain.map(car).join("")}</span>`).join("");
+    if (free.length) html += `<span class="free">no platoon: ${free.map(car).join("")}</span>`;
+    el.innerHTML = html;
   }
 
   const TABLE = [
@@ -180,6 +232,9 @@
     ["spacing_error_m", (v) => fmt(v, 2)], ["time_headway_s", (v) => fmt(v, 2)],
     ["ttc_s", (v) => fmt(v, 1)], ["bsm_age_ms", (v) => fmt(v, 0)],
     ["v2v_loss_ratio", (v) => v === null ? "–" : (100 * v).toFixed(1) + " %"],
+    ["platoon", (v) => v === null ? "–" : String(v)],
+    ["maneuver", (v) => v === null ? "–" : escapeHtml(String(v))],
+    ["gap_extra_m", (v) => v === null || Math.abs(v) <= ROOM_SHOWN_M ? "–" : fmt(v, 1)],
   ];
 
   function drawTable(f) {
@@ -194,7 +249,7 @@
       html += `<td class="mode"><span class="badge badge-${cls}">${label}</span></td>`;
       for (const [name, show] of TABLE) {
         const v = f[name][j];
-        html += `<td data-field="${name}" data-value="${v === null ? "" : v}">${show(v)}</td>`;
+        html += `<td data-field="${name}" data-value="${v === null ? "" : escapeHtml(String(v))}">${show(v)}</td>`;
       }
       html += "</tr>";
     }
