@@ -797,10 +797,10 @@ class AgentCore:
 
     def _gap_order(self, gap_m: float | None, rr_mps: float) -> None:
         """The maneuver's room over the policy's gap (``spacing.GapProfile``) into the
-        controller: from the room the car has at a new target or predecessor (a positive one:
-        a shortfall is the cut-in path's), towards what the formation orders. A gap ordered
-        and filled (a new target nearer by more than ``FILLED_M``: the joiner came in) is
-        held no more: the room to the new target closes to the policy's. A car that heads
+        controller: from the room the car has at a new target or predecessor (a shortfall
+        only if the cut-in path does not excuse it), towards what the formation orders. A gap
+        ordered and filled (a new target nearer by more than ``FILLED_M``: the joiner came in)
+        is held no more: the room to the new target closes to the policy's. A car that heads
         its formation and drives (not ``leader``) holds at least the room that makes its gap
         ``ManeuverParams.inter_platoon_headway_s`` to whatever is ahead in its lane: another
         platoon's tail (a split's gap, a merge's approach) or a car."""
@@ -833,7 +833,11 @@ class AgentCore:
                     gap_m, v, up.headway_s, self.cfg.control.upper.standstill_m
                 )
                 rate = spacing.spacing_error_rate_mps(rr_mps, self.ego.a_smooth_mps2, up.headway_s)
-                if excess > 0.0 or self._vgap_f is not None:  # (a joiner: either way)
+                # A shortfall the cut-in path does not excuse (below its ``relief_min_m``: a
+                # joiner that came in a little short) is opened from here too, at the profile's
+                # pace: the following law's gains would brake on it at once (0.6 m: -3.5 m/s^2).
+                small = -excess <= self.cfg.control.upper.relief_min_m
+                if excess > 0.0 or small or self._vgap_f is not None:  # (a joiner: either way)
                     prof.reset(excess, rate)
                 else:
                     prof.reset(0.0, 0.0)

@@ -355,7 +355,9 @@ class LinkChannel(Generic[T]):
         out = []
         add = self.latency_ms.add
         for due, _, sent, m in q[:n]:
-            add((due - sent) * 1000.0)
+            # (To the nanosecond: the backends reach the same due and send times by float
+            # sums in other orders, 1e-13 ms apart.)
+            add(round((due - sent) * 1000.0, 6))
             out.append(m)
         del q[:n]
         return out

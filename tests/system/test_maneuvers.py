@@ -19,6 +19,13 @@ from tests.conftest import sim_config
 from tests.system.test_process import same_traces, without_timing
 
 ACCEL_MAX, DECEL_MAX = 2.0, 3.0
+# The lossy runs of seed 0 end a few seconds after their maneuver is done (measured with five
+# seeds under this loss: the README's table), not at the scenario's end: the same check in
+# half the time.
+LOSSY_DONE_BY_S = {
+    "join-tail": 27.0, "join-middle": 18.0, "leave-middle": 19.0, "leave-leader": 11.0,
+    "split": 17.0, "merge": 26.0, "join-front": 24.0,
+}  # fmt: skip
 
 
 def run(scenario: str, seed: int, **kw: object) -> tuple[Summary, np.ndarray]:
@@ -41,6 +48,7 @@ def test_join_at_the_tail(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 7, "done"), m
+    assert m.string_stable is None  # (no car behind the joiner)
     assert m.requested_s == 2.0 and m.duration_s is not None and m.duration_s < 25.0, m
     assert s.formation == [list(range(8))]
     joined = [e for e in s.events if e.kind == "mode" and e.vehicle == 7 and "-> cacc" in e.detail]
@@ -57,6 +65,7 @@ def test_join_in_the_middle(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("join", 3, 3, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert m.duration_s is not None and m.duration_s < 30.0, m
     assert s.formation == [list(range(8))]
     phases = {e.detail: e.t_s for e in s.events if e.kind == "maneuver"}
@@ -78,6 +87,7 @@ def test_leave_from_the_middle(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 3, 3, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert s.formation == [[0, 1, 2, 4, 5, 6, 7]]
     out = [e for e in s.events if e.vehicle == 3 and e.detail == "its driver is in the new lane"]
     assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 15.0, (out, m)
@@ -94,7 +104,10 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     and summary as in-process (lockstep: each agent waits for the management messages the
     world says the others sent, as for its predecessor's BSM, and hears a new source's BSMs
     from the tick it took it on)."""
-    cfg = sim_config(scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0)
+    cfg = sim_config(
+        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0,
+        duration_s=LOSSY_DONE_BY_S[scenario],
+    )  # fmt: skip
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)

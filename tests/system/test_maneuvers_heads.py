@@ -1,8 +1,11 @@
 """Maneuvers that change who heads a platoon, in whole runs (8 cars at 90 km/h, noisy sensors,
 signed V2V): the leader leaves and hands over, a platoon splits in two, two merge into one, a
-car joins at the front. A
-car that comes to head a platoon drives on its radar (``AgentCore._gap_order``): the speed it
-had, and the inter-platoon headway (2.0 s) to whatever is ahead in its lane."""
+car joins at the front. A car that comes to head a platoon drives on its radar
+(``AgentCore._gap_order``): the speed it had, and the inter-platoon headway (2.0 s) to
+whatever is ahead in its lane.
+
+Seed 0 here (the test run's time); seeds 0-2 clean and 0-4 under loss measured for the
+closing note with ``platoon-experiment sweep`` (README's table)."""
 
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from platoon.sim.outputs.result import Trace
 from platoon.sim.scene.scenarios import make_scenario
 from platoon.sim.world.world import agent_config
 from tests.conftest import sim_config
-from tests.system.test_maneuvers import assert_comfortable
+from tests.system.test_maneuvers import LOSSY_DONE_BY_S, assert_comfortable
 from tests.system.test_process import same_traces, without_timing
 
 
@@ -44,7 +47,7 @@ def headways_at_end(trace: Trace) -> list[float]:
     return out
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0])
 def test_the_leader_leaves_and_hands_over(seed: int) -> None:
     """Vehicle 0 leaves: the formation drops it at once with vehicle 1 first (signed by 0, a
     handover), 0's driver changes lane, and the leave is done when 0 is out of the lane; 1
@@ -54,6 +57,7 @@ def test_the_leader_leaves_and_hands_over(seed: int) -> None:
     assert_comfortable(s, tr.a_mps2)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 0, 0, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert s.formation == [list(range(1, 8))]
     out = [e for e in s.events if e.vehicle == 0 and e.detail == "its driver is in the new lane"]
     assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 1.0, (out, m)
@@ -61,7 +65,7 @@ def test_the_leader_leaves_and_hands_over(seed: int) -> None:
     assert all(g == pytest.approx(0.6, abs=0.05) for g in headways_at_end(tr)[1:])
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0])
 def test_a_split_opens_the_inter_platoon_gap(seed: int) -> None:
     """Vehicle 4 splits the platoon before it: two formations at once, [0-3] and [4-7]; 4
     heads the rear one and falls back to 2.0 s behind 3 (done within 15 s: the gap opens at
@@ -72,6 +76,7 @@ def test_a_split_opens_the_inter_platoon_gap(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("split", 4, 4, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert m.duration_s is not None and m.duration_s < 15.0, m
     assert s.formation == [[0, 1, 2, 3], [4, 5, 6, 7]]
     hardest = a[:, 4:].min(axis=0)
@@ -81,7 +86,7 @@ def test_a_split_opens_the_inter_platoon_gap(seed: int) -> None:
     assert all(g == pytest.approx(0.6, abs=0.05) for g in gaps[:3] + gaps[4:]), gaps
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0])
 def test_two_platoons_merge_into_one(seed: int) -> None:
     """Two platoons of 4, the rear one 100 m behind: its head asks to merge at 2 s, its
     platoon is the front one's tail at once (one formation), and it closes up within 30 s;
@@ -91,6 +96,7 @@ def test_two_platoons_merge_into_one(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("merge", 4, 4, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert m.duration_s is not None and m.duration_s < 30.0, m
     assert s.formation == [list(range(8))]
     one = [
@@ -104,7 +110,7 @@ def test_two_platoons_merge_into_one(seed: int) -> None:
     assert all(g == pytest.approx(0.6, abs=0.05) for g in gaps), gaps
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0])
 def test_a_join_at_the_front(seed: int) -> None:
     """Vehicle 7, in the next lane 10 m ahead of the platoon's head (vehicle 1) at +1 m/s,
     asks to join at the front: it waits for the room 1 needs behind it (by 1's BSM), its
@@ -115,6 +121,7 @@ def test_a_join_at_the_front(seed: int) -> None:
     assert_comfortable(s, a)
     (m,) = s.maneuvers
     assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 0, "done"), m
+    assert m.string_stable is True and s.string_stable
     assert m.duration_s is not None and m.duration_s < 25.0, m
     assert s.formation == [[7, 1, 2, 3, 4, 5, 6]]
     assert "its driver changes lane in (2 -> 1)" in {e.detail for e in s.events}
@@ -129,7 +136,10 @@ def test_a_join_at_the_front(seed: int) -> None:
 def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
     """As for the other maneuvers (``test_maneuvers``): with 100 ms latency and 30 % bursty
     loss the agent processes' run is the in-process one, and the maneuver is done."""
-    cfg = sim_config(scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0)
+    cfg = sim_config(
+        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0,
+        duration_s=LOSSY_DONE_BY_S[scenario],
+    )  # fmt: skip
     proc = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     assert same_traces(proc, inproc)

@@ -261,7 +261,13 @@ def summarize(result: RunResult) -> Summary:
         collision_speed_mps=result.collision_speed_mps,
         min_gap_m=min_gap_m(motion.min_gap_m, result.perception),
         min_ttc_s=motion.min_ttc_s,
-        string_stable=motion.string_stable,
+        # In the protocol's runs the string changes: its maneuvers' stability (the ratios by
+        # index compare cars that need not follow each other).
+        string_stable=(
+            all(m.string_stable is not False for m in result.maneuvers)
+            if result.scenario.platoons is not None or cfg.maneuvers
+            else motion.string_stable
+        ),
         amplification_l2_accel=motion.amplification_l2_accel,
         amplification_peak_spacing_error=motion.amplification_peak_spacing_error,
         followers=motion.followers,

@@ -131,6 +131,12 @@ class ManeuverRecord(msgspec.Struct):
     duration_s: float | None = None
     result: str = "pending"
     reason: str = ""
+    # Whether the maneuver was string stable: the car that opened or closed a gap for it (the
+    # one behind a joiner, behind a leaver, a split's or merge's head) and those behind it in
+    # its formation each braked and accelerated, at their peaks from the request to done, no
+    # harder than the car ahead (within ``world.maneuvers.MANEUVER_STABLE_TOL_MPS2``); None:
+    # not done, or no car behind the joiner (a join at the tail).
+    string_stable: bool | None = None
 
 
 class Summary(msgspec.Struct, frozen=True):

@@ -26,12 +26,18 @@ from platoon.v2v.management import (
     JoinRequest,
     LeaveRequest,
     MergeRequest,
+    Plan,
     Pmm,
     SplitRequest,
 )
 from platoon.v2v.security import Verifier
 
 _KIND = {JoinRequest: "join", LeaveRequest: "leave", SplitRequest: "split", MergeRequest: "merge"}
+# A car behind the one that opens or closes a gap may brake or accelerate this much harder
+# than it and the maneuver still count as string stable: the noisy sensors move a car's peak
+# by a few hundredths from seed to seed (join-middle, seed 2: 1.017 behind 0.997 m/s^2), a
+# tenth of what a rider feels.
+MANEUVER_STABLE_TOL_MPS2 = 0.05
 
 
 class ManeuverLog:
@@ -52,6 +58,7 @@ class ManeuverLog:
         self.formations = {p[0]: Formation(p[0], 0, list(p)) for p in platoons}
         self.records: dict[int, ManeuverRecord] = {}
         self._phase: dict[int, str] = {}  # maneuver -> its plan's phase last heard
+        self._done: dict[int, list[int]] = {}  # maneuver -> the cars that opened or closed
 
     def heard(self, sender: int, raw: bytes, now_s: float, epoch_s: float = 0.0) -> None:
         """A message under ``sender``'s key, heard at ``now_s`` on its clock (which read
@@ -106,6 +113,7 @@ class ManeuverLog:
             rec = self.records.get(before.maneuver)
             if rec is not None and rec.result == "pending":
                 self._end(rec, t, "done", "")
+                self._done[before.maneuver] = self._behind(before, f)
         if now is not None:
             rec = self.records.get(now.maneuver)
             if rec is None:  # a leader's own leave or split: asked of itself, never on the air
@@ -130,6 +138,30 @@ class ManeuverLog:
             + (f": {reason}" if reason else "")
             + f" after {rec.duration_s:.2f} s",
         )
+
+    def _behind(self, plan: Plan, f: Formation) -> list[int]:
+        """The car that opened or closed a gap for ``plan``, done with formation ``f``, then
+        those behind it: the car behind the joiner, the one now where the leaver was, a
+        merge's rear head, a split's head (in its new formation)."""
+        if plan.kind == "split":
+            new = self.formations.get(plan.vehicle)
+            return [] if new is None else list(new.members)
+        start = plan.position + 1 if plan.kind == "join" else plan.position
+        return list(f.members[start:])
+
+    def stability(self, peaks: Callable[[float, float, int], tuple[float, float]]) -> None:
+        """Each maneuver done's ``string_stable`` (``ManeuverRecord``), from ``peaks(t0, t1,
+        vehicle)``: the vehicle's (highest, lowest) acceleration between t0 and t1."""
+        for m, cars in self._done.items():
+            rec = self.records[m]
+            if len(cars) < 2 or rec.done_s is None:
+                continue
+            got = [peaks(rec.requested_s, rec.done_s, c) for c in cars]
+            tol = MANEUVER_STABLE_TOL_MPS2
+            rec.string_stable = all(
+                hi <= hi0 + tol and lo >= lo0 - tol
+                for (hi0, lo0), (hi, lo) in itertools.pairwise(got)
+            )
 
     def summary(self) -> tuple[list[ManeuverRecord], list[list[int]]]:
         """The maneuvers in the order they were asked, and the platoons at the end."""

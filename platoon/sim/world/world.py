@@ -40,6 +40,7 @@ from platoon.v2v.neighbours import V2vSummary
 from platoon.v2v.security import Verifier
 
 _LEADER_CODE = MODE_CODES["leader"]
+PEAK_BIN_S = 0.5  # the bins of each car's acceleration peaks in the protocol's runs
 LANE_CHANGE_S = 4.0  # a driver's lane change when the agent asks for one (traffic's too)
 
 
@@ -292,6 +293,9 @@ class World:
         self._emergency_steps = [0] * n
         self._widened_steps = [0] * n
         self._asked = h
+        self._bin_steps = max(1, round(PEAK_BIN_S / self.dt))
+        self._a_hi: list[list[float]] = []
+        self._a_lo: list[list[float]] = []
 
     # -- sensing and recording ---------------------------------------------------------------
     def sense(self, k: int) -> None:
@@ -309,6 +313,8 @@ class World:
         self._X[base : base + n] = x
         self._V[base : base + n] = v
         self._A[base : base + n] = a
+        if self.protocol:
+            self._bin_peaks(k, a)
         G, length = self._G, self.length
         ahead = self._in_lane_ahead() if self.protocol and sur is not None else None
         for i in range(1, n):
@@ -334,6 +340,33 @@ class World:
         # (min first: one call, where a command came within the time-out for every car)
         if k > wait and n > 1 and min(last[1:]) < k - wait:
             self._kit_timeouts(k)
+
+    def _bin_peaks(self, k: int, a: list[float]) -> None:
+        """Each car's highest and lowest acceleration per ``PEAK_BIN_S`` (the protocol's
+        runs: each maneuver's string stability is judged over its own time, at the end)."""
+        b = k // self._bin_steps
+        hi, lo = self._a_hi, self._a_lo
+        while len(hi) <= b:
+            hi.append(list(a))
+            lo.append(list(a))
+        h, low = hi[b], lo[b]
+        for i, ai in enumerate(a):
+            if ai > h[i]:
+                h[i] = ai
+            elif ai < low[i]:
+                low[i] = ai
+
+    def _peaks(self, t0_s: float, t1_s: float, vehicle: int) -> tuple[float, float]:
+        """Vehicle's (highest, lowest) acceleration from t0 to t1 (whole bins: up to
+        ``PEAK_BIN_S`` more on either side)."""
+        b0 = max(0, int(t0_s / PEAK_BIN_S))
+        b1 = min(len(self._a_hi) - 1, int(t1_s / PEAK_BIN_S))
+        if b1 < b0:
+            return 0.0, 0.0
+        return (
+            max(self._a_hi[b][vehicle] for b in range(b0, b1 + 1)),
+            min(self._a_lo[b][vehicle] for b in range(b0, b1 + 1)),
+        )
 
     def _in_lane_ahead(self) -> list[int | None]:
         """For each platoon car, the nearest platoon car ahead of it in its lane (None:
@@ -600,6 +633,7 @@ class World:
         platoons = [list(range(self.n))]
         on_road = None
         if self.maneuver_log is not None:
+            self.maneuver_log.stability(self._peaks)
             records, platoons = self.maneuver_log.summary()
             if sur is not None:
                 on_road = formation_on_road(platoons, self._in_lane_ahead())

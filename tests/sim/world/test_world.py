@@ -39,3 +39,28 @@ def test_a_formation_is_on_the_road_when_each_members_predecessor_is_the_car_ahe
     assert not formation_on_road([[0, 2, 3], [4]], ahead)  # 1 (no member) sits between 0 and 2
     assert not formation_on_road([[0, 1, 2, 3, 4]], ahead)  # 4 is in another lane
     assert formation_on_road([[0, 1], [2, 3]], ahead)  # a split: 2 heads, behind 1's tail
+
+
+def test_a_maneuver_is_string_stable_when_no_car_behind_the_mover_is_harsher() -> None:
+    """``ManeuverLog.stability``: the car behind a joiner and those behind it, at their peaks
+    over the maneuver's time, each no harsher than the one ahead (0.02 m/s^2)."""
+    from platoon.sim.world.maneuvers import ManeuverLog
+    from platoon.v2v.management import Formation, JoinRequest, Plan
+
+    def log_of_a_join() -> ManeuverLog:
+        log = ManeuverLog(None, [[0, 1, 2, 4, 5]], lambda t, v, d: None)  # type: ignore[arg-type]
+        log._message(3, JoinRequest(7, 3, 0, "before", 4, -60.0, 25.0, 4.87), 1.0)
+        plan = Plan(7, "join", 3, 3, "open-gap", opener=4, gap_m=21.9)
+        log._message(0, Formation(0, 1, [0, 1, 2, 4, 5], plan), 1.1)
+        log._message(0, Formation(0, 2, [0, 1, 2, 3, 4, 5], None), 9.0)  # done
+        return log
+
+    peaks = {4: (1.0, -1.0), 5: (0.9, -0.99)}  # 5, behind the opener 4, is gentler
+    log = log_of_a_join()
+    log.stability(lambda t0, t1, v: peaks[v])
+    (rec,) = log.records.values()
+    assert (rec.result, rec.string_stable) == ("done", True)
+    peaks[5] = (0.9, -1.2)  # 5 brakes harder than 4: the opening amplified
+    log = log_of_a_join()
+    log.stability(lambda t0, t1, v: peaks[v])
+    assert next(iter(log.records.values())).string_stable is False
