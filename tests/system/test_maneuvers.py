@@ -1,7 +1,11 @@
 """Maneuvers negotiated by the agents (``platoon.agent.membership``) in whole runs: 8 cars at
 90 km/h, noisy sensors, signed V2V. What the issue asks each maneuver to show: its time, no
 collision, no TTC-layer action, every car's acceleration within +2.0 / -3.0 m/s^2, and the
-formation at the end."""
+formation at the end. Seeds 0 and 1 here (the test run's time); the README's figures are a
+sweep's over seeds 0-2, and 0-4 under loss. The lossy process == in-process check runs for
+the maneuvers whose paths in the process backend differ (an HMI lane change in and out, a
+joiner's BSM sources, a handover, a new platoon's formation, a merge's successor); a join at
+the tail uses none that the others do not."""
 
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ ACCEL_MAX, DECEL_MAX = 2.0, 3.0
 # The lossy runs of seed 0 end a few seconds after their maneuver is done (measured with five
 # seeds under this loss: the README's table), not at the scenario's end: the same check in
 # half the time.
+LOSSY_VEHICLES = 5  # (five agent processes: the same protocol paths as eight, sooner)
 LOSSY_DONE_BY_S = {
     "join-tail": 27.0, "join-middle": 18.0, "leave-middle": 19.0, "leave-leader": 11.0,
     "split": 17.0, "merge": 26.0, "join-front": 24.0,
@@ -41,7 +46,7 @@ def assert_comfortable(s: Summary, a: np.ndarray) -> None:
     assert a.max() <= ACCEL_MAX and a.min() >= -DECEL_MAX, (a.max(), a.min())
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0, 1])
 def test_join_at_the_tail(seed: int) -> None:
     """A car 150 m behind the tail at +15 km/h is a member, closed up, within 25 s of asking."""
     s, a = run("join-tail", seed)
@@ -55,7 +60,7 @@ def test_join_at_the_tail(seed: int) -> None:
     assert joined and joined[-1].t_s > m.requested_s  # CACC on its predecessor once a member
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0, 1])
 def test_join_in_the_middle(seed: int) -> None:
     """Vehicle 3, in the next lane beside vehicle 4, asks to go before it: 4 opens the
     joiner's length plus the policy gap within 12 s of the request, 3 keeps its place by 2's
@@ -77,7 +82,7 @@ def test_join_in_the_middle(seed: int) -> None:
     assert switched and switched[-1].detail == "vehicle 2 -> vehicle 3", switched
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [0, 1])
 def test_leave_from_the_middle(seed: int) -> None:
     """Vehicle 3 leaves: the formation drops it at once, its driver changes lane (4 s), the car
     behind keeps its radar target (ACC on it) until then and closes up on vehicle 2 within
@@ -97,7 +102,7 @@ def test_leave_from_the_middle(seed: int) -> None:
     assert joined and joined[-1].detail == "vehicle 3 -> vehicle 2", joined
 
 
-@pytest.mark.parametrize("scenario", ["join-tail", "join-middle", "leave-middle"])
+@pytest.mark.parametrize("scenario", ["join-middle", "leave-middle"])
 def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
     """The negotiation over Zenoh between agent processes, the driver's request and lane change
     on CAN, the world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace
@@ -105,7 +110,7 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     world says the others sent, as for its predecessor's BSM, and hears a new source's BSMs
     from the tick it took it on)."""
     cfg = sim_config(
-        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0,
+        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0, vehicles=LOSSY_VEHICLES,
         duration_s=LOSSY_DONE_BY_S[scenario],
     )  # fmt: skip
     proc = run_process(cfg, workdir=tmp_path)

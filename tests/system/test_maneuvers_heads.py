@@ -24,7 +24,7 @@ from platoon.sim.outputs.result import Trace
 from platoon.sim.scene.scenarios import make_scenario
 from platoon.sim.world.world import agent_config
 from tests.conftest import sim_config
-from tests.system.test_maneuvers import LOSSY_DONE_BY_S, assert_comfortable
+from tests.system.test_maneuvers import LOSSY_DONE_BY_S, LOSSY_VEHICLES, assert_comfortable
 from tests.system.test_process import same_traces, without_timing
 
 
@@ -137,7 +137,7 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     """As for the other maneuvers (``test_maneuvers``): with 100 ms latency and 30 % bursty
     loss the agent processes' run is the in-process one, and the maneuver is done."""
     cfg = sim_config(
-        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0,
+        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0, vehicles=LOSSY_VEHICLES,
         duration_s=LOSSY_DONE_BY_S[scenario],
     )  # fmt: skip
     proc = run_process(cfg, workdir=tmp_path)
