@@ -18,7 +18,8 @@ import pytest
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.backends.process import run_process
 from platoon.sim.outputs.metrics import summarize
-from platoon.sim.outputs.records import Summary
+from platoon.sim.outputs.records import ManeuverRecord, Summary
+from platoon.sim.outputs.result import Trace
 from tests.conftest import sim_config
 from tests.system.test_process import same_traces, without_timing
 
@@ -33,10 +34,19 @@ LOSSY_DONE_BY_S = {
 }  # fmt: skip
 
 
-def run(scenario: str, seed: int, **kw: object) -> tuple[Summary, np.ndarray]:
-    r = run_inproc(sim_config(scenario=scenario, seed=seed, **kw))
+def run_maneuver(
+    scenario: str, seed: int, expected: tuple[str, int, int]
+) -> tuple[Summary, Trace, ManeuverRecord]:
+    """A whole run of ``scenario`` in-process: comfortable (``assert_comfortable``), and its one
+    maneuver (kind, vehicle, position) done and not string unstable, nor the run."""
+    r = run_inproc(sim_config(scenario=scenario, seed=seed))
     assert r.trace is not None
-    return summarize(r), r.trace.a_mps2
+    s = summarize(r)
+    assert_comfortable(s, r.trace.a_mps2)
+    (m,) = s.maneuvers
+    assert (m.kind, m.vehicle, m.position, m.result) == (*expected, "done"), m
+    assert m.string_stable is not False and s.string_stable, m
+    return s, r.trace, m
 
 
 def assert_comfortable(s: Summary, a: np.ndarray) -> None:
@@ -49,10 +59,7 @@ def assert_comfortable(s: Summary, a: np.ndarray) -> None:
 @pytest.mark.parametrize("seed", [0, 1])
 def test_join_at_the_tail(seed: int) -> None:
     """A car 150 m behind the tail at +15 km/h is a member, closed up, within 25 s of asking."""
-    s, a = run("join-tail", seed)
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 7, "done"), m
+    s, _, m = run_maneuver("join-tail", seed, ("join", 7, 7))
     assert m.string_stable is None  # (no car behind the joiner)
     assert m.requested_s == 2.0 and m.duration_s is not None and m.duration_s < 25.0, m
     assert s.formation == [list(range(8))]
@@ -66,11 +73,9 @@ def test_join_in_the_middle(seed: int) -> None:
     joiner's length plus the policy gap within 12 s of the request, 3 keeps its place by 2's
     BSM and changes lane into the gap, 4 takes it as its target (the cut-in path) and closes
     up; done within 30 s. The cars behind the opener brake no harder than it does."""
-    s, a = run("join-middle", seed)
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 3, 3, "done"), m
-    assert m.string_stable is True and s.string_stable
+    s, tr, m = run_maneuver("join-middle", seed, ("join", 3, 3))
+    a = tr.a_mps2
+    assert m.string_stable is True
     assert m.duration_s is not None and m.duration_s < 30.0, m
     assert s.formation == [list(range(8))]
     phases = {e.detail: e.t_s for e in s.events if e.kind == "maneuver"}
@@ -88,11 +93,9 @@ def test_leave_from_the_middle(seed: int) -> None:
     behind keeps its radar target (ACC on it) until then and closes up on vehicle 2 within
     15 s of the leaver being in the other lane; the cars behind it brake and accelerate no
     harder than it does (the closing is string stable)."""
-    s, a = run("leave-middle", seed)
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 3, 3, "done"), m
-    assert m.string_stable is True and s.string_stable
+    s, tr, m = run_maneuver("leave-middle", seed, ("leave", 3, 3))
+    a = tr.a_mps2
+    assert m.string_stable is True
     assert s.formation == [[0, 1, 2, 4, 5, 6, 7]]
     out = [e for e in s.events if e.vehicle == 3 and e.detail == "its driver is in the new lane"]
     assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 15.0, (out, m)
@@ -102,13 +105,10 @@ def test_leave_from_the_middle(seed: int) -> None:
     assert joined and joined[-1].detail == "vehicle 3 -> vehicle 2", joined
 
 
-@pytest.mark.parametrize("scenario", ["join-middle", "leave-middle"])
-def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
-    """The negotiation over Zenoh between agent processes, the driver's request and lane change
-    on CAN, the world hearing it all: with 100 ms latency and 30 % bursty loss, the same trace
-    and summary as in-process (lockstep: each agent waits for the management messages the
-    world says the others sent, as for its predecessor's BSM, and hears a new source's BSMs
-    from the tick it took it on)."""
+def assert_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
+    """``scenario`` under 100 ms latency and 30 % bursty loss: the agent processes' lockstep
+    run is the in-process one (trace and summary), its maneuver is done, and at the end every
+    member's predecessor is the car ahead of it in its lane."""
     cfg = sim_config(
         scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0, vehicles=LOSSY_VEHICLES,
         duration_s=LOSSY_DONE_BY_S[scenario],
@@ -120,8 +120,17 @@ def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str
     assert without_timing(sp) == without_timing(si)
     (m,) = sp.maneuvers
     assert m.result == "done", m
-    assert sp.formation_on_road is True  # each member's predecessor: the car ahead in its lane
+    assert sp.formation_on_road is True
     assert sp.v2v.lost > 0 and sp.v2v.lockstep_bsm_waits_timed_out == 0
+
+
+@pytest.mark.parametrize("scenario", ["join-middle", "leave-middle"])
+def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
+    """The negotiation over Zenoh between agent processes, the driver's request and lane change
+    on CAN, the world hearing it all: the same run as in-process (lockstep: each agent waits
+    for the management messages the world says the others sent, as for its predecessor's BSM,
+    and hears a new source's BSMs from the tick it took it on)."""
+    assert_process_equals_inproc_under_loss(tmp_path, scenario)
 
 
 def test_the_recording_has_the_protocols_messages(tmp_path: Path) -> None:

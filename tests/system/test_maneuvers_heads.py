@@ -11,27 +11,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import msgspec
 import numpy as np
 import pytest
 
 from platoon.agent import spacing
-from platoon.sim.backends.inproc import run_inproc
-from platoon.sim.backends.process import run_process
-from platoon.sim.outputs.metrics import summarize
-from platoon.sim.outputs.records import Summary
 from platoon.sim.outputs.result import Trace
 from platoon.sim.scene.scenarios import make_scenario
 from platoon.sim.world.world import agent_config
 from tests.conftest import sim_config
-from tests.system.test_maneuvers import LOSSY_DONE_BY_S, LOSSY_VEHICLES, assert_comfortable
-from tests.system.test_process import same_traces, without_timing
-
-
-def run_traced(scenario: str, seed: int) -> tuple[Summary, Trace]:
-    r = run_inproc(sim_config(scenario=scenario, seed=seed))
-    assert r.trace is not None
-    return summarize(r), r.trace
+from tests.system.test_maneuvers import assert_process_equals_inproc_under_loss, run_maneuver
 
 
 def headways_at_end(trace: Trace) -> list[float]:
@@ -53,11 +41,8 @@ def test_the_leader_leaves_and_hands_over(seed: int) -> None:
     handover), 0's driver changes lane, and the leave is done when 0 is out of the lane; 1
     heads the platoon from then on at the speed it had (within 0.5 m/s of 90 km/h at the end),
     the others following it in CACC."""
-    s, tr = run_traced("leave-leader", seed)
-    assert_comfortable(s, tr.a_mps2)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("leave", 0, 0, "done"), m
-    assert m.string_stable is True and s.string_stable
+    s, tr, m = run_maneuver("leave-leader", seed, ("leave", 0, 0))
+    assert m.string_stable is True
     assert s.formation == [list(range(1, 8))]
     out = [e for e in s.events if e.vehicle == 0 and e.detail == "its driver is in the new lane"]
     assert len(out) == 1 and m.done_s is not None and m.done_s - out[0].t_s < 1.0, (out, m)
@@ -71,12 +56,9 @@ def test_a_split_opens_the_inter_platoon_gap(seed: int) -> None:
     heads the rear one and falls back to 2.0 s behind 3 (done within 15 s: the gap opens at
     the maneuvers' comfort rate); the cars behind it brake no harder than it does (the opening
     is string stable)."""
-    s, tr = run_traced("split", seed)
+    s, tr, m = run_maneuver("split", seed, ("split", 4, 4))
     a = tr.a_mps2
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("split", 4, 4, "done"), m
-    assert m.string_stable is True and s.string_stable
+    assert m.string_stable is True
     assert m.duration_s is not None and m.duration_s < 15.0, m
     assert s.formation == [[0, 1, 2, 3], [4, 5, 6, 7]]
     hardest = a[:, 4:].min(axis=0)
@@ -91,12 +73,9 @@ def test_two_platoons_merge_into_one(seed: int) -> None:
     """Two platoons of 4, the rear one 100 m behind: its head asks to merge at 2 s, its
     platoon is the front one's tail at once (one formation), and it closes up within 30 s;
     the cars behind it accelerate and brake no harder than it does."""
-    s, tr = run_traced("merge", seed)
+    s, tr, m = run_maneuver("merge", seed, ("merge", 4, 4))
     a = tr.a_mps2
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("merge", 4, 4, "done"), m
-    assert m.string_stable is True and s.string_stable
+    assert m.string_stable is True
     assert m.duration_s is not None and m.duration_s < 30.0, m
     assert s.formation == [list(range(8))]
     one = [
@@ -116,12 +95,9 @@ def test_a_join_at_the_front(seed: int) -> None:
     asks to join at the front: it waits for the room 1 needs behind it (by 1's BSM), its
     driver changes lane, it leads the formation and 1 follows it, closed up within 25 s of the
     request; no car behind 1 brakes or accelerates harder than 1 does."""
-    s, tr = run_traced("join-front", seed)
+    s, tr, m = run_maneuver("join-front", seed, ("join", 7, 0))
     a = tr.a_mps2
-    assert_comfortable(s, a)
-    (m,) = s.maneuvers
-    assert (m.kind, m.vehicle, m.position, m.result) == ("join", 7, 0, "done"), m
-    assert m.string_stable is True and s.string_stable
+    assert m.string_stable is True
     assert m.duration_s is not None and m.duration_s < 25.0, m
     assert s.formation == [[7, 1, 2, 3, 4, 5, 6]]
     assert "its driver changes lane in (2 -> 1)" in {e.detail for e in s.events}
@@ -134,20 +110,9 @@ def test_a_join_at_the_front(seed: int) -> None:
 
 @pytest.mark.parametrize("scenario", ["leave-leader", "split", "merge", "join-front"])
 def test_lockstep_process_equals_inproc_under_loss(tmp_path: Path, scenario: str) -> None:
-    """As for the other maneuvers (``test_maneuvers``): with 100 ms latency and 30 % bursty
-    loss the agent processes' run is the in-process one, and the maneuver is done."""
-    cfg = sim_config(
-        scenario=scenario, latency_ms=100.0, loss=0.3, burst_len=4.0, vehicles=LOSSY_VEHICLES,
-        duration_s=LOSSY_DONE_BY_S[scenario],
-    )  # fmt: skip
-    proc = run_process(cfg, workdir=tmp_path)
-    inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
-    assert same_traces(proc, inproc)
-    sp, si = summarize(proc), summarize(inproc)
-    assert without_timing(sp) == without_timing(si)
-    (m,) = sp.maneuvers
-    assert m.result == "done", m
-    assert sp.formation_on_road is True  # each member's predecessor: the car ahead in its lane
+    """As for the other maneuvers (``test_maneuvers``): the handover, a new platoon's
+    formation, a merge's successor and a front joiner's BSM source in agent processes."""
+    assert_process_equals_inproc_under_loss(tmp_path, scenario)
 
 
 def test_only_the_worlds_leader_is_driven_by_its_driver() -> None:

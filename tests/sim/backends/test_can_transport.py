@@ -4,7 +4,9 @@ agent sends, the agent's own bus does not, and no bus receives its own frames.""
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import can
@@ -27,25 +29,39 @@ def _recv(bus: can.BusABC, timeout_s: float = 5.0) -> can.Message:
     return msg
 
 
-@pytest.mark.realtime
-def test_time_stamps_channel_and_who_hears_whom() -> None:
+@contextlib.contextmanager
+def car_three() -> Iterator[tuple[Any, SimCanBus, list[list[Any]], str]]:
+    """A world's session listening on a free port, what it hears from car 3's bus (the
+    batches, with their runs' times), and car 3's agent's bus (lockstep) connected to it."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    codec = can_io.Codec()
     sent: list[list[Any]] = []
     with open_session(ZenohOptions(listen=[endpoint])) as world:
-        # What the world hears from car 3's bus: the batches, with their runs' times.
         world.declare_subscriber(
             can_key("p1", 3, "tx"),
             lambda s: sent.append(BATCH_DECODER.decode(s.payload.to_bytes())),
         )
         agent = SimCanBus("p1/3", connect=endpoint, lockstep=True, agent_frames=False)
+        try:
+            yield world, agent, sent, endpoint
+        finally:
+            agent.shutdown()
+
+
+def wait_matched(pub: Any) -> None:
+    deadline = time.monotonic() + 20.0
+    while not pub.matching_status.matching:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+
+
+@pytest.mark.realtime
+def test_time_stamps_channel_and_who_hears_whom() -> None:
+    codec = can_io.Codec()
+    with car_three() as (world, agent, sent, endpoint):
         logger = SimCanBus("p1/3", connect=endpoint)
         try:
             pub = world.declare_publisher(broadcast_key("p1"))
-            deadline = time.monotonic() + 20.0
-            while not pub.matching_status.matching:  # type: ignore[attr-defined]
-                assert time.monotonic() < deadline
-                time.sleep(0.02)
+            wait_matched(pub)
             time.sleep(0.3)  # the logger's subscription to the agent's frames, too
             speed = codec.encode(can_io.STEERING_REPORT, {"SPEED": 72.0})
             clock = codec.encode(can_io.SIM_CLOCK, {"TICK": 125, "TIME_MS": 1250})
@@ -78,7 +94,6 @@ def test_time_stamps_channel_and_who_hears_whom() -> None:
             assert t0 <= t_wall <= time.time() and frames == [(can_io.HEARTBEAT, heartbeat.data)]
             assert logger.recv(timeout=0.3) is None and agent.recv(timeout=0.3) is None
         finally:
-            agent.shutdown()
             logger.shutdown()
 
 
@@ -87,38 +102,23 @@ def test_a_lockstep_answer_waits_for_a_tick_still_to_read_and_for_nothing_else()
     """The agent's answer (its heartbeat) is held back while another tick's clock frame waits
     to be read (it answers both at once), but not for frames that are no tick's: a node that
     floods the bus must not hold the answer until the simulator gives the agent up."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     codec = can_io.Codec()
-    sent: list[list[Any]] = []
-    with open_session(ZenohOptions(listen=[endpoint])) as world:
-        world.declare_subscriber(
-            can_key("p1", 3, "tx"),
-            lambda s: sent.append(BATCH_DECODER.decode(s.payload.to_bytes())),
-        )
-        agent = SimCanBus("p1/3", connect=endpoint, lockstep=True, agent_frames=False)
-        try:
-            pub = world.declare_publisher(can_key("p1", 3, "rx"))
-            deadline = time.monotonic() + 20.0
-            while not pub.matching_status.matching:  # type: ignore[attr-defined]
-                assert time.monotonic() < deadline
-                time.sleep(0.02)
-            clocks = [
-                codec.encode(can_io.SIM_CLOCK, {"TICK": k, "TIME_MS": 10 * k}) for k in (1, 2)
-            ]
-            pub.put(BATCH_ENCODER.encode([(0.01, [(can_io.SIM_CLOCK, clocks[0])]),
-                                          (0.02, [(can_io.SIM_CLOCK, clocks[1])])]))  # fmt: skip
-            assert bytes(_recv(agent).data) == clocks[0]
-            agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 1}))
-            time.sleep(0.3)
-            assert sent == []  # tick 2 is still to be read: the two answers go together
-            assert bytes(_recv(agent).data) == clocks[1]
-            pub.put(BATCH_ENCODER.encode([(0.0, [(can_io.THROTTLE_CMD, bytes(8))])]))
-            time.sleep(0.3)  # (in the agent's queue, unread, when it answers)
-            agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 2}))
-            deadline = time.monotonic() + 5.0
-            while not sent:
-                assert time.monotonic() < deadline, "the answer was held back"
-                time.sleep(0.01)
-            assert [[t for t, _ in runs] for runs in sent] == [[0.01, 0.02]]
-        finally:
-            agent.shutdown()
+    with car_three() as (world, agent, sent, _):
+        pub = world.declare_publisher(can_key("p1", 3, "rx"))
+        wait_matched(pub)
+        clocks = [codec.encode(can_io.SIM_CLOCK, {"TICK": k, "TIME_MS": 10 * k}) for k in (1, 2)]
+        pub.put(BATCH_ENCODER.encode([(0.01, [(can_io.SIM_CLOCK, clocks[0])]),
+                                      (0.02, [(can_io.SIM_CLOCK, clocks[1])])]))  # fmt: skip
+        assert bytes(_recv(agent).data) == clocks[0]
+        agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 1}))
+        time.sleep(0.3)
+        assert sent == []  # tick 2 is still to be read: the two answers go together
+        assert bytes(_recv(agent).data) == clocks[1]
+        pub.put(BATCH_ENCODER.encode([(0.0, [(can_io.THROTTLE_CMD, bytes(8))])]))
+        time.sleep(0.3)  # (in the agent's queue, unread, when it answers)
+        agent.send(codec.frame(can_io.HEARTBEAT, {"TICK": 2}))
+        deadline = time.monotonic() + 5.0
+        while not sent:
+            assert time.monotonic() < deadline, "the answer was held back"
+            time.sleep(0.01)
+        assert [[t for t, _ in runs] for runs in sent] == [[0.01, 0.02]]
