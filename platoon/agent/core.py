@@ -351,7 +351,7 @@ class AgentCore:
         mp = cfg.maneuver
         self._profile = GapProfile(mp.gap_rate_mps, mp.gap_accel_mps2)
         self._v_free: float | None = None  # the set speed, no one to follow (_follow_formation)
-        # A joiner's gap from its future predecessor's BSM, low-passed (None: it is none now).
+        # A joiner's gap from its future predecessor's BSM, filtered (None: it is none now).
         self._vgap_f: float | None = None
         self._vgap_rr = 0.0  # ... and the speed difference it moved on by
         self._front_of: int | None = None  # (``Membership.front_of``)
@@ -716,7 +716,8 @@ class AgentCore:
 
     @property
     def bsm_sources(self) -> list[int]:
-        """The vehicles whose BSMs this car needs now: its predecessor, then the look-ahead's."""
+        """The vehicles whose BSMs this car needs now: its predecessor, then the look-ahead's;
+        a car joining at the front, the leader it goes in front of."""
         if self.predecessor is None:
             return [] if self._front_of is None else [self._front_of]
         return [self.predecessor, *(av.vehicle_id for av in self.lookahead)]
