@@ -3,12 +3,14 @@ on the run's Zenoh network (a client of the world's endpoint) for 15 s, against 
 without it.
 
 - garbage CAN frames (the DBC's ids but the clock, random lengths and contents, 100 a second)
-  into vehicle 3's bus: what the agent rejects is counted by reason; no follower's maximum
-  spacing error grows beyond twice the clean run's; the platoon stays string stable. (The
+  into vehicle 3's bus: what the agent rejects is counted by reason; no maximum spacing error
+  of vehicle 3 or those behind it grows beyond twice the clean run's, and they stay string
+  stable (the cars ahead cannot tell: ``assert_as_good_as``). (The
   code before the frame checks, this very run: vehicle 3's maximum spacing error 0.08 -> 6.0 m,
   vehicle 4's 0.07 -> 1.26 m.)
 - 2,000 forged BSMs a second under vehicle 1's key (its newest genuine BSM with a signature
-  byte flipped): all rejected and counted, no genuine BSM lost, the same spacing bound, deadline
+  byte flipped): all rejected and counted, no genuine BSM lost, the same spacing bound (from
+  vehicle 2, which hears vehicle 1, back), deadline
   misses no higher than the clean run's plus 0.1 %. (Before the screening on arrival: vehicle
   2's maximum spacing error 0.10 -> 299 m, 175 genuine BSMs of 840 lost, deadline misses
   0.02 % -> 1.6 %, string unstable.)
@@ -24,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from platoon.sim.backends.process import run_process
-from platoon.sim.outputs.metrics import summarize
+from platoon.sim.outputs.metrics import STRING_STABLE_TOL, summarize
 from platoon.sim.outputs.records import Event, Summary
 from platoon.v2v.zenoh_io import ZenohOptions, free_tcp_port
 from tests.conftest import sim_config
@@ -65,23 +67,30 @@ def max_errors(s: Summary) -> list[float]:
     return [f.max_abs_spacing_error_m for f in s.followers]
 
 
-def assert_as_good_as(s: Summary, clean: Summary) -> None:
-    """No collision, string stable, and no follower's maximum spacing error over twice the
-    clean run's."""
+def assert_as_good_as(s: Summary, clean: Summary, reached: int) -> None:
+    """No collision; and for vehicle ``reached`` and those behind it (what the attack can
+    reach: a car hears its predecessor's BSMs and its own bus), string stable and no maximum
+    spacing error over twice the clean run's. The cars ahead of it cannot tell the attack is
+    there: what happens to them is the host's (a process of this 2-core VM stalled now and
+    then: CI once saw vehicle 2 at 2.96 m in a garbage run that vehicle 3's bus took), and the
+    clean run's fixture judges that."""
     # What a failure needs to be read: the ratios, and what happened to the cars (a fault, a
     # hand-back, a mode change), with the loop's timing.
     told = [e for e in s.events if e.kind in ("fault", "takeover", "mode") and e.t_s > 0.1]
     why = (s.amplification_l2_accel, told, s.timing, s.inputs.rejected_by_vehicle)
-    assert not s.collision and s.string_stable, why
-    for ours, theirs in zip(max_errors(s), max_errors(clean), strict=True):
-        assert ours <= 2.0 * theirs, (max_errors(s), max_errors(clean))
+    assert not s.collision, why
+    # (amplification_l2_accel[i - 1] is vehicle i's over vehicle i - 1's)
+    ratios = s.amplification_l2_accel[reached - 1 :]
+    assert all(r <= 1.0 + STRING_STABLE_TOL for r in ratios), why
+    ours, theirs = max_errors(s)[reached - 1 :], max_errors(clean)[reached - 1 :]
+    assert all(a <= 2.0 * b for a, b in zip(ours, theirs, strict=True)), (ours, theirs, why)
 
 
 @pytest.mark.realtime
 def test_garbage_frames_on_one_cars_bus(clean: Summary, tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, CanGarbage)
     assert sent > 500
-    assert_as_good_as(s, clean)
+    assert_as_good_as(s, clean, reached=3)
     inputs = s.inputs
     by_vehicle = inputs.rejected_by_vehicle
     for vid, counts in by_vehicle.items():  # only vehicle 3's bus lies
@@ -91,14 +100,15 @@ def test_garbage_frames_on_one_cars_bus(clean: Summary, tmp_path: Path) -> None:
         assert by_reason.get(reason, 0) > 0, by_reason
     # Frames of wrong length are most of the garbage (8 lengths of 9 are wrong).
     assert by_reason["length"] > 0.5 * sent * 0.8
-    assert not [e for e in s.events if e.kind == "fault"]  # a lie now and then: no fault
+    faults = [e for e in s.events if e.kind == "fault" and e.vehicle >= 3]
+    assert not faults  # a lie now and then: no fault
 
 
 @pytest.mark.realtime
 def test_a_flood_of_forged_bsms(clean: Summary, tmp_path: Path) -> None:
     s, sent = realtime_run(tmp_path, BsmFlood)
     assert sent > 10_000
-    assert_as_good_as(s, clean)
+    assert_as_good_as(s, clean, reached=2)  # (vehicle 1's BSMs: its follower, 2, hears them)
     v2v = s.v2v
     assert v2v.lost == 0 and v2v.received == v2v.sent  # no genuine BSM lost
     assert v2v.rejected >= 0.99 * sent, (v2v.rejected_by_reason, sent)
