@@ -115,6 +115,16 @@ class AccelWindow:
         return math.sqrt(total / count) if count else None
 
 
+def predecessor_of(
+    named: int | None, platoon: int | None, index: int, by_index: dict[int, int]
+) -> int | None:
+    """The vehicle a car follows: the one it names in the platoon protocol (none for a head,
+    which names none but is in a platoon), else the one a place ahead by index."""
+    if named is not None or platoon is not None:
+        return named
+    return by_index.get(index - 1)
+
+
 def rms_ratios(rows: list[VehicleRow], rms: dict[int, float | None]) -> list[float | None]:
     """Per row: its RMS acceleration over its predecessor's (the car it names, or the row one
     place ahead in the platoon); None for the leader, or while either is unknown or the
@@ -122,8 +132,7 @@ def rms_ratios(rows: list[VehicleRow], rms: dict[int, float | None]) -> list[flo
     by_index = {r.index: r.vehicle for r in rows}
     out: list[float | None] = []
     for r in rows:
-        named = r.predecessor is not None or r.platoon is not None  # (the protocol's word)
-        pred = r.predecessor if named else by_index.get(r.index - 1)
+        pred = predecessor_of(r.predecessor, r.platoon, r.index, by_index)
         own = rms.get(r.vehicle)
         ahead = None if pred is None else rms.get(pred)
         out.append(None if own is None or not ahead else own / ahead)

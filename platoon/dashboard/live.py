@@ -27,7 +27,7 @@ import zenoh
 
 from platoon.agent.protocol import TELEMETRY_DECODER, Telemetry, state_key
 from platoon.agent.spacing import time_to_collision_s
-from platoon.dashboard.frame import AccelWindow, LoggedEvent, Snapshot, VehicleRow
+from platoon.dashboard.frame import AccelWindow, LoggedEvent, Snapshot, VehicleRow, predecessor_of
 from platoon.sim.backends.can_transport import world_key
 from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.watch import EVENT_DECODER, events_key, run_key
@@ -134,15 +134,12 @@ class LiveSource:
             world = self._world
         index = {vid: (tel.index if tel.index is not None else vid) for vid, (tel, _) in
                  newest.items()}  # fmt: skip
-        speed_at = {index[vid]: tel.v_mps for vid, (tel, _) in newest.items()}
+        by_index = {i: vid for vid, i in index.items()}
         speed_of = {vid: tel.v_mps for vid, (tel, _) in newest.items()}
         rows = []
         for vid, (tel, arrived) in newest.items():
-            # The car it follows: the one it names (the protocol), else the one ahead by index.
-            if tel.predecessor is not None:
-                ahead = speed_of.get(tel.predecessor)
-            else:
-                ahead = speed_at.get(index[vid] - 1)
+            pred = predecessor_of(tel.predecessor, tel.platoon, index[vid], by_index)
+            ahead = None if pred is None else speed_of.get(pred)
             ttc = (
                 None
                 if tel.gap_m is None or ahead is None

@@ -153,6 +153,12 @@ def faults(config: SimConfig) -> Faults:
     return Faults(tuple(kills), tuple(sorted(blackouts)), tuple(dropouts))
 
 
+def managed(config: SimConfig, scenario: Scenario) -> bool:
+    """Whether the agents manage their platoons (the platoon protocol): the scenario starts
+    them in platoons of its own (``Scenario.platoons``), or ``--maneuver`` asks for one."""
+    return scenario.platoons is not None or bool(config.maneuvers)
+
+
 def maneuvers(config: SimConfig, scenario: Scenario) -> list[ManeuverSpec]:
     """The drivers' wishes of the run, in time order: the scenario's and ``--maneuver``'s
     (each naming a vehicle of this platoon, or a ConfigError)."""

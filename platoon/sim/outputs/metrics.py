@@ -24,6 +24,7 @@ from platoon.agent.spacing import (
     time_gap_errors_s,
     times_to_collision_s,
 )
+from platoon.sim.config import managed
 from platoon.sim.outputs.records import (
     FollowerMetrics,
     InputsSummary,
@@ -265,7 +266,7 @@ def summarize(result: RunResult) -> Summary:
         # index compare cars that need not follow each other).
         string_stable=(
             all(m.string_stable is not False for m in result.maneuvers)
-            if result.scenario.platoons is not None or cfg.maneuvers
+            if managed(cfg, result.scenario)
             else motion.string_stable
         ),
         amplification_l2_accel=motion.amplification_l2_accel,

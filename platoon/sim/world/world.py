@@ -25,7 +25,7 @@ from platoon.agent.spacing import desired_gap_m, gap_m, time_to_collision_s
 from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
-from platoon.sim.config import SimConfig, faults, maneuvers, run_duration_s
+from platoon.sim.config import SimConfig, faults, managed, maneuvers, run_duration_s
 from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary, ManeuverRecord
 from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
@@ -76,7 +76,7 @@ def agent_config(
     platoon protocol's part: the platoon it starts in (or none: a free car at its start
     speed)."""
     cfg = _fixed_agent_config(config, vehicle_id)
-    if scenario is None or (scenario.platoons is None and not config.maneuvers):
+    if scenario is None or not managed(config, scenario):
         return cfg
     platoons = scenario.platoons or [list(range(config.vehicles))]
     mine = next((p for p in platoons if vehicle_id in p), None)
@@ -157,7 +157,7 @@ class World:
         """What the drivers ask for, by the step they ask at, and whether the agents run the
         platoon protocol (``agent_config``); its observer comes with the host's keys
         (``watch_maneuvers``)."""
-        self.protocol = scenario.platoons is not None or bool(config.maneuvers)
+        self.protocol = managed(config, scenario)
         self.platoons = scenario.platoons or [list(range(self.n))]
         self.wishes: dict[int, list[tuple[int, Wish]]] = {}
         for m in maneuvers(config, scenario):
