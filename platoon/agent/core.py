@@ -836,7 +836,7 @@ class AgentCore:
                 rate = spacing.spacing_error_rate_mps(rr_mps, self.ego.a_smooth_mps2, up.headway_s)
                 # A shortfall the cut-in path does not excuse (below its ``relief_min_m``: a
                 # joiner that came in a little short) is opened from here too, at the profile's
-                # pace: the following law's gains would brake on it at once (0.6 m: -3.5 m/s^2).
+                # pace: the following law's gains (kP = wk^2) would brake hard on it at once.
                 small = -excess <= self.cfg.control.upper.relief_min_m
                 if excess > 0.0 or small or self._vgap_f is not None:  # (a joiner: either way)
                     prof.reset(excess, rate)

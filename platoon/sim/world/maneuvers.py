@@ -35,8 +35,7 @@ from platoon.v2v.security import Verifier
 _KIND = {JoinRequest: "join", LeaveRequest: "leave", SplitRequest: "split", MergeRequest: "merge"}
 # A car behind the one that opens or closes a gap may brake or accelerate this much harder
 # than it and the maneuver still count as string stable: the noisy sensors move a car's peak
-# by a few hundredths from seed to seed (join-middle, seed 2: 1.017 behind 0.997 m/s^2), a
-# tenth of what a rider feels.
+# by a few hundredths from seed to seed, a tenth of what a rider feels.
 MANEUVER_STABLE_TOL_MPS2 = 0.05
 
 
