@@ -79,7 +79,8 @@ def lockstep_run(
 ) -> tuple[dict[str, object], RunResult]:
     """One lockstep run of the real agents, or with ``replay_of`` of floor agents replaying
     that run."""
-    cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds)
+    # (No wake: a replayed car then moves as it did, whatever the cars behind it do.)
+    cfg = msgspec.structs.replace(SimConfig(), vehicles=vehicles, duration_s=seconds, wake=False)
     calibration = calibration_ms()
     with tempfile.TemporaryDirectory() as d:
         command = None

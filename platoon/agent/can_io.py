@@ -69,6 +69,10 @@ LINK_REASONS = (
     "v2v", "bsm stale", "predecessor gone", "bsm not the radar target's", "no target",
     "radar only", "estimate settling",
 )  # fmt: skip
+# AgentLink's BOUND: what sets the headway held (``platoon.agent.core``'s BOUND_* in this
+# order): the one asked for, the link's string-stable floor, the safety model's (the braking
+# of the car ahead after the link's delay, ``platoon.agent.safety``).
+LINK_BOUNDS = ("asked", "string-stability", "braking")
 KMH_PER_MPS = 3.6
 
 

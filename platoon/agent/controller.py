@@ -338,9 +338,14 @@ class UpperController:
         """The headway held now (module docstring)."""
         return self._h
 
-    def set_floor(self, floor_s: float) -> None:
-        """The smallest headway the agent's link allows (0: no floor)."""
+    def set_floor(self, floor_s: float, at_once: bool = False) -> None:
+        """The smallest headway the agent's link allows (0: no floor); ``at_once``: held from
+        now on, not widened to (the simulator's formed start, which placed the car at it)."""
         self._floor = floor_s
+        if at_once:
+            h = self._p.headway_s
+            self._h = h if h > floor_s else floor_s
+            self._ff.set_headway(self._h)
 
     def _hold_headway(self, v_mps: float) -> None:
         """Move the held headway towards max(user's, floor) (module docstring)."""

@@ -63,7 +63,7 @@ from platoon.agent.perception import (
 from platoon.agent.plausibility import FAULT_CODES, InputChecks
 from platoon.agent.safety import single_fault_s
 from platoon.agent.spacing import GapProfile
-from platoon.agent.stability import HeadwayFloor
+from platoon.agent.stability import DELAY_STEP_S, HeadwayFloor, held_floor_s
 from platoon.config import V2VParams
 from platoon.v2v.channel import ChannelParams, emulated_channels, identity_channels
 from platoon.v2v.management import Formation
@@ -71,6 +71,7 @@ from platoon.v2v.messages import Bsm, ControlMode
 from platoon.v2v.neighbours import BsmSender, Heard, NeighbourTable, PmmRadio
 from platoon.v2v.pki import Identity
 from platoon.v2v.security import Signer, Verifier
+from platoon.vehicle import VehicleClass
 
 
 class AheadVehicle(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -101,6 +102,9 @@ class AgentConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     camera_dx_m: float = 1.9
     length_m: float = 4.87
     width_m: float = 1.85
+    # What its BSMs say of it beside its size (``Bsm.vehicle_class``; its braking capability is
+    # ``control.upper.decel_max_mps2``, the most its agent brakes at).
+    vehicle_class: VehicleClass = "car"
     # "filtered": the own motion from wheel speed and accelerometer together and the target
     # through a tracking filter (platoon.agent.estimation, .perception), as in a car; "raw":
     # the readings as they come (exact simulated sensors, for analysis).
@@ -195,6 +199,9 @@ REASON_MISMATCH = 3  # its BSMs do not describe the radar target
 REASON_NO_TARGET = 4  # no in-lane target
 REASON_RADAR_ONLY = 5  # configured as ACC (no V2V in its loop)
 REASON_SETTLING = 6  # a new track: its acceleration estimate is not yet worth feeding forward
+# What sets the headway held (``can_io.LINK_BOUNDS``): the one asked for, the link's
+# string-stable floor, or the safety model's headway (``platoon.agent.safety``).
+BOUND_ASKED, BOUND_STABILITY, BOUND_BRAKING = 0, 1, 2
 
 # A joiner by its gap asks its driver to change lane once its spacing error to the car it will
 # follow (from that car's BSM) is within ALIGNED_M and their speeds within ALIGNED_MPS (over a
@@ -215,9 +222,6 @@ VIRTUAL_HOLD_S = 1.0
 # A track's acceleration estimate is fed forward (dCACC) once the track is this old: the IMM
 # starts with 1 m/s^2 of uncertainty on it and needs about ten scans to settle.
 DCACC_SETTLE_S = 0.5
-# The floor is rounded up to this (the held headway moves in steps of it, not with every 10 ms
-# of the measured delay).
-FLOOR_STEP_S = 0.025
 # The BSM age's smoothing (the delay the loop sees): a 10 Hz hold averages out within 1 s,
 # bursts of loss over a few seconds.
 DELAY_SMOOTHING_S = 2.0
@@ -232,6 +236,7 @@ class LinkReport:
     reason: int  # REASON_*
     emergency: bool  # the TTC layer decides the command
     move: int  # the headway held: MOVE_HOLD, MOVE_WIDEN or MOVE_NARROW
+    bound: int = 0  # what sets the headway held: BOUND_*
 
 
 class LinkMonitor:
@@ -248,6 +253,29 @@ class LinkMonitor:
         d = self.delay_s
         self.delay_s = d = age_s if d is None else d + self._k * (age_s - d)
         return d
+
+
+class LatencyMonitor:
+    """The link's latency as the predecessor's BSMs show it (the safety model's L): each new
+    one's age as it arrives, less the control cycle that polled it (over a link without
+    latency a BSM is read at the cycle after it was sent), smoothed as ``LinkMonitor``.
+    Lost messages do not make it older (they are the radio's fault, which the radar covers)."""
+
+    __slots__ = ("_dt", "_gen_s", "_k", "latency_s")
+
+    def __init__(self, dt_s: float) -> None:
+        self._dt = dt_s
+        self._k = 1.0 - math.exp(-dt_s / DELAY_SMOOTHING_S)
+        self._gen_s = math.nan
+        self.latency_s: float | None = None
+
+    def heard(self, t_s: float, t_gen_s: float) -> None:
+        if t_gen_s == self._gen_s:
+            return
+        self._gen_s = t_gen_s
+        age = t_s - t_gen_s - self._dt
+        lat = self.latency_s
+        self.latency_s = age if lat is None else lat + self._k * (age - lat)
 
 
 @dataclass(slots=True)
@@ -337,15 +365,27 @@ class AgentCore:
         up = cfg.control.upper
         self.floor = HeadwayFloor(up.wk_radps, up.tau_ff_s, cfg.calibration)
         # The safety model's headway (platoon.agent.safety): whatever the link, one fault at
-        # the worst moment must not collide; held whenever it is above the link's floor.
-        self.single_fault_s = single_fault_s(cfg.calibration, up)
+        # the worst moment must not collide; held whenever it is above the link's floor. It
+        # depends on how hard the car ahead may brake (its BSMs say; until they do, as this
+        # car) and on the link's delay: computed once per (capability, 10 ms of delay).
+        self.single_fault_s = single_fault_s(
+            cfg.calibration, up, None, cfg.control.lowlevel.vehicle
+        )
+        self._capability: dict[int, float] = {}  # what each sender's BSMs say it brakes at
+        self._sf_key: tuple[float | None, int] = (None, 0)
+        self._sf_cache: dict[tuple[float | None, int], float] = {self._sf_key: self.single_fault_s}
+        self.bound = BOUND_ASKED
+        # The simulator's formed start: the first floor from a verified BSM is held at once (the
+        # world placed the car at it), not widened to.
+        self._floor_at_once = cfg.formed_start
         self.link = LinkMonitor(self._dt)
+        self.latency = LatencyMonitor(self._dt)
         self._t_track = 0.0  # when the current track started
         # The BSM's acceleration is the sender's smoothed one (``EgoMotion.a_smooth_mps2``): a
         # first-order lag of accel_smoothing_s, as old again as it is at the frequencies that
         # matter; the predecessor's is taken to be the own (one platoon, one software).
         self._smoothing_s = 0.0 if raw else sens.accel_smoothing_s
-        self._reported: tuple[float, int, int, bool, int] | None = None  # the last LinkReport's
+        self._reported: tuple[float, int, int, bool, int, int] | None = None  # the last report's
         self._h_raw, self._h_ms = math.nan, math.nan  # the held headway, and to the millisecond
         self._held_floor: dict[float, float] = {}  # floor -> the floor held (rounded up)
         mp = cfg.maneuver
@@ -556,18 +596,50 @@ class AgentCore:
             else:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
-        if h < self.single_fault_s:
-            h = self.single_fault_s
+        sf = self._single_fault(t_s, heard)
+        bound = BOUND_STABILITY
+        if h < sf:
+            h, bound = sf, BOUND_BRAKING
         if up.headway_floor:
             held = self._held_floor.get(h)
             if held is None:  # rounded up: a delay estimate that creeps moves it seldom
-                steps = math.ceil(h * (1.0 + up.floor_margin) / FLOOR_STEP_S - 1e-9)
-                held = self._held_floor[h] = round(steps * FLOOR_STEP_S, 9)  # (24 x 0.025 is
-                # 0.6000000000000001); a handful of floors a run, one per 10 ms of delay
-            self.ctl.upper.set_floor(held)
+                held = self._held_floor[h] = held_floor_s(h, up.floor_margin)
+                # (a handful of floors a run, one per 10 ms of delay)
+            at_once = self._floor_at_once and a_pred is not None
+            if at_once:
+                self._floor_at_once = False
+            self.ctl.upper.set_floor(held, at_once)
+            self.bound = bound if held > up.headway_s else BOUND_ASKED
         else:
             self.ctl.upper.set_floor(0.0)
+            self.bound = BOUND_ASKED
         return reason
+
+    def _single_fault(self, t_s: float, heard: Heard | None) -> float:
+        """The safety model's headway for the car ahead now (``platoon.agent.safety``): its
+        braking capability as its BSMs said it last (``heard``: its fresh one, if any), and
+        the link's latency as they arrive (``LatencyMonitor``), in 10 ms steps."""
+        pred = self.predecessor
+        if heard is not None:
+            self.latency.heard(t_s, heard.t_gen_s)
+            cap = heard.bsm.brake_capability_mps2
+            if cap is not None and pred is not None:
+                self._capability[pred] = cap
+        b_ahead = None if pred is None else self._capability.get(pred)
+        lat = self.latency.latency_s
+        k = 0 if lat is None or lat <= 0.0 else math.ceil(lat / DELAY_STEP_S - 1e-9)
+        key = (b_ahead, k)
+        if key != self._sf_key:
+            self._sf_key = key
+            got = self._sf_cache.get(key)
+            if got is None:
+                cfg = self.cfg
+                got = self._sf_cache[key] = single_fault_s(
+                    cfg.calibration, cfg.control.upper, b_ahead, cfg.control.lowlevel.vehicle,
+                    k * DELAY_STEP_S,
+                )  # fmt: skip
+            self.single_fault_s = got
+        return self.single_fault_s
 
     def _link_report(self, reason: int) -> LinkReport | None:
         """This cycle's link report if it differs from the last one sent (the headway to 1 ms,
@@ -579,12 +651,12 @@ class AgentCore:
         d = self.link.delay_s
         key = (
             self._h_ms, 0 if d is None else round(d * 100.0), reason, up.emergency,
-            up.headway_move,
+            up.headway_move, self.bound,
         )  # fmt: skip
         if key == self._reported:  # (a tuple: cheaper than a record built every cycle)
             return None
         self._reported = key
-        return LinkReport(key[0], key[1] / 100.0, reason, key[3], key[4])
+        return LinkReport(key[0], key[1] / 100.0, reason, key[3], key[4], key[5])
 
     def _perceive(self) -> tuple[float | None, float]:
         """(gap, range rate) of the in-lane target now, (None, 0) without one."""
@@ -892,6 +964,8 @@ def build_agent_core(
         cfg.length_m,
         cfg.width_m,
         cfg.temp_id_seed,
+        vehicle_class=cfg.vehicle_class,
+        brake_capability_mps2=cfg.control.upper.decel_max_mps2,
     )
     verifier = Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign)
     radio = channel_params(v2)

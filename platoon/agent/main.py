@@ -232,7 +232,7 @@ class Agent:
         """What the agent knows of its link and does about it, when that changed."""
         values = {
             "TICK": tick, "HEADWAY": rep.headway_s, "DELAY": rep.delay_s, "REASON": rep.reason,
-            "EMERGENCY": int(rep.emergency), "MOVE": rep.move,
+            "EMERGENCY": int(rep.emergency), "MOVE": rep.move, "BOUND": rep.bound,
         }  # fmt: skip
         self.bus.send(self.codec.frame(can_io.AGENT_LINK, values))
 

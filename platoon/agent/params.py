@@ -28,6 +28,8 @@ ACTUATOR_TAU_S: Final = 0.243
 ACTUATOR_DEAD_TIME_S: Final = 0.0125
 TRACKER_DELAY_S: Final = 0.3
 BRAKE_RESPONSE_S: Final = 0.43
+BRAKE_RESPONSE_LATENCY_S: Final = 0.2
+BRAKE_RESPONSE_SLOW_S: Final = 0.55
 
 # A calibration's lag: non-negative and finite (msgspec's ``ge`` rejects nan; the largest float
 # as the upper bound rejects inf, which would put nan into the loop's transfer functions).
@@ -68,6 +70,11 @@ class Calibration(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
       model's distance (``platoon.agent.safety``): from the smallest headway that survives the
       step at cruising speeds (each h_min + (s0 - margin) / v, the largest over both faults
       and speeds), rounded up to 10 ms. It sets the single-fault floor.
+      It is the response over a link without latency; ``brake_response_slow_s`` is the same
+      over a link of ``brake_response_latency_s`` (the BSMs' path, which the radar's loss
+      leaves, is that much later, and the car's state at the onset differs): the safety model
+      interpolates between the two and adds any latency beyond one for one
+      (``platoon.agent.safety.response_s``).
     """
 
     actuator_tau_s: Lag = ACTUATOR_TAU_S
@@ -75,6 +82,10 @@ class Calibration(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     low_level_tau_s: Lag = LOW_LEVEL_TAU_S
     tracker_delay_s: Lag = TRACKER_DELAY_S
     brake_response_s: Lag = BRAKE_RESPONSE_S
+    brake_response_latency_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = (
+        BRAKE_RESPONSE_LATENCY_S
+    )
+    brake_response_slow_s: Lag = BRAKE_RESPONSE_SLOW_S
 
 
 class SensingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -106,6 +106,16 @@ _W_RADPS = np.logspace(-2.0, 1.7, 400)
 # The floor's resolution in delay: every delay is rounded up to it (a floor is never that of a
 # fresher link than measured), and the floors are cached per step.
 DELAY_STEP_S = 0.01
+# The floor held is rounded up to this (the held headway moves in steps of it, not with every
+# 10 ms of the measured delay).
+FLOOR_STEP_S = 0.025
+
+
+def held_floor_s(floor_s: float, margin: float) -> float:
+    """The headway an agent holds for a floor: the floor times 1 + ``margin``, rounded up to
+    ``FLOOR_STEP_S`` (the world's formed start places its cars at the same)."""
+    steps = math.ceil(floor_s * (1.0 + margin) / FLOOR_STEP_S - 1e-9)
+    return round(steps * FLOOR_STEP_S, 9)  # (24 x 0.025 is 0.6000000000000001)
 
 
 def peak_gain(loop: Loop) -> float:

@@ -19,6 +19,7 @@ COMMANDS = (
     "platoon.experiments.stability",
     "platoon.experiments.sweep",
     "platoon.experiments.falsify",
+    "platoon.experiments.energy",
 )  # fmt: skip
 
 

@@ -17,8 +17,9 @@ BSMs at 100 Hz, which the frequency response does not depend on):
 - the analysis: ``platoon.sim.analysis.frequency.platoon_responses`` with the implemented gains, the
   feedforward's tau and the look-ahead's weights, the BSM's age theta = latency + one control
   step (a BSM made at step k is used at step k + 1), and the low-level loop as identified in
-  the frequency domain, a/a_des = e^(-delta s)/(tau s + 1) with tau = ``FREQ_TAU_S`` and delta =
-  ``FREQ_DEAD_TIME_S`` (``platoon.sim.analysis.identification.identify_lowlevel``: a least-squares
+  the frequency domain, a/a_des = e^(-delta s)/(tau s + 1) with the tau and delta of the model's
+  calibration (``--vehicle-model``; ``platoon.sim.car.models``, from
+  ``platoon.sim.analysis.identification.identify_lowlevel``: a least-squares
   fit of the followers' a/a_des over 0.5-12.5 rad/s in runs like these; the step-response tau of
   0.235 s without the dead time misses 0.14 rad of phase at 10 rad/s, enough to put CACC's
   h_min at 0 ms 60 % off). Loss is not in the linear model: with ``--loss`` only the
@@ -46,7 +47,6 @@ import msgspec
 import numpy as np
 
 from platoon.agent.controller import UpperParams, accel_limit_mps2
-from platoon.agent.params import ACTUATOR_DEAD_TIME_S, ACTUATOR_TAU_S
 from platoon.cmdline import finite
 from platoon.config import V2VParams
 from platoon.errors import ConfigError
@@ -58,14 +58,12 @@ from platoon.sim.analysis.identification import (
     phasors,
 )
 from platoon.sim.backends.inproc import run_inproc
+from platoon.sim.car.models import calibration_of
 from platoon.sim.config import SimConfig
 from platoon.sim.scene.profiles import MultiSineLeader
 from platoon.sim.scene.scenarios import Scenario
+from platoon.vehicle import VEHICLE_MODELS, vehicle_model
 
-# The low-level loop, a/a_des = e^(-delta s)/(tau s + 1), as ``platoon.sim.analysis.identification``
-# fits it: the simulated car's calibration, which its agents' floors use (``Calibration``).
-FREQ_TAU_S = ACTUATOR_TAU_S
-FREQ_DEAD_TIME_S = ACTUATOR_DEAD_TIME_S
 CONTROL_DT_S = 0.01  # ControlParams().dt_s: the BSM of step k is used at step k + 1
 TOL = 1e-3  # a gain above 1 + TOL is an amplification (the run summary's string_stable)
 # Frequency grids (rad/s), where each loop's |Gamma| peaks near its smallest stable headway:
@@ -85,6 +83,7 @@ class Setup:
     seed: int = 0
     w_radps: tuple[float, ...] = ()
     amplitude_mps2: float = ACCEL_AMP_MPS2
+    vehicle_model: str = "fusion"  # every car's (the catalogue's: ``platoon.vehicle``)
 
     @property
     def freqs(self) -> tuple[float, ...]:
@@ -101,11 +100,14 @@ class Setup:
         return multisine_durations_s(self.freqs)
 
     def loop(self, headway_s: float) -> Loop:
+        """The linearised loop of the model's cars: its identified lag and dead time, the
+        feedforward's tau its calibration gives (``platoon.sim.car.models``)."""
         up = UpperParams()
+        cal = calibration_of(self.vehicle_model)
         return Loop(
-            tau_s=FREQ_TAU_S, actuator_delay_s=FREQ_DEAD_TIME_S, wk_radps=up.wk_radps,
-            headway_s=headway_s,
-            cacc=self.controller == "cacc", delay_s=self.delay_s, tau_ff_s=up.tau_ff_s,
+            tau_s=cal.actuator_tau_s, actuator_delay_s=cal.actuator_dead_time_s,
+            wk_radps=up.wk_radps, headway_s=headway_s,
+            cacc=self.controller == "cacc", delay_s=self.delay_s, tau_ff_s=cal.low_level_tau_s,
             lookahead=self.lookahead, topology=self.topology,
             w_position=up.lookahead_position_weight, w_speed=up.lookahead_speed_weight,
             w_accel=up.lookahead_accel_weight, far_filter_s=up.lookahead_filter_s,
@@ -118,6 +120,7 @@ class Setup:
             backend="inproc", sensors="ideal", leader="driven", lookahead=self.lookahead,
             lookahead_topology="pred+leader" if self.topology == "pred+leader" else "preds",
             v2v=V2VParams(bsm_hz=100.0, sign=False, latency_ms=self.latency_ms, loss=self.loss),
+            vehicle_models=[self.vehicle_model], wake=False,  # (the loop, not the air)
         )  # fmt: skip
         # A research run: the headway asked for, also below the link's floor (the bisection
         # must see instability); the TTC layer stays on (never acts at these amplitudes).
@@ -260,6 +263,7 @@ def experiment(setup: Setup, headways: list[float] | None, rel_tol: float) -> di
         "lookahead": setup.lookahead,
         "lookahead_topology": setup.topology,
         "vehicles": setup.vehicles,
+        "vehicle_model": setup.vehicle_model,
         "leader": "driven",
         "sensors": "ideal",
         "bsm_hz": 100.0,
@@ -349,6 +353,7 @@ def setup_of(record: dict[str, Any]) -> Setup:
         lookahead=record["lookahead"], topology=record["lookahead_topology"],
         vehicles=record["vehicles"], w_radps=tuple(record["frequencies_radps"]),
         amplitude_mps2=record["accel_amplitude_mps2"],
+        vehicle_model=record.get("vehicle_model", "fusion"),
     )  # fmt: skip
 
 
@@ -375,6 +380,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--lookahead", type=int, default=1, metavar="R", help="vehicles ahead heard")
     p.add_argument("--lookahead-topology", choices=["preds", "pred+leader"], default="preds")
     p.add_argument("--vehicles", type=int, default=5, help="platoon size (default 5)")
+    p.add_argument(
+        "--vehicle-model", default="fusion", metavar="NAME",
+        help=f"every car's model: {', '.join(VEHICLE_MODELS)} (default fusion)",
+    )  # fmt: skip
     p.add_argument(
         "--headways",
         type=_floats,
@@ -424,10 +433,11 @@ def setup_from_args(args: argparse.Namespace) -> Setup:
         if values is not None and min(values) <= 0.0:
             raise ConfigError(f"--{name} must all be > 0 (got {min(values):g})")
     w = tuple(sorted(args.frequencies)) if args.frequencies else ()
+    vehicle_model(args.vehicle_model)  # (a ConfigError naming the known ones)
     return Setup(
         controller=args.controller, latency_ms=args.latency_ms, loss=args.loss,
         lookahead=args.lookahead, topology=args.lookahead_topology, vehicles=args.vehicles,
-        w_radps=w, amplitude_mps2=args.amplitude,
+        w_radps=w, amplitude_mps2=args.amplitude, vehicle_model=args.vehicle_model,
     )  # fmt: skip
 
 

@@ -24,13 +24,15 @@ from typing import TYPE_CHECKING, Annotated, Final, Literal
 import msgspec
 
 from platoon.agent.longitudinal import ControlParams
+from platoon.agent.params import Calibration
 from platoon.cmdline import finite, integer
 from platoon.config import FieldError, V2VParams, field_paths, get_field, load_toml, set_fields
 from platoon.errors import ConfigError
+from platoon.sim.car.models import agent_control, calibration_of
 from platoon.sim.car.sensors import SensorParams
 from platoon.sim.car.takeover import TakeoverParams
 from platoon.sim.scene.maneuvers import ManeuverSpec, parse_maneuver
-from platoon.vehicle import FUSION, VehicleParams
+from platoon.vehicle import FUSION, VEHICLE_MODELS, VehicleParams, vehicle_model
 
 if TYPE_CHECKING:
     from platoon.sim.scene.scenarios import Scenario
@@ -67,7 +69,15 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # sensors; the agents then use their measurements as they come, unfiltered).
     sensors: Literal["noisy", "can", "ideal"] = "noisy"
     sensor_model: SensorParams = SensorParams()
+    # Every vehicle's parameters, unless ``vehicle_models`` names the catalogue's.
     vehicle: VehicleParams = FUSION
+    # --vehicle-models: models of the catalogue (platoon.vehicle.VEHICLE_MODELS) by name, one
+    # for every vehicle or one per vehicle front to back (``vehicle_params``); empty: every
+    # vehicle is ``vehicle``.
+    vehicle_models: list[str] = []
+    # The platoon's wake in the plants' drag (platoon.sim.car.wake); false: every vehicle's
+    # drag as alone.
+    wake: bool = True
     control: ControlParams = ControlParams()
     v2v: V2VParams = V2VParams()
     # What a car does once its drive-by-wire kit has timed out (a dead agent): its driver and
@@ -153,6 +163,57 @@ def faults(config: SimConfig) -> Faults:
     return Faults(tuple(kills), tuple(sorted(blackouts)), tuple(dropouts))
 
 
+def vehicle_params(config: SimConfig, scenario: Scenario | None = None) -> list[VehicleParams]:
+    """Each vehicle's parameters, front to back (``model_names``); a ConfigError naming the
+    problem for an unknown model or a list that is neither one nor one per vehicle."""
+    names = model_names(config, scenario)
+    return [config.vehicle if name is None else vehicle_model(name) for name in names]
+
+
+def model_names(config: SimConfig, scenario: Scenario | None = None) -> list[str | None]:
+    """Each vehicle's model name: ``SimConfig.vehicle_models``, else the scenario's
+    (``Scenario.vehicle_models``, unless the configuration has a vehicle table of its own),
+    else None for ``SimConfig.vehicle``'s own table ("fusion" if it is the Fusion's); checked as
+    ``vehicle_params`` says."""
+    n, names = config.vehicles, config.vehicle_models
+    if not names and scenario is not None and scenario.vehicle_models and config.vehicle == FUSION:
+        names = scenario.vehicle_models
+    if not names:
+        return ["fusion" if config.vehicle == FUSION else None] * n
+    if len(names) not in (1, n):
+        raise ConfigError(
+            f"--vehicle-models: {len(names)} models for {n} vehicles (give one for all, or one "
+            "per vehicle)"
+        )
+    for name in names:
+        vehicle_model(name)  # (a ConfigError naming the known ones)
+    out: list[str | None] = [*names]
+    return out * n if len(names) == 1 else out
+
+
+@dataclass(frozen=True)
+class CarModel:
+    """One vehicle of the run: its model's name (None: ``SimConfig.vehicle``'s own table), the
+    plant's parameters, and what its agent's configuration says of it
+    (``platoon.sim.car.models``)."""
+
+    name: str | None
+    vehicle: VehicleParams
+    calibration: Calibration
+    control: ControlParams
+
+
+def car_models(config: SimConfig, scenario: Scenario | None = None) -> list[CarModel]:
+    """Every vehicle's model, front to back (``model_names``; a ConfigError as
+    ``vehicle_params`` says)."""
+    out = []
+    names, params = model_names(config, scenario), vehicle_params(config, scenario)
+    for name, vehicle in zip(names, params, strict=True):
+        cal = calibration_of(name)
+        out.append(CarModel(name, vehicle, cal, agent_control(config.control, vehicle, cal)))
+    return out
+
+
 def managed(config: SimConfig, scenario: Scenario) -> bool:
     """Whether the agents manage their platoons (the platoon protocol): the scenario starts
     them in platoons of its own (``Scenario.platoons``), or ``--maneuver`` asks for one."""
@@ -227,6 +288,14 @@ def _path(text: str) -> str:
     return str(Path(text))
 
 
+def _names(text: str) -> list[str]:
+    """``a,b,c`` -> ["a", "b", "c"] (the names themselves checked where they are used)."""
+    names = [t.strip() for t in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"an empty name in {text!r}")
+    return names
+
+
 V2V_GROUP: Final = "V2V radio emulation (per sender -> receiver link)"
 OPTIONS: Final[tuple[Option, ...]] = (
     Option("vehicles", "vehicles", integer,
@@ -269,6 +338,12 @@ OPTIONS: Final[tuple[Option, ...]] = (
            "merge:ID@T: vehicle ID's driver asks for it at T (repeatable)"),
     Option("platoon", "platoon", str,
            help="platoon name (default p1)"),
+    Option("no-wake", "wake", None, flag=False,
+           help="every vehicle's drag as alone (by default the platoon's wake lowers it: "
+           "platoon.sim.car.wake)"),
+    Option("vehicle-models", "vehicle_models", _names, metavar="M[,M...]",
+           help="the vehicles' models, one for all or one per vehicle front to back: "
+           f"{', '.join(VEHICLE_MODELS)} (default: the first)"),
     Option("latency-ms", "v2v.latency_ms", finite, group=V2V_GROUP,
            help="base one-way latency (default 0)"),
     Option("jitter-ms", "v2v.jitter_ms", finite, group=V2V_GROUP,

@@ -22,6 +22,7 @@ from platoon.sim.config import (
     OPTIONS,
     SimConfig,
     add_options,
+    car_models,
     faults,
     load_config,
     run_duration_s,
@@ -42,14 +43,15 @@ def build_sim_config(args: argparse.Namespace) -> SimConfig:
     ``platoon.sim.config.OPTIONS`` that were given, every value checked by the configuration's
     own constraints; then what no single field says (a known scenario, faults that name
     vehicles of this platoon, options that need the process backend)."""
-    from platoon.sim.scene.scenarios import MANEUVER_SCENARIOS, SCENARIOS
+    from platoon.sim.scene.scenarios import scenario_names
 
     cfg = load_config(args.config) if args.config else SimConfig()
     config = with_options(cfg, {o.name: getattr(args, o.dest) for o in OPTIONS})
-    if args.scenario is not None and config.scenario not in {*SCENARIOS, *MANEUVER_SCENARIOS}:
-        known = ", ".join(sorted([*SCENARIOS, *MANEUVER_SCENARIOS]))
+    if args.scenario is not None and config.scenario not in scenario_names():
+        known = ", ".join(scenario_names())
         raise ConfigError(f"unknown scenario {config.scenario!r} (known: {known})")
     faults(config)  # a bad one is a usage error before anything runs
+    car_models(config)  # (unknown models, or as many as neither one nor the vehicles)
     if config.backend == "inproc" and (args.realtime or args.external_agents or args.certs):
         raise ConfigError("--realtime, --external-agents and --certs need --backend process")
     if config.backend == "inproc" and args.dashboard:

@@ -19,6 +19,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from platoon.vehicle import VehicleClass
+
 BSM_VERSION = 1
 
 MsgCount = Annotated[int, msgspec.Meta(ge=0, le=127)]
@@ -33,6 +35,7 @@ YawRate = Annotated[float, msgspec.Meta(ge=-5.72, le=5.72)]  # +-327.67 deg/s
 Length = Annotated[float, msgspec.Meta(ge=0.0, le=40.95)]  # VehicleLength: 0..4095 cm
 Width = Annotated[float, msgspec.Meta(ge=0.0, le=10.23)]  # VehicleWidth: 0..1023 cm
 ControlMode = Literal["leader", "cacc", "acc", "manual", "safe-stop"]
+BrakeCapability = Annotated[float, msgspec.Meta(gt=0.0, le=20.0)]
 
 
 class Bsm(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fields=True):
@@ -54,6 +57,13 @@ class Bsm(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fields=Tr
     platoon_index: Annotated[int, msgspec.Meta(ge=0, le=255)]  # 0 = leader
     commanded_accel_mps2: Accel  # the upper controller's a_des
     control_mode: ControlMode
+    # What the platoon needs beyond J2735's VehicleSize: the sender's class (J2735's
+    # VehicleClassification, in its broad groups) and the deceleration it may brake at, at
+    # most (m/s^2; what a follower must be able to stop behind: ``platoon.agent.safety``).
+    # None: not said (a sender of before they were carried): a follower takes it to brake as
+    # it does itself.
+    vehicle_class: VehicleClass = "car"
+    brake_capability_mps2: BrakeCapability | None = None
 
 
 class SignedBsm(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fields=True):

@@ -33,6 +33,7 @@ from platoon.v2v.channel import Channel, ChannelFactory, identity_channels, link
 from platoon.v2v.management import Pmm
 from platoon.v2v.messages import BSM_VERSION, ENVELOPE_DECODER, Bsm, ControlMode, SignedBsm
 from platoon.v2v.security import MAX_AGE_US, MAX_FUTURE_US, REJECT_REASONS, Signer, Verifier
+from platoon.vehicle import VehicleClass
 
 # A signed BSM with its certificate is under 500 bytes; anything much longer is not one.
 MAX_BSM_BYTES = 2048
@@ -100,10 +101,12 @@ class BsmSender:
         "_seed",
         "_signer",
         "_since_us",
+        "brake_capability_mps2",
         "length_m",
         "platoon_id",
         "platoon_index",
         "temp_id",
+        "vehicle_class",
         "vehicle_id",
         "width_m",
     )
@@ -118,8 +121,12 @@ class BsmSender:
         width_m: float,
         temp_id_seed: int | None = None,
         temp_id_interval_s: float = TEMP_ID_INTERVAL_S,
+        vehicle_class: VehicleClass = "car",
+        brake_capability_mps2: float | None = None,
     ) -> None:
         self._signer = signer
+        self.vehicle_class: VehicleClass = vehicle_class
+        self.brake_capability_mps2 = brake_capability_mps2
         self.vehicle_id = vehicle_id
         self.platoon_id = platoon_id
         self.platoon_index = platoon_index
@@ -163,7 +170,8 @@ class BsmSender:
             BSM_VERSION, self._count, self.temp_id, self.vehicle_id, t_us, x_m, 0.0,
             max(0.0, speed_mps), 0.0, _clip_accel(accel_mps2), 0.0, brake_applied,
             self.length_m, self.width_m, self.platoon_id, self.platoon_index,
-            _clip_accel(commanded_accel_mps2), mode,
+            _clip_accel(commanded_accel_mps2), mode, self.vehicle_class,
+            self.brake_capability_mps2,
         )  # fmt: skip
         self._count = (self._count + 1) & 0x7F
         return bsm

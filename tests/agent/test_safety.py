@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import pytest
 
 from platoon.agent.params import Calibration, UpperParams
-from platoon.agent.safety import rss_distance_m, single_fault_s
+from platoon.agent.safety import response_s, rss_distance_m, single_fault_s
 from platoon.sim.analysis.identification import survives_full_brake
 
 
@@ -70,3 +71,64 @@ def test_the_identified_response_is_the_simulated_cars(lost: str) -> None:
     assert math.isfinite(h) and 0.3 < h < 0.5
     assert survives_full_brake(v, h, lost=lost)
     assert not survives_full_brake(v, h - 0.05, lost=lost)
+
+
+@pytest.mark.parametrize(
+    ("v", "rho", "a_acc", "b_own", "b_ahead"),
+    [(36.0, 0.43, 2.0, 9.0, 5.0), (25.0, 0.52, 0.2, 9.0, 5.0)],
+)  # fmt: skip
+def test_a_car_that_brakes_harder_than_the_one_ahead_is_bound_by_the_weaker(
+    v: float, rho: float, a_acc: float, b_own: float, b_ahead: float
+) -> None:
+    """A car behind a truck: the gap two point masses lose when the own car brakes at its
+    full 9 m/s^2 is least at the moment their speeds meet, before either stops, and RSS's
+    end-point formula with b_own would miss it; with the weaker of the two brakes it bounds
+    that loss (braking at 5 m/s^2 loses more, and no stronger brake loses more than that)."""
+    lost_hard = consumed_m(v, rho, a_acc, b_own, b_ahead)
+    lost_weak = consumed_m(v, rho, a_acc, b_ahead, b_ahead)
+    assert lost_weak >= lost_hard
+    assert rss_distance_m(v, rho, a_acc, b_own, b_ahead) == pytest.approx(lost_weak, abs=0.01)
+
+
+def test_the_response_over_a_slower_link_is_the_identified_pair_and_then_one_for_one() -> None:
+    cal = Calibration()
+    assert response_s(cal, None) == response_s(cal, 0.0) == cal.brake_response_s
+    l1, rho1 = cal.brake_response_latency_s, cal.brake_response_slow_s
+    assert response_s(cal, l1) == pytest.approx(rho1)
+    assert response_s(cal, l1 / 2) == pytest.approx((cal.brake_response_s + rho1) / 2)
+    assert response_s(cal, l1 + 0.3) == pytest.approx(rho1 + 0.3)
+
+
+def test_a_truck_behind_a_car_holds_the_difference_of_their_stops() -> None:
+    """The truck's own numbers (``platoon.sim.car.models``): behind a truck it holds about
+    its response; behind a car, which brakes at 9 m/s^2 to its 5, the difference of their
+    stopping distances on top, largest at the set speed 36 m/s (v (1/5 - 1/9) / 2 = 0.8 s of
+    it per 10 m/s): there the formula by hand, with what the truck gains at 36 m/s. A car
+    behind a truck holds less than the truck behind a car by far."""
+    from platoon.sim.car.models import CALIBRATIONS
+    from platoon.vehicle import FUSION, TRUCK_40T, accel_capability_mps2
+
+    truck_up = msgspec.structs.replace(UpperParams(), decel_max_mps2=5.0)
+    cal = CALIBRATIONS["truck-40t"]
+    behind_truck = single_fault_s(cal, truck_up, 5.0, TRUCK_40T)
+    behind_car = single_fault_s(cal, truck_up, 9.0, TRUCK_40T)
+    v, rho = truck_up.set_speed_mps, cal.brake_response_s
+    a = accel_capability_mps2(v, TRUCK_40T)
+    d = v * rho + a * rho**2 / 2 + (v + a * rho) ** 2 / (2 * 5.0) - v**2 / (2 * 9.0)
+    assert behind_car == pytest.approx((d + 0.5 - 2.0) / v, abs=1e-9)
+    assert behind_car - behind_truck > 1.4
+    assert 0.4 < behind_truck < 0.7
+    car_behind_truck = single_fault_s(Calibration(), UpperParams(), 5.0, FUSION)
+    assert car_behind_truck < behind_car - 1.0
+
+
+def test_a_car_that_gains_less_at_speed_holds_less() -> None:
+    """The acceleration during the response is what the car can gain there: a truck that
+    gains almost nothing at 36 m/s holds less than the comfort limit's 2 m/s^2 would make it."""
+    from platoon.sim.car.models import CALIBRATIONS
+    from platoon.vehicle import TRUCK_40T, accel_capability_mps2
+
+    truck_up = msgspec.structs.replace(UpperParams(), decel_max_mps2=5.0)
+    cal = CALIBRATIONS["truck-40t"]
+    assert accel_capability_mps2(36.0, TRUCK_40T) < 0.05
+    assert single_fault_s(cal, truck_up, 5.0, TRUCK_40T) < single_fault_s(cal, truck_up, 5.0) - 0.2

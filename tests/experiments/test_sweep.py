@@ -125,9 +125,11 @@ def test_a_sweep_on_a_local_cluster(local_out: Path) -> None:
         assert "timing.wall_s" not in r  # the wall clock is not a result
         # The radio lost what it was set to lose (0.3 over 100 BSMs a follower).
         assert (float(r["v2v.loss_ratio"]) > 0.1) == (float(r["loss"]) > 0.0)
-    # A wider headway keeps a wider gap at the same speeds (0.4 s x 27.8 m/s ~ 11 m less).
+    # A wider headway keeps a wider gap at the same speeds: the 0.4 s runs hold the
+    # single-fault floor, 0.525 s (platoon.agent.safety), from the start (0.275 s x 27.8 m/s
+    # ~ 7.6 m less).
     gap = {(float(r["headway"]), float(r["loss"])): float(r["min_gap_m"]) for r in table}
-    assert all(gap[0.8, p] - gap[0.4, p] > 8.0 for p in LOSSES)
+    assert all(gap[0.8, p] - gap[0.4, p] > 6.5 for p in LOSSES)
     png = (local_out / "heatmap.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 

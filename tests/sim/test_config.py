@@ -30,6 +30,7 @@ SAMPLE = {
     "fault": "v2v-blackout:1-2",
     "maneuver": "leave:3@12",
     "platoon": "p7",
+    "vehicle-models": "truck-40t",
     "latency-ms": "50",
     "jitter-ms": "5",
     "loss": "0.2",
@@ -73,6 +74,10 @@ def test_a_rows_text_converts_to_its_fields_type(name: str) -> None:
     field = PATHS[o.path]
     if isinstance(field, msgspec.inspect.UnionType):  # X | None
         (field,) = [t for t in field.types if not isinstance(t, msgspec.inspect.NoneType)]
+    if isinstance(field, msgspec.inspect.ListType) and not o.repeat:  # a comma list of names
+        assert isinstance(field.item_type, msgspec.inspect.StrType)
+        assert o.parse(SAMPLE[name] + ",fusion") == [SAMPLE[name], "fusion"]
+        return
     if isinstance(field, msgspec.inspect.ListType):  # a repeatable row: one item each time
         assert o.repeat
         field = field.item_type

@@ -13,13 +13,14 @@ import pytest
 from msgspec import UNSET
 
 from platoon.agent.controller import UpperParams
-from platoon.agent.core import FLOOR_STEP_S
 from platoon.agent.estimation import SensingParams
 from platoon.agent.params import Calibration
-from platoon.agent.stability import HeadwayFloor
+from platoon.agent.safety import single_fault_s
+from platoon.agent.stability import FLOOR_STEP_S, HeadwayFloor
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.outputs.metrics import spacing_errors_m, summarize
 from platoon.sim.outputs.records import Summary
+from platoon.vehicle import FUSION
 from tests.conftest import run_summary, sim_config
 from tests.oracles import cacc_floor_s
 
@@ -86,8 +87,8 @@ def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it(
     """h = 0.2 s at 200 ms latency: the agents measure the BSMs' age (200 ms + half the 10 Hz
     period + a control step), add the sender's acceleration smoothing, and hold 1.05 x the
     larger of the smallest string-stable headway for that (0.462 s) and the single-fault
-    headway (0.490 s, ``platoon.agent.safety``), rounded up to 25 ms (0.525 s), with
-    ``headway`` events; no collision.
+    headway over that link (0.678 s, ``platoon.agent.safety``), rounded up to 25 ms (0.725 s),
+    with ``headway`` events; no collision.
     With the floor switched off (a research run) they hold 0.2 s, and the platoon, string
     unstable there, collides: the floor is what keeps it apart."""
     kw: dict[str, Any] = dict(
@@ -105,24 +106,26 @@ def test_a_headway_below_the_links_floor_is_widened_and_a_research_run_keeps_it(
     assert HeadwayFloor(UP.wk_radps, UP.tau_ff_s, CAL).cacc_s(delay) == pytest.approx(
         h_cacc, abs=0.003
     )
-    # The single-fault headway (``platoon.agent.safety``'s RSS distance) written out: at the set
-    # speed v = 36 m/s, the car responds rho = 0.43 s late (``Calibration.brake_response_s``)
-    # accelerating at a = 2 m/s^2 meanwhile (ISO 15622 above 20 m/s), then brakes at b = 9
-    # m/s^2 as the car ahead does; s0 = 2 m, the emergency margin 0.5 m:
+    # The single-fault headway (``platoon.agent.safety``'s RSS distance) written out. Over a
+    # 200 ms link the car responds rho = 0.55 s late (``Calibration.brake_response_slow_s``,
+    # identified at 200 ms). The worst speed up to the set speed is 7 m/s, where ISO 15622's
+    # low-speed limit lets it gain a = 4 - 2 (7 - 5) / 15 = 3.733 m/s^2 meanwhile (the Fusion
+    # can: 4.16 m/s^2 there), then it brakes at b = 9 m/s^2 as the car ahead does; s0 = 2 m, the
+    # emergency margin 0.5 m:
     #   d = v rho + a rho^2 / 2 + (v + a rho)^2 / (2 b) - v^2 / (2 b)
-    #     = 15.48 + 0.1849 + 36.86^2 / 18 - 72 = 19.146 m
-    #   h_sf = (d + 0.5 - s0) / v = 17.646 / 36 = 0.4902 s
-    v, rho, a, b = UP.set_speed_mps, CAL.brake_response_s, UP.accel_max_high_mps2, UP.decel_max_mps2
-    assert (v, rho, a, b) == (36.0, 0.43, 2.0, 9.0)
+    #     = 3.85 + 0.5646 + 9.053^2 / 18 - 49 / 18 = 6.246 m
+    #   h_sf = (d + 0.5 - s0) / v = 4.746 / 7 = 0.678 s
+    v, rho, b = 7.0, CAL.brake_response_slow_s, UP.decel_max_mps2
+    a = UP.accel_max_low_mps2 - 2.0 * (v - 5.0) / 15.0
+    assert (rho, b, UP.accel_max_high_mps2) == (0.55, 9.0, 2.0)
     assert (UP.standstill_m, UP.emergency_margin_m) == (2.0, 0.5)
     d = v * rho + a * rho**2 / 2 + (v + a * rho) ** 2 / (2 * b) - v**2 / (2 * b)
     h_sf = (d + UP.emergency_margin_m - UP.standstill_m) / v
-    assert h_sf == pytest.approx(0.4902, abs=1e-4)
-    # The larger, with the 5 % margin (0.5147 s), rounded up to the agent's 25 ms: 0.525 s. (It
-    # stays 0.525 s while the larger lies within 0.476-0.500 s: the held headway does not lean
-    # on the last digits of either floor.)
+    assert h_sf == pytest.approx(0.678, abs=1e-3)
+    assert single_fault_s(CAL, UP, None, FUSION, 0.2) == pytest.approx(h_sf, abs=1e-9)
+    # The larger, with the 5 % margin (0.712 s), rounded up to the agent's 25 ms: 0.725 s.
     floor = math.ceil(max(h_cacc, h_sf) * (1.0 + UP.floor_margin) / FLOOR_STEP_S) * FLOOR_STEP_S
-    assert floor == pytest.approx(0.525)
+    assert floor == pytest.approx(0.725)
     assert not s.collision
     for lk in s.links:
         # (the agent holds the rounded floor itself, a multiple of 25 ms)

@@ -29,7 +29,7 @@ def headways_at_end(trace: Trace) -> list[float]:
     s0 = sim_config().control.upper.standstill_m
     out = []
     for i in range(1, len(x)):
-        h = spacing.time_headway_s(float(x[i - 1] - x[i] - trace.length_m), float(v[i]), s0)
+        h = spacing.time_headway_s(float(x[i - 1] - x[i] - trace.lengths_m[i - 1]), float(v[i]), s0)
         assert h is not None
         out.append(h)
     return out

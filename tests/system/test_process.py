@@ -76,6 +76,9 @@ def test_killed_agent_car_is_its_drivers_and_aebs_the_same_in_both_backends(
     at the kill's step in process and when Zenoh brings the token's end in the process
     backend.)"""
     cfg = sim_config(vehicles=6, scenario="braking", headway_s=0.6, faults=["kill-agent:3@9.95"])
+    # (Without the wake, which would have the cars ahead feel their followers' push: the
+    # follower's part differs between the backends.)
+    cfg = msgspec.structs.replace(cfg, wake=False)
     r = run_process(cfg, workdir=tmp_path)
     inproc = run_inproc(msgspec.structs.replace(cfg, backend="inproc"))
     for f in TRACE_FIELDS:

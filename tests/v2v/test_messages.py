@@ -30,6 +30,8 @@ def bsm(**kw: object) -> Bsm:
         platoon_index=2,
         commanded_accel_mps2=-1.4,
         control_mode="cacc",
+        vehicle_class="car",
+        brake_capability_mps2=9.0,
     )
     base.update(kw)
     return Bsm(**base)  # type: ignore[arg-type]
@@ -60,11 +62,12 @@ MSGPACK_SIZE = {
 
 
 def test_encoded_size() -> None:
-    """msgpack array of the 18 fields (no names, ``array_like``): 107 bytes for the BSM above,
+    """msgpack array of the 20 fields (no names, ``array_like``): 120 bytes for the BSM above,
     field by field from the msgpack specification. It is every BSM's size while its
     temporary id (random 32 bits) is at least 2^16 and its time from 65.536 ms to 71 min
-    (uint 32), its mode "cacc" and its platoon "p1": 106 for "acc", 109 for "leader". (J2735
-    UPER Part I: about 39 B; the 1609.2-signed BSM about 180 B, facts.md.)"""
+    (uint 32), its mode "cacc", its platoon "p1" and its class "car": 119 for "acc", 122 for
+    "leader", 128 for a "heavy-truck". (J2735 UPER Part I: about 39 B; the 1609.2-signed BSM
+    about 180 B, facts.md.)"""
     m = bsm()
     fields = [
         ("array 16", None),
@@ -78,13 +81,14 @@ def test_encoded_size() -> None:
         ("float 64", m.length_m), ("float 64", m.width_m),
         ("fixstr", m.platoon_id), ("positive fixint", m.platoon_index),
         ("float 64", m.commanded_accel_mps2), ("fixstr", m.control_mode),
+        ("fixstr", m.vehicle_class), ("float 64", m.brake_capability_mps2),
     ]  # fmt: skip
-    assert len(fields) == 1 + len(Bsm.__struct_fields__) == 19
+    assert len(fields) == 1 + len(Bsm.__struct_fields__) == 21
     # (each value is inside its format's range, so the format is the one msgpack must use)
     assert all(0 <= v <= 127 for f, v in fields if f == "positive fixint")
     assert all(2**16 <= v < 2**32 for f, v in fields if f == "uint 32")
     expected = sum(MSGPACK_SIZE[f] + (len(v.encode()) if f == "fixstr" else 0) for f, v in fields)
-    assert expected == 107
+    assert expected == 120
     raw = encode(m)
     assert len(raw) == expected
     # The reference implementation (msgpack-python, distributed's own wire format) writes the

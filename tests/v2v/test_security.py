@@ -54,12 +54,12 @@ def test_valid_message_is_accepted_and_size(pki: Pki) -> None:
     assert v.accept(second, T0 + 100_000) == bsm(generation_time_us=T0 + 100_000)
     # The envelope field by field (msgpack, as tests/v2v/test_messages.py counts the BSM): a
     # fixarray of 6 (1 B), the version (1), the time as uint 32 (5), the signer's digest as
-    # bin 8 (2 + 8), the 107 B BSM as bin 8 (2 + 107), the signature r || s as bin 8 (2 + 64)
-    # and no certificate, nil (1): 193 B. The first carries the certificate (every 450 ms): its
+    # bin 8 (2 + 8), the 120 B BSM as bin 8 (2 + 120), the signature r || s as bin 8 (2 + 64)
+    # and no certificate, nil (1): 206 B. The first carries the certificate (every 450 ms): its
     # DER, longer than 255 B, as bin 16 (3 + its length) in place of nil.
-    assert len(second) == 1 + 1 + 5 + (2 + 8) + (2 + 107) + (2 + 64) + 1 == 193
+    assert len(second) == 1 + 1 + 5 + (2 + 8) + (2 + 120) + (2 + 64) + 1 == 206
     der = pki.vehicles[2].der
-    assert len(der) > 255 and len(first) == 193 - 1 + 3 + len(der)
+    assert len(der) > 255 and len(first) == 206 - 1 + 3 + len(der)
     assert v.rejected_total == 0
 
 

@@ -14,7 +14,8 @@ low-level loop and its radar tracker respond, as the agent's stability analysis 
   0.5 sin(w t), as a dead time at w.
 
 The plants are the simulator's, the controllers and the tracker the agent's own objects,
-calibrated for the vehicle model (``LowLevelParams.vehicle``), as a car's ECU is for its car.
+calibrated for the vehicle model (``platoon.sim.car.models.agent_control``: the low-level loop's
+nominal model, the braking capability), as a car's ECU is for its car.
 
 ``python -m platoon.sim.analysis.identification --vehicle-model NAME`` prints the calibration of a
 vehicle model (``platoon.vehicle.VEHICLE_MODELS``) as the ``[agent.calibration]`` table of a
@@ -44,11 +45,16 @@ from platoon.cmdline import Parser, guarded
 from platoon.config import V2VParams
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.car.plant import Plant
-from platoon.sim.config import SimConfig
+from platoon.sim.config import SimConfig, car_models
 from platoon.sim.scene.profiles import MultiSineLeader, TraceLeader
 from platoon.sim.scene.scenarios import Scenario
-from platoon.vehicle import FUSION as FUSION_PARAMS
-from platoon.vehicle import VEHICLE_MODELS, VehicleParams, vehicle_model
+from platoon.vehicle import (
+    VEHICLE_MODELS,
+    VehicleParams,
+    accel_capability_mps2,
+    road_load_n,
+    vehicle_model,
+)
 
 # The multi-sine leader: its speed and its acceleration per component, at which every limit of
 # the followers' loops stays inactive (``platoon.experiments.stability`` checks it in each run).
@@ -102,6 +108,19 @@ def fit_first_order_tau(t: np.ndarray, a: np.ndarray, a_step: float) -> float:
     return float(res.x)
 
 
+def linear_step_mps2(
+    step_mps2: float, v_mps: float, params: LowLevelParams, plant_params: VehicleParams
+) -> float:
+    """A step of a_des from cruising at v_mps that the loop follows linearly: up, at most half
+    what the car can gain there (a loaded truck gains 0.12 m/s^2 at most at 30 m/s); down, at
+    least 2.5 switching bands past the coasting deceleration (a step that ends inside the
+    throttle-brake band coasts instead of tracking). The Fusion's +-0.5 m/s^2 are both."""
+    if step_mps2 >= 0.0:
+        return min(step_mps2, 0.5 * accel_capability_mps2(v_mps, plant_params))
+    coast = road_load_n(v_mps, 0.0, plant_params) / plant_params.equivalent_mass_kg
+    return -max(-step_mps2, coast + 2.5 * params.switch_band_mps2)
+
+
 def identify_tau(
     params: LowLevelParams | None = None,
     plant_params: VehicleParams | None = None,
@@ -110,14 +129,16 @@ def identify_tau(
     window_s: float = 2.0,
     dt_s: float = 0.01,
 ) -> dict[tuple[float, float], float]:
-    """Identified tau for every (speed, step) pair."""
+    """Identified tau for every (speed, step) pair (each step as ``linear_step_mps2`` makes
+    it for the car)."""
     params = params or LowLevelParams()
     plant_params = plant_params or params.vehicle
     out: dict[tuple[float, float], float] = {}
     for v in speeds_mps:
-        for a_step in steps_mps2:
+        for step in steps_mps2:
+            a_step = linear_step_mps2(step, v, params, plant_params)
             t, a = step_response(v, a_step, params, plant_params, dt_s, window_s)
-            out[(v, a_step)] = fit_first_order_tau(t, a, a_step)
+            out[(v, step)] = fit_first_order_tau(t, a, a_step)
     return out
 
 
@@ -149,28 +170,29 @@ def phasors(t_s: np.ndarray, y: np.ndarray, w_radps: Sequence[float] | np.ndarra
     return np.asarray(c[: w.size] + 1j * c[w.size : 2 * w.size])
 
 
-def lowlevel_run_config(vehicle: VehicleParams, w_radps: Sequence[float]) -> SimConfig:
-    """The multi-sine run that identifies ``vehicle``'s low-level loop (the module docstring)."""
+def lowlevel_run_config(name: str, w_radps: Sequence[float]) -> SimConfig:
+    """The multi-sine run that identifies model ``name``'s low-level loop (the module
+    docstring); its cars' low-level controllers are calibrated for the model
+    (``platoon.sim.car.models.agent_control``)."""
     settle, window = multisine_durations_s(w_radps)
     cfg = SimConfig(
         vehicles=3, duration_s=settle + window, backend="inproc", sensors="ideal",
-        leader="driven", vehicle=vehicle, v2v=V2VParams(bsm_hz=100.0, sign=False),
+        leader="driven", vehicle_models=[name], v2v=V2VParams(bsm_hz=100.0, sign=False),
+        wake=False,  # (the car's own loop, not the platoon's air)
     )  # fmt: skip
     # The headway held as asked (no floor: the loop is measured, not protected).
     up = msgspec.structs.replace(
         cfg.control.upper, controller="cacc", headway_s=IDENT_HEADWAY_S, headway_floor=False
     )
-    low = msgspec.structs.replace(cfg.control.lowlevel, vehicle=vehicle)
-    ctl = msgspec.structs.replace(cfg.control, upper=up, lowlevel=low)
-    return msgspec.structs.replace(cfg, control=ctl)
+    return msgspec.structs.replace(cfg, control=msgspec.structs.replace(cfg.control, upper=up))
 
 
 def identify_lowlevel(
-    vehicle: VehicleParams | None = None, w_radps: tuple[float, ...] = IDENT_W_RADPS
+    name: str = "fusion", w_radps: tuple[float, ...] = IDENT_W_RADPS
 ) -> list[tuple[float, float]]:
     """(tau, delta) of a/a_des = e^(-delta s)/(tau s + 1) per follower, fitted (least squares,
     real and imaginary parts) to the followers' a/a_des behind the multi-sine leader."""
-    cfg = lowlevel_run_config(vehicle or LowLevelParams().vehicle, w_radps)
+    cfg = lowlevel_run_config(name, w_radps)
     settle, window = multisine_durations_s(w_radps)
     w = np.asarray(w_radps)
     leader = MultiSineLeader(SPEED_MPS, [ACCEL_AMP_MPS2] * w.size, w_radps)
@@ -230,37 +252,47 @@ def tracker_delay_s(
 
 
 # -- the calibration -----------------------------------------------------------------------
-# The brake response (``Calibration.brake_response_s``): a predecessor cruising at these speeds
-# steps to the car's full braking, the radio lost at that moment; the smallest headway that
-# survives it, bisected to ``BRAKE_BISECT_STEPS`` halvings of [0.1, 1.0] s (under 10 ms).
+# The brake response (``Calibration.brake_response_s``, ``brake_response_slow_s``): a
+# predecessor cruising at these speeds steps to the car's full braking, the radio or the radar
+# lost at that moment, over a link without latency and one of ``BRAKE_LATENCY_S``; the smallest
+# headway that survives it, bisected to ``BRAKE_BISECT_STEPS`` halvings of [0.1, 1.0] s (under
+# 10 ms).
 BRAKE_SPEEDS_MPS = (20.0, 33.0)
 BRAKE_ONSET_S = 10.0
 BRAKE_BISECT_STEPS = 7
-
-
+BRAKE_LATENCY_S = 0.2
 BRAKE_FAULTS = ("radio", "radar")
+
+
+def brake_run_config(name: str, headway_s: float) -> tuple[SimConfig, float]:
+    """A two-car run of model ``name`` whose follower holds ``headway_s`` (its floor off: the
+    headway itself is tried), and the deceleration its predecessor steps to: the car's full
+    braking (its agent's capability, ``platoon.sim.car.models.agent_control``)."""
+    base = SimConfig(vehicles=2, vehicle_models=[name], wake=False)
+    up = msgspec.structs.replace(base.control.upper, headway_s=headway_s, headway_floor=False)
+    cfg = msgspec.structs.replace(base, control=msgspec.structs.replace(base.control, upper=up))
+    return cfg, car_models(cfg)[1].control.upper.decel_max_mps2
 
 
 def survives_full_brake(
     v_mps: float,
     headway_s: float,
-    vehicle: VehicleParams = FUSION_PARAMS,
+    name: str = "fusion",
     seed: int = 3,
     lost: str = "radio",
+    latency_s: float = 0.0,
 ) -> bool:
-    """Whether a follower at ``headway_s`` (its floor off: the headway itself is tried) keeps
-    off a kinematic leader that cruises at v_mps and steps to the follower's full braking at
-    ``BRAKE_ONSET_S``, with ``lost`` from that moment on: the radio blacked out (its radar alone
-    sees the brake) or its radar dropped out (the BSMs alone tell it)."""
-    base = SimConfig()
-    up = msgspec.structs.replace(base.control.upper, headway_s=headway_s, headway_floor=False)
-    b = up.decel_max_mps2
+    """Whether a follower of model ``name`` at ``headway_s`` keeps off a kinematic leader that
+    cruises at v_mps and steps to the follower's full braking at ``BRAKE_ONSET_S``, with
+    ``lost`` from that moment on: the radio blacked out (its radar alone sees the brake) or its
+    radar dropped out (the BSMs, ``latency_s`` late, alone tell it)."""
+    cfg, b = brake_run_config(name, headway_s)
     t = np.arange(0.0, BRAKE_ONSET_S + v_mps / b + 5.0, 0.01)
     v = np.where(t < BRAKE_ONSET_S, v_mps, np.maximum(0.0, v_mps - b * (t - BRAKE_ONSET_S)))
     end = float(t[-1])
     cfg = msgspec.structs.replace(
-        base, vehicles=2, seed=seed, duration_s=end, vehicle=vehicle,
-        control=msgspec.structs.replace(base.control, upper=up),
+        cfg, seed=seed, duration_s=end,
+        v2v=msgspec.structs.replace(cfg.v2v, latency_ms=latency_s * 1e3),
         faults=[
             f"v2v-blackout:{BRAKE_ONSET_S:g}-{end:g}" if lost == "radio"
             else f"radar-dropout:1@{BRAKE_ONSET_S:g}-{end:g}"
@@ -270,7 +302,9 @@ def survives_full_brake(
     return not run_inproc(cfg, scenario).collision
 
 
-def brake_response_s(vehicle: VehicleParams = FUSION_PARAMS) -> dict[tuple[str, float], float]:
+def brake_response_s(
+    name: str = "fusion", latency_s: float = 0.0
+) -> dict[tuple[str, float], float]:
     """Per single fault (``BRAKE_FAULTS``) and cruising speed, the equivalent response time the
     smallest surviving headway gives: rho = h_min + (s0 - margin) / v (``platoon.agent.safety``:
     equal braking, no acceleration at the onset)."""
@@ -281,7 +315,7 @@ def brake_response_s(vehicle: VehicleParams = FUSION_PARAMS) -> dict[tuple[str, 
             lo, hi = 0.1, 1.0
             for _ in range(BRAKE_BISECT_STEPS):
                 mid = 0.5 * (lo + hi)
-                if survives_full_brake(v, mid, vehicle, lost=lost):
+                if survives_full_brake(v, mid, name, lost=lost, latency_s=latency_s):
                     hi = mid
                 else:
                     lo = mid
@@ -301,8 +335,10 @@ class Identified:
     lowlevel: tuple[tuple[float, float], ...]  # (tau, dead time) per follower, s
     step_taus: dict[tuple[float, float], float]  # (speed m/s, step m/s^2) -> tau, s
     tracker_delays_s: tuple[float, float]  # exact scans, noisy scans
-    # (what the fault took: radio or radar, cruising speed m/s) -> equivalent response, s
+    # (what the fault took: radio or radar, cruising speed m/s) -> equivalent response, s,
+    # over a link without latency and over one of BRAKE_LATENCY_S
     brake_responses_s: dict[tuple[str, float], float]
+    slow_brake_responses_s: dict[tuple[str, float], float]
 
     def calibration(self) -> Calibration:
         """The followers' mean lag and dead time and the staler tracker delay, each rounded up
@@ -315,6 +351,10 @@ class Identified:
             low_level_tau_s=round(summary_tau(self.step_taus)[0], 3),
             tracker_delay_s=_round_up(max(self.tracker_delays_s), DELAY_STEP_S),
             brake_response_s=_round_up(max(self.brake_responses_s.values()), DELAY_STEP_S),
+            brake_response_latency_s=BRAKE_LATENCY_S,
+            brake_response_slow_s=_round_up(
+                max(self.slow_brake_responses_s.values()), DELAY_STEP_S
+            ),
         )  # fmt: skip
 
 
@@ -324,14 +364,15 @@ def identify(name: str) -> Identified:
     params = msgspec.structs.replace(LowLevelParams(), vehicle=vehicle)
     return Identified(
         vehicle_model=name,
-        lowlevel=tuple(identify_lowlevel(vehicle)),
+        lowlevel=tuple(identify_lowlevel(name)),
         step_taus=identify_tau(params, vehicle),
         # The tracker's and the radar's (the agent's SensingParams), the same for every model.
         tracker_delays_s=(
             tracker_delay_s(TRACKER_W_RADPS, noisy=False),
             tracker_delay_s(TRACKER_W_RADPS, noisy=True),
         ),
-        brake_responses_s=brake_response_s(vehicle),
+        brake_responses_s=brake_response_s(name),
+        slow_brake_responses_s=brake_response_s(name, BRAKE_LATENCY_S),
     )
 
 
@@ -360,7 +401,12 @@ def calibration_toml(ident: Identified) -> str:
         + ", ".join(
             f"{lost} {v:g} m/s {r:.3f} s" for (lost, v), r in ident.brake_responses_s.items()
         ),
-        f"#   (the largest, rounded up to {DELAY_STEP_S * 1e3:g} ms).",
+        f"#   (the largest, rounded up to {DELAY_STEP_S * 1e3:g} ms); brake_response_slow_s: the "
+        f"same over a link of {BRAKE_LATENCY_S * 1e3:g} ms:",
+        "#   "
+        + ", ".join(
+            f"{lost} {v:g} m/s {r:.3f} s" for (lost, v), r in ident.slow_brake_responses_s.items()
+        ),
     ]
     table = msgspec.toml.encode({"agent": {"calibration": msgspec.to_builtins(cal)}})
     return "\n".join(lines) + "\n" + table.decode()
@@ -379,6 +425,10 @@ def identified_json(ident: Identified) -> dict[str, Any]:
         "brake_response_s": [
             {"lost": lost, "speed_mps": v, "response_s": r}
             for (lost, v), r in ident.brake_responses_s.items()
+        ],
+        "brake_response_slow_s": [
+            {"lost": lost, "speed_mps": v, "latency_s": BRAKE_LATENCY_S, "response_s": r}
+            for (lost, v), r in ident.slow_brake_responses_s.items()
         ],
     }
 

@@ -337,7 +337,14 @@ class _AgentFrames:
         self.heartbeat = codec.unpacker(can_io.HEARTBEAT, "TICK", "MODE", "A_DES", "FAULT")
         self.target = codec.unpacker(can_io.AGENT_TARGET, "TICK", "TARGET", "NAIVE", "PATH")
         self.link = codec.unpacker(
-            can_io.AGENT_LINK, "TICK", "HEADWAY", "DELAY", "REASON", "EMERGENCY", "MOVE"
+            can_io.AGENT_LINK,
+            "TICK",
+            "HEADWAY",
+            "DELAY",
+            "REASON",
+            "EMERGENCY",
+            "MOVE",
+            "BOUND",
         )
         self.maneuver = codec.unpacker(can_io.AGENT_MANEUVER, "TICK", "PMM_SENT", "LANE_CHANGE")
 
@@ -358,7 +365,7 @@ class _AgentFrames:
                 out.pmm_sent = int(v[1])
                 out.lane_change = (int(v[0]), int(v[2]))
             elif fid == can_io.AGENT_LINK and (v := self.link(data)) is not None:
-                out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), v[5])))
+                out.links.append((v[0], LinkReport(v[1], v[2], v[3], bool(v[4]), v[5], v[6])))
             elif fid == can_io.HEARTBEAT and (v := self.heartbeat(data)) is not None:
                 t = v[0]
                 if t < READY_TICK - 1:

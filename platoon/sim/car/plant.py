@@ -6,10 +6,13 @@ deliver that deceleration (rotating inertia included), as the kit's own brake lo
 State: position, speed, and the two lagged actuator states (delivered pedal fraction and
 delivered brake deceleration).
 
-    m_eff dv/dt = phi F_max(v) - c v|v| - sgn(v) (Crr m g cos(theta) + m_eff beta) - m g sin(theta)
+    m_eff dv/dt = phi F_max(v) - r c v|v| - sgn(v) (Crr m g cos(th) + m_eff beta) - m g sin(th)
     F_max(v)    = min(F_trac, P_max / |v|)                (traction, then power limited)
     dphi/dt     = (throttle - phi) / tau_pt               (powertrain lag)
     dbeta/dt    = (brake_cmd - beta) / tau_br             (brake lag)
+
+with r the drag-coefficient ratio the vehicles around it leave it (1 alone: the world sets it
+from the gaps, ``platoon.sim.car.wake``).
 
 At standstill the brake and rolling resistance act as static friction: the car stays at rest
 while |phi F_trac - m g sin(theta)| <= m_eff beta + Crr m g cos(theta), so it never rolls backwards
@@ -30,6 +33,7 @@ def plant_derivative(
     state: tuple[float, float, float, float],
     inputs: tuple[float, float, float],
     params: VehicleParams,
+    drag_ratio: float = 1.0,
 ) -> tuple[float, float, float, float]:
     """d/dt of (x_m, v_mps, phi, beta_mps2) for inputs (throttle, brake_cmd_mps2, grade_rad).
 
@@ -41,7 +45,9 @@ def plant_derivative(
     direction = (
         1.0 if v > 0.0 else (-1.0 if v < 0.0 else breakaway_direction(phi, beta, grade, params))
     )
-    accel = wheel_accel_mps2(v, phi, beta, grade, direction, params) if direction else 0.0
+    accel = (
+        wheel_accel_mps2(v, phi, beta, grade, direction, params, drag_ratio) if direction else 0.0
+    )
     return (
         v,
         accel,
@@ -68,6 +74,7 @@ def wheel_accel_mps2(
     grade_rad: float,
     direction: float,
     params: VehicleParams,
+    drag_ratio: float = 1.0,
 ) -> float:
     """Force balance for a car moving in ``direction`` (+1 forward, -1 backward): brake and
     rolling resistance oppose that direction (Coulomb friction), drag opposes the velocity."""
@@ -77,7 +84,7 @@ def wheel_accel_mps2(
         params.rolling_coeff * m * G_MPS2 * math.cos(grade_rad)
         + params.equivalent_mass_kg * beta_mps2
     )
-    drag = params.drag_coeff_npm2s2 * v_mps * abs(v_mps)
+    drag = drag_ratio * params.drag_coeff_npm2s2 * v_mps * abs(v_mps)
     return (drive - direction * resist - drag) / params.equivalent_mass_kg
 
 
@@ -106,6 +113,7 @@ class Plant:
         "_roll",
         "accel_mps2",
         "beta_mps2",
+        "drag_ratio",
         "phi",
         "v_mps",
         "x_m",
@@ -122,6 +130,7 @@ class Plant:
             self.phi = 0.0
         self.beta_mps2 = 0.0
         self.accel_mps2 = 0.0
+        self.drag_ratio = 1.0  # (module docstring: r)
         self._m = params.mass_kg
         self._m_eff = params.equivalent_mass_kg
         self._c_drag = params.drag_coeff_npm2s2
@@ -169,7 +178,8 @@ class Plant:
             if d == 0.0:
                 self.phi, self.beta_mps2, self.accel_mps2 = phi1, beta1, 0.0
                 return
-        m_eff, c, f_trac, p_max = self._m_eff, self._c_drag, self._f_trac, self._p_max
+        m_eff, f_trac, p_max = self._m_eff, self._f_trac, self._p_max
+        c = self._c_drag * self.drag_ratio
         # RK4 with the friction direction fixed over the step (no sign flips inside the stages).
         # Each stage is the force balance (phi F_max(v) - grade - d (roll + m_eff beta)
         # - c v|v|) / m_eff written out: a call per stage cost more than the sums.

@@ -282,7 +282,7 @@ def link_report(rep: LinkReport) -> LinkReport:
     """An agent's link report as its AgentLink frame carries it."""
     return LinkReport(
         _link_headway(rep.headway_s), _link_delay(rep.delay_s), rep.reason, rep.emergency,
-        rep.move,
+        rep.move, rep.bound,
     )  # fmt: skip
 
 

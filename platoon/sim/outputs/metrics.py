@@ -292,6 +292,7 @@ def summarize(result: RunResult) -> Summary:
         scenario_events=dict(result.scenario.events),
         maneuvers=result.maneuvers,
         formation=result.formation or [list(range(n))],
+        energy=result.energy,
         formation_on_road=UNSET if result.formation_on_road is None else result.formation_on_road,
         leader_profile=UNSET if cfg.leader_profile is None else cfg.leader_profile,
         # What was repaired in a recorded trace, kept with the run.

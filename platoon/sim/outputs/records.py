@@ -16,6 +16,7 @@ import json
 import msgspec
 from msgspec import UNSET, UnsetType
 
+from platoon.sim.outputs.energy import VehicleEnergy
 from platoon.v2v.neighbours import V2vSummary
 
 
@@ -50,12 +51,17 @@ class HeadwayHeld(msgspec.Struct, frozen=True):
 
 class LinkSummary(msgspec.Struct, frozen=True):
     """Per follower (``World.link_summary``): the headway it held, and for how long (s) its
-    agent held it wider than asked and its TTC layer acted."""
+    agent held it wider than asked and its TTC layer acted; what bound the headway held
+    (``platoon.agent.can_io.LINK_BOUNDS``: the one asked for, the link's string-stable floor,
+    the safety model's braking headway), for how long each (s, only those that did), and the
+    one that bound it longest."""
 
     vehicle: int
     headway_held_s: HeadwayHeld
     widened_s: float
     emergency_s: float
+    bound: str = "asked"
+    bound_s: dict[str, float] = {}
 
 
 class PerceptionSummary(msgspec.Struct, frozen=True):
@@ -169,6 +175,8 @@ class Summary(msgspec.Struct, frozen=True):
     scenario_events: dict[str, float]
     maneuvers: list[ManeuverRecord]
     formation: list[list[int]]  # the platoons at the end, each front to back
+    # Every vehicle's energy (``platoon.sim.outputs.energy``), front to back.
+    energy: list[VehicleEnergy]
     # The protocol on a road with lanes: whether at the end every member's predecessor in its
     # formation is the platoon car nearest ahead of it in its lane.
     formation_on_road: bool | UnsetType = UNSET

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from platoon.sim.config import SimConfig
+from platoon.sim.outputs.energy import VehicleEnergy
 from platoon.sim.outputs.records import Event, LinkSummary, ManeuverRecord, PerceptionSummary
 from platoon.sim.scene.scenarios import Scenario
 from platoon.v2v.neighbours import V2vSummary
@@ -29,7 +30,7 @@ class Trace:
     brake_mps2: np.ndarray
     gap_m: np.ndarray  # NaN for the leader
     mode: np.ndarray  # platoon.agent.can_io.MODE_CODES
-    length_m: float
+    lengths_m: tuple[float, ...]  # each vehicle's
 
 
 @dataclass
@@ -66,3 +67,4 @@ class RunResult:
     maneuvers: list[ManeuverRecord] = field(default_factory=list)
     formation: list[list[int]] = field(default_factory=list)
     formation_on_road: bool | None = None  # (``Summary.formation_on_road``; None: not judged)
+    energy: list[VehicleEnergy] = field(default_factory=list)  # (``outputs.energy``)

@@ -154,6 +154,11 @@ BSM_SCHEMA = _schema(
         "platoon_index": _int("position in the platoon (0 = leader)"),
         "commanded_accel_mps2": _num("the sender's desired acceleration (m/s^2)"),
         "control_mode": {"type": "string"},
+        "vehicle_class": {"type": "string", "description": "J2735's broad vehicle class"},
+        "brake_capability_mps2": {
+            "type": ["number", "null"],
+            "description": "the most the sender brakes at (m/s^2; null: not said)",
+        },
         "bytes": _int("size of the signed message on the air (B)"),
         "certificate": {"type": "boolean", "description": "the full certificate rode along"},
     },

@@ -27,7 +27,7 @@ import shutil
 import tempfile
 import threading
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -97,8 +97,8 @@ def check_disk(folder: Path, vehicle_steps: int) -> None:
 class _TraceFiles:
     """Chunks as raw float64 (mode: int8) files in a temporary folder, one per column."""
 
-    def __init__(self, n: int, length_m: float) -> None:
-        self.n, self.length_m = n, length_m
+    def __init__(self, n: int, lengths_m: tuple[float, ...]) -> None:
+        self.n, self.lengths_m = n, lengths_m
         self.dir = Path(tempfile.mkdtemp(prefix="platoon-record-"))
         # Gone with this object (or at exit) whatever happens to the run: a world that is
         # never finished (a test's) leaves nothing behind.
@@ -129,7 +129,7 @@ class _TraceFiles:
             cols["mode"] = np.fromfile(self.dir / "mode", dtype=np.int8).reshape(-1, self.n)
         finally:
             self.remove()
-        return Trace(t_s=np.arange(self.rows) * dt, length_m=self.length_m, **cols)
+        return Trace(t_s=np.arange(self.rows) * dt, lengths_m=self.lengths_m, **cols)
 
     def remove(self) -> None:
         self.close()
@@ -342,13 +342,13 @@ class Record:
         self,
         n: int,
         dt: float,
-        length_m: float,
+        lengths_m: Sequence[float],
         headway_s: float,
         standstill_m: float,
         options: RecordOptions,
         settings: RunSettings,
     ) -> None:
-        self.n, self.dt, self.length_m = n, dt, length_m
+        self.n, self.dt, self.lengths_m = n, dt, tuple(lengths_m)
         self.headway_s, self.standstill_m = headway_s, standstill_m
         self.chunk_rows = max(1, round(CHUNK_S / dt))
         self._t_ns = round(dt * 1e9)
@@ -363,7 +363,7 @@ class Record:
         self.M = [0] * cap
         self.base = 0  # the step of the lists' first row
         self.stats = MotionStats(n, headway_s, standstill_m, dt)
-        self._trace = _TraceFiles(n, length_m) if options.keep_trace else None
+        self._trace = _TraceFiles(n, self.lengths_m) if options.keep_trace else None
         folder = options.folder
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)
@@ -409,7 +409,7 @@ class Record:
             brake_mps2=arr(self.BR),
             gap_m=arr(self.G),
             mode=np.asarray(self.M[:used], dtype=np.int8).reshape(rows, n),
-            length_m=self.length_m,
+            lengths_m=self.lengths_m,
         )
 
     def _emit(self, rows: int) -> None:

@@ -214,6 +214,52 @@ class BrakingLeader(Leader):
         self.accel_mps2 = -self._decel if self.v_mps > 0.0 else 0.0
 
 
+class CappedLeader(Leader):
+    """A kinematic profile driven by a vehicle that brakes at ``brake_mps2`` at most: it moves
+    exactly as the profile while the profile asks no harder braking (the same state, bit for
+    bit); where it asks more, it brakes at ``brake_mps2`` and then tracks the profile's speed
+    back (a_cmd = a_ref + ``gain_per_s`` (v_ref - v), no harder than ``brake_mps2``), and moves
+    exactly as the profile again, shifted by what it fell behind, once the two speeds meet.
+    The world's first vehicle is a car of the run's catalogue (a truck brakes at 5 m/s^2,
+    not at a scenario's 8)."""
+
+    def __init__(self, reference: Leader, brake_mps2: float, gain_per_s: float = 1.0) -> None:
+        self.reference = reference
+        self.kind = reference.kind
+        self._b = brake_mps2
+        self._gain = gain_per_s
+        self._offset = 0.0  # x - reference x while exact
+        self._exact = True
+        self.x_m, self.v_mps, self.accel_mps2 = reference.x_m, reference.v_mps, 0.0
+
+    def step(self, t_s: float, dt_s: float) -> None:
+        ref = self.reference
+        ref.step(t_s, dt_s)
+        b = self._b
+        # (The profile's own braking over the step: a profile that stops at once reports no
+        # deceleration at its end.)
+        if self._exact and ref.accel_mps2 >= -b and self.v_mps - ref.v_mps <= b * dt_s * 1.000001:
+            self.x_m = ref.x_m + self._offset
+            self.v_mps, self.accel_mps2 = ref.v_mps, ref.accel_mps2
+            return
+        self._exact = False
+        v0 = self.v_mps
+        a = ref.accel_mps2 + self._gain * (ref.v_mps - v0)
+        a = -b if a < -b else a
+        v1 = v0 + a * dt_s
+        if v1 < 0.0:  # it stops inside the step
+            dt_move = v0 / -a if a < 0.0 else 0.0
+            self.x_m += 0.5 * v0 * dt_move
+            v1, a = 0.0, 0.0
+        else:
+            self.x_m += 0.5 * (v0 + v1) * dt_s
+        self.v_mps, self.accel_mps2 = v1, a
+        if abs(v1 - ref.v_mps) < 1e-6 and ref.accel_mps2 >= -b:  # caught up: exact again
+            self._exact = True
+            self._offset = self.x_m - ref.x_m
+            self.v_mps = ref.v_mps
+
+
 # A recorded speed may dip a little below zero at standstill (GNSS noise: the OpenACC leader
 # trace reaches -0.022 m/s). Down to this much it is read as zero; below, it is an error.
 SPEED_NOISE_FLOOR_MPS = 0.05

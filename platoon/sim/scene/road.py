@@ -156,9 +156,28 @@ def s_curves(radius_m: float = 250.0, arc_m: float = 200.0, clothoid_m: float = 
     )
 
 
+def motorway_grades(
+    grade: float = 0.02, flat_m: float = 600.0, slope_m: float = 1000.0
+) -> RoadSpec:
+    """A straight three-lane motorway that climbs and falls: flat, up at ``grade``, flat,
+    down, repeated. 2 % takes a 40 t truck 90 % of its power at 85 km/h (the EU's motorways
+    climb at up to 4-5 % on short stretches)."""
+    seg = Segment
+    return RoadSpec(
+        name="motorway-grades",
+        segment=[
+            seg("straight", flat_m),
+            seg("straight", slope_m, grade=grade),
+            seg("straight", flat_m),
+            seg("straight", slope_m, grade=-grade),
+        ],
+    )
+
+
 BUILTIN = {
     "straight": RoadSpec(name="straight", segment=[Segment("straight", 1000.0)]),
     "s-curves": s_curves(),
+    "motorway-grades": motorway_grades(),
 }
 
 

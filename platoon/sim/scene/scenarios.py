@@ -7,6 +7,14 @@
   30-60 km/h, changing at each light.
 - ``sinusoid``: Plexe's canonical test, 100 km/h +- 10 km/h at 0.2 Hz, from 5 s on.
 - ``braking``: cruise at 100 km/h, then the leader brakes at 8 m/s^2 to a stop at 10 s.
+- ``emergency-stop``: cruise at 90 km/h; at 10 s the first vehicle brakes at its full capability
+  to a stop (what its BSMs say it brakes at: the Fusion's 9 m/s^2, a truck's 5), with any mix of
+  ``--vehicle-models``.
+- ``truck-platoon``: trucks (``truck-40t``, unless ``--vehicle-models`` says otherwise) at
+  85 km/h on a motorway that climbs and falls 2 % (``road.motorway_grades``).
+- ``mixed``: two trucks and then cars (the order the safety model prefers:
+  ``platoon.agent.safety``), at 90 km/h slowing to 60 km/h at 1 m/s^2 and back at 0.2 m/s^2
+  (what a loaded truck gains there).
 - a replayed trace (``--leader-profile CSV``) replaces the scenario's leader: replayed as a
   smooth motion through its samples (``TraceLeader``), small holes filled (``read_speed_profile``).
 """
@@ -34,7 +42,7 @@ from platoon.sim.scene.profiles import (
     read_speed_profile,
 )
 from platoon.sim.scene.road import BUILTIN as BUILTIN_ROADS
-from platoon.sim.scene.road import road_spec, s_curves
+from platoon.sim.scene.road import motorway_grades, road_spec, s_curves
 from platoon.sim.scene.traffic import LaneChange, LaneLoss, SceneSpec, TrafficSpec
 from platoon.units import kmh_to_mps
 
@@ -58,6 +66,9 @@ class Scenario:
     # formed at the policy's gap: vehicle -> (its gap to the vehicle before it in index order,
     # m; its speed, m/s). ``maneuvers``: what the drivers ask for, and when.
     platoons: list[list[int]] | None = None
+    # The catalogue's models the scenario is for (``SimConfig.vehicle_models``: one for all
+    # or one per vehicle), where the run's configuration names none.
+    vehicle_models: list[str] | None = None
     start: dict[int, tuple[float, float]] = field(default_factory=dict)
     maneuvers: list[ManeuverSpec] = field(default_factory=list)
 
@@ -103,6 +114,43 @@ def braking(seed: int, dt_s: float) -> Scenario:
     vc = kmh_to_mps(100.0)
     t_b = 10.0
     return Scenario("braking", BrakingLeader(vc, 8.0, t_b), 20.0, vc, {"braking_start_s": t_b})
+
+
+# A step to more braking than any vehicle has: the world holds its first vehicle to what it
+# has (``profiles.CappedLeader``), so that it brakes at exactly its full capability.
+STEP_TO_FULL_BRAKING_MPS2 = 1000.0
+
+
+def emergency_stop(seed: int, dt_s: float) -> Scenario:
+    vc = kmh_to_mps(90.0)
+    t_b = 10.0
+    return Scenario(
+        "emergency-stop", BrakingLeader(vc, STEP_TO_FULL_BRAKING_MPS2, t_b), 20.0, vc,
+        {"braking_start_s": t_b},
+    )  # fmt: skip
+
+
+def truck_platoon(seed: int, dt_s: float, vehicles: int) -> Scenario:
+    v = kmh_to_mps(85.0)
+    return Scenario(
+        "truck-platoon", SinusoidLeader(v, 0.0, 0.2, 0.0), 150.0, v,
+        scene=SceneSpec(motorway_grades()), vehicle_models=["truck-40t"],
+    )  # fmt: skip
+
+
+def mixed(seed: int, dt_s: float, vehicles: int) -> Scenario:
+    v, slow = kmh_to_mps(90.0), kmh_to_mps(60.0)
+    t = np.arange(0.0, 120.0 + 1e-9, 0.1)
+    down = 20.0 + (v - slow) / 1.0
+    up = 50.0 + (v - slow) / 0.2
+    speed = np.where(t < 20.0, v, np.maximum(slow, v - 1.0 * (t - 20.0)))
+    speed = np.where(t < 50.0, speed, np.minimum(v, slow + 0.2 * (t - 50.0)))
+    models = ["truck-40t"] * min(2, vehicles) + ["fusion"] * max(0, vehicles - 2)
+    return Scenario(
+        "mixed", TraceLeader(t, speed), 120.0, v,
+        {"slowing_s": 20.0, "slow_s": down, "speeding_up_s": 50.0, "cruising_again_s": up},
+        vehicle_models=models,
+    )  # fmt: skip
 
 
 # -- roads with lanes and traffic (the perception scenarios) -----------------------------------
@@ -294,6 +342,12 @@ def join_front(seed: int, dt_s: float, n: int) -> Scenario:
     )  # fmt: skip
 
 
+# Scenarios made for a platoon's size (seed, dt, vehicles).
+SIZED_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
+    "truck-platoon": truck_platoon,
+    "mixed": mixed,
+}
+
 MANEUVER_SCENARIOS: dict[str, Callable[[int, float, int], Scenario]] = {
     "join-front": join_front,
     "join-tail": join_tail,
@@ -309,11 +363,17 @@ SCENARIOS: dict[str, Callable[[int, float], Scenario]] = {
     "urban": urban,
     "sinusoid": sinusoid,
     "braking": braking,
+    "emergency-stop": emergency_stop,
     "curve": curve,
     "lane-loss": lane_loss,
     "cut-in": cut_in,
     "cut-out": cut_out,
 }
+
+
+def scenario_names() -> list[str]:
+    """Every scenario's name, sorted."""
+    return sorted([*SCENARIOS, *SIZED_SCENARIOS, *MANEUVER_SCENARIOS])
 
 
 def make_scenario(
@@ -329,6 +389,8 @@ def make_scenario(
     maneuver scenario for a platoon of ``vehicles``."""
     if name in MANEUVER_SCENARIOS and leader_profile is None:
         scenario = MANEUVER_SCENARIOS[name](seed, dt_s, vehicles)
+    elif name in SIZED_SCENARIOS and leader_profile is None:
+        scenario = SIZED_SCENARIOS[name](seed, dt_s, vehicles)
     else:
         scenario = _make_scenario(name, seed, dt_s, leader_profile)
     if road is not None:
@@ -354,6 +416,6 @@ def _make_scenario(
     try:
         factory = SCENARIOS[name]
     except KeyError:
-        known = ", ".join(sorted([*SCENARIOS, *MANEUVER_SCENARIOS]))
+        known = ", ".join(scenario_names())
         raise ConfigError(f"unknown scenario {name!r} (known: {known})") from None
     return factory(seed, dt_s)

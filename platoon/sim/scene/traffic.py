@@ -17,6 +17,7 @@ scenario says so, change lane.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -243,7 +244,7 @@ class Scene:
         self._lanes = None
 
     def step(self, t_s: float, dt_s: float, platoon_s: list[float], platoon_v: list[float],
-             length_m: float) -> None:  # fmt: skip
+             lengths_m: Sequence[float]) -> None:  # fmt: skip
         """Advance the traffic from t to t + dt: IDM behind the nearest vehicle ahead in its
         lane (platoon vehicles included), oncoming cars at constant speed."""
         cars = self.cars
@@ -252,7 +253,7 @@ class Scene:
         n = len(platoon_s)
         rears: list[tuple[float, float, int | None]] = []
         for i, s in enumerate(platoon_s):
-            rears.append((s - length_m, platoon_v[i], lanes[i]))
+            rears.append((s - lengths_m[i], platoon_v[i], lanes[i]))
         for j, c in enumerate(cars):
             if not c.spec.oncoming:
                 rears.append((c.s_m - c.spec.length_m, c.v_mps, lanes[n + j]))

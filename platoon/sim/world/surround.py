@@ -26,6 +26,7 @@ Per scan (every 50 ms), for each follower i:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -159,8 +160,8 @@ class Surroundings:
         self,
         spec: SceneSpec,
         n: int,
-        length_m: float,
-        width_m: float,
+        lengths_m: Sequence[float],
+        widths_m: Sequence[float],
         duration_s: float,
         seed: int,
         noisy: bool,
@@ -168,8 +169,8 @@ class Surroundings:
         dt_s: float,
     ) -> None:
         self.n = n
-        self.length = length_m
-        self.width = width_m
+        self.lengths = list(lengths_m)  # the platoon's vehicles', front to back
+        self.widths = list(widths_m)
         self.dt = dt_s
         self.scene = Scene(spec, 45.0 * duration_s + 1000.0, n, seed)
         self.road = self.scene.road
@@ -205,7 +206,7 @@ class Surroundings:
         t = k * self.dt
         sc = self.scene
         if t > sc.t_s:
-            sc.step(sc.t_s, t - sc.t_s, x, v, self.length)
+            sc.step(sc.t_s, t - sc.t_s, x, v, self.lengths)
         sc.lateral(t)
         poses, veh = self._vehicles(x, v, a)
         snap = self._snapshot(veh)
@@ -229,7 +230,7 @@ class Surroundings:
         lateral motion) and every vehicle's state at this scan (``_Vehicles``)."""
         sc = self.scene
         road = self.road
-        L = self.length
+        lengths, widths = self.lengths, self.widths
         veh = _Vehicles()
         poses = []
         for i in range(self.n):
@@ -237,11 +238,11 @@ class Surroundings:
             h = psi + math.atan2(sc.platoon_d_rate[i], max(v[i], 1.0))
             poses.append((px, py, h))
             veh.ids.append(i)
-            veh.s_m.append(x[i] - L)
+            veh.s_m.append(x[i] - lengths[i])
             veh.d_m.append(sc.platoon_d[i])
             veh.v_mps.append(v[i])
             veh.a_mps2.append(a[i])
-            veh.half_width_m.append(0.5 * self.width)
+            veh.half_width_m.append(0.5 * widths[i])
             veh.heading_rad.append(h)
         for car in sc.cars:
             veh.ids.append(car.id)
@@ -326,7 +327,8 @@ class Surroundings:
         with its rear in i's lane, ahead within TRUTH_RANGE_M), its gap and speed: (None, inf,
         0) without one. On the way, the first vehicle seen overlapping i is the run's
         collision."""
-        L = self.length
+        L = self.lengths[i]
+        half_width = 0.5 * self.widths[i]
         d_i = veh.d_m[i]
         lane = lanes[i]
         truth, best, best_v = None, math.inf, 0.0
@@ -336,9 +338,7 @@ class Surroundings:
             gap = veh.s_m[j] - x_m
             if gap < -L - 5.0 or gap > TRUTH_RANGE_M:
                 continue
-            overlap = (
-                abs(veh.d_m[j] - d_i) < veh.half_width_m[j] + 0.5 * self.width and -L < gap <= 0.0
-            )
+            overlap = abs(veh.d_m[j] - d_i) < veh.half_width_m[j] + half_width and -L < gap <= 0.0
             if overlap and not self.collision:  # (the first one seen is the run's)
                 self.collision = True
                 self.collision_detail = f"vehicle {i} hit {describe(veh.ids[j])}"
@@ -372,11 +372,12 @@ class Surroundings:
         if not self.figure.due():
             self.figure.skip()
             return
-        n, L = self.n, self.length
+        n, lengths = self.n, self.lengths
         m = len(veh.ids)
         self.figure.offer({
             "t_s": t_s, "x": veh.x_m[:m], "y": veh.y_m[:m], "ids": veh.ids,
-            "s": [veh.s_m[j] + (L if j < n else 0.0) for j in range(m)], "d": list(veh.d_m),
+            "s": [veh.s_m[j] + (lengths[j] if j < n else 0.0) for j in range(m)],
+            "d": list(veh.d_m),
             "chosen": [f.last_chosen for f in self.followers],
         })  # fmt: skip
 

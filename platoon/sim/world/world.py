@@ -9,29 +9,42 @@ world steps the same physics with the same held commands, so the traces are the 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
 
 import msgspec
 
-from platoon.agent.can_io import LINK_REASONS, MODE_CODES
+from platoon.agent.can_io import LINK_BOUNDS, LINK_REASONS, MODE_CODES
 from platoon.agent.controller import MOVE_HOLD, MOVE_WIDEN
 from platoon.agent.core import AgentConfig, AheadVehicle, LinkReport, lookahead_of
 from platoon.agent.membership import Wish
 from platoon.agent.perception import RadarTrack
 from platoon.agent.plausibility import FAULT_NAMES
+from platoon.agent.safety import single_fault_s
 from platoon.agent.spacing import desired_gap_m, gap_m, time_to_collision_s
+from platoon.agent.stability import held_floor_s
 from platoon.sim.car import sensors
 from platoon.sim.car.plant import Plant
 from platoon.sim.car.takeover import AEB_STAGE_NAMES, Takeover, aeb_brake_mps2
-from platoon.sim.config import SimConfig, faults, managed, maneuvers, run_duration_s
+from platoon.sim.car.wake import drag_ratios
+from platoon.sim.config import (
+    CarModel,
+    SimConfig,
+    car_models,
+    faults,
+    managed,
+    maneuvers,
+    run_duration_s,
+)
+from platoon.sim.outputs.energy import EnergyMeter
 from platoon.sim.outputs.records import Event, HeadwayHeld, LinkSummary, ManeuverRecord
 from platoon.sim.outputs.result import RunResult, Trace
 from platoon.sim.outputs.run_mcap import RunSettings
 from platoon.sim.outputs.step_record import Record, RecordOptions
 from platoon.sim.outputs.watch import run_settings
-from platoon.sim.scene.profiles import DrivenLeader
+from platoon.sim.scene.profiles import CappedLeader, DrivenLeader, Leader
 from platoon.sim.scene.scenarios import Scenario
 from platoon.sim.scene.traffic import LaneChange
 from platoon.sim.world.maneuvers import ManeuverLog, formation_on_road
@@ -44,10 +57,27 @@ PEAK_BIN_S = 0.5  # the bins of each car's acceleration peaks in the protocol's 
 LANE_CHANGE_S = 4.0  # a driver's lane change when the agent asks for one (traffic's too)
 
 
-def initial_gap_m(config: SimConfig, speed_mps: float) -> float:
-    """The platoon starts formed: every follower at the policy's gap for the start speed."""
+def initial_headways_s(
+    config: SimConfig, cars: list[CarModel] | None = None, scenario: Scenario | None = None
+) -> list[float]:
+    """The platoon starts formed: each follower at the headway its agent will hold behind the
+    car ahead (index i: vehicle i's; the leader's is the asked one, unused), the one asked, or
+    the safety model's for the braking of the car ahead where that is wider
+    (``platoon.agent.safety``, on a fresh link; held as the agent holds a floor,
+    ``held_floor_s``). A run without the floor holds the asked one everywhere."""
+    cars = cars or car_models(config, scenario)
     up = config.control.upper
-    return desired_gap_m(speed_mps, up.headway_s, up.standstill_m)
+    out = [up.headway_s]
+    for ahead, car in itertools.pairwise(cars):
+        own = car.control.upper
+        h = own.headway_s
+        if own.headway_floor:
+            b_ahead = ahead.control.upper.decel_max_mps2
+            latency = config.v2v.latency_ms * 1e-3
+            sf = single_fault_s(car.calibration, own, b_ahead, car.vehicle, latency)
+            h = max(h, held_floor_s(sf, own.floor_margin))
+        out.append(h)
+    return out
 
 
 def lookahead_vehicles(config: SimConfig, vehicle_id: int) -> list[AheadVehicle]:
@@ -75,7 +105,7 @@ def agent_config(
     platoons the agents manage (``Scenario.platoons``, or any run with ``--maneuver``), the
     platoon protocol's part: the platoon it starts in (or none: a free car at its start
     speed)."""
-    cfg = _fixed_agent_config(config, vehicle_id)
+    cfg = _fixed_agent_config(config, vehicle_id, scenario)
     if scenario is None or not managed(config, scenario):
         return cfg
     platoons = scenario.platoons or [list(range(config.vehicles))]
@@ -95,17 +125,22 @@ def agent_config(
     )
 
 
-def _fixed_agent_config(config: SimConfig, vehicle_id: int) -> AgentConfig:
+def _fixed_agent_config(
+    config: SimConfig, vehicle_id: int, scenario: Scenario | None
+) -> AgentConfig:
+    car = car_models(config, scenario)[vehicle_id]
     return AgentConfig(
         vehicle_id=vehicle_id,
         platoon=config.platoon,
         predecessor=None if vehicle_id == 0 else vehicle_id - 1,
         lookahead=lookahead_vehicles(config, vehicle_id),
-        control=config.control,
+        control=car.control,
+        calibration=car.calibration,
         bsm_hz=config.v2v.bsm_hz,
         stale_after_s=config.v2v.stale_after_s,
-        length_m=config.vehicle.length_m,
-        width_m=config.vehicle.width_m,
+        length_m=car.vehicle.length_m,
+        width_m=car.vehicle.width_m,
+        vehicle_class=car.vehicle.vehicle_class,
         estimation="raw" if config.sensors == "ideal" else "filtered",
         formed_start=True,
         temp_id_seed=config.seed,  # (repeatable runs)
@@ -131,7 +166,15 @@ class World:
         duration = run_duration_s(config, scenario)
         self.steps = round(duration / self.dt)
         self.n = config.vehicles
-        self.length = config.vehicle.length_m
+        self.cars = car_models(config, scenario)
+        self.lengths = [c.vehicle.length_m for c in self.cars]
+        self._wake = config.wake
+        self.drag_ratio = [1.0] * self.n
+        self._ahead_fixed: list[int | None] = [None, *range(self.n - 1)]
+        self._grades = [0.0] * self.n
+        self.energy = EnergyMeter(
+            [c.vehicle for c in self.cars], [c.name or "custom" for c in self.cars], self.dt
+        )
         self._place_cars()
         self._sensors(duration)
         # The record streams in chunks (platoon.sim.outputs.step_record): its lists hold one
@@ -139,7 +182,7 @@ class World:
         # (k - rec.base) * n + i.
         up = config.control.upper
         self.rec = rec = Record(
-            self.n, self.dt, self.length, up.headway_s, up.standstill_m,
+            self.n, self.dt, self.lengths, up.headway_s, up.standstill_m,
             record or RecordOptions(), settings or run_settings(config, scenario, "inproc"),
         )  # fmt: skip
         self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
@@ -219,24 +262,36 @@ class World:
         """The leader and the followers' plants, formed at the policy's gap for the start
         speed; each follower holds the pedal that keeps it in equilibrium. The drive-by-wire
         kits' time-out, in steps, and the cars handed back (none yet)."""
-        config, scenario, n = self.config, self.scenario, self.n
-        veh = config.vehicle
-        self.leader = scenario.leader
+        config, scenario, n, cars = self.config, self.scenario, self.n, self.cars
+        lead = cars[0]
         if config.leader == "driven":  # one of the platoon's own cars, tracking the profile
-            self.leader = DrivenLeader(scenario.leader, veh, self.dt, limits=config.control.upper)
+            self.leader: Leader = DrivenLeader(
+                scenario.leader, lead.vehicle, self.dt, limits=lead.control.upper
+            )
+        else:  # the profile, as far as the first vehicle's brakes go (what its BSMs say)
+            scenario.leader.x_m = 0.0
+            self.leader = CappedLeader(scenario.leader, lead.control.upper.decel_max_mps2)
         v_init = self.v_init = scenario.initial_speed_mps
-        gap0 = initial_gap_m(config, v_init)
-        # Front-bumper positions: vehicle i stands gap0 + length behind vehicle i - 1 (or where
-        # the scenario puts it, at its speed).
+        up = config.control.upper
+        heads = self._heads = initial_headways_s(config, cars)
+        # Front-bumper positions: vehicle i stands its formed gap (``initial_headways_s``) and
+        # the length of vehicle i - 1 behind it (or where the scenario puts it, at its speed).
         self.plants = []
-        shift, x_prev = 0.0, 0.0  # (formed: -(gap0 + length) i exactly, shifted by the starts)
+        pitch = [0.0] + [
+            desired_gap_m(v_init, heads[i], up.standstill_m) + self.lengths[i - 1]
+            for i in range(1, n)
+        ]
+        uniform = len(set(pitch[1:])) <= 1
+        shift, x_prev = 0.0, 0.0  # (uniform: -pitch i exactly, shifted by the starts)
         for i in range(1, n):
             v = v_init
+            step = pitch[i]
             if i in scenario.start:
                 gap, v = scenario.start[i]
-                shift = x_prev - (gap + self.length) + (gap0 + self.length) * i
-            x_prev = -(gap0 + self.length) * i + shift
-            self.plants.append(Plant(veh, x_m=x_prev, v_mps=v))
+                step = gap + self.lengths[i - 1]
+                shift = x_prev - step + pitch[i] * i
+            x_prev = -pitch[i] * i + shift if uniform else x_prev - step
+            self.plants.append(Plant(cars[i].vehicle, x_m=x_prev, v_mps=v))
         self.leader.x_m = 0.0
         self.x = [self.leader.x_m] + [p.x_m for p in self.plants]
         self.v = [self.leader.v_mps] + [p.v_mps for p in self.plants]
@@ -249,7 +304,7 @@ class World:
         self.takeover = config.takeover
         self.kit_timeout_steps = round(self.takeover.kit_timeout_s / self.dt)
         self.takeovers: dict[int, Takeover] = {}
-        self._tyre_limit = veh.max_brake_decel_mps2
+        self._tyre_limit = [c.vehicle.max_brake_decel_mps2 for c in cars]
 
     def _sensors(self, duration_s: float) -> None:
         """Each car's own sensors, what they read at the last sensed step (physical units,
@@ -268,7 +323,8 @@ class World:
         self.surround: Surroundings | None = None
         if self.scenario.scene is not None:
             self.surround = Surroundings(
-                self.scenario.scene, n, self.length, config.vehicle.width_m, duration_s,
+                self.scenario.scene, n, self.lengths, [c.vehicle.width_m for c in self.cars],
+                duration_s,
                 config.seed, noisy, config.sensor_model, self.dt,
             )  # fmt: skip
 
@@ -285,13 +341,14 @@ class World:
         self._reported: list[str | None] = [None] * n  # each agent's last reported mode
         self._reported_code = [0] * n  # ... and its code
         self.links: list[LinkReport | None] = [None] * n
-        self._held = [h] * n
-        self._held_min = [h] * n
-        self._held_max = [h] * n
+        self._held = list(self._heads)  # (what each starts at: ``initial_headways_s``)
+        self._held_min = list(self._heads)
+        self._held_max = list(self._heads)
         self._held_sum = [0.0] * n
         self._held_steps = [0] * n
         self._emergency_steps = [0] * n
         self._widened_steps = [0] * n
+        self._bound_steps = [[0] * len(LINK_BOUNDS) for _ in range(n)]
         self._asked = h
         self._bin_steps = max(1, round(PEAK_BIN_S / self.dt))
         self._a_hi: list[list[float]] = []
@@ -307,21 +364,22 @@ class World:
         x, v, a = self.x, self.v, self.a
         meas_v, meas_a, meas_x = self.meas_v, self.meas_a, self.meas_x
         sur = self.surround
+        grades = self._grades
         for i, cs in enumerate(self.car_sensors):
-            grade = 0.0 if sur is None else self._grade(i)
+            grade = grades[i] = 0.0 if sur is None else self._grade(i)
             meas_v[i], meas_a[i], meas_x[i] = cs.read(k, v[i], a[i], grade, x[i])
         self._X[base : base + n] = x
         self._V[base : base + n] = v
         self._A[base : base + n] = a
         if self.protocol:
             self._bin_peaks(k, a)
-        G, length = self._G, self.length
+        G, lengths = self._G, self.lengths
         ahead = self._in_lane_ahead() if self.protocol and sur is not None else None
         for i in range(1, n):
             # (Maneuvers: the platoon's car ahead in the same lane, whoever it is.)
             there = None if ahead is None else ahead[i]
             j = i - 1 if there is None else there
-            gap = G[base + i] = gap_m(x[j], x[i], length)
+            gap = G[base + i] = gap_m(x[j], x[i], lengths[j])
             # (On a road with lanes the surroundings judge it: cars in other lanes pass.)
             if gap <= 0.0 and sur is None and not self.collision:
                 self.collision = True
@@ -330,6 +388,11 @@ class World:
                     f"vehicle {i} hit vehicle {i - 1} at {self.collision_speed_mps:.2f} m/s"
                 )
         self._M[base] = _LEADER_CODE
+        if self._wake and k % self.radar_period == 0:
+            self._update_wake(base, ahead)
+        add, ratio = self.energy.add, self.drag_ratio
+        for i in range(n):
+            add(i, v[i], a[i], grades[i], ratio[i])
         if sur is not None and k % self.radar_period == 0:
             sur.scan(k, self.x, self.v, self.a)
             if sur.collision and not self.collision:
@@ -368,6 +431,18 @@ class World:
             min(self._a_lo[b][vehicle] for b in range(b0, b1 + 1)),
         )
 
+    def _update_wake(self, base: int, ahead: list[int | None] | None) -> None:
+        """Every vehicle's drag ratio from this step's gaps (``platoon.sim.car.wake``; the
+        platoon's own vehicles, each behind the one ahead of it in its lane), into its plant;
+        updated every radar scan (the gaps change little in 50 ms)."""
+        n = self.n
+        if ahead is None:
+            ahead = self._ahead_fixed
+        gaps = self._G[base : base + n]
+        self.drag_ratio = ratios = drag_ratios(gaps, ahead, self.lengths)
+        for i, plant in enumerate(self.plants, 1):
+            plant.drag_ratio = ratios[i]
+
     def _in_lane_ahead(self) -> list[int | None]:
         """For each platoon car, the nearest platoon car ahead of it in its lane (None:
         none), as the surroundings' last scan placed them."""
@@ -396,7 +471,7 @@ class World:
         last, wait = self.last_cmd, self.kit_timeout_steps
         for i in range(1, self.n):
             if k - last[i] > wait and i not in self.takeovers:
-                self.takeovers[i] = Takeover(k, self.takeover, self._tyre_limit)
+                self.takeovers[i] = Takeover(k, self.takeover, self._tyre_limit[i])
                 self.event(
                     k, i, "takeover",
                     f"drive-by-wire timed out ({(k - last[i]) * self.dt * 1e3:.0f} ms without a "
@@ -408,7 +483,7 @@ class World:
                 ttc = self._aeb_ttc(i)
                 if tk.scan(ttc, self.v[i]):
                     what = AEB_STAGE_NAMES[tk.stage]
-                    brake = aeb_brake_mps2(tk.stage, self.takeover.aeb, self._tyre_limit)
+                    brake = aeb_brake_mps2(tk.stage, self.takeover.aeb, self._tyre_limit[i])
                     ev = self._event(k, i, "aeb", f"{what} ({brake:.1f} m/s^2)" if brake else what)
                     ev.ttc_s = None if math.isinf(ttc) else round(ttc, 4)
                     self._emit(ev)
@@ -440,7 +515,7 @@ class World:
         return 0.0 if self.surround is None else math.atan(self.surround.road.grade(self.x[i]))
 
     def gap(self, i: int) -> float:
-        return gap_m(self.x[i - 1], self.x[i], self.length)
+        return gap_m(self.x[i - 1], self.x[i], self.lengths[i - 1])
 
     def radar_due(self, k: int) -> bool:
         return k % self.radar_period == 0
@@ -513,11 +588,17 @@ class World:
                 mean=self._held_sum[i] / steps if steps else self._held[i],
                 max=self._held_max[i],
             )
+            bounds = self._bound_steps[i]
             out.append(LinkSummary(
                 vehicle=i,
                 headway_held_s=held,
                 widened_s=round(self._widened_steps[i] * self.dt, 4),
                 emergency_s=round(self._emergency_steps[i] * self.dt, 4),
+                bound=LINK_BOUNDS[max(range(len(bounds)), key=bounds.__getitem__)],
+                bound_s={
+                    name: round(steps * self.dt, 4)
+                    for name, steps in zip(LINK_BOUNDS, bounds, strict=True) if steps
+                },
             ))  # fmt: skip
         return out
 
@@ -532,6 +613,8 @@ class World:
                 self._widened_steps[i] += 1
             if lk.emergency:
                 self._emergency_steps[i] += 1
+            if lk.bound < len(LINK_BOUNDS):
+                self._bound_steps[i][lk.bound] += 1
         if fault != self.faults[i]:
             self.faults[i] = fault
             if fault:
@@ -646,6 +729,7 @@ class World:
             figure=self.rec.plot_series(),
             collision_speed_mps=self.collision_speed_mps,
             maneuvers=records, formation=platoons, formation_on_road=on_road,
+            energy=self.energy.summary(),
         )  # fmt: skip
 
     def trace(self) -> Trace | None:

@@ -191,7 +191,7 @@ def test_the_aeb_sees_only_as_far_as_its_radar() -> None:
     world = World(cfg, Scenario("cruise", BrakingLeader(V0, 8.0, 1e9), 1.0, V0))
     world.v[:] = [10.0, 30.0]
     for gap, seen in ((173.0, True), (175.0, False)):
-        world.x[:] = [0.0, -gap - world.length]
+        world.x[:] = [0.0, -gap - world.lengths[0]]
         assert world._aeb_ttc(1) == (pytest.approx(gap / 20.0) if seen else math.inf)
 
 

@@ -48,7 +48,7 @@ SUMMARY_KEYS = [
     "collision", "collision_speed_mps", "min_gap_m", "min_ttc_s", "string_stable",
     "amplification_l2_accel", "amplification_peak_spacing_error", "followers", "v2v", "inputs",
     "perception", "links", "headway_held_max_s", "promises_given_up", "timing", "events",
-    "scenario_events", "maneuvers", "formation",
+    "scenario_events", "maneuvers", "formation", "energy",
 ]  # fmt: skip
 
 
@@ -60,7 +60,13 @@ def test_the_summary_json_keeps_its_keys_order_and_infinity() -> None:
         "index", "rms_spacing_error_m", "max_abs_spacing_error_m", "rms_time_gap_error_s",
         "max_abs_accel_mps2", "min_gap_m", "rms_accel_mps2", "rms_jerk_mps3",
     ]  # fmt: skip
-    assert list(d["links"][0]) == ["vehicle", "headway_held_s", "widened_s", "emergency_s"]
+    assert list(d["links"][0]) == [
+        "vehicle", "headway_held_s", "widened_s", "emergency_s", "bound", "bound_s",
+    ]  # fmt: skip
+    assert list(d["energy"][0]) == [
+        "vehicle", "model", "distance_m", "fuel_l_per_100km", "wheel_kwh_per_100km",
+        "drag_ratio_mean", "fuel_alone_l_per_100km", "wheel_alone_kwh_per_100km",
+    ]  # fmt: skip
     assert list(d["links"][0]["headway_held_s"]) == ["min", "mean", "max"]
     # A ratio over a zero norm is infinite, and written as the JSON module writes it.
     text = summary_json(msgspec.structs.replace(s, amplification_l2_accel=[math.inf, 1.0]))

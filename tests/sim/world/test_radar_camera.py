@@ -141,7 +141,9 @@ def test_an_oncoming_car_closes_at_both_speeds_and_posts_stand_still() -> None:
     road = RoadSpec(lanes=1, platoon_lane=0, oncoming_lanes=1, post_spacing_m=50.0,
                     sign_spacing_m=0.0, segment=[Segment("straight", 2000.0)])  # fmt: skip
     onc = TrafficSpec(120.0, 0, 20.0, oncoming=True)
-    sur = Surroundings(SceneSpec(road, [onc]), 2, 4.87, 1.85, 10.0, 0, False, SensorParams(), 0.01)
+    sur = Surroundings(
+        SceneSpec(road, [onc]), 2, [4.87] * 2, [1.85] * 2, 10.0, 0, False, SensorParams(), 0.01
+    )
     v = 25.0
     by_obj = {}
     for k in (0, 5, 10):  # three scans (a post is seen at 60 % of them), the leader far ahead

@@ -10,11 +10,13 @@ from tests.conftest import sim_config
 
 
 def test_a_collision_has_its_pair_and_its_impact_speed() -> None:
-    """A kinematic leader that stops at 15 m/s^2, more than any tyre allows, 6.5 m ahead of its
-    follower at 15 m/s: the follower hits it. The summary's impact speed is the closing speed
-    at the step the world saw the bumpers meet, and the event names the pair."""
-    sc = Scenario("too-hard", BrakingLeader(15.0, 15.0, 1.0), 5.0, 15.0)
-    r = run_inproc(sim_config(vehicles=2, headway_s=0.3, backend="inproc"), scenario=sc)
+    """A kinematic leader that brakes at its full 9 m/s^2 from 15 m/s 3.5 m ahead of its
+    follower, which holds the 0.1 s asked of it (a research run, the floor off): the follower
+    hits it. The summary's impact speed is the closing speed at the step the world saw the
+    bumpers meet, and the event names the pair."""
+    sc = Scenario("too-close", BrakingLeader(15.0, 9.0, 1.0), 5.0, 15.0)
+    cfg = sim_config(vehicles=2, headway_s=0.1, backend="inproc", headway_floor=False)
+    r = run_inproc(cfg, scenario=sc)
     s = summarize(r)
     assert r.trace is not None and s.collision
     closing = r.trace.v_mps[-1, 1] - r.trace.v_mps[-1, 0]
