@@ -373,6 +373,8 @@ class AgentCore:
         )
         self._capability: dict[int, float] = {}  # what each sender's BSMs say it brakes at
         self._sf_key: tuple[float | None, int] = (None, 0)
+        self._sf_pred: int | None = -1  # the predecessor and the BSM it was last computed for
+        self._sf_gen = math.nan
         self._sf_cache: dict[tuple[float | None, int], float] = {self._sf_key: self.single_fault_s}
         self.bound = BOUND_ASKED
         # The simulator's formed start: the first floor from a verified BSM is held at once (the
@@ -596,7 +598,11 @@ class AgentCore:
             else:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
-        sf = self._single_fault(t_s, heard)
+        sf = self.single_fault_s
+        if self.predecessor != self._sf_pred or (
+            heard is not None and heard.t_gen_s != self._sf_gen
+        ):
+            sf = self._single_fault(t_s, heard)  # (a new BSM, or another predecessor)
         bound = BOUND_STABILITY
         if h < sf:
             h, bound = sf, BOUND_BRAKING
@@ -619,8 +625,9 @@ class AgentCore:
         """The safety model's headway for the car ahead now (``platoon.agent.safety``): its
         braking capability as its BSMs said it last (``heard``: its fresh one, if any), and
         the link's latency as they arrive (``LatencyMonitor``), in 10 ms steps."""
-        pred = self.predecessor
+        pred = self._sf_pred = self.predecessor
         if heard is not None:
+            self._sf_gen = heard.t_gen_s
             self.latency.heard(t_s, heard.t_gen_s)
             cap = heard.bsm.brake_capability_mps2
             if cap is not None and pred is not None:

@@ -93,19 +93,21 @@ def drag_ratios(
     """Every vehicle's drag ratio: ``ahead[i]`` the vehicle right ahead of vehicle i in its
     lane (None: none), ``gaps_m[i]`` from its rear to vehicle i's front, ``lengths_m`` the
     vehicles'. Vehicle i's gap behind is that of the vehicle that has it ahead (the nearest,
-    if two do)."""
+    if two do). (The world's hot path, every radar scan: ``scaled_gap_m`` written out.)"""
     n = len(lengths_m)
-    g = [math.inf] * n
-    behind = [math.inf] * n
+    inf = math.inf
+    g = [inf] * n
+    behind = [inf] * n
     for i in range(n):
         j = ahead[i]
         if j is not None:
-            g[i] = gi = scaled_gap_m(gaps_m[i], lengths_m[j], lengths_m[i])
-            if gi < behind[j]:
-                behind[j] = gi
+            gap = gaps_m[i]
+            if gap >= 0.0:
+                gi = g[i] = gap * (2.0 * FIT_LENGTH_M) / (lengths_m[j] + lengths_m[i])
+                if gi < behind[j]:
+                    behind[j] = gi
     out = []
     for i in range(n):
         j = ahead[i]
-        led = j is None or g[j] >= REACH_M
-        out.append(drag_ratio(g[i], behind[i], led))
+        out.append(drag_ratio(g[i], behind[i], j is None or g[j] >= REACH_M))
     return out

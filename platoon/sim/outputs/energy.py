@@ -1,8 +1,9 @@
 """The energy every vehicle of a run spends: at the wheels, and the fuel its engine burns for it
 (the summary's ``energy``), in the platoon and alone on the same motion.
 
-At each step, from the vehicle's speed v, acceleration a, the road's grade theta and its drag
-ratio r (``platoon.sim.car.wake``), the force at the wheels its motion needs,
+At each step (a chunk of the record's steps at a time), from the vehicle's speed v, acceleration
+a, the road's grade theta and its drag ratio r (``platoon.sim.car.wake``), the force at the
+wheels its motion needs,
 
     F = m_eff a + r c v|v| + Crr m g cos(theta) + m g sin(theta)        (v > 0),
 
@@ -22,10 +23,10 @@ densities, SUMO's ``HelpersHBEFA3``).
 
 from __future__ import annotations
 
-import math
 from typing import Final
 
 import msgspec
+import numpy as np
 
 from platoon.units import G_MPS2
 from platoon.vehicle import Fuel, VehicleParams
@@ -50,26 +51,16 @@ class VehicleEnergy(msgspec.Struct, frozen=True):
     wheel_alone_kwh_per_100km: float | None
 
 
-def fuel_rate_table(params: VehicleParams) -> list[float]:
+def fuel_rate_table(params: VehicleParams) -> np.ndarray:
     """Fuel (kg/s) at engine powers 0, P_max / N, ..., P_max (``_LUT_POINTS`` + 1 points)."""
-    frac, eff = params.engine_map_power_fraction, params.engine_map_efficiency
-    lhv = LHV_J_PER_KG[params.fuel]
-    out = []
-    j = 0
-    for k in range(_LUT_POINTS + 1):
-        f = k / _LUT_POINTS
-        while j + 2 < len(frac) and f > frac[j + 1]:
-            j += 1
-        if f >= frac[-1]:
-            eta = eff[-1]
-        else:
-            eta = eff[j] + (eff[j + 1] - eff[j]) * (f - frac[j]) / (frac[j + 1] - frac[j])
-        out.append(f * params.engine_power_w / (eta * lhv))
-    return out
+    f = np.linspace(0.0, 1.0, _LUT_POINTS + 1)
+    eta = np.interp(f, params.engine_map_power_fraction, params.engine_map_efficiency)
+    return f * params.engine_power_w / (eta * LHV_J_PER_KG[params.fuel])
 
 
 class EnergyMeter:
-    """Each vehicle's energy as the run goes (``add`` every step), and the summary's records."""
+    """Each vehicle's energy as the run goes (``add_chunk``: a block of steps at a time, from
+    the record's writer), and the summary's records."""
 
     def __init__(self, vehicles: list[VehicleParams], names: list[str], dt_s: float) -> None:
         self._p = vehicles
@@ -77,73 +68,71 @@ class EnergyMeter:
         self._dt = dt_s
         n = len(vehicles)
         self._lut = [fuel_rate_table(p) for p in vehicles]
-        self.distance_m = [0.0] * n
-        self.wheel_j = [0.0] * n
-        self.fuel_kg = [0.0] * n
-        self.wheel_alone_j = [0.0] * n
-        self.fuel_alone_kg = [0.0] * n
-        self._ratio_sum = [0.0] * n
-        self._moving = [0] * n
-        # Per vehicle: m_eff, c, Crr m g, m g, 1 / eta_dt, P_aux, points per watt, table's last
-        self._k = [
-            (
-                p.equivalent_mass_kg, p.drag_coeff_npm2s2, p.rolling_coeff * p.mass_kg * G_MPS2,
-                p.mass_kg * G_MPS2, 1.0 / p.drivetrain_efficiency, p.auxiliary_power_w,
-                _LUT_POINTS / p.engine_power_w,
-            )
-            for p in vehicles
-        ]  # fmt: skip
+        self._m_eff = np.array([p.equivalent_mass_kg for p in vehicles])
+        self._c = np.array([p.drag_coeff_npm2s2 for p in vehicles])
+        self._roll = np.array([p.rolling_coeff * p.mass_kg * G_MPS2 for p in vehicles])
+        self._weight = np.array([p.mass_kg * G_MPS2 for p in vehicles])
+        self.distance_m = np.zeros(n)
+        self.wheel_j = np.zeros(n)
+        self.fuel_kg = np.zeros(n)
+        self.wheel_alone_j = np.zeros(n)
+        self.fuel_alone_kg = np.zeros(n)
+        self._ratio_sum = np.zeros(n)
+        self._moving = np.zeros(n, dtype=np.int64)
 
-    def _fuel(self, i: int, wheel_w: float) -> float:
-        """The fuel rate (kg/s) of vehicle i's engine delivering ``wheel_w`` at the wheels."""
-        _, _, _, _, inv_eta, aux, per_w = self._k[i]
+    def _fuel_kg(self, i: int, wheel_w: np.ndarray) -> float:
+        """Vehicle i's fuel over steps whose wheels took ``wheel_w`` (W, >= 0) each."""
+        p = self._p[i]
+        engine = wheel_w / p.drivetrain_efficiency + p.auxiliary_power_w
+        x = engine * (_LUT_POINTS / p.engine_power_w)
         lut = self._lut[i]
-        x = ((wheel_w * inv_eta if wheel_w > 0.0 else 0.0) + aux) * per_w
-        if x >= _LUT_POINTS:
-            return lut[-1] * x / _LUT_POINTS  # (beyond the map: at its last efficiency)
-        k = int(x)
-        return lut[k] + (lut[k + 1] - lut[k]) * (x - k)
+        rate = np.interp(x, np.arange(_LUT_POINTS + 1), lut)
+        beyond = x > _LUT_POINTS  # (beyond the map: at its last efficiency)
+        rate[beyond] = lut[-1] * x[beyond] / _LUT_POINTS
+        return float(rate.sum()) * self._dt
 
-    def add(self, i: int, v_mps: float, a_mps2: float, grade_rad: float, ratio: float) -> None:
-        """Vehicle i over one step at speed v, acceleration a, on grade theta, drag ratio r."""
+    def add_chunk(
+        self, v_mps: np.ndarray, a_mps2: np.ndarray, grade_rad: np.ndarray, ratio: np.ndarray
+    ) -> None:
+        """Steps of every vehicle (rows: steps, columns: vehicles) at speed v, acceleration
+        a, on grade theta, drag ratio r (module docstring)."""
+        if v_mps.size == 0:
+            return
+        moving = v_mps > 0.0
+        rest = (
+            self._m_eff * a_mps2 + self._roll * np.cos(grade_rad) + self._weight * np.sin(grade_rad)
+        )
+        drag = self._c * v_mps * v_mps
+        f = np.where(moving, rest + ratio * drag, 0.0)
+        f_alone = np.where(moving, rest + drag, 0.0)
+        w = np.maximum(f, 0.0) * v_mps
+        w_alone = np.maximum(f_alone, 0.0) * v_mps
         dt = self._dt
-        if v_mps > 0.0:
-            m_eff, c, roll, weight, _, _, _ = self._k[i]
-            if grade_rad == 0.0:
-                rest = m_eff * a_mps2 + roll
-            else:
-                rest = m_eff * a_mps2 + roll * math.cos(grade_rad) + weight * math.sin(grade_rad)
-            drag = c * v_mps * v_mps
-            f = rest + ratio * drag
-            f_alone = rest + drag
-            self.distance_m[i] += v_mps * dt
-            self._ratio_sum[i] += ratio
-            self._moving[i] += 1
-        else:
-            f = f_alone = 0.0
-        w = f * v_mps if f > 0.0 else 0.0
-        w_alone = f_alone * v_mps if f_alone > 0.0 else 0.0
-        self.wheel_j[i] += w * dt
-        self.wheel_alone_j[i] += w_alone * dt
-        self.fuel_kg[i] += self._fuel(i, w) * dt
-        self.fuel_alone_kg[i] += self._fuel(i, w_alone) * dt
+        self.distance_m += np.where(moving, v_mps, 0.0).sum(axis=0) * dt
+        self.wheel_j += w.sum(axis=0) * dt
+        self.wheel_alone_j += w_alone.sum(axis=0) * dt
+        self._ratio_sum += np.where(moving, ratio, 0.0).sum(axis=0)
+        self._moving += moving.sum(axis=0)
+        for i in range(len(self._p)):
+            self.fuel_kg[i] += self._fuel_kg(i, w[:, i])
+            self.fuel_alone_kg[i] += self._fuel_kg(i, w_alone[:, i])
 
     def summary(self) -> list[VehicleEnergy]:
         out = []
         for i, p in enumerate(self._p):
-            d = self.distance_m[i]
+            d = float(self.distance_m[i])
             per = 1e5 / d if d >= 1.0 else None
             dens = DENSITY_KG_PER_L[p.fuel]
 
             def per100(x: float, scale: float, per: float | None = per) -> float | None:
-                return None if per is None else x * per * scale
+                return None if per is None else float(x) * per * scale
 
-            moving = self._moving[i]
+            moving = int(self._moving[i])
             out.append(VehicleEnergy(
                 vehicle=i, model=self._names[i], distance_m=d,
                 fuel_l_per_100km=per100(self.fuel_kg[i], 1.0 / dens),
                 wheel_kwh_per_100km=per100(self.wheel_j[i], 1.0 / 3.6e6),
-                drag_ratio_mean=self._ratio_sum[i] / moving if moving else 1.0,
+                drag_ratio_mean=float(self._ratio_sum[i]) / moving if moving else 1.0,
                 fuel_alone_l_per_100km=per100(self.fuel_alone_kg[i], 1.0 / dens),
                 wheel_alone_kwh_per_100km=per100(self.wheel_alone_j[i], 1.0 / 3.6e6),
             ))  # fmt: skip

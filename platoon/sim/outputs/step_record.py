@@ -39,6 +39,7 @@ from platoon.agent.can_io import MODE_NAMES
 from platoon.agent.spacing import TRACE_MIN_CLOSING_MPS, desired_gap_m, times_to_collision_s
 from platoon.errors import InputError
 from platoon.sim.outputs.artifacts import TIMESERIES, timeseries_csv, trace_series
+from platoon.sim.outputs.energy import EnergyMeter
 from platoon.sim.outputs.metrics import MotionStats
 from platoon.sim.outputs.records import Event
 from platoon.sim.outputs.result import Trace
@@ -361,6 +362,10 @@ class Record:
         self.BR = [0.0] * cap
         self.G = [math.nan] * cap
         self.M = [0] * cap
+        # The energy's inputs (``energy``): each vehicle's road grade (rad) and drag ratio.
+        self.GR = [0.0] * cap
+        self.DR = [1.0] * cap
+        self.energy: EnergyMeter | None = None
         self.base = 0  # the step of the lists' first row
         self.stats = MotionStats(n, headway_s, standstill_m, dt)
         self._trace = _TraceFiles(n, self.lengths_m) if options.keep_trace else None
@@ -415,15 +420,21 @@ class Record:
     def _emit(self, rows: int) -> None:
         """The first ``rows`` steps of the lists, as a chunk, to the writer; the rows after
         them (sensed ahead, or not yet) move to the front."""
-        item = _Item(self._chunk(rows), self.base, self._events, self._bsms, self._pmms)
+        used, n = rows * self.n, self.n
+        item = _Item(
+            self._chunk(rows), self.base, self._events, self._bsms, self._pmms,
+            np.asarray(self.GR[:used], dtype=float).reshape(rows, n),
+            np.asarray(self.DR[:used], dtype=float).reshape(rows, n),
+        )  # fmt: skip
         self._events, self._bsms, self._pmms = [], [], []
-        used = rows * self.n
         for lst, fill in (
             (self.X, 0.0), (self.V, 0.0), (self.A, 0.0), (self.AD, 0.0), (self.TH, 0.0),
             (self.BR, 0.0), (self.G, math.nan),
         ):  # fmt: skip
             _shift(lst, used, fill)
         _shift(self.M, used, 0)
+        _shift(self.GR, used, 0.0)
+        _shift(self.DR, used, 1.0)
         self.base += rows
         self._writer.put(item)
 
@@ -497,6 +508,8 @@ class Record:
     def _write(self, item: _Item) -> None:
         chunk, k0 = item.chunk, item.k0
         self.stats.add(chunk)
+        if self.energy is not None:
+            self.energy.add_chunk(chunk.v_mps, chunk.a_mps2, item.grade_rad, item.drag_ratio)
         if self._trace is not None:
             self._trace.add(chunk)
         if self._mcap is not None:
@@ -603,6 +616,8 @@ class _Item:
     events: list[Event]
     bsms: list[tuple[int, bytes, float, float]]
     pmms: list[tuple[int, float, list[Pmm]]]
+    grade_rad: np.ndarray  # (steps, vehicles)
+    drag_ratio: np.ndarray
 
 
 class _Writer:

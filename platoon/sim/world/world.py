@@ -172,9 +172,6 @@ class World:
         self.drag_ratio = [1.0] * self.n
         self._ahead_fixed: list[int | None] = [None, *range(self.n - 1)]
         self._grades = [0.0] * self.n
-        self.energy = EnergyMeter(
-            [c.vehicle for c in self.cars], [c.name or "custom" for c in self.cars], self.dt
-        )
         self._place_cars()
         self._sensors(duration)
         # The record streams in chunks (platoon.sim.outputs.step_record): its lists hold one
@@ -185,7 +182,11 @@ class World:
             self.n, self.dt, self.lengths, up.headway_s, up.standstill_m,
             record or RecordOptions(), settings or run_settings(config, scenario, "inproc"),
         )  # fmt: skip
+        rec.energy = EnergyMeter(
+            [c.vehicle for c in self.cars], [c.name or "custom" for c in self.cars], self.dt
+        )
         self._X, self._V, self._A, self._AD = rec.X, rec.V, rec.A, rec.AD
+        self._GR, self._DR = rec.GR, rec.DR
         self._TH, self._BR, self._G, self._M = rec.TH, rec.BR, rec.G, rec.M
         self._reports()
         self.collision = False
@@ -348,7 +349,10 @@ class World:
         self._held_steps = [0] * n
         self._emergency_steps = [0] * n
         self._widened_steps = [0] * n
+        # Each follower's steps under each bound, counted at each change of it (the last one
+        # up to the run's end: ``link_summary``), and since when its bound is what it is.
         self._bound_steps = [[0] * len(LINK_BOUNDS) for _ in range(n)]
+        self._bound_since = [0] * n
         self._asked = h
         self._bin_steps = max(1, round(PEAK_BIN_S / self.dt))
         self._a_hi: list[list[float]] = []
@@ -390,9 +394,8 @@ class World:
         self._M[base] = _LEADER_CODE
         if self._wake and k % self.radar_period == 0:
             self._update_wake(base, ahead)
-        add, ratio = self.energy.add, self.drag_ratio
-        for i in range(n):
-            add(i, v[i], a[i], grades[i], ratio[i])
+        self._GR[base : base + n] = grades
+        self._DR[base : base + n] = self.drag_ratio
         if sur is not None and k % self.radar_period == 0:
             sur.scan(k, self.x, self.v, self.a)
             if sur.collision and not self.collision:
@@ -559,6 +562,9 @@ class World:
         holds still again; ``emergency`` events when its TTC layer takes over and gives back."""
         prev = self.links[i]
         self.links[i] = rep
+        if prev is not None and prev.bound != rep.bound and prev.bound < len(LINK_BOUNDS):
+            self._bound_steps[i][prev.bound] += k - self._bound_since[i]
+            self._bound_since[i] = k
         h = rep.headway_s
         self._held[i] = h
         self._held_min[i] = min(self._held_min[i], h)
@@ -588,7 +594,10 @@ class World:
                 mean=self._held_sum[i] / steps if steps else self._held[i],
                 max=self._held_max[i],
             )
-            bounds = self._bound_steps[i]
+            bounds = list(self._bound_steps[i])
+            lk = self.links[i]
+            if lk is not None and lk.bound < len(bounds):
+                bounds[lk.bound] += self.k_done + 1 - self._bound_since[i]
             out.append(LinkSummary(
                 vehicle=i,
                 headway_held_s=held,
@@ -613,8 +622,6 @@ class World:
                 self._widened_steps[i] += 1
             if lk.emergency:
                 self._emergency_steps[i] += 1
-            if lk.bound < len(LINK_BOUNDS):
-                self._bound_steps[i][lk.bound] += 1
         if fault != self.faults[i]:
             self.faults[i] = fault
             if fault:
@@ -729,7 +736,7 @@ class World:
             figure=self.rec.plot_series(),
             collision_speed_mps=self.collision_speed_mps,
             maneuvers=records, formation=platoons, formation_on_road=on_road,
-            energy=self.energy.summary(),
+            energy=[] if self.rec.energy is None else self.rec.energy.summary(),
         )  # fmt: skip
 
     def trace(self) -> Trace | None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import msgspec
+import numpy as np
 import pytest
 
 from platoon.agent.lowlevel import LowLevelController, LowLevelParams
@@ -112,8 +113,8 @@ def test_a_cars_gap_counts_in_car_lengths() -> None:
 # -- fuel ----------------------------------------------------------------------------------
 def steady_fuel_l_per_100km(params: VehicleParams, v_mps: float) -> float:
     meter = EnergyMeter([params], ["x"], 0.01)
-    for _ in range(1000):
-        meter.add(0, v_mps, 0.0, 0.0, 1.0)
+    steps = np.ones((1000, 1))
+    meter.add_chunk(v_mps * steps, 0.0 * steps, 0.0 * steps, steps)
     (e,) = meter.summary()
     assert e.fuel_l_per_100km is not None
     return e.fuel_l_per_100km
