@@ -59,6 +59,17 @@ def finite(text: str) -> float:
     return value
 
 
+def finite_list(text: str) -> list[float]:
+    """An argparse type: ``a,b,c``, finite floats, at least one."""
+    try:
+        values = [finite(x) for x in text.split(",") if x.strip()]
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"{text!r}: no numbers")
+    return values
+
+
 def integer(text: str) -> int:
     """An argparse type: a whole number (``8``; not ``8.0`` or ``eight``)."""
     try:

@@ -29,7 +29,7 @@ from typing import Any
 
 import msgspec
 
-from platoon.cmdline import finite
+from platoon.cmdline import finite, finite_list
 from platoon.errors import ConfigError
 from platoon.sim.backends.inproc import run_inproc
 from platoon.sim.config import SimConfig, car_models
@@ -40,16 +40,6 @@ from platoon.sim.scene.scenarios import Scenario
 from platoon.units import kmh_to_mps
 
 DURATION_S = 60.0
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        values = [finite(t) for t in text.split(",")]
-    except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"{exc} in {text!r}") from None
-    if not values or any(v <= 0.0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
-    return values
 
 
 def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
@@ -65,8 +55,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     )  # fmt: skip
     p.add_argument("--speed-kmh", type=finite, default=85.0, help="cruising speed (default 85)")
     what = p.add_mutually_exclusive_group(required=True)
-    what.add_argument("--gaps-m", type=_floats, metavar="G[,G...]", help="gaps (m)")
-    what.add_argument("--headways", type=_floats, metavar="H[,H...]", help="time headways (s)")
+    what.add_argument("--gaps-m", type=finite_list, metavar="G[,G...]", help="gaps (m)")
+    what.add_argument("--headways", type=finite_list, metavar="H[,H...]", help="time headways (s)")
     p.add_argument("--duration", type=finite, default=DURATION_S, help="simulated s per run")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
@@ -117,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--gaps-m: {bad[0]:g} m is not beyond the standstill {s0:g} m")
         points = [(g, (g - s0) / v) for g in args.gaps_m]
     else:
+        if min(args.headways) <= 0.0:
+            raise ConfigError(f"--headways: expected > 0, got {min(args.headways):g}")
         points = [(s0 + h * v, h) for h in args.headways]
     rows = []
     for gap, h in points:

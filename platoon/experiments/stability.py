@@ -47,7 +47,7 @@ import msgspec
 import numpy as np
 
 from platoon.agent.controller import UpperParams, accel_limit_mps2
-from platoon.cmdline import finite
+from platoon.cmdline import finite, finite_list
 from platoon.config import V2VParams
 from platoon.errors import ConfigError
 from platoon.sim.analysis.frequency import Loop, follower_gammas, platoon_min_headway
@@ -358,16 +358,6 @@ def setup_of(record: dict[str, Any]) -> Setup:
 
 
 # -- the command line ----------------------------------------------------------------------
-def _floats(text: str) -> list[float]:
-    try:
-        values = [finite(x) for x in text.split(",") if x.strip()]
-    except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
-    if not values:
-        raise argparse.ArgumentTypeError(f"{text!r}: no numbers")
-    return values
-
-
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "string-stability",
@@ -386,13 +376,13 @@ def add_parser(subparsers: Any) -> None:
     )  # fmt: skip
     p.add_argument(
         "--headways",
-        type=_floats,
+        type=finite_list,
         metavar="H1,H2,...",
         help="headways of the frequency sweeps (default: around the analytic h_min)",
     )
     p.add_argument(
         "--frequencies",
-        type=_floats,
+        type=finite_list,
         metavar="W1,W2,...",
         help="rad/s (default: a grid where the controller's |Gamma| peaks)",
     )
