@@ -258,24 +258,30 @@ class LinkMonitor:
 class LatencyMonitor:
     """The link's latency as the predecessor's BSMs show it (the safety model's L): each new
     one's age as it arrives, less the control cycle that polled it (over a link without
-    latency a BSM is read at the cycle after it was sent), smoothed as ``LinkMonitor``.
-    Lost messages do not make it older (they are the radio's fault, which the radar covers)."""
+    latency a BSM is read at the cycle after it was sent). It rises with a later one at once
+    (the safety model's side) and falls back as ``LinkMonitor`` smooths, over the time
+    between the BSMs. Lost messages do not make it older (they are the radio's fault, which
+    the radar covers)."""
 
-    __slots__ = ("_dt", "_gen_s", "_k", "latency_s")
+    __slots__ = ("_gen_s", "latency_s")
 
-    def __init__(self, dt_s: float) -> None:
-        self._dt = dt_s
-        self._k = 1.0 - math.exp(-dt_s / DELAY_SMOOTHING_S)
+    def __init__(self) -> None:
         self._gen_s = math.nan
         self.latency_s: float | None = None
 
-    def heard(self, t_s: float, t_gen_s: float) -> None:
-        if t_gen_s == self._gen_s:
+    def heard(self, t_s: float, t_gen_s: float, dt_s: float) -> None:
+        prev = self._gen_s
+        if t_gen_s == prev:
             return
         self._gen_s = t_gen_s
-        age = t_s - t_gen_s - self._dt
+        age = t_s - t_gen_s - dt_s
         lat = self.latency_s
-        self.latency_s = age if lat is None else lat + self._k * (age - lat)
+        if lat is None or age >= lat or not prev < t_gen_s:
+            self.latency_s = age
+        else:
+            self.latency_s = lat + (1.0 - math.exp(-(t_gen_s - prev) / DELAY_SMOOTHING_S)) * (
+                age - lat
+            )
 
 
 @dataclass(slots=True)
@@ -375,13 +381,14 @@ class AgentCore:
         self._sf_key: tuple[float | None, int] = (None, 0)
         self._sf_pred: int | None = -1  # the predecessor and the BSM it was last computed for
         self._sf_gen = math.nan
+        self._sf_matched = False
         self._sf_cache: dict[tuple[float | None, int], float] = {self._sf_key: self.single_fault_s}
         self.bound = BOUND_ASKED
         # The simulator's formed start: the first floor from a verified BSM is held at once (the
         # world placed the car at it), not widened to.
         self._floor_at_once = cfg.formed_start
         self.link = LinkMonitor(self._dt)
-        self.latency = LatencyMonitor(self._dt)
+        self.latency = LatencyMonitor()
         self._t_track = 0.0  # when the current track started
         # The BSM's acceleration is the sender's smoothed one (``EgoMotion.a_smooth_mps2``): a
         # first-order lag of accel_smoothing_s, as old again as it is at the frequencies that
@@ -599,10 +606,13 @@ class AgentCore:
                 reason = REASON_MISMATCH
             h = floor.dcacc_s() if a_est is not None and up.dcacc else floor.acc_s()
         sf = self.single_fault_s
-        if self.predecessor != self._sf_pred or (
-            heard is not None and heard.t_gen_s != self._sf_gen
+        if (
+            self.predecessor != self._sf_pred
+            or self.matched != self._sf_matched
+            or (heard is not None and heard.t_gen_s != self._sf_gen)
         ):
-            sf = self._single_fault(t_s, heard)  # (a new BSM, or another predecessor)
+            self._sf_matched = self.matched
+            sf = self._single_fault(t_s, heard)  # (a new BSM, another predecessor or target)
         bound = BOUND_STABILITY
         if h < sf:
             h, bound = sf, BOUND_BRAKING
@@ -625,14 +635,22 @@ class AgentCore:
         """The safety model's headway for the car ahead now (``platoon.agent.safety``): its
         braking capability as its BSMs said it last (``heard``: its fresh one, if any), and
         the link's latency as they arrive (``LatencyMonitor``), in 10 ms steps."""
-        pred = self._sf_pred = self.predecessor
+        pred = self.predecessor
+        if pred != self._sf_pred:
+            self._sf_pred = pred
+            self.latency = LatencyMonitor()  # (another car's BSMs, another link)
         if heard is not None:
             self._sf_gen = heard.t_gen_s
-            self.latency.heard(t_s, heard.t_gen_s)
+            self.latency.heard(t_s, heard.t_gen_s, self._dt)
             cap = heard.bsm.brake_capability_mps2
             if cap is not None and pred is not None:
                 self._capability[pred] = cap
-        b_ahead = None if pred is None else self._capability.get(pred)
+        # What the car ahead said of its brakes, while its BSMs are the radar target's; else
+        # (none said, or the target is another car: one cut in) as a car's.
+        said = self.matched and self._cooperative  # (ACC: radar only)
+        b_ahead = self._capability.get(pred) if said and pred is not None else None
+        if b_ahead is None:
+            b_ahead = self.cfg.control.upper.unknown_brake_mps2
         lat = self.latency.latency_s
         k = 0 if lat is None or lat <= 0.0 else math.ceil(lat / DELAY_STEP_S - 1e-9)
         key = (b_ahead, k)
@@ -972,7 +990,7 @@ def build_agent_core(
         cfg.width_m,
         cfg.temp_id_seed,
         vehicle_class=cfg.vehicle_class,
-        brake_capability_mps2=cfg.control.upper.decel_max_mps2,
+        brake_capability_mps2=min(cfg.control.upper.decel_max_mps2, 20.0),  # (the BSM's range)
     )
     verifier = Verifier(ca, cfg.platoon, trusted, check_signatures=v2.sign)
     radio = channel_params(v2)

@@ -175,6 +175,10 @@ class UpperParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # leader reaches 1.03 s at h = 0.6 s, where the law alone suffices.
     ttc_emergency_s: Pos = 1.0
     emergency_margin_m: NonNeg = 0.5
+    # How hard a car ahead that has not said (no BSM of it, or none that describes the radar's
+    # target: a car cut in) may brake (platoon.agent.safety): a passenger car's, the Fusion's
+    # own limit above.
+    unknown_brake_mps2: Pos = 9.0
 
 
 class ControlParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

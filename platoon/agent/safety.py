@@ -12,8 +12,12 @@ and Scalable Self-driving Cars", Responsibility-Sensitive Safety, Definition 1):
 
 - the car ahead may brake at its full capability ``b_ahead`` at any moment, with no warning:
   its deceleration steps from whatever it was (the worst case of any jerk). Its BSMs say what
-  that is (``Bsm.brake_capability_mps2``); a car that has heard none yet (or none that says)
-  takes it to brake as it does itself (one platoon of one model, the radar-only case);
+  that is (``Bsm.brake_capability_mps2``, the most its agent brakes at), used while they are
+  the radar target's; a car ahead that has not said (no BSM yet, none that says, a car cut in,
+  or an ACC that hears none) brakes as a passenger car may (``UpperParams.unknown_brake_mps2``).
+  A driver or an AEB that takes over a car brakes up to its tyres' limit, beyond what its
+  agent says (the Fusion: 9.5 m/s^2 against 9): as for a dead agent below, the promise is the
+  agents';
 - at that moment any one of these may happen as well: the radio drops (a blackout, a burst of
   loss), one sensor drops out, a BSM lies, the agent of a car dies. With the radio gone the
   radar still sees the brake; with the radar gone (silent for three scans: a fault, a
@@ -44,17 +48,19 @@ standstill distance s0 and the room ``margin`` the emergency layer leaves at the
 
     h_sf(v) = (d(v) + margin - s0) / v
 
-held at the speed where it is largest, up to the car's highest (its set speed): with a
-constant a_accel h_sf grows with v as long as s0 > margin (and the braking difference's term
-grows with v), but what the powertrain can gain falls with speed, so it is taken over the
-speeds from ``SPEED_STEP_MPS`` to the set speed, every ``SPEED_STEP_MPS``. ``rho`` is the car's and
-its agent's response as one equivalent dead time (the radar's scan and tracker or the BSM's
-period and the sensor's timeout, the control law and its emergency layer, the drive-by-wire
-command period, the brake's lag): ``Calibration.brake_response_s``, identified on the car by the
-smallest headway that survives a predecessor's full-braking step with either path lost at its
-onset (``platoon.sim.analysis.identification``), over a link without latency, and again over one
-of ``brake_response_latency_s`` L1 (``brake_response_slow_s``): the BSMs' path, the one left
-with the radar gone, is later on a slower link. Over a link of latency L
+held at the speed where it is largest, up to the car's highest (its set speed): with a constant
+a_accel h_sf grows with v as long as s0 > margin (and the braking difference's term grows with
+v), but what the powertrain can gain falls with speed, so it is taken over the speeds from
+``LOW_SPEED_MPS`` to the set speed, every ``SPEED_STEP_MPS``. (Below ISO 15622's 5 m/s a time
+headway is not what keeps a car apart: the standstill distance and the agent's low-speed
+envelope are, and h_sf grows without bound there once d(0) exceeds s0 - margin.) ``rho`` is the
+car's and its agent's response as one equivalent dead time (the radar's scan and tracker or the
+BSM's period and the sensor's timeout, the control law and its emergency layer, the
+drive-by-wire command period, the brake's lag): ``Calibration.brake_response_s``, identified on
+the car by the smallest headway that survives a predecessor's full-braking step with either path
+lost at its onset (``platoon.sim.analysis.identification``), over a link without latency, and
+again over one of ``brake_response_latency_s`` L1 (``brake_response_slow_s``): the BSMs' path,
+the one left with the radar gone, is later on a slower link. Over a link of latency L
 
     rho(L) = rho_0 + (rho_1 - rho_0) L / L1          for L <= L1
     rho(L) = rho_1 + (L - L1)                        beyond (the BSM's delay passes through)
@@ -79,6 +85,7 @@ from platoon.agent.params import Calibration, UpperParams
 from platoon.vehicle import VehicleParams, accel_capability_mps2
 
 SPEED_STEP_MPS = 1.0  # the speeds the headway is held at, up to the set speed (its docstring)
+LOW_SPEED_MPS = 5.0
 
 
 def rss_distance_m(
@@ -128,7 +135,8 @@ def single_fault_s(
     b_own = params.decel_max_mps2
     b_ahead = b_own if b_ahead_mps2 is None else b_ahead_mps2
     rho = response_s(calibration, latency_s)
-    speeds = [SPEED_STEP_MPS * k for k in range(1, math.ceil(top / SPEED_STEP_MPS))] + [top]
+    first = math.ceil(LOW_SPEED_MPS / SPEED_STEP_MPS)
+    speeds = [SPEED_STEP_MPS * k for k in range(first, math.ceil(top / SPEED_STEP_MPS))] + [top]
     worst = 0.0
     for v in speeds:
         a_accel = accel_limit_mps2(v, params)

@@ -9,7 +9,7 @@ motion in the run without the wake: ``platoon.sim.outputs.energy``): the saving 
 
 The gaps asked are those of the air, not of the safety model: a research run, the headway floor
 off (``promises_given_up`` in every run), so that 5 m at 85 km/h (0.13 s) is held as asked; the
-TTC layer stays on. ``--gap-m G`` holds the time headway (G - s0) / v at the cruising speed v.
+TTC layer stays on. A gap G holds the time headway (G - s0) / v at the cruising speed v.
 
 ``--json`` prints ``{"vehicle_models": [...], "speed_kmh": ..., "rows": [{"gap_m": ...,
 "headway_s": ..., "savings_pct": [leader, second, ...], "fuel_l_per_100km": [...],

@@ -49,14 +49,15 @@ def models_of(s: Summary) -> list[str]:
 
 def test_the_mixed_scenario_puts_the_trucks_first_and_stays_string_stable() -> None:
     """Two trucks and six cars (the order the safety model prefers): string stable through
-    the slowing and the speeding up; the second truck and the first car hold what their
-    braking behind a truck needs (0.65 s, 0.675 s), the other cars the asked 0.6 s."""
+    the slowing and the speeding up; the first car holds what its braking behind a truck needs
+    (0.675 s: it need brake no harder than the truck, from a higher speed than the truck's
+    own), the second truck and the other cars the asked 0.6 s (their own bound: 0.525 s)."""
     s = run_summary(vehicles=8, backend="inproc", scenario="mixed")
     assert models_of(s) == ["truck-40t"] * 2 + ["fusion"] * 6
     assert not s.collision and s.string_stable
     held = [lk.headway_held_s.max for lk in s.links]
-    assert held == pytest.approx([0.65, 0.675, 0.6, 0.6, 0.6, 0.6, 0.6])
-    assert [lk.bound for lk in s.links] == ["braking", "braking"] + ["asked"] * 5
+    assert held == pytest.approx([0.6, 0.675, 0.6, 0.6, 0.6, 0.6, 0.6])
+    assert [lk.bound for lk in s.links] == ["asked", "braking"] + ["asked"] * 5
 
 
 def test_a_truck_behind_a_car_holds_two_seconds_and_says_why() -> None:

@@ -217,17 +217,16 @@ class BrakingLeader(Leader):
 class CappedLeader(Leader):
     """A kinematic profile driven by a vehicle that brakes at ``brake_mps2`` at most: it moves
     exactly as the profile while the profile asks no harder braking (the same state, bit for
-    bit); where it asks more, it brakes at ``brake_mps2`` and then tracks the profile's speed
-    back (a_cmd = a_ref + ``gain_per_s`` (v_ref - v), no harder than ``brake_mps2``), and moves
-    exactly as the profile again, shifted by what it fell behind, once the two speeds meet.
+    bit); where it asks more, it brakes at ``brake_mps2`` until its speed meets the profile's
+    (which, braking harder, is below it until then), and moves exactly as the profile again,
+    shifted by what it fell behind.
     The world's first vehicle is a car of the run's catalogue (a truck brakes at 5 m/s^2,
     not at a scenario's 8)."""
 
-    def __init__(self, reference: Leader, brake_mps2: float, gain_per_s: float = 1.0) -> None:
+    def __init__(self, reference: Leader, brake_mps2: float) -> None:
         self.reference = reference
         self.kind = reference.kind
         self._b = brake_mps2
-        self._gain = gain_per_s
         self._offset = 0.0  # x - reference x while exact
         self._exact = True
         self.x_m, self.v_mps, self.accel_mps2 = reference.x_m, reference.v_mps, 0.0
@@ -244,7 +243,7 @@ class CappedLeader(Leader):
             return
         self._exact = False
         v0 = self.v_mps
-        a = ref.accel_mps2 + self._gain * (ref.v_mps - v0)
+        a = (ref.v_mps - v0) / dt_s  # (to the profile's speed within the step, if it can)
         a = -b if a < -b else a
         v1 = v0 + a * dt_s
         if v1 < 0.0:  # it stops inside the step
@@ -254,7 +253,7 @@ class CappedLeader(Leader):
         else:
             self.x_m += 0.5 * (v0 + v1) * dt_s
         self.v_mps, self.accel_mps2 = v1, a
-        if abs(v1 - ref.v_mps) < 1e-6 and ref.accel_mps2 >= -b:  # caught up: exact again
+        if abs(v1 - ref.v_mps) < 1e-9 and ref.accel_mps2 >= -b:  # caught up: exact again
             self._exact = True
             self._offset = self.x_m - ref.x_m
             self.v_mps = ref.v_mps

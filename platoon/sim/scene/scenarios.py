@@ -13,8 +13,8 @@
 - ``truck-platoon``: trucks (``truck-40t``, unless ``--vehicle-models`` says otherwise) at
   85 km/h on a motorway that climbs and falls 2 % (``road.motorway_grades``).
 - ``mixed``: two trucks and then cars (the order the safety model prefers:
-  ``platoon.agent.safety``), at 90 km/h slowing to 60 km/h at 1 m/s^2 and back at 0.2 m/s^2
-  (what a loaded truck gains there).
+  ``platoon.agent.safety``), at 90 km/h slowing to 60 km/h at 1 m/s^2 and back at 0.15 m/s^2
+  (a loaded truck gains 0.2 m/s^2 at most at 90 km/h).
 - a replayed trace (``--leader-profile CSV``) replaces the scenario's leader: replayed as a
   smooth motion through its samples (``TraceLeader``), small holes filled (``read_speed_profile``).
 """
@@ -142,9 +142,9 @@ def mixed(seed: int, dt_s: float, vehicles: int) -> Scenario:
     v, slow = kmh_to_mps(90.0), kmh_to_mps(60.0)
     t = np.arange(0.0, 120.0 + 1e-9, 0.1)
     down = 20.0 + (v - slow) / 1.0
-    up = 50.0 + (v - slow) / 0.2
+    up = 50.0 + (v - slow) / 0.15
     speed = np.where(t < 20.0, v, np.maximum(slow, v - 1.0 * (t - 20.0)))
-    speed = np.where(t < 50.0, speed, np.minimum(v, slow + 0.2 * (t - 50.0)))
+    speed = np.where(t < 50.0, speed, np.minimum(v, slow + 0.15 * (t - 50.0)))
     models = ["truck-40t"] * min(2, vehicles) + ["fusion"] * max(0, vehicles - 2)
     return Scenario(
         "mixed", TraceLeader(t, speed), 120.0, v,

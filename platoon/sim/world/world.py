@@ -63,7 +63,7 @@ def initial_headways_s(
     """The platoon starts formed: each follower at the headway its agent will hold behind the
     car ahead (index i: vehicle i's; the leader's is the asked one, unused), the one asked, or
     the safety model's for the braking of the car ahead where that is wider
-    (``platoon.agent.safety``, on a fresh link; held as the agent holds a floor,
+    (``platoon.agent.safety``, over the run's link latency; held as the agent holds a floor,
     ``held_floor_s``). A run without the floor holds the asked one everywhere."""
     cars = cars or car_models(config, scenario)
     up = config.control.upper
@@ -73,7 +73,8 @@ def initial_headways_s(
         h = own.headway_s
         if own.headway_floor:
             b_ahead = ahead.control.upper.decel_max_mps2
-            latency = config.v2v.latency_ms * 1e-3
+            # (in the agent's 10 ms steps of it: ``core.AgentCore._single_fault``)
+            latency = math.ceil(config.v2v.latency_ms / 10.0 - 1e-9) * 0.01
             sf = single_fault_s(car.calibration, own, b_ahead, car.vehicle, latency)
             h = max(h, held_floor_s(sf, own.floor_margin))
         out.append(h)
