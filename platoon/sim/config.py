@@ -163,18 +163,11 @@ def faults(config: SimConfig) -> Faults:
     return Faults(tuple(kills), tuple(sorted(blackouts)), tuple(dropouts))
 
 
-def vehicle_params(config: SimConfig, scenario: Scenario | None = None) -> list[VehicleParams]:
-    """Each vehicle's parameters, front to back (``model_names``); a ConfigError naming the
-    problem for an unknown model or a list that is neither one nor one per vehicle."""
-    names = model_names(config, scenario)
-    return [config.vehicle if name is None else vehicle_model(name) for name in names]
-
-
 def model_names(config: SimConfig, scenario: Scenario | None = None) -> list[str | None]:
     """Each vehicle's model name: ``SimConfig.vehicle_models``, else the scenario's
     (``Scenario.vehicle_models``, unless the configuration has a vehicle table of its own),
-    else None for ``SimConfig.vehicle``'s own table ("fusion" if it is the Fusion's); checked as
-    ``vehicle_params`` says."""
+    else None for ``SimConfig.vehicle``'s own table ("fusion" if it is the Fusion's); a ConfigError
+    naming the problem for an unknown model or a list that is neither one nor one per vehicle."""
     n, names = config.vehicles, config.vehicle_models
     if not names and scenario is not None and scenario.vehicle_models and config.vehicle == FUSION:
         names = scenario.vehicle_models
@@ -204,14 +197,19 @@ class CarModel:
 
 
 def car_models(config: SimConfig, scenario: Scenario | None = None) -> list[CarModel]:
-    """Every vehicle's model, front to back (``model_names``; a ConfigError as
-    ``vehicle_params`` says)."""
-    out = []
-    names, params = model_names(config, scenario), vehicle_params(config, scenario)
-    for name, vehicle in zip(names, params, strict=True):
-        cal = calibration_of(name)
-        out.append(CarModel(name, vehicle, cal, agent_control(config.control, vehicle, cal)))
-    return out
+    """Every vehicle's model, front to back (``model_names``, and its ConfigError)."""
+    return [_car(name, config) for name in model_names(config, scenario)]
+
+
+def car_model(config: SimConfig, vehicle_id: int, scenario: Scenario | None = None) -> CarModel:
+    """Vehicle ``vehicle_id``'s model alone (``car_models``' item, without the others')."""
+    return _car(model_names(config, scenario)[vehicle_id], config)
+
+
+def _car(name: str | None, config: SimConfig) -> CarModel:
+    vehicle = config.vehicle if name is None else vehicle_model(name)
+    cal = calibration_of(name)
+    return CarModel(name, vehicle, cal, agent_control(config.control, vehicle, cal))
 
 
 def managed(config: SimConfig, scenario: Scenario) -> bool:

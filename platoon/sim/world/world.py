@@ -32,6 +32,7 @@ from platoon.sim.car.wake import drag_ratios
 from platoon.sim.config import (
     CarModel,
     SimConfig,
+    car_model,
     car_models,
     faults,
     managed,
@@ -129,7 +130,7 @@ def agent_config(
 def _fixed_agent_config(
     config: SimConfig, vehicle_id: int, scenario: Scenario | None
 ) -> AgentConfig:
-    car = car_models(config, scenario)[vehicle_id]
+    car = car_model(config, vehicle_id, scenario)
     return AgentConfig(
         vehicle_id=vehicle_id,
         platoon=config.platoon,
